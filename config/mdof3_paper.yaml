@@ -1,0 +1,26 @@
+# Sec. 5.2 of Cao, Lu, Hou, Guo: three masses in a chain, ground -f- x1 -g- x2 -h- x3, forced at x3
+# with u3 = 40 sin(5 pi t) N. Spring values from Table 5, masses and dampers from Table 6
+# (Eq. 27 prints 20 N s/m for every damper, Table 6 lists 10: see README, "Notes on the paper").
+# The paper integrates 0..10 s sampled at 500 Hz and identifies on samples 501..1500 with p = 9.
+/**:
+  ros__parameters:
+    # --- system description (shared by every tool and node) ---
+    dofs: [x1, x2, x3]
+    links: [f, g, h]
+    forced: [x3]
+    x1: {m: 50.0}
+    x2: {m: 40.0}
+    x3: {m: 20.0}
+    f: {between: [ground, x1], spring: pwl, c: 10.0, k1: 5000.0, k2: 3000.0, xs: 0.01}
+    g: {between: [x1, x2], spring: pwl, c: 10.0, k1: 3000.0, k2: 2000.0, xs: 0.02}
+    h: {between: [x2, x3], spring: pwl, c: 10.0, k1: 2000.0, k2: 4000.0, xs: 0.02}
+    # --- pwl_sim_node ---
+    rate_hz: 500.0
+    duration: 10.0
+    excitation:
+      x3: {type: harmonic, amplitude: 40.0, frequency: 2.5}
+    # --- pwl_identifier_node ---
+    window: 1000
+    hop: 500
+    order: 9
+    scheme: sequential

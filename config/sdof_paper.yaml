@@ -1,0 +1,21 @@
+# Sec. 5.1 of Cao, Lu, Hou, Guo (after Kerschen et al.): 25 x'' + 15 x' + f(x) = 600 sin(120 pi t),
+# f symmetric PWL with xs = 0.0004 m, k1 = 330 000 N/m, k2 = 1 500 000 N/m.
+# The paper integrates 0..4 s sampled at 1 kHz and identifies on samples 2000..2999 with p = 9.
+/**:
+  ros__parameters:
+    # --- system description (shared by every tool and node) ---
+    dofs: [x]
+    links: [f]
+    forced: [x]
+    x: {m: 25.0}                          # true values: used by pwl_sim, ignored by the identifier
+    f: {between: [ground, x], spring: pwl, c: 15.0, k1: 330000.0, k2: 1500000.0, xs: 0.0004}
+    # --- pwl_sim_node ---
+    rate_hz: 1000.0
+    duration: 4.0
+    excitation:
+      x: {type: harmonic, amplitude: 600.0, frequency: 60.0}
+    # --- pwl_identifier_node ---
+    window: 1000
+    hop: 500
+    order: 9
+    scheme: joint

@@ -1,0 +1,371 @@
+"""The description of a lumped mechanical system, shared by every part of the project.
+
+A system is a set of degrees of freedom (DOFs, each a point mass moving along one axis) and a
+set of links. Every link joins two DOFs, or a DOF and the ground, with a spring and a linear
+viscous damper in parallel (Eq. 22 of Cao et al.). A spring is either symmetric piecewise linear
+(Eq. 1: primary stiffness ``k1`` inside ``|delta| <= xs``, secondary stiffness ``k2`` outside) or
+linear (stiffness ``k``). External forces act, and are measured, at the ``forced`` DOFs.
+
+The description is kept in a ROS 2 parameters YAML file, so that the nodes read the very same
+file with ``--ros-args --params-file``::
+
+    /**:
+      ros__parameters:
+        dofs: [x1, x2, x3]
+        links: [f, g, h]
+        forced: [x3]
+        x1: {m: 50.0}
+        f: {between: [ground, x1], spring: pwl, c: 10.0, k1: 5000.0, k2: 3000.0, xs: 0.01}
+        ...
+
+Sign convention: a link ``between: [a, b]`` has the relative displacement
+``delta = x_b - x_a`` (``x_ground = 0``); its force ``f(delta) + c * d(delta)/dt`` acts on ``a``
+with a plus sign and on ``b`` with a minus sign in ``m_i * a_i + sum(...) = u_i``. This is
+Eq. (27): ``f(x1)`` between ground and x1, ``g(x2 - x1)`` between x1 and x2.
+
+True values (``<dof>.m``, ``<link>.c``, ``<link>.k1``, ``<link>.k2``, ``<link>.xs``,
+``<link>.k``) may sit in the same file; the simulator uses them, the identifier ignores them.
+Units are SI: kg, N s/m, N/m, m.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = [
+    'GROUND', 'SPRING_KINDS', 'DescriptionError', 'Link', 'SystemDescription',
+    'load_description', 'load_parameters_file', 'flatten_parameters',
+]
+
+#: The name of the fixed reference a link may attach to.
+GROUND = 'ground'
+#: Spring kinds a link may have.
+SPRING_KINDS = ('pwl', 'linear')
+
+_RESERVED = {GROUND, 'dofs', 'links', 'forced'}
+
+
+class DescriptionError(ValueError):
+    """An invalid system description; the message names the offending key."""
+
+
+@dataclass(frozen=True)
+class Link:
+    """A spring with a parallel linear damper between two DOFs (or a DOF and the ground).
+
+    Attributes
+    ----------
+    name : str
+        Link name, the prefix of its parameter names (``<name>.c``, ``<name>.k1`` ...).
+    between : tuple of str
+        ``(a, b)``; the relative displacement is ``x_b - x_a`` with ``x_ground = 0``.
+    spring : {'pwl', 'linear'}
+        Symmetric piecewise-linear (Eq. 1) or linear spring.
+    """
+
+    name: str
+    between: tuple[str, str]
+    spring: str
+
+    @property
+    def is_pwl(self) -> bool:
+        return self.spring == 'pwl'
+
+    def parameter_names(self) -> list[str]:
+        """Physical parameter names of this link, in the project's fixed order."""
+        if self.is_pwl:
+            return [f'{self.name}.c', f'{self.name}.k1', f'{self.name}.k2', f'{self.name}.xs']
+        return [f'{self.name}.c', f'{self.name}.k']
+
+
+@dataclass(frozen=True)
+class SystemDescription:
+    """DOFs, links and forced DOFs of a lumped system, validated on construction.
+
+    Parameters
+    ----------
+    dofs : sequence of str
+        Degree-of-freedom names, in order.
+    links : sequence of Link
+        The links, in order.
+    forced : sequence of str
+        DOFs at which an external force acts and is measured.
+    truth : mapping of str to float, optional
+        True parameter values by name (``x1.m``, ``f.k1`` ...), for the simulator and for
+        comparisons. The identifier never reads it.
+    """
+
+    dofs: tuple[str, ...]
+    links: tuple[Link, ...]
+    forced: tuple[str, ...] = ()
+    truth: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self):
+        object.__setattr__(self, 'dofs', tuple(self.dofs))
+        object.__setattr__(self, 'links', tuple(self.links))
+        object.__setattr__(self, 'forced', tuple(self.forced))
+        object.__setattr__(self, 'truth', dict(self.truth))
+        self._validate()
+
+    # ------------------------------------------------------------------ validation
+    def _validate(self):
+        if not self.dofs:
+            raise DescriptionError("'dofs' must list at least one degree of freedom")
+        seen = set()
+        for d in self.dofs:
+            if not isinstance(d, str) or not d or '.' in d or d in _RESERVED:
+                raise DescriptionError(f"'dofs': invalid DOF name {d!r}")
+            if d in seen:
+                raise DescriptionError(f"'dofs': DOF {d!r} is listed twice")
+            seen.add(d)
+        if not self.links:
+            raise DescriptionError("'links' must list at least one link")
+        names = set()
+        for link in self.links:
+            if not isinstance(link.name, str) or not link.name or '.' in link.name \
+                    or link.name in _RESERVED:
+                raise DescriptionError(f"'links': invalid link name {link.name!r}")
+            if link.name in names:
+                raise DescriptionError(f"'links': link {link.name!r} is listed twice")
+            if link.name in seen:
+                raise DescriptionError(f"'links': link {link.name!r} has the name of a DOF")
+            names.add(link.name)
+            if len(link.between) != 2:
+                raise DescriptionError(
+                    f"'{link.name}.between' must name two ends, got {list(link.between)!r}")
+            for end in link.between:
+                if end != GROUND and end not in seen:
+                    raise DescriptionError(
+                        f"'{link.name}.between': unknown DOF {end!r} (DOFs: {list(self.dofs)})")
+            if link.between[0] == link.between[1]:
+                raise DescriptionError(f"'{link.name}.between': both ends are {link.between[0]!r}")
+            if link.spring not in SPRING_KINDS:
+                raise DescriptionError(
+                    f"'{link.name}.spring' must be one of {SPRING_KINDS}, got {link.spring!r}")
+        for d in self.dofs:
+            if not any(d in link.between for link in self.links):
+                raise DescriptionError(f"DOF {d!r} has no link ('links' must attach every DOF)")
+        for d in self.forced:
+            if d not in seen:
+                raise DescriptionError(f"'forced': unknown DOF {d!r} (DOFs: {list(self.dofs)})")
+        if len(set(self.forced)) != len(self.forced):
+            raise DescriptionError("'forced' lists a DOF twice")
+        for key, value in self.truth.items():
+            if key not in self.parameter_names():
+                raise DescriptionError(f"true value {key!r} names no parameter of this system")
+            if not isinstance(value, (int, float)) or isinstance(value, bool) \
+                    or not math.isfinite(value):
+                raise DescriptionError(f"'{key}' must be a finite number, got {value!r}")
+            if key.endswith('.m') and value <= 0:
+                raise DescriptionError(f"'{key}' must be positive, got {value!r}")
+            if key.endswith(('.c', '.k1', '.k2', '.k')) and value < 0:
+                raise DescriptionError(f"'{key}' must not be negative, got {value!r}")
+            if key.endswith('.xs') and value <= 0:
+                raise DescriptionError(f"'{key}' must be positive, got {value!r}")
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def n_dofs(self) -> int:
+        return len(self.dofs)
+
+    def dof_index(self, name: str) -> int:
+        """Index of a DOF in :attr:`dofs`; ``-1`` for the ground."""
+        if name == GROUND:
+            return -1
+        return self.dofs.index(name)
+
+    def link(self, name: str) -> Link:
+        for link in self.links:
+            if link.name == name:
+                return link
+        raise KeyError(name)
+
+    def links_at(self, dof: str) -> list[Link]:
+        """Links attached to ``dof``."""
+        return [link for link in self.links if dof in link.between]
+
+    def parameter_names(self) -> list[str]:
+        """All physical parameter names: masses first, then each link's parameters."""
+        names = [f'{d}.m' for d in self.dofs]
+        for link in self.links:
+            names.extend(link.parameter_names())
+        return names
+
+    def incidence(self) -> np.ndarray:
+        """Signed incidence matrix ``B`` of shape (n_links, n_dofs).
+
+        ``delta = B @ x`` gives every link's relative displacement (``x_b - x_a``), and the
+        generalised force of the links on the DOFs in ``m a + B.T f_link = u`` is ``B.T @ f``
+        with the sign convention of the module docstring, so ``B[l, a] = -1``, ``B[l, b] = +1``.
+        """
+        B = np.zeros((len(self.links), self.n_dofs))
+        for i, link in enumerate(self.links):
+            a, b = link.between
+            if a != GROUND:
+                B[i, self.dof_index(a)] -= 1.0
+            if b != GROUND:
+                B[i, self.dof_index(b)] += 1.0
+        return B
+
+    def require_truth(self, what: str = 'the simulator') -> dict[str, float]:
+        """The true values, checked complete (masses, dampers, springs) for ``what``."""
+        missing = [n for n in self.parameter_names() if n not in self.truth]
+        if missing:
+            raise DescriptionError(f'{what} needs {missing[0]!r} (missing: {", ".join(missing)})')
+        return dict(self.truth)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_parameters(cls, params: Mapping[str, Any]) -> 'SystemDescription':
+        """Build from flat ROS-style parameters (``{'dofs': [...], 'f.between': [...], ...}``).
+
+        Nested mappings (as read from YAML) are accepted too. Keys that belong to neither the
+        description nor its true values (node settings such as ``rate_hz``) are ignored.
+        """
+        flat = flatten_parameters(params)
+        for key in ('dofs', 'links'):
+            if key not in flat:
+                raise DescriptionError(f'missing key {key!r}')
+        dofs = _string_list(flat, 'dofs')
+        link_names = _string_list(flat, 'links')
+        forced = _string_list(flat, 'forced') if 'forced' in flat else []
+        links = []
+        for name in link_names:
+            if not isinstance(name, str):
+                raise DescriptionError(f"'links': invalid link name {name!r}")
+            between_key, spring_key = f'{name}.between', f'{name}.spring'
+            if between_key not in flat:
+                raise DescriptionError(f'missing key {between_key!r}')
+            between = _string_list(flat, between_key)
+            spring = flat.get(spring_key, 'pwl')
+            if not isinstance(spring, str):
+                raise DescriptionError(f"{spring_key!r} must be a string, got {spring!r}")
+            links.append(Link(name, tuple(between), spring))
+        truth = {}
+        for d in dofs:
+            if isinstance(d, str) and f'{d}.m' in flat:
+                truth[f'{d}.m'] = flat[f'{d}.m']
+        for link in links:
+            keys = ('c', 'k1', 'k2', 'xs') if link.spring == 'pwl' else ('c', 'k')
+            for k in keys:
+                if f'{link.name}.{k}' in flat:
+                    truth[f'{link.name}.{k}'] = flat[f'{link.name}.{k}']
+            if link.spring == 'pwl' and f'{link.name}.k' in flat:
+                raise DescriptionError(
+                    f"'{link.name}.k' given for a pwl link (use k1, k2, xs or spring: linear)")
+            if link.spring == 'linear':
+                for k in ('k1', 'k2', 'xs'):
+                    if f'{link.name}.{k}' in flat:
+                        raise DescriptionError(
+                            f"'{link.name}.{k}' given for a linear link (use k or spring: pwl)")
+        for key, value in truth.items():
+            if isinstance(value, int) and not isinstance(value, bool):
+                truth[key] = float(value)
+        return cls(tuple(dofs), tuple(links), tuple(forced), truth)
+
+    def to_parameters(self, with_truth: bool = True) -> dict[str, Any]:
+        """Flat ROS-style parameters, the inverse of :meth:`from_parameters`."""
+        out: dict[str, Any] = {'dofs': list(self.dofs), 'links': [l.name for l in self.links],
+                               'forced': list(self.forced)}
+        for link in self.links:
+            out[f'{link.name}.between'] = list(link.between)
+            out[f'{link.name}.spring'] = link.spring
+        if with_truth:
+            out.update(self.truth)
+        return out
+
+
+def _string_list(flat: Mapping[str, Any], key: str) -> list[str]:
+    value = flat[key]
+    if isinstance(value, str) or not isinstance(value, (list, tuple)):
+        raise DescriptionError(f'{key!r} must be a list of names, got {value!r}')
+    for v in value:
+        if not isinstance(v, str):
+            raise DescriptionError(f'{key!r} must be a list of names, got {value!r}')
+    return list(value)
+
+
+def flatten_parameters(params: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Flatten nested mappings into ROS 2 dotted parameter names (``{'f': {'c': 1}}`` ->
+    ``{'f.c': 1}``)."""
+    flat: dict[str, Any] = {}
+    for key, value in params.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, Mapping):
+            flat.update(flatten_parameters(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+def load_parameters_file(path: str | Path, node: str | None = None) -> dict[str, Any]:
+    """Read the flat ``ros__parameters`` of a ROS 2 parameters YAML file.
+
+    Sections apply in the order ROS 2 applies them: the wildcard ``/**`` first, then the
+    section of ``node`` (a node name, with or without namespace), whose values win.
+    Without ``node``, every section's parameters are merged in file order.
+    """
+    import yaml
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise DescriptionError(f'cannot read parameters file {str(path)!r}: {exc.strerror}') \
+            from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise DescriptionError(f'{path}: not valid YAML ({exc.__class__.__name__})') from None
+    if not isinstance(doc, Mapping):
+        raise DescriptionError(f'{path}: expected a mapping of node names to ros__parameters')
+    flat: dict[str, Any] = {}
+    sections = []
+    for key, section in doc.items():
+        if not isinstance(section, Mapping) or 'ros__parameters' not in section:
+            raise DescriptionError(f"{path}: section {key!r} has no 'ros__parameters'")
+        sections.append((str(key), section['ros__parameters'] or {}))
+    if node is None:
+        chosen = [s for _, s in sections]
+    else:
+        bare = node.rsplit('/', 1)[-1]
+        chosen = [s for k, s in sections if k in ('/**', '**')]
+        chosen += [s for k, s in sections if k.lstrip('/') in (node.lstrip('/'), bare)
+                   or k.endswith('/' + bare)]
+    for section in chosen:
+        if not isinstance(section, Mapping):
+            raise DescriptionError(f'{path}: ros__parameters must be a mapping')
+        flat.update(flatten_parameters(section))
+    return flat
+
+
+def load_description(source: str | Path | Mapping[str, Any],
+                     node: str | None = None) -> SystemDescription:
+    """Load a :class:`SystemDescription` from a parameters YAML file or a mapping.
+
+    Parameters
+    ----------
+    source : path or mapping
+        A ROS 2 parameters file (``/**: ros__parameters: ...``), or the (flat or nested)
+        parameters themselves.
+    node : str, optional
+        Node name whose section to apply after ``/**`` (see :func:`load_parameters_file`).
+
+    Raises
+    ------
+    DescriptionError
+        With a message naming the key that is missing or invalid.
+    """
+    if isinstance(source, Mapping):
+        params = source
+        if 'ros__parameters' in params:
+            params = params['ros__parameters']
+        elif len(params) == 1 and isinstance(next(iter(params.values())), Mapping) \
+                and 'ros__parameters' in next(iter(params.values())):
+            params = next(iter(params.values()))['ros__parameters']
+        return SystemDescription.from_parameters(params)
+    return SystemDescription.from_parameters(load_parameters_file(source, node))

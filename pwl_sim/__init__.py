@@ -1,0 +1,1 @@
+"""pwl_sim: simulator of lumped systems with symmetric piecewise-linear springs."""
