@@ -1,0 +1,67 @@
+"""The symmetric piecewise-linear spring and its normalisation (Sec. 2 of Cao et al.).
+
+Units: displacement in m, force in N, stiffness in N/m. Normalised quantities
+(``eta``, ``r1``, ``r2``) follow Eqs. (3)-(5): ``x = eta * xd``, ``r = k * xd`` (N).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ['pwl_force', 'pwl_stiffness', 'normalize', 'denormalize']
+
+
+def pwl_force(x, k1, k2, xs):
+    """Restoring force of a symmetric PWL spring, Eq. (1).
+
+    ``y = k1 x`` for ``|x| <= xs``, ``y = k2 x + (k1 - k2) xs sign(x)`` outside, written
+    branch-free as ``k2 x + (k1 - k2) clip(x, -xs, xs)``.
+
+    Parameters
+    ----------
+    x : array_like
+        Displacement (relative displacement of the link), m.
+    k1, k2 : float or array_like
+        Primary stiffness (``|x| <= xs``) and secondary stiffness, N/m.
+    xs : float or array_like
+        Knot, m; ``xs >= 0`` (``xs = 0`` is a linear spring of stiffness ``k2``).
+
+    Returns
+    -------
+    ndarray
+        Force, N, broadcast over the inputs.
+    """
+    x = np.asarray(x, dtype=float)
+    xs = np.asarray(xs, dtype=float)
+    return k2 * x + (k1 - k2) * np.clip(x, -xs, xs)
+
+
+def pwl_stiffness(x, k1, k2, xs):
+    """Tangent stiffness ``dy/dx`` of the PWL spring of Eq. (1), N/m (``k1`` at the knot)."""
+    x = np.asarray(x, dtype=float)
+    return np.where(np.abs(x) <= xs, k1, k2) * np.ones_like(x)
+
+
+def normalize(k1, k2, xs, xd):
+    """Physical PWL parameters to normalised ones, the inverse of Eq. (5).
+
+    Returns
+    -------
+    eta_s, r1, r2 : float
+        ``xs / xd`` (dimensionless), ``k1 xd`` and ``k2 xd`` (N).
+    """
+    if not xd > 0:
+        raise ValueError(f'xd must be positive, got {xd!r}')
+    return xs / xd, k1 * xd, k2 * xd
+
+
+def denormalize(eta_s, r1, r2, xd):
+    """Normalised PWL parameters to physical ones, Eq. (5): ``k = r / xd``, ``xs = eta_s xd``.
+
+    Returns
+    -------
+    xs, k1, k2 : float
+        Knot (m), primary and secondary stiffness (N/m).
+    """
+    if not xd > 0:
+        raise ValueError(f'xd must be positive, got {xd!r}')
+    return eta_s * xd, r1 / xd, r2 / xd
