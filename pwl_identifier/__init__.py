@@ -6,13 +6,32 @@ squares with each PWL restoring force expanded in odd Legendre polynomials (Eqs.
 the knot and both stiffnesses in closed form from a1, a3, a5 (Eqs. 19-21).
 
 The math modules import no ROS; the nodes and bag tools are thin adapters around them.
+
+Public API
+----------
+theoretical_coefficients(k1, k2, xs, xd, order)   exact Legendre coefficients (Eq. 13)
+extract_pwl(a1, a3, a5, xd)                       Step 2 (Eqs. 19-21, 5) with a status
+identify(data, description, order, scheme, polish) Steps 1 and 2 on one window
+grid_search_knot(data, description, ...)          the paper's baseline (Kerschen et al.)
 """
+from .baseline import GridSearchResult, grid_search_knot
+from .data import CHANNELS, IdentificationError, SampleData
+from .dpe import SCHEMES, identify
+from .extraction import LinkStatus, PwlExtraction, extract_pwl
+from .filtering import lowpass
+from .legendre import fitness_indicator, legendre_odd_basis, series_fitness, theoretical_coefficients
+from .pwl import denormalize, normalize, pwl_force
+from .result import IdentificationResult, LinkEstimate, PolishResult
 from .system import (GROUND, DescriptionError, Link, SystemDescription, load_description,
                      load_parameters_file)
 
 __all__ = [
-    'GROUND', 'DescriptionError', 'Link', 'SystemDescription', 'load_description',
-    'load_parameters_file',
+    'CHANNELS', 'GROUND', 'SCHEMES', 'DescriptionError', 'GridSearchResult',
+    'IdentificationError', 'IdentificationResult', 'Link', 'LinkEstimate', 'LinkStatus',
+    'PolishResult', 'PwlExtraction', 'SampleData', 'SystemDescription', 'denormalize',
+    'extract_pwl', 'fitness_indicator', 'grid_search_knot', 'identify', 'legendre_odd_basis',
+    'load_description', 'load_parameters_file', 'lowpass', 'normalize', 'pwl_force',
+    'series_fitness', 'theoretical_coefficients',
 ]
 
 __version__ = '0.1.0'

@@ -412,41 +412,92 @@ def _read_point(r: _Reader, j: int):
     return lens, arrs, t
 
 
-def _regular_tail(r: _Reader, m: int, lens1, stride: int, layout):
-    """Try to read the next ``m`` points as one strided block of ``stride`` bytes each.
+def _layout(start: int, lens) -> tuple:
+    """Layout of a point with field lengths ``lens`` starting at ``start`` (relative to origin).
 
-    ``layout`` is (count offsets, data offsets per field, time offset) measured on point 1.
-    Returns (lengths (m, 4), list of 4 arrays (m, len), offsets (m,)) or None when some
-    point differs (then the caller decodes generally).
+    Returns (count offsets, data offsets (None for empty fields), time offset, size), offsets
+    measured from the point's start.
     """
-    start = r.pos
-    if start + m * stride > r.end:
-        return None  # let the general path report where it is truncated
-    blk = np.frombuffer(r.mv, np.uint8, count=m * stride, offset=start).reshape(m, stride)
-    counts, datas, toff = layout
-    for i, off in enumerate(counts):
-        c = blk[:, off:off + 4].copy().view('<u4')[:, 0]
-        if not np.all(c == lens1[i]):
-            return None
-    arrs = []
-    for i in range(4):
-        L = lens1[i]
+    pos = start
+    counts, datas = [], []
+    for L in lens:
+        pos += (-pos) % 4
+        counts.append(pos - start)
+        pos += 4
         if L:
-            d = datas[i]
-            arrs.append(blk[:, d:d + 8 * L].copy().view('<f8').astype(np.float64).reshape(m, L))
+            pos += (-pos) % 8
+            datas.append(pos - start)
+            pos += 8 * L
         else:
-            arrs.append(np.empty((m, 0)))
-    t = blk[:, toff:toff + 8].copy().view('<u4')
-    offs = t[:, 0].view('<i4').astype(np.int64) * _NS + t[:, 1].astype(np.int64)
-    r.pos = start + m * stride
-    return np.tile(np.asarray(lens1, np.int64), (m, 1)), arrs, offs
+            datas.append(None)
+    pos += (-pos) % 4
+    return counts, datas, pos - start, pos + 8 - start
+
+
+def _strided(mv, dtype: str, shape: tuple, offset: int, strides: tuple) -> np.ndarray:
+    return np.ndarray(shape=shape, dtype=dtype, buffer=mv, offset=offset, strides=strides)
+
+
+def _regular_points(r: _Reader, k: int, n: int):
+    """Decode ``k >= 1`` points as strided blocks if they all share point 0's field lengths.
+
+    Point 0 may be laid out differently from the others (its alignment phase depends on what
+    precedes it); every later point starts at one fixed phase, so with equal lengths they share one
+    layout and one stride. Returns None (reader unmoved) when the points are not regular or the
+    buffer is too short (the general path then reports where).
+    """
+    mv, p0, end = r.mv, r.pos, r.end
+    # point 0's lengths, walking its counts
+    lens, pos = [], p0
+    for _ in range(4):
+        pos += (-(pos - _ORIGIN)) % 4
+        if pos + 4 > end:
+            return None
+        L = _U32.unpack_from(mv, pos)[0]
+        pos += 4
+        if L:
+            pos += (-(pos - _ORIGIN)) % 8
+            pos += 8 * L
+        lens.append(L)
+    rel0 = p0 - _ORIGIN
+    c0, d0, t0, size0 = _layout(rel0, lens)
+    c1, d1, t1, stride = _layout(rel0 + size0, lens)
+    m = k - 1
+    if p0 + size0 + m * stride > end:
+        return None
+    p1 = p0 + size0
+    if m:
+        for off, L in zip(c1, lens):
+            if not (_strided(mv, '<u4', (m,), p1 + off, (stride,)) == L).all():
+                return None
+    fields = []
+    for i, L in enumerate(lens):
+        if L == n and n > 0:
+            a = np.empty((k, n))
+            a[0] = _strided(mv, '<f8', (n,), p0 + d0[i], (8,))
+            if m:
+                a[1:] = _strided(mv, '<f8', (m, n), p1 + d1[i], (stride, 8))
+        else:
+            a = np.full((k, n), np.nan)
+        fields.append(a)
+    offsets = np.empty(k, np.int64)
+    sec, nsec = _TIME.unpack_from(mv, p0 + t0)
+    offsets[0] = sec * _NS + nsec
+    if m:
+        secs = _strided(mv, '<i4', (m,), p1 + t1, (stride,)).astype(np.int64)
+        nsecs = _strided(mv, '<u4', (m,), p1 + t1 + 4, (stride,))
+        offsets[1:] = secs * _NS + nsecs
+    lengths = np.empty((k, 4), np.int64)
+    lengths[:] = lens
+    r.pos = p1 + m * stride
+    return offsets, fields, lengths
 
 
 def decode_joint_trajectory(buf) -> TrajectoryBlock:
     """Deserialise a ``trajectory_msgs/msg/JointTrajectory`` (CDR with encapsulation header).
 
-    Any layout is accepted (ragged points, several fields per point); when every point after the
-    first shares one layout the points are decoded as one strided numpy block.
+    Any layout is accepted (ragged points, several fields per point); when every point has the
+    same field lengths the points are decoded as strided numpy views, without a loop over points.
 
     Parameters
     ----------
@@ -464,62 +515,21 @@ def decode_joint_trajectory(buf) -> TrajectoryBlock:
     names = r.strings('joint_names')
     n = len(names)
     k = r.count('points', _POINT_MIN)
+    res = _regular_points(r, k, n) if k else None
+    if res is not None:
+        offsets, f, lengths = res
+        return TrajectoryBlock(stamp, frame, names, offsets, f[0], f[1], f[2], f[3], lengths)
 
     lengths = np.zeros((k, 4), np.int64)
     offsets = np.zeros(k, np.int64)
     out = [np.full((k, n), np.nan) for _ in FIELDS]
-
-    def put(j0, lens_rows, arr_rows):
-        # arr_rows: list over fields of arrays (m, L) with one common L per field, or lists
-        for i in range(4):
-            a = arr_rows[i]
-            if isinstance(a, np.ndarray):
-                if a.shape[1] == n and n > 0:
-                    out[i][j0:j0 + a.shape[0]] = a
-            else:
-                for jj, row in enumerate(a):
-                    if row.size == n and n > 0:
-                        out[i][j0 + jj] = row
-
-    j = 0
-    if k:
-        lens0, arrs0, t0 = _read_point(r, 0)
-        lengths[0], offsets[0] = lens0, t0
-        put(0, [lens0], [[a] for a in arrs0])
-        j = 1
-    if k > 1:
-        # measure point 1's layout while reading it generally, then try the rest as a block
-        p1 = r.pos
-        counts, datas = [], [0, 0, 0, 0]
-        lens1, arrs1 = [], []
-        for i, name in enumerate(FIELDS):
-            r.align(4)
-            counts.append(r.pos - p1)
-            a = r.f64seq(f'points[1].{name}')
-            if a.size:
-                datas[i] = r.pos - 8 * a.size - p1
-            lens1.append(a.size)
-            arrs1.append(a)
-        r.align(4)
-        toff = r.pos - p1
-        t1 = r.time_ns('points[1].time_from_start')
-        lengths[1], offsets[1] = lens1, t1
-        put(1, [lens1], [[a] for a in arrs1])
-        j = 2
-        stride = r.pos - p1
-        if k > 2 and stride % 8 == 0:
-            # with stride % 8 == 0 every later point starts at the same alignment phase, so a
-            # point whose counts equal point 1's has point 1's layout (checked point by point)
-            res = _regular_tail(r, k - 2, lens1, stride, (counts, datas, toff))
-            if res is not None:
-                lt, at, ot = res
-                lengths[2:], offsets[2:] = lt, ot
-                put(2, None, at)
-                j = k
-    for jj in range(j, k):
-        lens, arrs, t = _read_point(r, jj)
-        lengths[jj], offsets[jj] = lens, t
-        put(jj, [lens], [[a] for a in arrs])
+    for j in range(k):
+        lens, arrs, t = _read_point(r, j)
+        lengths[j], offsets[j] = lens, t
+        if n:
+            for i, a in enumerate(arrs):
+                if a.size == n:
+                    out[i][j] = a
     return TrajectoryBlock(stamp, frame, names, offsets, out[0], out[1], out[2], out[3], lengths)
 
 

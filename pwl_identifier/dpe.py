@@ -1,0 +1,427 @@
+"""Step 1: direct parameter estimation (DPE) with Legendre-expanded PWL springs (Sec. 4.1).
+
+For every DOF ``i`` (Eqs. 22 and 24, with the sign convention of :mod:`pwl_identifier.system`)
+
+    m_i a_i + sum_l B[l, i] (c_l d(delta_l)/dt + sum_{k odd <= p} a_{l,k} P_k(delta_l / xd_l)) = u_i
+
+where ``delta = B x`` are the links' relative displacements and ``xd_l = max |delta_l|`` over the
+window (Eq. 3), so that ``|eta| <= 1``. A linear link has the single term ``k_l delta_l``. The
+unknowns — masses, damping coefficients and Legendre coefficients — enter linearly and are found
+by least squares. Two schemes:
+
+``'joint'``
+    All DOF equations stacked into one least-squares problem (scale fixed by the measured
+    forces).
+``'sequential'``
+    The paper's scheme for a chain forced at one end: solve the equation of a DOF whose force
+    terms are partly known (the forced DOF first), substitute the identified link forces into
+    the equations of its neighbours, and so on. Each equation is solved once, for its DOF's
+    mass and the links not yet identified.
+
+Columns are scaled to unit norm before the SVD solve; the reported condition number is that of
+the scaled design matrix. Standard errors come from the least-squares covariance
+``s^2 (A^T A)^-1``, ``s^2 = RSS / (N - n_unknowns)`` (for the sequential scheme, per equation,
+without the uncertainty propagated from earlier steps).
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .data import IdentificationError, SampleData
+from .extraction import LinkStatus, extract_pwl
+from .legendre import legendre_odd_basis, series_fitness
+from .pwl import pwl_force
+from .system import SystemDescription
+
+__all__ = ['identify', 'SCHEMES', 'Problem', 'solve_scaled']
+
+SCHEMES = ('joint', 'sequential')
+
+#: Smallest singular value ratio of the scaled design matrix accepted as full rank.
+RCOND = 1e-12
+
+
+class Problem:
+    """Validated window data in the form the estimators use (no copies on the hot path).
+
+    Attributes
+    ----------
+    acc, vel, disp : ndarray, shape (n, n_dofs)
+    u : ndarray, shape (n, n_dofs)
+        External force per DOF (zero at unforced DOFs).
+    delta, ddelta : ndarray, shape (n, n_links)
+        Relative displacement and velocity of every link.
+    xd : ndarray, shape (n_links,)
+        Normalising displacement of every link, m.
+    """
+
+    def __init__(self, data: SampleData, desc: SystemDescription, xd=None):
+        data = data.validated(desc)
+        self.desc = desc
+        self.n = data.n_samples
+        self.B = desc.incidence()
+        self.acc, self.vel, self.disp = data.acceleration, data.velocity, data.displacement
+        self.u = np.zeros_like(self.acc)
+        for j, dof in enumerate(desc.forced):
+            self.u[:, desc.dof_index(dof)] = data.force[:, j]
+        self.delta = self.disp @ self.B.T
+        self.ddelta = self.vel @ self.B.T
+        if xd is None:
+            self.xd = np.max(np.abs(self.delta), axis=0) if self.n else np.zeros(len(desc.links))
+        else:
+            self.xd = np.array([xd[l.name] for l in desc.links] if isinstance(xd, dict)
+                               else np.broadcast_to(xd, (len(desc.links),)), dtype=float)
+        self._check_excitation()
+
+    def _check_excitation(self):
+        desc = self.desc
+        if not desc.forced:
+            raise IdentificationError('no forced DOF: the force scale is not identifiable '
+                                      "(list the DOFs with a measured force in 'forced')")
+        for dof in desc.forced:
+            i = desc.dof_index(dof)
+            if not np.any(self.u[:, i] != 0):
+                raise IdentificationError(f'channel force of {dof!r} is zero: no excitation')
+        for l, link in enumerate(desc.links):
+            if not self.xd[l] > 0:
+                raise IdentificationError(
+                    f'link {link.name!r}: relative displacement is zero (the link is not excited)')
+        for i, dof in enumerate(desc.dofs):
+            if not np.any(self.acc[:, i] != 0):
+                raise IdentificationError(
+                    f'channel acceleration of {dof!r} is zero: its mass is not identifiable')
+
+    def eta(self, l: int) -> np.ndarray:
+        return self.delta[:, l] / self.xd[l]
+
+
+def solve_scaled(A: np.ndarray, b: np.ndarray, names, what='window'):
+    """Least squares with unit-norm column scaling; returns (beta, cov_unscaled/s2, cond, resid).
+
+    Raises
+    ------
+    IdentificationError
+        When the scaled design matrix is rank deficient; names the columns of the null space.
+    """
+    N, p = A.shape
+    if N < p + 1:
+        raise IdentificationError(
+            f'{what}: {N} equations for {p} unknowns: too few samples (need more than {p})')
+    scale = np.sqrt(np.einsum('ij,ij->j', A, A))
+    if np.any(scale == 0):
+        j = int(np.flatnonzero(scale == 0)[0])
+        raise IdentificationError(f'{what}: the regressor of {names[j]!r} is identically zero')
+    As = A / scale
+    U, S, Vt = np.linalg.svd(As, full_matrices=False)
+    if S[-1] <= RCOND * S[0]:
+        null = np.abs(Vt[-1])
+        involved = [names[j] for j in np.argsort(null)[::-1][:3] if null[j] > 0.1]
+        raise IdentificationError(
+            f'{what}: design matrix is rank deficient (condition number '
+            f'{S[0] / max(S[-1], 1e-300):.3g}); linearly dependent: {", ".join(involved)}')
+    Ub = U.T @ b
+    beta_s = Vt.T @ (Ub / S)
+    beta = beta_s / scale
+    resid = b - A @ beta
+    W = Vt.T / S
+    cov_unit = (W @ W.T) / np.outer(scale, scale)
+    return beta, cov_unit, float(S[0] / S[-1]), resid
+
+
+class _Columns:
+    """Column layout of a DPE design for a set of unknown links and masses."""
+
+    def __init__(self, prob: Problem, order: int, dofs, links):
+        self.names = []
+        self.slices = {}
+        desc = prob.desc
+        for i in dofs:
+            self.slices[('m', i)] = len(self.names)
+            self.names.append(f'{desc.dofs[i]}.m')
+        for l in links:
+            link = desc.links[l]
+            start = len(self.names)
+            self.names.append(f'{link.name}.c')
+            if link.is_pwl:
+                self.names.extend(f'{link.name}.a{k}' for k in range(1, order + 1, 2))
+            else:
+                self.names.append(f'{link.name}.k')
+            self.slices[('l', l)] = slice(start, len(self.names))
+
+
+def _link_block(prob: Problem, l: int, order: int) -> np.ndarray:
+    """Regressors of link ``l`` (n, ncol): ``[d(delta)/dt, P_1(eta), P_3(eta), ...]`` or
+    ``[d(delta)/dt, delta]``."""
+    link = prob.desc.links[l]
+    if link.is_pwl:
+        block = np.empty((prob.n, 1 + (order + 1) // 2))
+        legendre_odd_basis(prob.eta(l), order, out=block[:, 1:])
+    else:
+        block = np.empty((prob.n, 2))
+        block[:, 1] = prob.delta[:, l]
+    block[:, 0] = prob.ddelta[:, l]
+    return block
+
+
+def _design(prob: Problem, order: int, dofs, links, blocks):
+    """Design matrix over the equations of ``dofs`` for masses of ``dofs`` and ``links``."""
+    cols = _Columns(prob, order, dofs, links)
+    n = prob.n
+    A = np.zeros((n * len(dofs), len(cols.names)))
+    for r, i in enumerate(dofs):
+        rows = slice(r * n, (r + 1) * n)
+        A[rows, cols.slices[('m', i)]] = prob.acc[:, i]
+        for l in links:
+            sign = prob.B[l, i]
+            if sign != 0:
+                A[rows, cols.slices[('l', l)]] = sign * blocks[l]
+    return A, cols
+
+
+def _link_force(block, beta_link):
+    return block @ beta_link
+
+
+def _solve_joint(prob, order, blocks):
+    D, L = prob.desc.n_dofs, len(prob.desc.links)
+    dofs, links = list(range(D)), list(range(L))
+    A, cols = _design(prob, order, dofs, links, blocks)
+    b = prob.u.T.reshape(-1)
+    beta, cov_unit, cond, resid = solve_scaled(A, b, cols.names)
+    dof_resid = resid.reshape(D, prob.n)
+    s2 = float(resid @ resid) / max(A.shape[0] - A.shape[1], 1)
+    est = _Estimates(D, L)
+    for i in dofs:
+        j = cols.slices[('m', i)]
+        est.mass[i], est.mass_var[i] = beta[j], cov_unit[j, j] * s2
+    for l in links:
+        sl = cols.slices[('l', l)]
+        est.link[l] = beta[sl]
+        est.link_cov[l] = cov_unit[sl, sl] * s2
+    return est, cond, dof_resid
+
+
+def _sequential_order(desc: SystemDescription):
+    """Plan of the sequential scheme: [(dof index, [unknown link indices])...]."""
+    known_links: set[int] = set()
+    done: set[int] = set()
+    plan = []
+    B = desc.incidence()
+    forced = {desc.dof_index(d) for d in desc.forced}
+    while len(done) < desc.n_dofs:
+        progress = False
+        for i in range(desc.n_dofs):
+            if i in done:
+                continue
+            touching = [l for l in range(len(desc.links)) if B[l, i] != 0]
+            has_known = i in forced or any(l in known_links for l in touching)
+            if not has_known:
+                continue
+            unknown = [l for l in touching if l not in known_links]
+            plan.append((i, unknown))
+            known_links.update(unknown)
+            done.add(i)
+            progress = True
+            break
+        if not progress:
+            rest = [desc.dofs[i] for i in range(desc.n_dofs) if i not in done]
+            raise IdentificationError(
+                'sequential scheme cannot proceed: the equations of '
+                f'{", ".join(rest)} have no measured force and no identified link (use '
+                "scheme='joint')")
+    return plan
+
+
+def _solve_sequential(prob, order, blocks):
+    desc = prob.desc
+    D, L = desc.n_dofs, len(desc.links)
+    est = _Estimates(D, L)
+    dof_resid = np.zeros((D, prob.n))
+    conds = []
+    known_force = {}
+    for i, unknown in _sequential_order(desc):
+        A, cols = _design(prob, order, [i], unknown, blocks)
+        b = prob.u[:, i].copy()
+        for l, f in known_force.items():
+            if prob.B[l, i] != 0:
+                b -= prob.B[l, i] * f
+        what = f'equation of {desc.dofs[i]!r}'
+        beta, cov_unit, cond, resid = solve_scaled(A, b, cols.names, what)
+        conds.append(cond)
+        s2 = float(resid @ resid) / max(A.shape[0] - A.shape[1], 1)
+        j = cols.slices[('m', i)]
+        est.mass[i], est.mass_var[i] = beta[j], cov_unit[j, j] * s2
+        for l in unknown:
+            sl = cols.slices[('l', l)]
+            est.link[l] = beta[sl]
+            est.link_cov[l] = cov_unit[sl, sl] * s2
+            known_force[l] = _link_force(blocks[l], beta[sl])
+        dof_resid[i] = resid
+    return est, max(conds), dof_resid
+
+
+class _Estimates:
+    def __init__(self, D, L):
+        self.mass = np.zeros(D)
+        self.mass_var = np.zeros(D)
+        self.link = [None] * L
+        self.link_cov = [None] * L
+
+
+def _mse_percent(prob: Problem, dof_resid: np.ndarray, masses: np.ndarray):
+    """Eq. (26) per DOF equation and over all equations, in %.
+
+    The reference variance of a forced DOF's equation is that of its measured force (Eq. 26);
+    an unforced DOF's equation balances no measured force, so its inertia force ``m_i a_i``
+    (with the identified mass) takes that place.
+    """
+    var = np.empty(prob.desc.n_dofs)
+    forced = {prob.desc.dof_index(d) for d in prob.desc.forced}
+    for i in range(prob.desc.n_dofs):
+        ref = prob.u[:, i] if i in forced else masses[i] * prob.acc[:, i]
+        var[i] = np.var(ref)
+    ss = np.einsum('ij,ij->i', dof_resid, dof_resid)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        per = 100.0 * ss / (prob.n * var)
+    total = 100.0 * ss.sum() / (prob.n * var.sum()) if var.sum() > 0 else math.inf
+    return float(total), {prob.desc.dofs[i]: float(per[i]) for i in range(len(per))}
+
+
+def _pwl_residual(prob: Problem, masses, link_params):
+    """Residuals of every DOF equation with each link's force from its physical parameters."""
+    f = np.empty_like(prob.delta)
+    for l, (c, k1, k2, xs) in enumerate(link_params):
+        spring = k2 * prob.delta[:, l] if xs is None else pwl_force(prob.delta[:, l], k1, k2, xs)
+        f[:, l] = c * prob.ddelta[:, l] + spring
+    return (prob.u - prob.acc * masses - f @ prob.B).T
+
+
+def _extraction_std_errors(a, cov, xd, z, rtol):
+    """Delta-method standard errors of (xs, k1, k2) from the covariance of (a1, a3, a5)."""
+    base = extract_pwl(a[0], a[1], a[2], xd, z=0.0, rtol=0.0)
+    if not base.ok:
+        return (math.nan, math.nan, math.nan)
+    J = np.zeros((3, 3))
+    for j in range(3):
+        h = 1e-6 * max(abs(a[j]), 1e-12 * max(abs(a[0]), 1e-300))
+        ap, am = np.array(a[:3], float), np.array(a[:3], float)
+        ap[j] += h
+        am[j] -= h
+        ep = extract_pwl(*ap, xd, z=0.0, rtol=0.0)
+        em = extract_pwl(*am, xd, z=0.0, rtol=0.0)
+        if not (ep.ok and em.ok):
+            return (math.nan, math.nan, math.nan)
+        J[:, j] = (np.array([ep.xs, ep.k1, ep.k2]) - np.array([em.xs, em.k1, em.k2])) / (2 * h)
+    var = np.einsum('ij,jk,ik->i', J, cov[:3, :3], J)
+    return tuple(float(math.sqrt(v)) if v >= 0 else math.nan for v in var)
+
+
+def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: str = 'joint',
+             polish: bool = False, *, xd=None, z: float = 3.0, rtol: float = 1e-6,
+             min_beyond: float = 0.01):
+    """Identify masses, dampers and PWL springs of ``desc`` from one window of samples.
+
+    Step 1 is the direct parameter estimation of Eq. (24) (see the module docstring); Step 2
+    extracts ``xs, k1, k2`` of every PWL link from its ``a1, a3, a5`` (Eqs. 19-21, 5).
+
+    Parameters
+    ----------
+    data : SampleData
+        Accelerations (m/s^2), velocities (m/s), displacements (m) per DOF and the forces (N)
+        at the forced DOFs.
+    desc : SystemDescription
+    order : int
+        Highest odd Legendre order ``p`` of every PWL link (the paper uses 9).
+    scheme : {'joint', 'sequential'}
+        How the DOF equations are solved (module docstring).
+    polish : bool
+        Also refine the knots on the exact PWL basis by variable projection
+        (:func:`pwl_identifier.polish.polish_knots`), starting from the closed-form knots.
+    xd : float or dict, optional
+        Normalising displacement per link, m; default ``max |delta|`` of the window.
+    z, rtol : float
+        Significance tests of ``a3`` (see :func:`pwl_identifier.extract_pwl`).
+    min_beyond : float
+        A knot counts as excited only if at least this fraction of the samples (and at least
+        3 samples) lie beyond it (``|delta| > xs``).
+
+    Returns
+    -------
+    IdentificationResult
+
+    Raises
+    ------
+    IdentificationError
+        Bad input: NaN/Inf, mismatched lengths, too few samples, zero excitation, or a rank
+        deficient design matrix; the message names the channel or the problem.
+    """
+    from .legendre import _check_order
+    from .result import IdentificationResult, LinkEstimate
+
+    t0 = time.perf_counter()
+    try:
+        order = _check_order(order)
+    except (TypeError, ValueError) as exc:
+        raise IdentificationError(str(exc)) from None
+    if scheme not in SCHEMES:
+        raise IdentificationError(f'scheme must be one of {SCHEMES}, got {scheme!r}')
+    if not isinstance(data, SampleData):
+        raise IdentificationError(f'data must be a SampleData, got {type(data).__name__}')
+    prob = Problem(data, desc, xd)
+    blocks = [_link_block(prob, l, order) for l in range(len(desc.links))]
+    solver = _solve_joint if scheme == 'joint' else _solve_sequential
+    est, cond, dof_resid = solver(prob, order, blocks)
+    mse_total, mse_by_dof = _mse_percent(prob, dof_resid, est.mass)
+
+    links = {}
+    link_params = []
+    for l, link in enumerate(desc.links):
+        beta, cov = est.link[l], est.link_cov[l]
+        se = np.sqrt(np.clip(np.diag(cov), 0, None))
+        xd_l = float(prob.xd[l])
+        if link.is_pwl:
+            a, a_se = beta[1:], se[1:]
+            a5 = a[2] if a.size > 2 else 0.0
+            ex = extract_pwl(a[0], a[1] if a.size > 1 else 0.0, a5, xd_l,
+                             se_a3=a_se[1] if a.size > 1 else None, z=z, rtol=rtol)
+            if ex.ok:
+                beyond = int(np.count_nonzero(np.abs(prob.delta[:, l]) > ex.xs))
+                if beyond < max(3, min_beyond * prob.n):
+                    from .extraction import PwlExtraction
+                    ex = PwlExtraction(None, ex.k, ex.k, LinkStatus.KNOT_NOT_EXCITED, ex.k,
+                                       t_a3=ex.t_a3)
+            if ex.ok and a.size >= 3:
+                se_phys = _extraction_std_errors(a, cov[1:, 1:], xd_l, z, rtol)
+                fit = series_fitness(a, ex.r1, ex.r2, ex.eta_s)
+            else:
+                se_phys = (math.nan, math.nan, math.nan)
+                fit = math.nan
+            links[link.name] = LinkEstimate(
+                name=link.name, spring=link.spring, c=float(beta[0]), c_se=float(se[0]),
+                xd=xd_l, coefficients=a.copy(), coefficient_std_errors=a_se.copy(),
+                extraction=ex, xs_se=se_phys[0], k1_se=se_phys[1], k2_se=se_phys[2],
+                k_se=float(a_se[0] / xd_l), fitness=fit)
+            link_params.append((float(beta[0]), ex.k1, ex.k2, ex.xs))
+        else:
+            links[link.name] = LinkEstimate(
+                name=link.name, spring=link.spring, c=float(beta[0]), c_se=float(se[0]), xd=xd_l,
+                coefficients=beta[1:].copy(), coefficient_std_errors=se[1:].copy(),
+                extraction=None, k=float(beta[1]), k_se=float(se[1]))
+            link_params.append((float(beta[0]), float(beta[1]), float(beta[1]), None))
+    pwl_resid = _pwl_residual(prob, est.mass, link_params)
+    mse_pwl, _ = _mse_percent(prob, pwl_resid, est.mass)
+    result = IdentificationResult(
+        description=desc, order=order, scheme=scheme, n_samples=prob.n,
+        masses={d: float(est.mass[i]) for i, d in enumerate(desc.dofs)},
+        mass_std_errors={d: float(math.sqrt(max(est.mass_var[i], 0.0)))
+                         for i, d in enumerate(desc.dofs)},
+        links=links, mse_percent=mse_total, mse_by_dof=mse_by_dof, mse_pwl_percent=mse_pwl,
+        condition_number=cond)
+    if polish:
+        from .polish import polish_knots
+        result.polish = polish_knots(prob, result)
+    result.fit_time = time.perf_counter() - t0
+    return result

@@ -1,0 +1,142 @@
+"""Polish of the closed-form knots by variable projection (a refinement beyond the paper).
+
+For given knots the exact PWL model is linear in every other unknown
+(:mod:`pwl_identifier.exact`), so the least-squares problem reduces to the knots alone: minimise
+``||(I - P(xs)) u||^2`` where ``P`` projects on the columns of the exact design matrix
+(Golub and Pereyra's variable projection). Gauss-Newton with Kaufman's Jacobian
+``J = -(I - P) (dA/dxs) beta`` and a step-halving safeguard, started at the two-step knots, takes
+a few linear solves; no grid. ``d clip(delta, -xs, xs) / dxs = sign(delta) [|delta| > xs]``.
+
+Standard errors come from the Gauss-Newton covariance ``s^2 (J_f^T J_f)^-1`` of the full
+Jacobian ``J_f = [A, (dA/dxs) beta]``. The polish always solves the DOF equations jointly.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .dpe import Problem
+from .exact import exact_fit, exact_mse, exact_parameters
+from .result import IdentificationResult, PolishResult
+
+__all__ = ['polish_knots', 'knot_jacobian']
+
+
+def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
+    """``(dA/dxs_l) beta`` for each knotted link ``l`` in ``order``: shape (n_dofs * n, len)."""
+    desc, n = prob.desc, prob.n
+    G = np.zeros((desc.n_dofs * n, len(order)))
+    for j, l in enumerate(order):
+        dk = fit.value(f'{desc.links[l].name}.dk')
+        d = prob.delta[:, l]
+        g = dk * np.sign(d) * (np.abs(d) > knots[l])
+        for i in range(desc.n_dofs):
+            sign = prob.B[l, i]
+            if sign != 0:
+                G[i * n:(i + 1) * n, j] = sign * g
+    return G
+
+
+def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
+                 xtol: float = 1e-12) -> PolishResult:
+    """Refine the knots of the links whose knot the two-step method identified.
+
+    Parameters
+    ----------
+    prob : Problem
+        The window's data.
+    start : IdentificationResult
+        Two-step result; its knots are the starting point. Links without an identified knot
+        keep a single stiffness ``k``.
+    max_iter : int
+        Gauss-Newton iterations at most.
+    xtol : float
+        Stop when every knot moves by less than ``xtol * xd`` (m).
+
+    Returns
+    -------
+    PolishResult
+    """
+    desc = prob.desc
+    knots = {}
+    for l, link in enumerate(desc.links):
+        est = start.links[link.name]
+        if est.extraction is not None and est.extraction.ok:
+            knots[l] = float(est.extraction.xs)
+    order = sorted(knots)
+    lo = {l: 1e-9 * prob.xd[l] for l in order}
+    hi = {l: (1 - 1e-9) * prob.xd[l] for l in order}
+    fit = exact_fit(prob, knots)
+    it, converged = 0, not order
+    while order and it < max_iter:
+        it += 1
+        if fit.rss == 0:
+            converged = True
+            break
+        G = knot_jacobian(prob, fit, knots, order)
+        # (I - P) G via the thin QR of the (column-scaled) design matrix.
+        scale = np.sqrt(np.einsum('ij,ij->j', fit.A, fit.A))
+        Q, _ = np.linalg.qr(fit.A / scale)
+        PG = G - Q @ (Q.T @ G)
+        r = fit.resid.reshape(-1)
+        # r = b - A beta; dr/dxs ~ -(I - P) G: Gauss-Newton step solves (I - P) G step = r.
+        step, *_ = np.linalg.lstsq(PG, r, rcond=None)
+        accepted = False
+        for _ in range(40):
+            trial = {l: float(np.clip(knots[l] + step[j], lo[l], hi[l]))
+                     for j, l in enumerate(order)}
+            trial_fit = exact_fit(prob, {**knots, **trial})
+            if trial_fit.rss <= fit.rss:
+                accepted = True
+                break
+            step = step / 2
+        if not accepted:
+            converged = True   # no descent direction left: a (local) minimum
+            break
+        moved = max(abs(trial[l] - knots[l]) / prob.xd[l] for l in order)
+        knots.update(trial)
+        fit = trial_fit
+        if moved < xtol:
+            converged = True
+            break
+    params = exact_parameters(prob, fit, knots)
+    std = _std_errors(prob, fit, knots, order)
+    return PolishResult(params, std, it, converged, exact_mse(prob, fit))
+
+
+def _std_errors(prob, fit, knots, order):
+    desc = prob.desc
+    G = knot_jacobian(prob, fit, knots, order) if order else np.zeros((fit.A.shape[0], 0))
+    J = np.hstack([fit.A, G])
+    N, p = J.shape
+    s2 = fit.rss / max(N - p, 1)
+    scale = np.sqrt(np.einsum('ij,ij->j', J, J))
+    scale[scale == 0] = 1.0
+    try:
+        _, S, Vt = np.linalg.svd(J / scale, full_matrices=False)
+        W = Vt.T / S
+        cov = (W @ W.T) / np.outer(scale, scale) * s2
+    except np.linalg.LinAlgError:
+        cov = np.full((p, p), np.nan)
+    idx = dict(fit.index)
+    for j, l in enumerate(order):
+        idx[f'{desc.links[l].name}.xs'] = fit.A.shape[1] + j
+    var = np.diag(cov)
+
+    def se(name):
+        v = var[idx[name]]
+        return float(math.sqrt(v)) if v >= 0 else math.nan
+
+    out = {f'{d}.m': se(f'{d}.m') for d in desc.dofs}
+    for l, link in enumerate(desc.links):
+        out[f'{link.name}.c'] = se(f'{link.name}.c')
+        if l in knots:
+            i2, idk = idx[f'{link.name}.k2'], idx[f'{link.name}.dk']
+            v1 = cov[i2, i2] + cov[idk, idk] + 2 * cov[i2, idk]
+            out[f'{link.name}.k1'] = float(math.sqrt(v1)) if v1 >= 0 else math.nan
+            out[f'{link.name}.k2'] = se(f'{link.name}.k2')
+            out[f'{link.name}.xs'] = se(f'{link.name}.xs')
+        else:
+            out[f'{link.name}.k'] = se(f'{link.name}.k')
+    return out
