@@ -1,0 +1,901 @@
+"""Streaming front end of the identifier: align the four sample channels, slide a window, refit.
+
+No ROS here. The online node (:mod:`pwl_identifier.identifier_node`) and the offline tool
+(``pwl_identify``) both use these two classes, so a bag identified offline goes through the same
+windows and the same code path as the live graph.
+
+:class:`SampleAligner`
+    Takes blocks of samples per channel (``acceleration``, ``velocity``, ``displacement``,
+    ``force``; a block is one decoded ``JointTrajectory`` message), maps the joint names to the
+    system description *by name*, gives every sample its time ``header.stamp +
+    time_from_start`` (int64 ns), and aligns the channels by time with a tolerance of a fraction
+    of the sample period. It drops and counts samples missing on any channel, NaN/Inf values,
+    points lacking the channel's field, duplicated samples; it detects time going backwards
+    (a bag looping) and resets; its memory is bounded.
+
+:class:`WindowedIdentifier`
+    A sliding window of aligned samples (every sample is an independent row of the least-squares
+    problem of Eqs. 22-24, so gaps do not break a window); refits every ``hop`` new samples,
+    optionally after a zero-phase low-pass filter inside the window, by calling
+    :func:`pwl_identifier.identify`. :meth:`WindowedIdentifier.push` is incremental (the node);
+    :meth:`WindowedIdentifier.windows` runs over whole arrays (a bag) and yields the very same
+    windows.
+
+Units: time in ns (int64), displacement m, velocity m/s, acceleration m/s^2, force N.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator, Mapping, Sequence
+
+import numpy as np
+
+from .system import SystemDescription
+
+__all__ = [
+    'CHANNELS', 'CHANNEL_FIELD', 'AlignedSamples', 'AlignerStats', 'SampleAligner',
+    'WindowEstimate', 'WindowedIdentifier', 'SettingsError', 'validate_settings',
+    'number_of_unknowns',
+]
+
+#: The four sample channels (topic names), in the order the aligner anchors on.
+CHANNELS = ('acceleration', 'velocity', 'displacement', 'force')
+#: The JointTrajectoryPoint field each channel fills (the sample topics contract).
+CHANNEL_FIELD = {'acceleration': 'accelerations', 'velocity': 'velocities',
+                 'displacement': 'positions', 'force': 'effort'}
+#: Column of each field in the decoder's ``lengths`` array (positions, velocities,
+#: accelerations, effort: the order of JointTrajectoryPoint).
+_FIELD_COLUMN = {'positions': 0, 'velocities': 1, 'accelerations': 2, 'effort': 3}
+
+_NO_TIME = np.iinfo(np.int64).min
+
+
+class SettingsError(ValueError):
+    """An invalid identifier setting; ``.parameter`` names it, the message says why."""
+
+    def __init__(self, parameter: str, message: str):
+        super().__init__(f"'{parameter}': {message}")
+        self.parameter = parameter
+
+
+def number_of_unknowns(desc: SystemDescription, order: int) -> int:
+    """Unknowns of the DPE least squares (Eqs. 22-24): masses, dampers, spring coefficients."""
+    n = desc.n_dofs
+    for link in desc.links:
+        n += 1 + ((order + 1) // 2 if link.is_pwl else 1)
+    return n
+
+
+def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: int,
+                      scheme: str, polish: bool, lowpass_hz: float,
+                      sample_rate_hz: float = 0.0) -> None:
+    """Check the identifier settings; raise :class:`SettingsError` naming the first bad one.
+
+    Parameters
+    ----------
+    window : int
+        Samples per window; more than the number of unknowns of the least squares.
+    hop : int
+        New samples between refits, >= 1.
+    order : int
+        Odd Legendre order p >= 5 (a1, a3, a5 are needed for the knot, Eqs. 19-21), <= 49.
+    scheme : {'joint', 'sequential'}
+    polish : bool
+    lowpass_hz : float
+        Cut-off of the zero-phase low-pass filter in Hz, 0 = off; below Nyquist when the
+        sample rate is known.
+    sample_rate_hz : float
+        Sample rate in Hz, 0 = estimate from the stream.
+    """
+    def is_int(v):
+        return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+    def is_num(v):
+        return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+
+    if not is_int(order) or order < 5 or order > 49 or order % 2 == 0:
+        raise SettingsError('order', f'must be an odd integer in 5..49, got {order!r}')
+    if not is_int(window):
+        raise SettingsError('window', f'must be an integer, got {window!r}')
+    need = number_of_unknowns(desc, order)
+    if window <= need:
+        raise SettingsError('window', f'must exceed the {need} unknowns of this system at '
+                                      f'order {order}, got {window}')
+    if not is_int(hop) or hop < 1:
+        raise SettingsError('hop', f'must be an integer >= 1, got {hop!r}')
+    if scheme not in ('joint', 'sequential'):
+        raise SettingsError('scheme', f"must be 'joint' or 'sequential', got {scheme!r}")
+    if not isinstance(polish, (bool, np.bool_)):
+        raise SettingsError('polish', f'must be true or false, got {polish!r}')
+    if not is_num(sample_rate_hz) or not math.isfinite(sample_rate_hz) or sample_rate_hz < 0:
+        raise SettingsError('sample_rate_hz', f'must be >= 0 (0 = estimate), '
+                                              f'got {sample_rate_hz!r}')
+    if not is_num(lowpass_hz) or not math.isfinite(lowpass_hz) or lowpass_hz < 0:
+        raise SettingsError('lowpass_hz', f'must be >= 0 (0 = off), got {lowpass_hz!r}')
+    if lowpass_hz > 0 and sample_rate_hz > 0 and lowpass_hz >= sample_rate_hz / 2:
+        raise SettingsError('lowpass_hz', f'must be below the Nyquist frequency '
+                                          f'{sample_rate_hz / 2:g} Hz, got {lowpass_hz:g}')
+
+
+# ====================================================================== alignment
+@dataclass
+class AlignedSamples:
+    """Samples present on every channel at the same time, columns in description order.
+
+    Attributes
+    ----------
+    t_ns : ndarray of int64, shape (n,)
+        Sample times, ns, increasing.
+    acceleration, velocity, displacement : ndarray, shape (n, n_dofs)
+        m/s^2, m/s, m; columns in ``desc.dofs`` order.
+    force : ndarray, shape (n, n_forced)
+        N; columns in ``desc.forced`` order.
+    reset : bool
+        Time went backwards (e.g. a bag looping) before these samples: whatever came before
+        belongs to another run and must not share a window with them.
+    """
+
+    t_ns: np.ndarray
+    acceleration: np.ndarray
+    velocity: np.ndarray
+    displacement: np.ndarray
+    force: np.ndarray
+    reset: bool = False
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    @classmethod
+    def empty(cls, n_dofs: int, n_forced: int, reset: bool = False) -> 'AlignedSamples':
+        z = np.empty((0, n_dofs))
+        return cls(np.empty(0, np.int64), z, z.copy(), z.copy(), np.empty((0, n_forced)), reset)
+
+    @classmethod
+    def concatenate(cls, parts: Sequence['AlignedSamples'], n_dofs: int,
+                    n_forced: int) -> 'AlignedSamples':
+        """Join batches (a reset flag on any part other than the first is lost: use per batch)."""
+        if not parts:
+            return cls.empty(n_dofs, n_forced)
+        return cls(np.concatenate([p.t_ns for p in parts]),
+                   np.concatenate([p.acceleration for p in parts]),
+                   np.concatenate([p.velocity for p in parts]),
+                   np.concatenate([p.displacement for p in parts]),
+                   np.concatenate([p.force for p in parts]),
+                   parts[0].reset)
+
+
+@dataclass
+class AlignerStats:
+    """Cumulative counters of a :class:`SampleAligner` (samples are rows of one channel).
+
+    ``dropped`` is the number of sample instants lost because a channel lacked them (missing,
+    NaN/Inf, lacking the field, or pruned for memory); ``aligned`` those passed on.
+    """
+
+    messages: dict = field(default_factory=lambda: {c: 0 for c in CHANNELS})
+    samples: dict = field(default_factory=lambda: {c: 0 for c in CHANNELS})
+    bad_messages: int = 0        # rejected whole: missing/duplicated joint names, undecodable
+    unknown_names: int = 0       # messages carrying names the description does not know
+    nonfinite: int = 0           # rows with NaN/Inf on a used column
+    missing_field: int = 0       # rows whose field is absent or of the wrong length
+    duplicates: int = 0          # rows repeating an earlier sample time
+    out_of_order: int = 0        # rows older than the newest on their channel (not a loop)
+    stale_generation: int = 0    # rows of a channel still on the run before a reset
+    overflow: int = 0            # rows pruned to bound memory (a channel far behind/silent)
+    resets: int = 0              # time went backwards: window and pending samples reset
+    gaps: int = 0                # holes of more than 1.5 periods in the aligned stream
+    aligned: int = 0
+    anchor_unmatched: int = 0
+    orphans: dict = field(default_factory=lambda: {c: 0 for c in CHANNELS})
+
+    @property
+    def dropped(self) -> int:
+        return self.anchor_unmatched + max(self.orphans.values()) + self.overflow
+
+    def as_dict(self) -> dict[str, int]:
+        out = {k: v for k, v in self.__dict__.items() if isinstance(v, int)}
+        for c in CHANNELS:
+            out[f'messages.{c}'] = self.messages[c]
+            out[f'samples.{c}'] = self.samples[c]
+        out['dropped'] = self.dropped
+        return out
+
+
+class _Channel:
+    __slots__ = ('name', 'columns', 't', 'v', 'last_t', 'hist', 'gen', 'names_cache',
+                 'first_times')
+
+    def __init__(self, name: str, columns: tuple[str, ...], history: int):
+        self.name = name
+        self.columns = columns
+        self.t = np.empty(0, np.int64)
+        self.v = np.empty((0, len(columns)))
+        self.last_t = _NO_TIME
+        self.hist = np.empty(0, np.int64)
+        self.gen = 0
+        self.names_cache: dict = {}
+        self.first_times: list = []
+
+    def clear(self):
+        self.t = self.t[:0]
+        self.v = self.v[:0]
+        self.last_t = _NO_TIME
+        self.hist = self.hist[:0]
+
+
+class SampleAligner:
+    """Align the four sample channels by time (bounded memory, vectorised).
+
+    Parameters
+    ----------
+    desc : SystemDescription
+        Columns of ``acceleration``/``velocity``/``displacement`` follow ``desc.dofs``, those of
+        ``force`` ``desc.forced`` (no ``force`` channel when nothing is forced); joint names are
+        matched by name.
+    sample_period_ns : int, optional
+        Sample period, ns; ``None`` or 0 = estimate it from the first samples of the stream
+        (median spacing of the first channel to deliver 9 sample times).
+    tolerance : float
+        Alignment tolerance as a fraction of the sample period, in (0, 0.5): two channels'
+        samples are the same instant when their times differ by at most ``tolerance * period``.
+    history : int
+        Sample times remembered per channel to recognise duplicates (>= 1). A jump backwards to
+        a time older than that history is taken as time going backwards (reset); a jump back
+        inside it repeats remembered samples (duplicates) or is out of order. So a bag must be
+        longer than ``history`` samples for its loop to be recognised as one.
+    max_pending : int
+        Most samples held per channel while waiting for the other channels (bounded memory;
+        the oldest beyond it are dropped and counted as ``overflow``).
+
+    Notes
+    -----
+    Each channel must deliver its samples in time order (one reliable topic); the channels may
+    interleave arbitrarily and split their samples into blocks arbitrarily: the aligned output
+    does not depend on either (see the tests). A sample of the anchor channel (the first
+    required channel) is decided as soon as every other channel either holds a sample within
+    the tolerance or has moved past it.
+    """
+
+    def __init__(self, desc: SystemDescription, sample_period_ns: int | None = None,
+                 tolerance: float = 0.25, history: int = 2048, max_pending: int = 20000):
+        if not (isinstance(tolerance, (int, float)) and 0 < tolerance < 0.5):
+            raise SettingsError('align_tolerance', f'must be in (0, 0.5), got {tolerance!r}')
+        if sample_period_ns is not None and (sample_period_ns < 0):
+            raise SettingsError('sample_rate_hz', f'must be >= 0, got period {sample_period_ns}')
+        if int(history) < 1:
+            raise SettingsError('history', f'must be >= 1, got {history!r}')
+        if int(max_pending) < 1:
+            raise SettingsError('max_pending', f'must be >= 1, got {max_pending!r}')
+        self.desc = desc
+        self.tolerance = float(tolerance)
+        self.history = int(history)
+        self.max_pending = int(max_pending)
+        self._given_period = int(sample_period_ns) if sample_period_ns else 0
+        self.channels = CHANNELS if desc.forced else CHANNELS[:3]
+        cols = {'acceleration': desc.dofs, 'velocity': desc.dofs, 'displacement': desc.dofs,
+                'force': desc.forced}
+        self._ch = {c: _Channel(c, tuple(cols[c]), self.history) for c in self.channels}
+        self.stats = AlignerStats()
+        #: Recent problems, ``(kind, message)``; :meth:`take_problems` empties it.
+        self.problems: deque = deque(maxlen=64)
+        self._period = self._given_period
+        self._gen = 0
+        self._lead_max = _NO_TIME
+        self._jump = 0
+        self._last_aligned = _NO_TIME
+        self._reset_pending = False
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def period_ns(self) -> int:
+        """The sample period in ns (0 while unknown)."""
+        return self._period
+
+    @property
+    def tolerance_ns(self) -> int:
+        return int(self.tolerance * self._period) if self._period else 0
+
+    def pending(self) -> dict[str, int]:
+        """Samples waiting per channel."""
+        return {c: int(ch.t.shape[0]) for c, ch in self._ch.items()}
+
+    def take_problems(self) -> list[tuple[str, str]]:
+        out = list(self.problems)
+        self.problems.clear()
+        return out
+
+    def _problem(self, kind: str, message: str):
+        self.problems.append((kind, message))
+
+    # ------------------------------------------------------------------ input
+    def push_block(self, channel: str, block: Any) -> AlignedSamples:
+        """Add one decoded message (a ``cdr.TrajectoryBlock``) of ``channel``.
+
+        ``block`` needs ``stamp_ns``, ``joint_names``, ``offsets_ns`` and the channel's field
+        (``positions``/``velocities``/``accelerations``/``effort``, shape (k, n) with NaN rows
+        where a point lacks it); ``lengths`` (k, 4), when present, tells a missing field from a
+        NaN value.
+        """
+        fld = CHANNEL_FIELD.get(channel)
+        if fld is None:
+            raise ValueError(f'unknown channel {channel!r} (channels: {CHANNELS})')
+        values = np.asarray(getattr(block, fld), dtype=float)
+        t = np.int64(block.stamp_ns) + np.asarray(block.offsets_ns, dtype=np.int64)
+        lengths = getattr(block, 'lengths', None)
+        wrong_len = None
+        if lengths is not None:
+            lengths = np.asarray(lengths)
+            if lengths.ndim == 2 and lengths.shape[0] == t.shape[0] and lengths.shape[1] == 4:
+                wrong_len = lengths[:, _FIELD_COLUMN[fld]] != len(block.joint_names)
+        return self.push(channel, t, block.joint_names, values, wrong_len)
+
+    def push(self, channel: str, t_ns, names: Sequence[str], values,
+             missing_field=None) -> AlignedSamples:
+        """Add samples of one channel.
+
+        Parameters
+        ----------
+        channel : str
+            One of :data:`CHANNELS`.
+        t_ns : array_like of int, shape (k,)
+            Sample times, ns.
+        names : sequence of str
+            Joint names of the columns of ``values``.
+        values : array_like, shape (k, len(names))
+            SI units; NaN/Inf rows are dropped and counted.
+        missing_field : array_like of bool, shape (k,), optional
+            Rows whose point lacked the field (counted apart from NaN values).
+
+        Returns
+        -------
+        AlignedSamples
+            Newly aligned samples (possibly none); ``reset`` set when time went backwards.
+        """
+        ch = self._ch.get(channel)
+        if ch is None:
+            if channel == 'force':
+                # nothing is forced in this description: a force message has nothing to say
+                self.stats.messages[channel] += 1
+                self.stats.unknown_names += 1
+                self._problem('unknown_names', 'force: the description forces no DOF; '
+                                               'message ignored')
+                return self._empty()
+            raise ValueError(f'unknown channel {channel!r} (channels: {CHANNELS})')
+        self.stats.messages[channel] += 1
+        t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        k = t.shape[0]
+        self.stats.samples[channel] += k
+        if k == 0:
+            return self._empty()
+        names = tuple(names)
+        cols = self._columns(ch, names)
+        if cols is None:
+            return self._empty()
+        vals = np.asarray(values, dtype=float)
+        if vals.ndim != 2 or vals.shape[0] != k:
+            self.stats.bad_messages += 1
+            self._problem('bad_message', f'{channel}: values of shape {vals.shape} for {k} '
+                                         f'sample time(s)')
+            return self._empty()
+        if vals.shape[1] != len(names):
+            # the decoder marks wrong-length points with NaN; a foreign caller may not
+            self.stats.bad_messages += 1
+            self._problem('bad_message', f'{channel}: {vals.shape[1]} value columns for '
+                                         f'{len(names)} joint names')
+            return self._empty()
+        vals = vals[:, cols]
+        bad_field = np.zeros(k, bool) if missing_field is None else \
+            np.asarray(missing_field, bool).reshape(k)
+        self._estimate_period(ch, t)
+        self._ingest(ch, t, vals, bad_field)
+        return self._decide()
+
+    def flush(self) -> AlignedSamples:
+        """Decide every pending sample (end of data): match what can be matched, drop the rest."""
+        out = self._decide(final=True)
+        return out
+
+    def reset(self):
+        """Forget everything pending (counters are kept)."""
+        for ch in self._ch.values():
+            ch.clear()
+            ch.gen = self._gen
+        self._last_aligned = _NO_TIME
+
+    # ------------------------------------------------------------------ internals
+    def _empty(self, reset: bool = False) -> AlignedSamples:
+        return AlignedSamples.empty(self.desc.n_dofs, len(self.desc.forced), reset)
+
+    def _columns(self, ch: _Channel, names: tuple) -> np.ndarray | None:
+        hit = ch.names_cache.get(names)
+        if hit is None:
+            index = {}
+            dup = sorted({n for n in names if names.count(n) > 1})
+            for i, n in enumerate(names):
+                index.setdefault(n, i)
+            missing = [c for c in ch.columns if c not in index]
+            unknown = [n for n in names if n not in ch.columns]
+            if dup:
+                hit = (None, 'bad_message', f'{ch.name}: joint name(s) {dup} listed twice')
+            elif missing:
+                hit = (None, 'missing_names', f'{ch.name}: message lacks joint(s) {missing} of '
+                                              f'the description (got {list(names)})')
+            else:
+                cols = np.array([index[c] for c in ch.columns], dtype=np.intp)
+                msg = f'{ch.name}: ignored unknown joint name(s) {unknown}' if unknown else None
+                hit = (cols, 'unknown_names' if unknown else None, msg)
+            if len(ch.names_cache) > 64:
+                ch.names_cache.clear()
+            ch.names_cache[names] = hit
+        cols, kind, msg = hit
+        if cols is None:
+            self.stats.bad_messages += 1
+            self._problem(kind, msg)
+            return None
+        if kind is not None:
+            self.stats.unknown_names += 1
+            self._problem(kind, msg)
+        return cols
+
+    def _estimate_period(self, ch: _Channel, t: np.ndarray):
+        if self._period:
+            return
+        if len(ch.first_times) < 32:
+            ch.first_times.extend(t[:32 - len(ch.first_times)].tolist())
+        if len(ch.first_times) >= 9:
+            d = np.diff(np.asarray(ch.first_times, np.int64))
+            d = d[d > 0]
+            if d.size >= 4:
+                self._period = int(np.median(d))
+
+    def _ingest(self, ch: _Channel, t: np.ndarray, vals: np.ndarray, bad_field: np.ndarray):
+        """Split a block at backward steps and process each non-decreasing part."""
+        tol = self.tolerance_ns
+        steps = np.flatnonzero(np.diff(t) < -tol) + 1
+        start = 0
+        for stop in list(steps) + [t.shape[0]]:
+            self._ingest_part(ch, t[start:stop], vals[start:stop], bad_field[start:stop])
+            start = stop
+
+    def _ingest_part(self, ch: _Channel, t, vals, bad_field):
+        tol = self.tolerance_ns
+        st = self.stats
+        if ch.gen < self._gen:
+            # this channel is still on the run before the last reset, unless it has caught up
+            if ch.last_t != _NO_TIME and t[0] < ch.last_t - tol and \
+                    (ch.hist.size == 0 or t[0] < ch.hist[0] - tol):
+                ch.clear()                      # its own backward jump: it joins the new run
+                ch.gen = self._gen
+            elif t[0] <= self._lead_max + self._jump // 2:
+                ch.clear()                      # its times fit the new run (a glitch elsewhere)
+                ch.gen = self._gen
+            else:
+                st.stale_generation += t.shape[0]
+                return
+        elif ch.last_t != _NO_TIME and t[0] < ch.last_t - tol and \
+                (ch.hist.size == 0 or t[0] < ch.hist[0] - tol):
+            # time went backwards beyond anything remembered: a new run (bag looping)
+            jump = int(ch.last_t - t[0])
+            self._gen += 1
+            ch.gen = self._gen
+            for other in self._ch.values():   # pending samples belong to the old run
+                other.t, other.v = other.t[:0], other.v[:0]
+            ch.clear()
+            self._jump = jump
+            self._lead_max = int(t[0])
+            self._last_aligned = _NO_TIME
+            self._reset_pending = True
+            st.resets += 1
+            self._problem('reset', f'{ch.name}: time went backwards by {jump * 1e-9:.6g} s '
+                                   f'(bag looping?): window reset')
+        keep = np.ones(t.shape[0], bool)
+        # duplicates: of the previous row of this part, or of a remembered time
+        if t.shape[0] > 1:
+            keep[1:] &= ~(np.abs(np.diff(t)) <= tol)
+        if ch.hist.size:
+            j = np.searchsorted(ch.hist, t)
+            lo = np.abs(t - ch.hist[np.clip(j - 1, 0, ch.hist.size - 1)])
+            hi = np.abs(ch.hist[np.clip(j, 0, ch.hist.size - 1)] - t)
+            keep &= ~(np.minimum(lo, hi) <= tol)
+        n_dup = int((~keep).sum())
+        if n_dup:
+            st.duplicates += n_dup
+            self._problem('duplicates', f'{ch.name}: {n_dup} duplicated sample(s) dropped')
+        # out of order (older than the newest of this channel, inside the remembered history)
+        if ch.last_t != _NO_TIME:
+            old = keep & (t < ch.last_t - tol)
+            n_old = int(old.sum())
+            if n_old:
+                st.out_of_order += n_old
+                keep &= ~old
+                self._problem('out_of_order', f'{ch.name}: {n_old} sample(s) older than the '
+                                              f'newest dropped')
+        if not keep.any():
+            return
+        t, vals, bad_field = t[keep], vals[keep], bad_field[keep]
+        ch.hist = np.concatenate([ch.hist, t])[-self.history:]
+        ch.last_t = int(t[-1])
+        if ch.gen == self._gen:
+            self._lead_max = max(self._lead_max, ch.last_t)
+        nonfinite = ~np.isfinite(vals).all(axis=1)
+        n_field = int(bad_field.sum())
+        n_nan = int((nonfinite & ~bad_field).sum())
+        if n_field:
+            st.missing_field += n_field
+            self._problem('missing_field', f'{ch.name}: {n_field} point(s) lacking '
+                                           f'{CHANNEL_FIELD[ch.name]} or of the wrong length')
+        if n_nan:
+            st.nonfinite += n_nan
+            self._problem('nonfinite', f'{ch.name}: {n_nan} sample(s) with NaN/Inf dropped')
+        good = ~(nonfinite | bad_field)
+        if good.all():
+            ch.t = np.concatenate([ch.t, t])
+            ch.v = np.concatenate([ch.v, vals])
+        elif good.any():
+            ch.t = np.concatenate([ch.t, t[good]])
+            ch.v = np.concatenate([ch.v, vals[good]])
+
+    def _decide(self, final: bool = False) -> AlignedSamples:
+        reset = self._reset_pending
+        if not self._period:
+            self._bound_memory()
+            if not final:
+                return self._take_reset() if reset else self._empty()
+            # flush with the period still unknown: only exactly equal times align
+        tol = self.tolerance_ns
+        a = self._ch[self.channels[0]]
+        others = [self._ch[c] for c in self.channels[1:]]
+        ta = a.t
+        n = ta.shape[0]
+        st = self.stats
+        if n:
+            decided = np.ones(n, bool)
+            matched = np.ones(n, bool)
+            idx = []
+            for c in others:
+                if c.t.shape[0]:
+                    j = np.searchsorted(c.t, ta)
+                    jl = np.clip(j - 1, 0, c.t.shape[0] - 1)
+                    jh = np.clip(j, 0, c.t.shape[0] - 1)
+                    dl = np.abs(ta - c.t[jl])
+                    dh = np.abs(c.t[jh] - ta)
+                    jj = np.where(dh < dl, jh, jl)
+                    ok = np.minimum(dl, dh) <= tol
+                else:
+                    jj = np.zeros(n, np.intp)
+                    ok = np.zeros(n, bool)
+                past = (c.last_t != _NO_TIME) & (c.last_t >= ta + tol) & (c.gen == self._gen)
+                decided &= ok | past | final
+                matched &= ok
+                idx.append((jj, ok))
+            n_dec = n if decided.all() else int(np.argmin(decided))
+        else:
+            n_dec = 0
+        if n_dec:
+            m = matched[:n_dec]
+            rows = np.flatnonzero(m)
+            out_t = ta[:n_dec][rows]
+            parts = {a.name: a.v[:n_dec][rows]}
+            for c, (jj, ok) in zip(others, idx):
+                parts[c.name] = c.v[jj[:n_dec][rows]]
+            st.anchor_unmatched += int(n_dec - rows.size)
+        # prune the other channels: samples no undecided or future anchor sample can match
+        if n_dec < n:
+            t_next = int(ta[n_dec])
+            limit = t_next - tol      # keep s >= t_next - tol
+        else:
+            limit = (a.last_t - tol + 1) if a.last_t != _NO_TIME else _NO_TIME
+            if final:
+                limit = np.iinfo(np.int64).max
+        for c, pair in zip(others, idx if n else [None] * len(others)):
+            if not c.t.shape[0]:
+                continue
+            partner = np.zeros(c.t.shape[0], bool)
+            if pair is not None and n_dec:
+                jj, ok = pair
+                sel = ok[:n_dec]
+                partner[jj[:n_dec][sel]] = True
+            # a sample within tolerance of a decided anchor sample can match no other one
+            prune = partner | (c.t < limit)
+            if prune.any():
+                st.orphans[c.name] += int((prune & ~partner).sum())
+                c.t, c.v = c.t[~prune], c.v[~prune]
+        if n_dec:
+            a.t, a.v = a.t[n_dec:], a.v[n_dec:]
+        self._bound_memory()
+        if not n_dec or rows.size == 0:
+            return self._take_reset() if reset else self._empty()
+        if self._period:
+            prev = np.concatenate([[self._last_aligned], out_t]) if \
+                self._last_aligned != _NO_TIME else out_t
+            n_gaps = int((np.diff(prev) > 1.5 * self._period).sum())
+            if n_gaps:
+                st.gaps += n_gaps
+                self._problem('gaps', f'{n_gaps} gap(s) in the aligned samples')
+        self._last_aligned = int(out_t[-1])
+        st.aligned += int(out_t.shape[0])
+        self._reset_pending = False
+        U = parts['force'] if 'force' in parts else np.empty((out_t.shape[0], 0))
+        return AlignedSamples(out_t, parts['acceleration'], parts['velocity'],
+                              parts['displacement'], U, reset)
+
+    def _take_reset(self) -> AlignedSamples:
+        self._reset_pending = False
+        return self._empty(True)
+
+    def _bound_memory(self):
+        for c in self._ch.values():
+            extra = c.t.shape[0] - self.max_pending
+            if extra > 0:
+                c.t, c.v = c.t[extra:], c.v[extra:]
+                self.stats.overflow += extra
+                self._problem('overflow', f'{c.name}: {extra} sample(s) dropped waiting for '
+                                          f'other channels')
+
+
+# ====================================================================== windows
+@dataclass
+class WindowEstimate:
+    """The identification of one window.
+
+    Attributes
+    ----------
+    index : int
+        Window number since the last reset (0 = the first full window).
+    t_start_ns, t_end_ns : int
+        Times of the oldest and newest sample in the window, ns.
+    n_samples : int
+        Rows given to the least squares (after the low-pass filter dropped short segments).
+    result : object or None
+        The library's result (``parameters()``, ``std_errors``, ``status`` ...), None on error.
+    error : str or None
+        Why there is no result (bad window, rank deficient, ...).
+    fit_time_s : float
+        Wall time of filtering plus identification, s.
+    """
+
+    index: int
+    t_start_ns: int
+    t_end_ns: int
+    n_samples: int
+    result: Any = None
+    error: str | None = None
+    fit_time_s: float = 0.0
+    filter_dropped: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return self.result is not None
+
+    def parameters(self) -> dict[str, float]:
+        """Best available estimates by name (polished if present), {} on error."""
+        if self.result is None:
+            return {}
+        return dict(self.result.parameters())
+
+    def std_errors(self) -> dict[str, float]:
+        """Standard errors by the names of :meth:`parameters` (NaN where none)."""
+        if self.result is None:
+            return {}
+        best = getattr(self.result, 'best_std_errors', None)
+        se = best() if callable(best) else (getattr(self.result, 'std_errors', {}) or {})
+        return {k: float(se.get(k, math.nan)) for k in self.parameters()}
+
+
+class WindowedIdentifier:
+    """Sliding-window identification over a stream of aligned samples.
+
+    Windows hold the newest ``window`` samples; the first is fitted when ``window`` samples
+    have arrived (since construction or the last reset), then every ``hop`` new samples. Window
+    ``i`` therefore holds samples ``i * hop .. i * hop + window - 1`` of the stream; offline
+    (:meth:`windows`) and online (:meth:`push`) give the same windows.
+
+    Parameters
+    ----------
+    desc : SystemDescription
+    window : int
+        Samples per window (default 1000).
+    hop : int, optional
+        New samples between refits (default ``window // 2``).
+    order : int
+        Odd Legendre order p of Eqs. 22-24 (default 9).
+    scheme : {'joint', 'sequential'}
+    polish : bool
+        Polish the knots on the exact PWL basis after the closed form.
+    lowpass_hz : float
+        Zero-phase low-pass cut-off applied to every channel inside the window, Hz; 0 = off.
+        Segments of the window split by gaps are filtered separately; segments too short to
+        filter are left out (``WindowEstimate.filter_dropped``).
+    sample_rate_hz : float
+        Sample rate for the filter and gap detection, Hz; 0 = median spacing in the window.
+    identify : callable, optional
+        ``identify(SampleData, desc, order=, scheme=, polish=)``; default
+        :func:`pwl_identifier.identify` (injectable for tests).
+    """
+
+    def __init__(self, desc: SystemDescription, window: int = 1000, hop: int | None = None,
+                 order: int = 9, scheme: str = 'joint', polish: bool = False,
+                 lowpass_hz: float = 0.0, sample_rate_hz: float = 0.0,
+                 identify: Callable | None = None, sample_data: Callable | None = None):
+        if hop is None:
+            hop = max(1, int(window) // 2) if isinstance(window, int) else window
+        validate_settings(desc, window=window, hop=hop, order=order, scheme=scheme,
+                          polish=polish, lowpass_hz=lowpass_hz, sample_rate_hz=sample_rate_hz)
+        self.desc = desc
+        self.window, self.hop, self.order = int(window), int(hop), int(order)
+        self.scheme, self.polish = scheme, bool(polish)
+        self.lowpass_hz, self.sample_rate_hz = float(lowpass_hz), float(sample_rate_hz)
+        self._identify = identify
+        self._sample_data = sample_data
+        self.skipped = 0
+        #: Shortest gap-free segment the low-pass filter keeps (samples).
+        self.min_filter_segment = 64
+        self.reset()
+
+    def reset(self):
+        """Empty the window (time went backwards, or settings changed)."""
+        nd, nf = self.desc.n_dofs, len(self.desc.forced)
+        self._t = np.empty(0, np.int64)
+        self._A = np.empty((0, nd))
+        self._V = np.empty((0, nd))
+        self._X = np.empty((0, nd))
+        self._U = np.empty((0, nf))
+        self._count = 0          # samples since the last reset
+        self._next_end = self.window
+        self._index = 0
+
+    @property
+    def filled(self) -> int:
+        """Samples in the window now (<= window)."""
+        return int(self._t.shape[0])
+
+    @property
+    def count(self) -> int:
+        """Samples pushed since the last reset."""
+        return self._count
+
+    # ------------------------------------------------------------------ online
+    def push(self, t_ns, A, V, X, U, reset: bool = False,
+             latest_only: bool = False) -> list[WindowEstimate]:
+        """Add aligned samples; return the estimates of the windows they complete.
+
+        Parameters
+        ----------
+        t_ns : array_like of int64, shape (n,)
+        A, V, X : array_like, shape (n, n_dofs)
+        U : array_like, shape (n, n_forced)
+        reset : bool
+            Empty the window before adding (time went backwards).
+        latest_only : bool
+            When these samples complete several windows, fit only the newest (the others are
+            counted in :attr:`skipped`): for a node that fell behind.
+        """
+        if reset:
+            self.reset()
+        t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        n = t.shape[0]
+        if n == 0:
+            return []
+        bt = np.concatenate([self._t, t])
+        bA = np.concatenate([self._A, np.asarray(A, float).reshape(n, -1)])
+        bV = np.concatenate([self._V, np.asarray(V, float).reshape(n, -1)])
+        bX = np.concatenate([self._X, np.asarray(X, float).reshape(n, -1)])
+        bU = np.concatenate([self._U, np.asarray(U, float).reshape(n, -1)])
+        base = self._count - self._t.shape[0]      # stream index of bt[0]
+        self._count += n
+        ends = []
+        while self._next_end <= self._count:
+            ends.append(self._next_end)
+            self._next_end += self.hop
+        if latest_only and len(ends) > 1:
+            self.skipped += len(ends) - 1
+            self._index += len(ends) - 1
+            ends = ends[-1:]
+        out = []
+        for e in ends:
+            lo, hi = e - self.window - base, e - base
+            out.append(self._fit(bt[lo:hi], bA[lo:hi], bV[lo:hi], bX[lo:hi], bU[lo:hi]))
+        keep = self.window
+        self._t, self._A, self._V, self._X, self._U = \
+            bt[-keep:], bA[-keep:], bV[-keep:], bX[-keep:], bU[-keep:]
+        return out
+
+    # ------------------------------------------------------------------ offline
+    def windows(self, t_ns, A, V, X, U) -> Iterator[WindowEstimate]:
+        """Identify every window of whole arrays (e.g. read from a bag): the same windows as
+        :meth:`push` would produce for the same samples. Resets first.
+
+        Rows with NaN/Inf on any channel are dropped first (as the aligner would).
+        """
+        self.reset()
+        t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        n = t.shape[0]
+        A, V, X = (np.asarray(a, float).reshape(n, -1) for a in (A, V, X))
+        U = np.asarray(U, float).reshape(n, -1)
+        good = np.isfinite(A).all(1) & np.isfinite(V).all(1) & np.isfinite(X).all(1) & \
+            np.isfinite(U).all(1)
+        if not good.all():
+            t, A, V, X, U = t[good], A[good], V[good], X[good], U[good]
+            n = t.shape[0]
+        e = self.window
+        while e <= n:
+            yield self._fit(t[e - self.window:e], A[e - self.window:e], V[e - self.window:e],
+                            X[e - self.window:e], U[e - self.window:e])
+            e += self.hop
+        self._count = n
+
+    # ------------------------------------------------------------------ the fit
+    def _fit(self, t, A, V, X, U) -> WindowEstimate:
+        t0 = time.perf_counter()
+        index = self._index
+        self._index += 1
+        est = WindowEstimate(index, int(t[0]), int(t[-1]), int(t.shape[0]))
+        try:
+            dropped = 0
+            if self.lowpass_hz > 0:
+                t, A, V, X, U, dropped = self._filter(t, A, V, X, U)
+                est.filter_dropped = dropped
+                est.n_samples = int(t.shape[0])
+            identify, SampleData = self._library()
+            data = SampleData(acceleration=A, velocity=V, displacement=X, force=U,
+                              t=t * 1e-9)
+            res = identify(data, self.desc, order=self.order, scheme=self.scheme,
+                           polish=self.polish)
+            params = dict(res.parameters())
+            bad = [k for k, v in params.items()
+                   if not isinstance(v, (int, float, np.floating)) or not math.isfinite(v)]
+            if bad:
+                est.error = f'non-finite estimate of {", ".join(bad)}'
+            elif not params:
+                est.error = 'the identification returned no parameters'
+            else:
+                est.result = res
+        except ValueError as exc:               # IdentificationError is a ValueError
+            est.error = str(exc) or exc.__class__.__name__
+        except Exception as exc:  # noqa: BLE001 - a window must never take the caller down
+            est.error = f'internal error: {exc.__class__.__name__}: {exc}'
+        est.fit_time_s = time.perf_counter() - t0
+        return est
+
+    def _library(self):
+        if self._identify is None or self._sample_data is None:
+            from . import SampleData, identify   # the lead's library (lazy: no cycle)
+            if self._identify is None:
+                self._identify = identify
+            if self._sample_data is None:
+                self._sample_data = SampleData
+        return self._identify, self._sample_data
+
+    def _filter(self, t, A, V, X, U):
+        from . import lowpass
+        if self.sample_rate_hz > 0:
+            fs = self.sample_rate_hz
+        else:
+            d = np.diff(t)
+            d = d[d > 0]
+            if d.size == 0:
+                raise ValueError('cannot estimate the sample rate of this window')
+            fs = 1e9 / float(np.median(d))
+        if self.lowpass_hz >= fs / 2:
+            raise ValueError(f'lowpass_hz {self.lowpass_hz:g} is not below the Nyquist '
+                             f'frequency {fs / 2:g} Hz of this stream')
+        nd = A.shape[1]
+        Y = np.concatenate([A, V, X, U], axis=1)
+        cuts = np.flatnonzero(np.diff(t) > 1.5e9 / fs) + 1
+        segs = np.split(np.arange(t.shape[0]), cuts)
+        keep, out = [], []
+        for s in segs:
+            if s.shape[0] < self.min_filter_segment:
+                continue                          # too short to filter well: leave it out
+            out.append(lowpass(Y[s], self.lowpass_hz, fs))
+            keep.append(s)
+        if not keep:
+            raise ValueError('every gap-free segment of the window is too short to filter')
+        idx = np.concatenate(keep)
+        Yf = np.concatenate(out)
+        dropped = int(t.shape[0] - idx.shape[0])
+        return (t[idx], Yf[:, :nd], Yf[:, nd:2 * nd], Yf[:, 2 * nd:3 * nd], Yf[:, 3 * nd:],
+                dropped)

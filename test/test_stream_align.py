@@ -1,0 +1,328 @@
+"""SampleAligner: alignment of the four sample channels by time, and its bad-input handling."""
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from pwl_identifier import cdr
+from pwl_identifier.stream import CHANNELS, AlignedSamples, SampleAligner, SettingsError
+from pwl_identifier.system import Link, SystemDescription
+
+P = 1_000_000  # 1 kHz, ns
+
+DESC = SystemDescription(('x1', 'x2'), (Link('f', ('ground', 'x1'), 'pwl'),
+                                        Link('g', ('x1', 'x2'), 'linear')), ('x2',))
+COLS = {'acceleration': DESC.dofs, 'velocity': DESC.dofs, 'displacement': DESC.dofs,
+        'force': DESC.forced}
+SCALE = {'acceleration': 1.0, 'velocity': 10.0, 'displacement': 100.0, 'force': 1000.0}
+
+
+def values(ch, idx):
+    """Deterministic value of channel ``ch`` at sample index ``idx`` per column (traceable)."""
+    idx = np.asarray(idx, float)
+    return np.stack([SCALE[ch] * (idx + 0.1 * (j + 1)) for j in range(len(COLS[ch]))], axis=1)
+
+
+def blocks_of(ch, idx, sizes, t0=5 * 10**9, jitter=None, names=None):
+    """Split sample indices ``idx`` of channel ``ch`` into blocks ``(t_ns, names, vals)``."""
+    idx = np.asarray(idx)
+    t = t0 + idx.astype(np.int64) * P
+    if jitter is not None:
+        t = t + jitter
+    v = values(ch, idx)
+    names = list(COLS[ch]) if names is None else names
+    out, s = [], 0
+    for k in sizes:
+        if s >= idx.size:
+            break
+        out.append((t[s:s + k], names, v[s:s + k]))
+        s += k
+    if s < idx.size:
+        out.append((t[s:], names, v[s:]))
+    return out
+
+
+def run(aligner, sequence, flush=True):
+    parts = [aligner.push(ch, *blk) for ch, blk in sequence]
+    if flush:
+        parts.append(aligner.flush())
+    return AlignedSamples.concatenate([p for p in parts if len(p)], DESC.n_dofs, 1)
+
+
+def check_values(out):
+    """Every aligned row carries the values of the same sample index on every channel."""
+    idx = (out.t_ns - 5 * 10**9 + P // 2) // P
+    for ch, arr in (('acceleration', out.acceleration), ('velocity', out.velocity),
+                    ('displacement', out.displacement), ('force', out.force)):
+        np.testing.assert_array_equal(arr, values(ch, idx))
+    return idx
+
+
+def test_all_channels_complete_align_and_are_decided_without_waiting():
+    al = SampleAligner(DESC)
+    seq = []
+    for b in range(5):
+        for ch in CHANNELS:
+            seq.append((ch, blocks_of(ch, np.arange(10 * b, 10 * b + 10), [10])[0]))
+    out = run(al, seq, flush=False)          # no flush: every sample decided on arrival
+    assert len(out) == 50
+    np.testing.assert_array_equal(check_values(out), np.arange(50))
+    assert al.stats.dropped == 0 and al.stats.aligned == 50
+    assert al.period_ns == P
+    assert sum(al.pending().values()) == 0
+
+
+def test_columns_are_matched_by_name_not_position():
+    al = SampleAligner(DESC, sample_period_ns=P)
+    idx = np.arange(20)
+    seq = []
+    for ch in CHANNELS:
+        t, names, v = blocks_of(ch, idx, [20])[0]
+        if len(names) == 2:
+            names, v = names[::-1], v[:, ::-1]
+        seq.append((ch, (t, names, v)))
+    out = run(al, seq)
+    assert len(out) == 20
+    check_values(out)
+
+
+def test_unknown_names_ignored_missing_names_rejected_and_counted():
+    al = SampleAligner(DESC, sample_period_ns=P)
+    idx = np.arange(10)
+    seq = []
+    for ch in CHANNELS:
+        t, names, v = blocks_of(ch, idx, [10])[0]
+        seq.append((ch, (t, names + ['extra'], np.concatenate([v, np.full((10, 1), 7.)], 1))))
+    # a velocity message lacking x2, and one listing x1 twice: rejected, not a crash
+    t, _, v = blocks_of('velocity', np.arange(10, 20), [10])[0]
+    seq.append(('velocity', (t, ['x1'], v[:, :1])))
+    seq.append(('velocity', (t, ['x1', 'x1'], v)))
+    out = run(al, seq)
+    assert len(out) == 10
+    check_values(out)
+    assert al.stats.unknown_names == 4
+    assert al.stats.bad_messages == 2
+    kinds = {k for k, _ in al.take_problems()}
+    assert {'unknown_names', 'missing_names', 'bad_message'} <= kinds
+
+
+def test_jitter_within_tolerance_aligns_to_the_anchor_time():
+    al = SampleAligner(DESC, sample_period_ns=P, tolerance=0.25)
+    idx = np.arange(30)
+    rng = np.random.default_rng(0)
+    seq = []
+    for ch in CHANNELS:
+        jit = None if ch == 'acceleration' else rng.integers(-P // 5, P // 5, idx.size)
+        seq += [(ch, b) for b in blocks_of(ch, idx, [7, 7, 7, 9], jitter=jit)]
+    out = run(al, seq)
+    assert len(out) == 30
+    np.testing.assert_array_equal(out.t_ns, 5 * 10**9 + idx * P)   # the anchor's times
+    check_values(out)
+
+
+def test_offsets_beyond_tolerance_do_not_align():
+    al = SampleAligner(DESC, sample_period_ns=P, tolerance=0.25)
+    idx = np.arange(10)
+    seq = [(ch, blocks_of(ch, idx, [10], jitter=(0 if ch != 'force' else P // 3))[0])
+           for ch in CHANNELS]
+    out = run(al, seq)
+    assert len(out) == 0
+    assert al.stats.dropped == 20      # 10 instants of the anchor, 10 other instants of force
+
+
+def test_nan_inf_and_missing_fields_are_dropped_and_counted():
+    al = SampleAligner(DESC, sample_period_ns=P)
+    idx = np.arange(40)
+    seq = []
+    for ch in CHANNELS:
+        for t, names, v in blocks_of(ch, idx, [10] * 4):
+            v = v.copy()
+            if ch == 'velocity':
+                v[3, 1] = np.nan
+            if ch == 'force':
+                v[5, 0] = np.inf
+            seq.append((ch, (t, names, v)))
+    out = run(al, seq)
+    assert len(out) == 40 - 8
+    check_values(out)
+    assert al.stats.nonfinite == 8
+    assert al.stats.dropped == 8
+
+
+def test_decoded_blocks_with_points_lacking_the_field():
+    """A point whose field is empty (or of the wrong length) is counted as missing_field."""
+    from rclpy.serialization import serialize_message
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    al = SampleAligner(DESC, sample_period_ns=P)
+    parts = []
+    for ch in CHANNELS:
+        fld = cdr.TOPIC_FIELD[ch]
+        msg = JointTrajectory()
+        msg.header.stamp.sec = 5
+        msg.joint_names = list(COLS[ch])
+        v = values(ch, np.arange(10))
+        for k in range(10):
+            pt = JointTrajectoryPoint()
+            pt.time_from_start.nanosec = k * P
+            if not (ch == 'displacement' and k in (2, 7)):
+                setattr(pt, fld, list(v[k]))
+            if ch == 'acceleration' and k == 4:
+                setattr(pt, fld, list(v[k]) + [1.0])     # wrong length
+            msg.points.append(pt)
+        parts.append(al.push_block(ch, cdr.decode_joint_trajectory(serialize_message(msg))))
+    parts.append(al.flush())
+    out = AlignedSamples.concatenate([p for p in parts if len(p)], 2, 1)
+    np.testing.assert_array_equal(check_values(out), [0, 1, 3, 5, 6, 8, 9])
+    assert al.stats.missing_field == 3 and al.stats.nonfinite == 0
+
+
+def test_duplicated_blocks_and_rows_are_dropped_and_counted():
+    al = SampleAligner(DESC, sample_period_ns=P)
+    seq = []
+    for ch in CHANNELS:
+        bl = blocks_of(ch, np.arange(30), [10, 10, 10])
+        seq += [(ch, bl[0]), (ch, bl[1]), (ch, bl[1]), (ch, bl[2])]
+    # a block repeating its own last row
+    t, n, v = blocks_of('force', np.arange(30, 35), [5])[0]
+    seq.append(('force', (np.append(t, t[-1]), n, np.vstack([v, v[-1:]]))))
+    out = run(al, seq)
+    assert len(out) == 30
+    np.testing.assert_array_equal(check_values(out), np.arange(30))
+    assert al.stats.duplicates == 4 * 10 + 1
+    assert al.stats.resets == 0
+
+
+def test_time_going_backwards_resets_once_per_loop():
+    """A bag looping: every channel jumps back, at slightly different moments."""
+    al = SampleAligner(DESC, sample_period_ns=P, history=32)    # a loop longer than history
+    seq = []
+    first = {ch: blocks_of(ch, np.arange(100), [10] * 10) for ch in CHANNELS}
+    for i in range(10):
+        for ch in CHANNELS:
+            seq.append((ch, first[ch][i]))
+    # the loop: acceleration starts again two blocks before the others finish
+    second = {ch: blocks_of(ch, np.arange(50), [10] * 5) for ch in CHANNELS}
+    head = seq[:-8] + [(ch, b) for ch, b in seq[-8:] if ch == 'acceleration']
+    tail = [(ch, b) for ch, b in seq[-8:] if ch != 'acceleration']
+    parts = [al.push(ch, *b) for ch, b in head]
+    parts.append(al.push('acceleration', *second['acceleration'][0]))
+    parts += [al.push(ch, *b) for ch, b in tail]            # old run's tail, late channels
+    for i in range(5):
+        for ch in CHANNELS:
+            if ch == 'acceleration' and i == 0:
+                continue
+            parts.append(al.push(ch, *second[ch][i]))
+    assert al.stats.resets == 1
+    resets = [i for i, p in enumerate(parts) if p.reset]
+    assert len(resets) == 1
+    before = AlignedSamples.concatenate([p for p in parts[:resets[0]] if len(p)], 2, 1)
+    after = AlignedSamples.concatenate([p for p in parts[resets[0]:] if len(p)], 2, 1)
+    np.testing.assert_array_equal(check_values(after), np.arange(50))  # the new run is whole
+    assert len(before) >= 80 and before.t_ns[-1] < 5 * 10**9 + 100 * P
+    assert any(k == 'reset' for k, _ in al.take_problems())
+
+
+def test_a_single_stale_block_does_not_freeze_the_other_channels():
+    al = SampleAligner(DESC, sample_period_ns=P)
+    seq = []
+    for i in range(10):
+        for ch in CHANNELS:
+            seq.append((ch, blocks_of(ch, np.arange(10 * i, 10 * i + 10), [10])[0]))
+    parts = [al.push(ch, *b) for ch, b in seq[:20]]
+    # a glitch: one velocity block stamped 3 s in the past
+    t, n, v = blocks_of('velocity', np.arange(10), [10])[0]
+    parts.append(al.push('velocity', t - 3 * 10**9, n, v))
+    parts += [al.push(ch, *b) for ch, b in seq[20:]]
+    assert al.stats.resets >= 1
+    out = AlignedSamples.concatenate([p for p in parts if len(p)], 2, 1)
+    check_values(out)
+    assert out.t_ns[-1] == 5 * 10**9 + 99 * P    # aligned again up to the end
+
+
+def test_silent_channel_keeps_memory_bounded():
+    al = SampleAligner(DESC, sample_period_ns=P, max_pending=500)
+    for i in range(100):
+        for ch in CHANNELS[:3]:                   # force never arrives
+            al.push(ch, *blocks_of(ch, np.arange(10 * i, 10 * i + 10), [10])[0])
+    assert max(al.pending().values()) <= 500
+    assert al.stats.overflow >= 500
+    assert al.stats.aligned == 0
+
+
+def test_period_estimated_from_a_one_sample_per_message_stream():
+    al = SampleAligner(DESC)
+    seq = [(ch, b) for i in range(20) for ch in CHANNELS
+           for b in blocks_of(ch, [i], [1])]
+    out = run(al, seq)
+    assert al.period_ns == P
+    assert len(out) == 20
+
+
+def test_bad_settings_name_the_parameter():
+    with pytest.raises(SettingsError, match='align_tolerance'):
+        SampleAligner(DESC, tolerance=0.5)
+    with pytest.raises(ValueError, match='unknown channel'):
+        SampleAligner(DESC).push('jerk', [0], ['x1'], [[0.0]])
+
+
+@st.composite
+def streams(draw):
+    """Per channel: which of n samples exist, which are NaN, how to split them; an interleaving."""
+    n = draw(st.integers(12, 60))
+    spec = {}
+    for ch in CHANNELS:
+        present = np.array(draw(st.lists(st.booleans(), min_size=n, max_size=n)))
+        present[:10] = True                       # enough regular samples to estimate a period
+        nan = np.array(draw(st.lists(st.booleans(), min_size=n, max_size=n))) & \
+            (np.arange(n) >= 10) & draw(st.booleans())
+        sizes = draw(st.lists(st.integers(1, 12), min_size=1, max_size=30))
+        spec[ch] = (np.flatnonzero(present), nan, sizes)
+    order_seed = draw(st.integers(0, 2**32 - 1))
+    jitter = draw(st.booleans())
+    return n, spec, order_seed, jitter
+
+
+def make_sequence(spec, order_seed, jitter):
+    rng = np.random.default_rng(order_seed)
+    per = {}
+    for ch, (idx, nan, sizes) in spec.items():
+        jit = rng.integers(-P // 5, P // 5, idx.size) if (jitter and ch != 'acceleration') \
+            else None
+        bl = blocks_of(ch, idx, sizes, jitter=jit)
+        fixed = []
+        for t, names, v in bl:
+            i = (t - 5 * 10**9 + P // 2) // P
+            v = v.copy()
+            v[nan[i]] = np.nan
+            fixed.append((t, names, v))
+        per[ch] = fixed
+    # a random interleaving that keeps each channel's own order
+    labels = [ch for ch in CHANNELS for _ in per[ch]]
+    rng.shuffle(labels)
+    pos = {ch: 0 for ch in CHANNELS}
+    seq = []
+    for ch in labels:
+        seq.append((ch, per[ch][pos[ch]]))
+        pos[ch] += 1
+    return seq
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(streams(), st.integers(0, 2**32 - 1))
+def test_any_split_and_interleaving_gives_the_same_aligned_samples(case, other_seed):
+    n, spec, seed, jitter = case
+    expect = np.ones(n, bool)
+    for ch, (idx, nan, _) in spec.items():
+        have = np.zeros(n, bool)
+        have[idx] = True
+        expect &= have & ~nan
+    outs = []
+    for s in (seed, other_seed):
+        al = SampleAligner(DESC)
+        out = run(al, make_sequence(spec, s, jitter))
+        outs.append(out)
+        np.testing.assert_array_equal(check_values(out), np.flatnonzero(expect))
+        assert al.stats.aligned == expect.sum()
+        assert sum(al.pending().values()) == 0
+    np.testing.assert_array_equal(outs[0].t_ns, outs[1].t_ns)
+    # an instant dropped is counted (lower bound: exact when one channel has every sample)
+    assert outs[0].t_ns.size + al.stats.dropped <= n
