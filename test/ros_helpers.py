@@ -230,3 +230,45 @@ class TestNode:
                 return True
             time.sleep(period)
         return bool(predicate())
+
+
+def publish_samples(test_node: 'TestNode', desc, t_ns, A, V, X, U, samples_per_message: int = 10,
+                    namespace: str = '', pace_s: float = 0.0005, depth: int = 2000,
+                    wait_subscribers: float = 10.0, mutate=None):
+    """Publish arrays on the four sample topics as the simulator would (raw CDR bytes).
+
+    ``mutate(channel, k, stamp_ns, names, offsets_ns, values) -> list of (stamp, names,
+    offsets, values) or None`` may alter or multiply each message (hostile-input tests).
+    Returns the number of messages published per channel.
+    """
+    import numpy as np
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from trajectory_msgs.msg import JointTrajectory
+
+    from pwl_identifier import cdr
+
+    qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+    chans = {'acceleration': (A, desc.dofs), 'velocity': (V, desc.dofs),
+             'displacement': (X, desc.dofs), 'force': (U, desc.forced)}
+    pubs = {c: test_node.node.create_publisher(JointTrajectory, f'{namespace}{c}', qos)
+            for c in chans}
+    if not TestNode.wait_for(lambda: all(p.get_subscription_count() > 0
+                                         for p in pubs.values()), wait_subscribers):
+        raise RuntimeError('the identifier did not subscribe to the sample topics')
+    t_ns = np.asarray(t_ns, np.int64)
+    n = t_ns.shape[0]
+    count = 0
+    for k, s in enumerate(range(0, n, samples_per_message)):
+        e = min(n, s + samples_per_message)
+        stamp = int(t_ns[s])
+        for c, (arr, names) in chans.items():
+            msgs = [(stamp, list(names), t_ns[s:e] - stamp, np.asarray(arr[s:e], float))]
+            if mutate is not None:
+                msgs = mutate(c, k, *msgs[0])
+            for st, nm, off, vals in msgs or []:
+                pubs[c].publish(cdr.encode_joint_trajectory(st, nm, off, cdr.TOPIC_FIELD[c],
+                                                            vals))
+        count += 1
+        if pace_s:
+            time.sleep(pace_s)
+    return count

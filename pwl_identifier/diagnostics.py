@@ -1,0 +1,164 @@
+"""Health reports of the identifier, free of ROS (the node turns them into DiagnosticStatus).
+
+Two reports per period:
+
+``input``
+    The four sample streams: stale or silent topics, rejected messages, NaN/Inf, points
+    lacking their field, duplicates, time going backwards (window reset), gaps, dropped samples.
+``estimate``
+    The identification: window filling, the last fit failed (why), a link whose knot was not
+    excited (and why), ill-conditioning; key values MSE (Eq. 26), FI (Eq. 15), condition
+    number, samples used, fit time.
+
+Levels follow diagnostic_msgs: OK = 0, WARN = 1, ERROR = 2, STALE = 3.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Iterable, Mapping
+
+__all__ = ['OK', 'WARN', 'ERROR', 'STALE', 'Report', 'input_report', 'estimate_report']
+
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+_KIND_TEXT = {
+    'bad_message': 'rejected message(s)',
+    'missing_names': 'message(s) lacking joints of the description',
+    'unknown_names': 'message(s) with unknown joint names (ignored)',
+    'nonfinite': 'NaN/Inf samples dropped',
+    'missing_field': 'points lacking their field dropped',
+    'duplicates': 'duplicated samples dropped',
+    'out_of_order': 'out-of-order samples dropped',
+    'reset': 'time went backwards: window reset',
+    'gaps': 'input gaps',
+    'overflow': 'samples dropped waiting for a lagging topic',
+    'decode': 'undecodable message(s)',
+    'internal': 'internal error',
+}
+
+
+@dataclass
+class Report:
+    """One diagnostic status: ``level``, a one-line ``message`` and key ``values``."""
+
+    level: int
+    message: str
+    values: dict = field(default_factory=dict)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return 'nan' if math.isnan(v) else f'{v:.6g}'
+    return str(v)
+
+
+def input_report(stats: Mapping[str, int], problems: Iterable[tuple[str, str]],
+                 silent_for: Mapping[str, float | None], stale_timeout: float,
+                 pending: Mapping[str, int] | None = None, period_ns: int = 0) -> Report:
+    """Health of the sample streams over the last period.
+
+    Parameters
+    ----------
+    stats : mapping
+        Cumulative counters (``AlignerStats.as_dict()`` plus anything else to show).
+    problems : iterable of (kind, message)
+        Problems seen since the last report (``SampleAligner.take_problems()``).
+    silent_for : mapping of channel to float or None
+        Seconds since the last message per channel; None = never received.
+    stale_timeout : float
+        A channel silent longer than this (s) is stale.
+    """
+    reasons, level = [], OK
+    never = [c for c, s in silent_for.items() if s is None]
+    stale = {c: s for c, s in silent_for.items() if s is not None and s > stale_timeout}
+    if len(never) == len(silent_for):
+        level = WARN
+        reasons.append('waiting for input on ' + ', '.join(never))
+    else:
+        if never:
+            level = WARN
+            reasons.append('no message yet on ' + ', '.join(never))
+        if stale:
+            level = WARN
+            reasons.append('stale input: ' + ', '.join(f'{c} silent for {s:.1f} s'
+                                                        for c, s in stale.items()))
+    problems = list(problems)
+    if problems:
+        level = max(level, WARN)
+        counts = Counter(k for k, _ in problems)
+        last = {}
+        for k, m in problems:
+            last[k] = m
+        for k, n in counts.items():
+            reasons.append(f'{_KIND_TEXT.get(k, k)} ({n}x, last: {last[k]})')
+    values = {k: _fmt(v) for k, v in stats.items()}
+    if pending:
+        values.update({f'pending.{c}': str(n) for c, n in pending.items()})
+    values['sample_period_s'] = _fmt(period_ns * 1e-9) if period_ns else 'unknown'
+    for c, s in silent_for.items():
+        values[f'silent_s.{c}'] = 'never received' if s is None else f'{s:.3f}'
+    return Report(level, '; '.join(reasons) if reasons else 'receiving', values)
+
+
+def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
+                    windows_failed: int, windows_skipped: int, max_condition: float,
+                    settings: Mapping[str, object], fit_time_max_s: float = math.nan) -> Report:
+    """Health of the identification.
+
+    Parameters
+    ----------
+    last : WindowEstimate or None
+        The newest window's estimate (None before the first full window).
+    filled, window : int
+        Samples in the window now, and its size.
+    max_condition : float
+        A window whose (scaled) condition number exceeds this is reported ill-conditioned.
+    settings : mapping
+        window, hop, order, scheme, polish, lowpass_hz (shown as values).
+    """
+    values = {k: _fmt(v) for k, v in settings.items()}
+    values.update(samples_in_window=str(filled), windows_fitted=str(windows_fitted),
+                  windows_failed=str(windows_failed), windows_skipped=str(windows_skipped))
+    if not math.isnan(fit_time_max_s):
+        values['fit_time_max_ms'] = f'{fit_time_max_s * 1e3:.3f}'
+    if last is None:
+        return Report(WARN, f'window filling: {filled} of {window} samples', values)
+    values.update(window_index=str(last.index), window_end_s=f'{last.t_end_ns * 1e-9:.9f}',
+                  window_start_s=f'{last.t_start_ns * 1e-9:.9f}',
+                  samples_used=str(last.n_samples), fit_time_ms=f'{last.fit_time_s * 1e3:.3f}')
+    if last.filter_dropped:
+        values['samples_left_out_by_filter'] = str(last.filter_dropped)
+    if last.result is None:
+        return Report(ERROR, f'window {last.index} not identified: {last.error}', values)
+    res = last.result
+    reasons, level = [], OK
+    for name in ('mse_percent', 'mse_pwl_percent', 'condition_number'):
+        v = getattr(res, name, None)
+        if v is not None:
+            values[name] = _fmt(float(v))
+    for link, fi in (getattr(res, 'fitness', {}) or {}).items():
+        values[f'FI.{link}'] = _fmt(float(fi))
+    for link, st in (getattr(res, 'status', {}) or {}).items():
+        values[f'status.{link}'] = getattr(st, 'code', str(st))
+        if not getattr(st, 'ok', True):
+            level = WARN
+            reasons.append(f'knot not excited on link {link}: {st} (reporting {link}.k)'
+                           if 'not excited' in str(st) or 'a3' in getattr(st, 'code', '')
+                           else f'link {link}: {st} (reporting {link}.k)')
+    cond = float(getattr(res, 'condition_number', math.nan))
+    if math.isfinite(cond) and cond > max_condition:
+        level = WARN
+        reasons.append(f'ill-conditioned: condition number {cond:.3g} > {max_condition:.3g}')
+    polish = getattr(res, 'polish', None)
+    if polish is not None:
+        values['polish_converged'] = str(bool(polish.converged))
+        if not polish.converged:
+            level = WARN
+            reasons.append('knot polish did not converge (reporting the closed form)')
+    for k, v in last.parameters().items():
+        values[k] = _fmt(float(v))
+    msg = '; '.join(reasons) if reasons else \
+        f'identified window {last.index} ({last.n_samples} samples)'
+    return Report(level, msg, values)

@@ -1,0 +1,356 @@
+"""ROS 2 node ``pwl_identifier_node``: online two-step identification of a PWL system.
+
+A thin adapter around :mod:`pwl_identifier.stream`:
+
+- subscribes (reliable, keep-last, raw CDR decoded with :mod:`pwl_identifier.cdr`) to the
+  relative topics ``acceleration``, ``velocity``, ``displacement`` and ``force``
+  (``trajectory_msgs/msg/JointTrajectory``, the sample topics contract);
+- aligns them by sample time (:class:`~pwl_identifier.stream.SampleAligner`), identifies a
+  sliding window every ``hop`` samples (:class:`~pwl_identifier.stream.WindowedIdentifier`);
+- publishes ``~/estimate`` (``sensor_msgs/msg/JointState``: stamp = newest sample of the window,
+  name = parameter names, position = estimates in SI units, velocity = standard errors, NaN
+  where none) and ``/diagnostics`` (``diagnostic_msgs/msg/DiagnosticArray``, about 1 Hz).
+
+Run: ``ros2 run pwl_identifier pwl_identifier_node --ros-args --params-file
+config/sdof_paper.yaml`` (or the console script ``pwl_identifier_node``). The system
+description (``dofs``, ``links``, ``forced``, ``<link>.between``, ``<link>.spring``) is read-only;
+the identifier settings may change at runtime (the window restarts), and are validated.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from functools import partial
+
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException, ParameterUninitializedException)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from . import cdr
+from .diagnostics import ERROR, estimate_report, input_report
+from .stream import SampleAligner, SettingsError, WindowedIdentifier, validate_settings
+from .system import DescriptionError, SystemDescription
+
+__all__ = ['PwlIdentifierNode', 'StartupError', 'main', 'NODE_NAME']
+
+NODE_NAME = 'pwl_identifier_node'
+
+# name: (type, default, description, range or None, read_only)
+_SETTINGS = {
+    'window': (ParameterType.PARAMETER_INTEGER, 1000,
+               'Samples per identification window (more than the unknowns).',
+               IntegerRange(from_value=10, to_value=10_000_000, step=1), False),
+    'hop': (ParameterType.PARAMETER_INTEGER, 500,
+            'New aligned samples between two refits.',
+            IntegerRange(from_value=1, to_value=10_000_000, step=1), False),
+    'order': (ParameterType.PARAMETER_INTEGER, 9,
+              'Highest odd Legendre order p of each PWL link (Eqs. 22-24).',
+              IntegerRange(from_value=5, to_value=49, step=2), False),
+    'scheme': (ParameterType.PARAMETER_STRING, 'joint',
+               "Least-squares scheme: 'joint' (all equations at once) or 'sequential' (the "
+               "paper's, for a chain forced at one end).", None, False),
+    'polish': (ParameterType.PARAMETER_BOOL, False,
+               'Polish the knots on the exact PWL basis after the closed form.', None, False),
+    'lowpass_hz': (ParameterType.PARAMETER_DOUBLE, 0.0,
+                   'Zero-phase low-pass cut-off applied inside each window, Hz (0 = off).',
+                   FloatingPointRange(from_value=0.0, to_value=1e7), False),
+    'sample_rate_hz': (ParameterType.PARAMETER_DOUBLE, 0.0,
+                       'Sample rate of the input, Hz (0 = estimate from the stream).',
+                       FloatingPointRange(from_value=0.0, to_value=1e9), False),
+    'align_tolerance': (ParameterType.PARAMETER_DOUBLE, 0.25,
+                        'Channels\' samples within this fraction of the sample period are one '
+                        'instant.', FloatingPointRange(from_value=0.01, to_value=0.49), False),
+    'stale_timeout': (ParameterType.PARAMETER_DOUBLE, 1.0,
+                      'A topic silent for longer than this is reported stale, s.',
+                      FloatingPointRange(from_value=0.01, to_value=3600.0), False),
+    'diagnostics_period': (ParameterType.PARAMETER_DOUBLE, 1.0,
+                           'Period of /diagnostics, s.',
+                           FloatingPointRange(from_value=0.05, to_value=60.0), True),
+    'max_condition': (ParameterType.PARAMETER_DOUBLE, 1e8,
+                      'Condition number above which a window is reported ill-conditioned.',
+                      FloatingPointRange(from_value=1.0, to_value=1e300), False),
+    'max_pending': (ParameterType.PARAMETER_INTEGER, 20000,
+                    'Most samples held per topic waiting for the other topics.',
+                    IntegerRange(from_value=100, to_value=100_000_000, step=1), False),
+    'latest_only': (ParameterType.PARAMETER_BOOL, True,
+                    'When one message completes several windows, fit only the newest.',
+                    None, False),
+    'qos_depth': (ParameterType.PARAMETER_INTEGER, 1000,
+                  'Keep-last depth of the sample subscriptions (hold >= 1 s of messages).',
+                  IntegerRange(from_value=1, to_value=1_000_000, step=1), True),
+    'hardware_id': (ParameterType.PARAMETER_STRING, '',
+                    'hardware_id of the diagnostic statuses.', None, True),
+}
+_REBUILD_WINDOW = {'window', 'hop', 'order', 'scheme', 'polish', 'lowpass_hz', 'sample_rate_hz'}
+_REBUILD_ALIGNER = {'sample_rate_hz', 'align_tolerance', 'max_pending'}
+
+
+class StartupError(Exception):
+    """An invalid parameter at start; the message names it."""
+
+
+class PwlIdentifierNode(Node):
+    """Online identification node (see the module docstring).
+
+    Raises
+    ------
+    StartupError
+        From the constructor, when a parameter (or the system description) is invalid.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self.desc = self._declare_description()
+        self._declare_settings()
+        self.settings = {name: self.get_parameter(name).value for name in _SETTINGS}
+        try:
+            self._check(self.settings)
+        except SettingsError as exc:
+            raise StartupError(f'invalid parameter {exc}') from None
+        self.aligner = self._make_aligner(self.settings)
+        self.windowed = self._make_windowed(self.settings)
+        self._t0 = time.monotonic()
+        self._last_rx = {c: None for c in self.aligner.channels}
+        self._decode_errors = 0
+        self._extra_problems: list = []
+        self._last_estimate = None
+        self._fitted = self._failed = 0
+        self._fit_time_max = math.nan
+        self._published = 0
+
+        depth = self.settings['qos_depth']
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self._subs = [self.create_subscription(JointTrajectory, ch, partial(self._on_samples, ch),
+                                               qos, raw=True)
+                      for ch in self.aligner.channels]
+        self._estimate_pub = self.create_publisher(
+            JointState, '~/estimate',
+            QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                       reliability=ReliabilityPolicy.RELIABLE))
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._diag_timer = self.create_timer(self.settings['diagnostics_period'],
+                                             self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self.get_logger().info(
+            f'identifying {len(self.desc.dofs)} DOF(s) {list(self.desc.dofs)}, links '
+            f'{[l.name for l in self.desc.links]}, window {self.settings["window"]}, hop '
+            f'{self.settings["hop"]}, p = {self.settings["order"]}, scheme '
+            f'{self.settings["scheme"]}, polish {self.settings["polish"]}')
+
+    # ------------------------------------------------------------------ parameters
+    def _declare(self, name, ptype, default, description, rng=None, read_only=False):
+        d = ParameterDescriptor(name=name, type=ptype, description=description,
+                                read_only=read_only)
+        if isinstance(rng, IntegerRange):
+            d.integer_range = [rng]
+        elif isinstance(rng, FloatingPointRange):
+            d.floating_point_range = [rng]
+        try:
+            self.declare_parameter(name, default, d)
+        except InvalidParameterTypeException as exc:
+            raise StartupError(f"invalid parameter '{name}': wrong type ({exc})") from None
+        except InvalidParameterValueException as exc:
+            raise StartupError(f"invalid parameter '{name}': {exc}") from None
+        except ParameterException as exc:
+            raise StartupError(f"invalid parameter '{name}': {exc}") from None
+        try:
+            return self.get_parameter(name).value
+        except ParameterUninitializedException:
+            return None
+
+    def _declare_description(self) -> SystemDescription:
+        sa, s = ParameterType.PARAMETER_STRING_ARRAY, ParameterType.PARAMETER_STRING
+        flat = {}
+        for key, req, text in (('dofs', True, 'Degrees of freedom, in order.'),
+                               ('links', True, 'Links (spring + parallel damper), in order.'),
+                               ('forced', False, 'DOFs where a measured external force acts.')):
+            v = self._declare(key, sa, Parameter.Type.STRING_ARRAY, text, read_only=True)
+            if v is None:
+                if req:
+                    raise StartupError(f"missing parameter '{key}' (the system description: "
+                                       f"pass it with --params-file)")
+                v = []
+            flat[key] = list(v)
+        for link in flat['links']:
+            if not isinstance(link, str) or not link or '.' in link:
+                raise StartupError(f"invalid parameter 'links': bad link name {link!r}")
+            v = self._declare(f'{link}.between', sa, Parameter.Type.STRING_ARRAY,
+                              f'The two ends of link {link} (a DOF or ground); delta = x_b - x_a.',
+                              read_only=True)
+            if v is None:
+                raise StartupError(f"missing parameter '{link}.between'")
+            flat[f'{link}.between'] = list(v)
+            flat[f'{link}.spring'] = self._declare(
+                f'{link}.spring', s, 'pwl', f"Spring of link {link}: 'pwl' or 'linear'.",
+                read_only=True)
+        try:
+            return SystemDescription.from_parameters(flat)
+        except DescriptionError as exc:
+            raise StartupError(f'invalid system description: {exc}') from None
+
+    def _declare_settings(self):
+        for name, (ptype, default, text, rng, ro) in _SETTINGS.items():
+            self._declare(name, ptype, default, text, rng, ro)
+
+    def _check(self, s):
+        validate_settings(self.desc, window=s['window'], hop=s['hop'], order=s['order'],
+                          scheme=s['scheme'], polish=s['polish'], lowpass_hz=s['lowpass_hz'],
+                          sample_rate_hz=s['sample_rate_hz'])
+        if not 0 < s['align_tolerance'] < 0.5:
+            raise SettingsError('align_tolerance', f'must be in (0, 0.5), got '
+                                                   f'{s["align_tolerance"]!r}')
+
+    def _make_aligner(self, s) -> SampleAligner:
+        period = int(round(1e9 / s['sample_rate_hz'])) if s['sample_rate_hz'] > 0 else None
+        return SampleAligner(self.desc, sample_period_ns=period,
+                             tolerance=s['align_tolerance'], max_pending=s['max_pending'])
+
+    def _make_windowed(self, s) -> WindowedIdentifier:
+        return WindowedIdentifier(self.desc, window=s['window'], hop=s['hop'], order=s['order'],
+                                  scheme=s['scheme'], polish=s['polish'],
+                                  lowpass_hz=s['lowpass_hz'],
+                                  sample_rate_hz=s['sample_rate_hz'])
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        new = dict(self.settings)
+        for p in params:
+            if p.name not in _SETTINGS:
+                return SetParametersResult(successful=False,
+                                           reason=f"'{p.name}' cannot change at runtime")
+            new[p.name] = p.value
+        try:
+            self._check(new)
+        except SettingsError as exc:
+            return SetParametersResult(successful=False, reason=f'rejected: {exc}')
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, params):
+        changed = {p.name for p in params if p.name in _SETTINGS}
+        for p in params:
+            if p.name in _SETTINGS:
+                self.settings[p.name] = p.value
+        if changed & _REBUILD_ALIGNER:
+            self.aligner = self._make_aligner(self.settings)
+            self._last_rx = {c: self._last_rx.get(c) for c in self.aligner.channels}
+        if changed & _REBUILD_WINDOW:
+            self.windowed = self._make_windowed(self.settings)
+            self._last_estimate = None
+        if changed:
+            self.get_logger().info(f'parameters changed: {sorted(changed)}; window restarted'
+                                   if changed & (_REBUILD_WINDOW | _REBUILD_ALIGNER) else
+                                   f'parameters changed: {sorted(changed)}')
+
+    # ------------------------------------------------------------------ samples
+    def _on_samples(self, channel: str, raw: bytes):
+        self._last_rx[channel] = time.monotonic()
+        try:
+            block = cdr.decode_joint_trajectory(raw)
+        except cdr.CdrError as exc:
+            self._decode_errors += 1
+            self._extra_problems.append(('decode', f'{channel}: {exc}'))
+            return
+        try:
+            aligned = self.aligner.push_block(channel, block)
+            if len(aligned) == 0 and not aligned.reset:
+                return
+            estimates = self.windowed.push(aligned.t_ns, aligned.acceleration,
+                                           aligned.velocity, aligned.displacement,
+                                           aligned.force, reset=aligned.reset,
+                                           latest_only=self.settings['latest_only'])
+        except Exception as exc:  # noqa: BLE001 - hostile input must never stop the node
+            self._extra_problems.append(('internal', f'{channel}: {exc.__class__.__name__}: '
+                                                     f'{exc}'))
+            self.get_logger().error(f'internal error on {channel}: {exc!r}')
+            return
+        for est in estimates:
+            self._on_estimate(est)
+
+    def _on_estimate(self, est):
+        self._last_estimate = est
+        self._fit_time_max = est.fit_time_s if math.isnan(self._fit_time_max) else \
+            max(self._fit_time_max, est.fit_time_s)
+        if not est.ok:
+            self._failed += 1
+            self.get_logger().warn(f'window {est.index} not identified: {est.error}',
+                                   throttle_duration_sec=1.0)
+            return
+        self._fitted += 1
+        params = est.parameters()
+        se = est.std_errors()
+        names = list(params)
+        self._estimate_pub.publish(cdr.encode_joint_state(
+            est.t_end_ns, names, [params[n] for n in names],
+            [se.get(n, math.nan) for n in names]))
+        self._published += 1
+
+    # ------------------------------------------------------------------ diagnostics
+    def _publish_diagnostics(self):
+        now = time.monotonic()
+        silent = {c: (None if t is None else now - t) for c, t in self._last_rx.items()}
+        stats = self.aligner.stats.as_dict()
+        stats['bad_messages'] += self._decode_errors
+        problems = self.aligner.take_problems() + self._extra_problems
+        self._extra_problems = []
+        rin = input_report(stats, problems, silent, self.settings['stale_timeout'],
+                           self.aligner.pending(), self.aligner.period_ns)
+        settings = {k: self.settings[k] for k in ('window', 'hop', 'order', 'scheme', 'polish',
+                                                  'lowpass_hz')}
+        rest = estimate_report(self._last_estimate, filled=self.windowed.filled,
+                               window=self.windowed.window, windows_fitted=self._fitted,
+                               windows_failed=self._failed,
+                               windows_skipped=self.windowed.skipped,
+                               max_condition=self.settings['max_condition'],
+                               settings=settings, fit_time_max_s=self._fit_time_max)
+        name = self.get_fully_qualified_name().lstrip('/')
+        hw = self.settings['hardware_id'] or name
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        for suffix, rep in (('input', rin), ('estimate', rest)):
+            st = DiagnosticStatus()
+            st.level = bytes([min(max(rep.level, 0), 3)])
+            st.name = f'{name}: {suffix}'
+            st.message = rep.message
+            st.hardware_id = hw
+            st.values = [KeyValue(key=k, value=str(v)) for k, v in rep.values.items()]
+            msg.status.append(st)
+        self._diag_pub.publish(msg)
+        if rest.level == ERROR:
+            self.get_logger().warn(rest.message, throttle_duration_sec=5.0)
+
+
+def main(args=None):
+    """Console script ``pwl_identifier_node``."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = PwlIdentifierNode()
+        rclpy.spin(node)
+    except StartupError as exc:
+        print(f'{NODE_NAME}: {exc}', file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
