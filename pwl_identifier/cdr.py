@@ -33,7 +33,8 @@ import numpy as np
 __all__ = [
     'FIELDS', 'TOPIC_FIELD', 'CdrError', 'TrajectoryBlock', 'JointStateData',
     'encode_joint_trajectory', 'decode_joint_trajectory', 'encode_joint_state',
-    'decode_joint_state', 'ns_to_time', 'time_to_ns',
+    'decode_joint_state', 'ns_to_time', 'time_to_ns', 'TrajectoryBatch',
+    'decode_joint_trajectory_batch',
 ]
 
 FIELDS = ('positions', 'velocities', 'accelerations', 'effort')
@@ -565,3 +566,141 @@ def decode_joint_state(buf) -> JointStateData:
     vel = r.f64seq('velocity')
     eff = r.f64seq('effort')
     return JointStateData(stamp, frame, names, pos, vel, eff)
+
+
+# --------------------------------------------------------------------------------------------
+# many messages at once (bag reading)
+
+@dataclass
+class TrajectoryBatch:
+    """``m`` JointTrajectory messages of one layout, decoded together.
+
+    Attributes
+    ----------
+    stamps_ns : ndarray, shape (m,), int64
+        ``header.stamp`` of each message.
+    frame_id : str
+    joint_names : list of str
+        Shared by all rows.
+    offsets_ns : ndarray, shape (m, k), int64
+        ``time_from_start`` of each point.
+    positions, velocities, accelerations, effort : ndarray, shape (m, k, n), float64
+        NaN where the field's length is not ``n`` (the same for every row).
+    lengths : ndarray, shape (k, 4), int64
+        Field lengths of every point (shared by all rows).
+    ok : ndarray, shape (m,), bool
+        Rows that have this layout; the others hold garbage and must be decoded one by one.
+    """
+
+    stamps_ns: np.ndarray
+    frame_id: str
+    joint_names: list
+    offsets_ns: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    accelerations: np.ndarray
+    effort: np.ndarray
+    lengths: np.ndarray
+    ok: np.ndarray
+
+    def field(self, name: str) -> np.ndarray:
+        """The ``(m, k, n)`` array of field ``name`` (one of :data:`FIELDS` or a topic name)."""
+        return getattr(self, TOPIC_FIELD.get(name, name))
+
+
+def decode_joint_trajectory_batch(data: np.ndarray, starts: np.ndarray,
+                                  length: int) -> TrajectoryBatch | None:
+    """Decode the ``JointTrajectory`` messages ``data[s:s + length]`` for ``s`` in ``starts``.
+
+    The first message fixes the layout (frame_id, joint names, number of points, field lengths
+    of each point, all points of one field length set); every message of the same byte length
+    whose header bytes (all but the stamp) and element counts equal the first one's has that
+    layout and is decoded by fancy indexing, with no loop over messages or points.
+
+    Parameters
+    ----------
+    data : ndarray of uint8, 1-D
+        A buffer holding the messages (e.g. a decompressed MCAP chunk).
+    starts : ndarray of int, shape (m,)
+        Offset of each message in ``data``; each message is ``length`` bytes long.
+    length : int
+        The common byte length.
+
+    Returns
+    -------
+    TrajectoryBatch or None
+        None when the first message is malformed or its points do not share one set of field
+        lengths (decode such messages one by one with :func:`decode_joint_trajectory`).
+    """
+    starts = np.asarray(starts, np.int64)
+    m = starts.shape[0]
+    if m == 0 or length < 4:
+        return None
+    first = data[starts[0]:starts[0] + length]
+    try:
+        r = _Reader(first, 'JointTrajectory')
+        r.time_ns('header.stamp')
+        frame = r.string('header.frame_id')
+        names = r.strings('joint_names')
+        k = r.count('points', _POINT_MIN)
+    except CdrError:
+        return None
+    n = len(names)
+    p0 = r.pos
+    rel0 = p0 - _ORIGIN
+    if k:
+        if _regular_points(r, k, n) is None:
+            return None
+        lens = [0, 0, 0, 0]
+        pos = p0
+        for i in range(4):   # point 0's lengths (valid: _regular_points accepted them)
+            pos += (-(pos - _ORIGIN)) % 4
+            lens[i] = _U32.unpack_from(first, pos)[0]
+            pos += 4
+            if lens[i]:
+                pos += (-(pos - _ORIGIN)) % 8 + 8 * lens[i]
+        c0, d0, t0, size0 = _layout(rel0, lens)
+        c1, d1, t1, stride = _layout(rel0 + size0, lens)
+        pstart = np.empty(k, np.int64)           # each point's start in the message
+        pstart[0] = p0
+        pstart[1:] = p0 + size0 + stride * np.arange(k - 1)
+    else:
+        lens = [0, 0, 0, 0]
+    # rows with the same header bytes (not the stamp) and the same element counts
+    fixed = np.concatenate([np.arange(0, 4), np.arange(12, p0)])
+    cols = [fixed]
+    if k:
+        cnt = np.empty((k, 4), np.int64)
+        cnt[0] = c0
+        cnt[1:] = c1
+        cnt = (pstart[:, None] + cnt).reshape(-1)
+        cols.append((cnt[:, None] + np.arange(4)).reshape(-1))
+    cols = np.concatenate(cols)
+    if cols.size and cols.max() >= length:
+        return None
+    g = data[starts[:, None] + cols]
+    ok = (g == g[0]).all(axis=1)
+    sidx = starts[:, None] + np.arange(4, 12)
+    st = data[sidx].copy().view('<u4')
+    stamps = st[:, 0].view('<i4').astype(np.int64) * _NS + st[:, 1].astype(np.int64)
+    fields = []
+    if k:
+        tpos = pstart + np.where(np.arange(k) == 0, t0, t1)
+        tt = data[starts[:, None] + (tpos[:, None] + np.arange(8)).reshape(-1)]
+        tt = tt.reshape(m, k, 8).copy().view('<u4')
+        offsets = tt[..., 0].view('<i4').astype(np.int64) * _NS + tt[..., 1].astype(np.int64)
+        for i, L in enumerate(lens):
+            if L == n and n > 0:
+                dpos = pstart + np.where(np.arange(k) == 0, d0[i], d1[i])
+                idx = (dpos[:, None] + np.arange(8 * n)).reshape(-1)
+                v = data[starts[:, None] + idx].view('<f8').reshape(m, k, n).astype(np.float64)
+                fields.append(v)
+            else:
+                fields.append(np.full((m, k, n), np.nan))
+    else:
+        offsets = np.empty((m, 0), np.int64)
+        fields = [np.empty((m, 0, n)) for _ in FIELDS]
+    lengths = np.empty((k, 4), np.int64)
+    lengths[:] = lens
+    return TrajectoryBatch(stamps, frame, names, offsets, fields[0], fields[1], fields[2],
+                           fields[3], lengths, ok)

@@ -1,0 +1,21 @@
+"""rosbag2-compatible MCAP bags: write, read (fast), recover, record, play, inspect.
+
+The file format is what rosbag2's MCAP storage writes on ROS 2 Jazzy (see :mod:`.format`), so a
+bag written here plays with ``ros2 bag play`` and opens in Foxglove, and a bag recorded by
+``ros2 bag record -s mcap`` reads here. The library modules (``format``, ``writer``, ``reader``,
+``recover``, ``info``) import no ROS; ``record`` and ``play`` are the ROS 2 nodes; ``cli`` is the
+``pwl_bag`` console script.
+"""
+from .format import (DEFAULT_QOS, DIAGNOSTIC_ARRAY_TYPE, JOINT_STATE_TYPE, SAMPLE_QOS,
+                     SAMPLE_TOPICS, TRAJECTORY_TYPE, TRUTH_QOS, BagError, QosProfile,
+                     message_definition)
+from .reader import (BagReader, BagSamples, TopicSamples, iter_messages, read_samples,
+                     read_truth)
+from .writer import BagWriter
+
+__all__ = [
+    'BagError', 'BagWriter', 'BagReader', 'BagSamples', 'TopicSamples', 'QosProfile',
+    'iter_messages', 'read_samples', 'read_truth', 'message_definition',
+    'SAMPLE_TOPICS', 'TRAJECTORY_TYPE', 'JOINT_STATE_TYPE', 'DIAGNOSTIC_ARRAY_TYPE',
+    'SAMPLE_QOS', 'TRUTH_QOS', 'DEFAULT_QOS',
+]

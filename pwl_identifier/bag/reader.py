@@ -1,0 +1,404 @@
+"""Read rosbag2 MCAP bags: raw messages, the sample topics as numpy arrays, the truth.
+
+:func:`read_samples` is the fast path of offline identification: each chunk is decompressed
+once, its messages are found through the MCAP message indexes and decoded in batches of one
+layout (:func:`pwl_identifier.cdr.decode_joint_trajectory_batch`), so the time spent per
+message is a few array operations, not a Python loop.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Iterable, Iterator, Sequence
+
+import numpy as np
+
+from .. import cdr
+from .format import (JOINT_STATE_TYPE, SAMPLE_TOPICS, TRAJECTORY_TYPE, BagError,
+                     parse_offered_qos)
+from .mcap_io import (Channel, McapFile, Schema, locate_messages, read_loose_message,
+                      scan_chunk_messages)
+
+__all__ = ['BagReader', 'TopicSamples', 'BagSamples', 'iter_messages', 'read_samples',
+           'read_truth', 'match_topic']
+
+
+def match_topic(topic: str, name: str, namespace: str | None = None) -> bool:
+    """Whether recorded ``topic`` is the relative name ``name`` (in ``namespace`` if given).
+
+    ``/velocity`` and ``/rig1/velocity`` both match ``velocity``; with ``namespace='/rig1'``
+    only the second does. An absolute ``name`` must match exactly.
+    """
+    if name.startswith('/'):
+        return topic == name
+    if namespace is not None:
+        ns = '/' + namespace.strip('/')
+        return topic == (ns.rstrip('/') + '/' + name if ns != '/' else '/' + name)
+    return topic == name or topic.endswith('/' + name)
+
+
+@dataclass
+class TopicSamples:
+    """The samples of one sample topic, concatenated over the bag, sorted by time.
+
+    Attributes
+    ----------
+    topic : str
+        The recorded topic name.
+    names : list of str
+        ``joint_names`` (the DOF names).
+    times_ns : ndarray, shape (N,), int64
+        Sample times ``header.stamp + time_from_start``.
+    values : ndarray, shape (N, len(names)), float64
+        The topic's field (SI units); NaN rows where a point lacked it.
+    message_count : int
+    """
+
+    topic: str
+    names: list
+    times_ns: np.ndarray
+    values: np.ndarray
+    message_count: int
+
+
+@dataclass
+class BagSamples:
+    """What :func:`read_samples` found: per relative topic name, its :class:`TopicSamples`."""
+
+    path: str
+    topics: dict = field(default_factory=dict)
+    truth: dict | None = None
+    timing: dict = field(default_factory=dict)     # seconds spent: read/decode/sort
+
+    def __getitem__(self, name: str) -> TopicSamples:
+        return self.topics[name]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.topics
+
+
+class BagReader:
+    """An open MCAP bag (memory mapped).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    allow_truncated : bool, optional
+        Read an unfinished file (no summary) by scanning its complete chunks instead of
+        raising :class:`BagError`.
+    """
+
+    def __init__(self, path, *, allow_truncated: bool = False):
+        self.file = McapFile(path, allow_truncated=allow_truncated)
+        self.path = self.file.path
+        c = self.file.contents
+        self.schemas: dict[int, Schema] = dict(c.schemas)
+        self.channels: dict[int, Channel] = dict(c.channels)
+        self._scanned: dict[int, tuple] = {}
+        if not c.has_summary:
+            self._scan_chunks()
+
+    def close(self):
+        self._scanned.clear()
+        self.file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ------------------------------------------------------------------ metadata
+    @property
+    def contents(self):
+        return self.file.contents
+
+    def type_of(self, channel_id: int) -> str:
+        ch = self.channels[channel_id]
+        sc = self.schemas.get(ch.schema_id)
+        return sc.name if sc else ''
+
+    def topics(self) -> dict[str, str]:
+        """``{topic: type_name}``."""
+        return {ch.topic: self.type_of(cid) for cid, ch in self.channels.items()}
+
+    def qos(self, topic: str):
+        """The offered QoS profiles recorded for ``topic`` (list of QosProfile)."""
+        for ch in self.channels.values():
+            if ch.topic == topic:
+                return parse_offered_qos(ch.metadata.get('offered_qos_profiles', ''))
+        raise BagError(f"{self.path} has no topic '{topic}'")
+
+    def message_counts(self) -> dict[str, int]:
+        """``{topic: count}`` (from Statistics when present, else by counting)."""
+        st = self.file.contents.statistics
+        if st is not None and st.channel_message_counts:
+            return {ch.topic: int(st.channel_message_counts.get(cid, 0))
+                    for cid, ch in self.channels.items()}
+        counts = {ch.topic: 0 for ch in self.channels.values()}
+        for topic, _t, _lt, _d in self.iter_messages():
+            counts[topic] += 1
+        return counts
+
+    def find_channel(self, name: str, type_name: str | None, namespace: str | None = None,
+                     required: bool = True) -> Channel | None:
+        """The one channel whose topic matches relative ``name`` (see :func:`match_topic`).
+
+        Raises
+        ------
+        BagError
+            No such topic (when ``required``), several candidates, or another type.
+        """
+        cands = [ch for ch in self.channels.values() if match_topic(ch.topic, name, namespace)]
+        if not cands:
+            if not required:
+                return None
+            have = ', '.join(sorted(self.topics())) or 'none'
+            raise BagError(f"{self.path} has no '{name}' topic (topics in the bag: {have})")
+        if len(cands) > 1:
+            raise BagError(f"{self.path} has several '{name}' topics "
+                           f"({', '.join(sorted(c.topic for c in cands))}): choose a namespace")
+        ch = cands[0]
+        if type_name is not None and self.type_of(ch.id) != type_name:
+            raise BagError(f"topic {ch.topic} in {self.path} has type "
+                           f"{self.type_of(ch.id) or 'unknown'}, expected {type_name}")
+        if ch.message_encoding != 'cdr':
+            raise BagError(f"topic {ch.topic} in {self.path} has message encoding "
+                           f"'{ch.message_encoding}', expected cdr")
+        return ch
+
+    # ------------------------------------------------------------------ chunks
+    def _scan_chunks(self):
+        """No summary: open every chunk once for its schemas, channels and message positions."""
+        good = []
+        for ch in self.file.contents.chunks:
+            try:
+                data = self.file.chunk_records(ch)
+                schemas, channels, msgs = scan_chunk_messages(data)
+            except BagError as e:
+                self.file.contents.problems.append(str(e))
+                continue
+            for s in schemas:
+                self.schemas.setdefault(s.id, s)
+            for c in channels:
+                self.channels.setdefault(c.id, c)
+            good.append(ch)
+        self.file.contents.chunks = good
+
+    def _chunk_messages(self, ch, data: np.ndarray, channel_ids: set) -> dict:
+        """``{channel_id: (log_times, starts, lengths)}`` of one chunk's messages, file order."""
+        out = {}
+        if ch.message_index_offsets:
+            for cid in channel_ids:
+                idx = self.file.message_index(ch, cid)
+                if idx is None or idx.shape[0] == 0:
+                    continue
+                order = np.argsort(idx[:, 1], kind='stable')
+                lt, st, ln = locate_messages(data, idx[order, 1], cid,
+                                             f'{self.path}: chunk at offset {ch.offset}')
+                out[cid] = (lt, st, ln)
+            return out
+        _s, _c, msgs = scan_chunk_messages(data)
+        per: dict[int, list] = {}
+        for cid, lt, _pt, _seq, s, e in msgs:
+            if cid in channel_ids:
+                per.setdefault(cid, []).append((lt, s, e - s))
+        for cid, rows in per.items():
+            a = np.array(rows, np.int64).reshape(-1, 3)
+            out[cid] = (a[:, 0], a[:, 1], a[:, 2])
+        return out
+
+    # ------------------------------------------------------------------ messages
+    def iter_messages(self, topics: Iterable[str] | None = None
+                      ) -> Iterator[tuple[str, str, int, bytes]]:
+        """``(topic, type_name, log_time_ns, data)`` in log-time order.
+
+        Parameters
+        ----------
+        topics : iterable of str, optional
+            Recorded topic names (exact) or relative names (see :func:`match_topic`).
+        """
+        want = self._select(topics)
+        if not want:
+            return
+        chunks = self.file.contents.chunks
+        loose = self.file.contents.loose_messages
+        overlapping = loose or any(b.start_time < a.end_time for a, b in zip(chunks, chunks[1:]))
+        if overlapping:
+            yield from sorted(self._iter_file_order(want), key=lambda r: r[2])
+        else:
+            yield from self._iter_file_order(want, sort_chunk=True)
+
+    def _select(self, topics) -> set:
+        if topics is None:
+            return set(self.channels)
+        names = list(topics)
+        want = {cid for cid, ch in self.channels.items()
+                if any(match_topic(ch.topic, n) for n in names)}
+        return want
+
+    def _iter_file_order(self, want: set, sort_chunk: bool = False):
+        types = {cid: self.type_of(cid) for cid in want}
+        for ch in self.file.contents.chunks:
+            data = self.file.chunk_records(ch)
+            found = self._chunk_messages(ch, data, want)
+            rows = []
+            for cid, (lt, st, ln) in found.items():
+                rows.extend(zip(lt.tolist(), st.tolist(), ln.tolist(), [cid] * lt.shape[0]))
+            if sort_chunk:
+                rows.sort(key=lambda r: (r[0], r[1]))
+            for lt, s, n, cid in rows:
+                yield self.channels[cid].topic, types[cid], lt, data[s:s + n].tobytes()
+        for off in self.file.contents.loose_messages:
+            cid, lt, _pt, _seq, d = read_loose_message(self.file.mv, off)
+            if cid in want:
+                yield self.channels[cid].topic, types[cid], lt, d
+
+    # ------------------------------------------------------------------ samples
+    def read_samples(self, topics: Sequence[str] = SAMPLE_TOPICS, *,
+                     namespace: str | None = None, required: Sequence[str] | None = None,
+                     truth: bool = True) -> BagSamples:
+        """The samples of the sample topics as arrays (see :func:`read_samples`)."""
+        t0 = time.perf_counter()
+        required = list(topics) if required is None else list(required)
+        chans = {}
+        for name in topics:
+            ch = self.find_channel(name, TRAJECTORY_TYPE, namespace, required=name in required)
+            if ch is not None:
+                chans[ch.id] = name
+        parts: dict[int, list] = {cid: [] for cid in chans}
+        names: dict[int, list] = {}
+        counts = {cid: 0 for cid in chans}
+        t_read = t_decode = 0.0
+        for ch in self.file.contents.chunks:
+            ta = time.perf_counter()
+            data = self.file.chunk_records(ch)
+            found = self._chunk_messages(ch, data, set(chans))
+            tb = time.perf_counter()
+            t_read += tb - ta
+            for cid, (lt, st, ln) in found.items():
+                topic = self.channels[cid].topic
+                fld = cdr.TOPIC_FIELD[chans[cid]]
+                counts[cid] += lt.shape[0]
+                for L in np.unique(ln):
+                    sel = st[ln == L]
+                    self._decode_group(data, sel, int(L), fld, topic, names, cid, parts[cid])
+            t_decode += time.perf_counter() - tb
+        for off in self.file.contents.loose_messages:
+            cid, _lt, _pt, _seq, d = read_loose_message(self.file.mv, off)
+            if cid in chans:
+                counts[cid] += 1
+                self._decode_one(d, cdr.TOPIC_FIELD[chans[cid]], self.channels[cid].topic,
+                                 names, cid, parts[cid])
+        tc = time.perf_counter()
+        out = BagSamples(self.path)
+        for cid, name in chans.items():
+            topic = self.channels[cid].topic
+            if not parts[cid]:
+                raise BagError(f'topic {topic} in {self.path} has no messages')
+            times = np.concatenate([p[0] for p in parts[cid]])
+            n = len(names[cid])
+            values = np.concatenate([p[1].reshape(-1, n) for p in parts[cid]])
+            if times.size > 1 and (np.diff(times) < 0).any():
+                order = np.argsort(times, kind='stable')
+                times, values = times[order], values[order]
+            out.topics[name] = TopicSamples(topic, list(names[cid]), times, values, counts[cid])
+        t_sort = time.perf_counter() - tc
+        if truth:
+            out.truth = self.read_truth(namespace=namespace)
+        out.timing = {'read_decompress_s': t_read, 'decode_s': t_decode, 'concat_sort_s': t_sort,
+                      'total_s': time.perf_counter() - t0}
+        return out
+
+    def _check_names(self, names, cid, got, topic):
+        have = names.setdefault(cid, list(got))
+        if have != list(got):
+            raise BagError(f'joint_names on {topic} in {self.path} change from {have} to '
+                           f'{list(got)}')
+
+    def _decode_group(self, data, starts, L, fld, topic, names, cid, out):
+        b = cdr.decode_joint_trajectory_batch(data, starts, L)
+        bad = starts
+        if b is not None:
+            self._check_names(names, cid, b.joint_names, topic)
+            ok = b.ok
+            if ok.any():
+                t = (b.stamps_ns[ok, None] + b.offsets_ns[ok]).reshape(-1)
+                out.append((t, b.field(fld)[ok].reshape(t.shape[0], -1)))
+            bad = starts[~ok]
+        for s in bad.tolist():
+            self._decode_one(data[s:s + L], fld, topic, names, cid, out)
+
+    def _decode_one(self, buf, fld, topic, names, cid, out):
+        try:
+            blk = cdr.decode_joint_trajectory(buf)
+        except cdr.CdrError as e:
+            raise BagError(f'a message on {topic} in {self.path} is malformed: {e}') from None
+        self._check_names(names, cid, blk.joint_names, topic)
+        out.append((blk.stamp_ns + blk.offsets_ns, blk.field(fld)))
+
+    # ------------------------------------------------------------------ truth
+    def read_truth(self, name: str = 'truth', namespace: str | None = None) -> dict | None:
+        """The simulator's ``~/truth`` (last message) as ``{parameter: value}``, or None."""
+        ch = self.find_channel(name, JOINT_STATE_TYPE, namespace, required=False)
+        if ch is None:
+            return None
+        last = None
+        for _topic, _type, _lt, d in self.iter_messages([ch.topic]):
+            last = d
+        if last is None:
+            return None
+        try:
+            return cdr.decode_joint_state(last).as_dict()
+        except cdr.CdrError as e:
+            raise BagError(f'the message on {ch.topic} in {self.path} is malformed: {e}') from None
+
+
+def iter_messages(path, topics: Iterable[str] | None = None
+                  ) -> Iterator[tuple[str, str, int, bytes]]:
+    """``(topic, type_name, log_time_ns, data)`` of every message of ``path``, log-time order.
+
+    Raises
+    ------
+    BagError
+        Missing, truncated or non-MCAP file.
+    """
+    with BagReader(path) as r:
+        yield from r.iter_messages(topics)
+
+
+def read_samples(path, topics: Sequence[str] = SAMPLE_TOPICS, *, namespace: str | None = None,
+                 required: Sequence[str] | None = None, truth: bool = True) -> BagSamples:
+    """Read the sample topics of a bag into numpy arrays, fast.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    topics : sequence of str, optional
+        Relative topic names (default the four sample topics); each must be a
+        ``trajectory_msgs/msg/JointTrajectory`` topic.
+    namespace : str, optional
+        Only topics in this namespace (when a bag holds several rigs).
+    required : sequence of str, optional
+        Topics that must be present (default: all of ``topics``).
+    truth : bool, optional
+        Also read ``~/truth`` (``sensor_msgs/msg/JointState``) into ``BagSamples.truth``.
+
+    Returns
+    -------
+    BagSamples
+        ``samples['velocity'].times_ns`` (int64 ns), ``.values`` (N, n) and ``.names``.
+
+    Raises
+    ------
+    BagError
+        Missing/truncated/non-MCAP file, missing topic, wrong type, malformed message.
+    """
+    with BagReader(path) as r:
+        return r.read_samples(topics, namespace=namespace, required=required, truth=truth)
+
+
+def read_truth(path, namespace: str | None = None) -> dict | None:
+    """``{parameter: true value}`` from the bag's ``~/truth`` topic, or None without one."""
+    with BagReader(path) as r:
+        return r.read_truth(namespace=namespace)
