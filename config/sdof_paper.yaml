@@ -14,6 +14,13 @@
     duration: 4.0
     excitation:
       x: {type: harmonic, amplitude: 600.0, frequency: 60.0}
+    substeps: 0                # RK4 steps per sample; 0 = default (16)
+    noise: 0.0                 # measurement noise, fraction of each channel's RMS (paper: 0.05)
+    seed: 0
+    samples_per_message: 10
+    realtime: true             # false: as fast as the subscribers take it, without loss
+    wait_for_subscribers: -1   # -1: 0 when realtime, 1 otherwise
+    exit_when_done: true
     # --- pwl_identifier_node ---
     window: 1000
     hop: 500

@@ -1,0 +1,358 @@
+"""``pwl_sim_node``: publish a simulation on the four sample topics and ``~/truth``.
+
+Usage (a real Jazzy install: ``ros2 run pwl_identifier pwl_sim_node --ros-args ...``)::
+
+    pwl_sim_node --ros-args --params-file config/sdof_paper.yaml [-p realtime:=false]
+
+Parameters (all declared with descriptors and ranges, checked at start; an invalid one stops the
+node with a message naming it and exit code 2): the system description and its true values
+(``dofs``, ``links``, ``forced``, ``<link>.between``, ``<link>.spring``, ``<dof>.m``,
+``<link>.c``, ``<link>.k1``/``k2``/``xs`` or ``<link>.k``), the excitation of every forced DOF
+(``excitation.<dof>.type`` and that kind's parameters, :mod:`pwl_sim.excitation`), the initial
+conditions ``initial.<dof>.x`` / ``initial.<dof>.v``, and the settings of
+:data:`pwl_sim.params.SETTINGS` (``rate_hz``, ``duration``, ``substeps``, ``noise``,
+``noise_window``, ``seed``, ``samples_per_message``, ``realtime``, ``wait_for_subscribers``,
+``exit_when_done``, ``start_time``). Parameters cannot change at run time.
+
+Topics: ``acceleration``, ``velocity``, ``displacement``, ``force``
+(``trajectory_msgs/msg/JointTrajectory``, reliable, keep-last with a depth of one second of
+messages), ``~/truth`` (``sensor_msgs/msg/JointState``, transient local, published once).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import deque
+
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from pwl_identifier.system import DescriptionError, SystemDescription
+
+from .excitation import KINDS, ExcitationError
+from .messages import SAMPLE_TOPICS, encode_messages, truth_layout
+from .params import (INITIAL_LIMIT, SETTINGS, SimSettings, check_setting,
+                     simulator_from_parameters)
+from .simulation import SimulationError
+
+NODE_NAME = 'pwl_sim_node'
+_ACK_TIMEOUT = Duration(seconds=0.2)
+_FINAL_ACK_TIMEOUT_S = 10.0
+_BATCH_SECONDS = 0.05        # simulate this much at a time (then split into messages)
+_LIST_KEYS = {'frequencies', 'phases'}
+
+
+class ConfigError(Exception):
+    """An invalid parameter; the message names it."""
+
+
+class SimulationDone(Exception):
+    """Raised from a callback when everything is published and ``exit_when_done`` is true."""
+
+
+def _float_desc(description, lo=None, hi=None):
+    d = ParameterDescriptor(description=description)
+    if lo is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi),
+                                                     step=0.0)]
+    return d
+
+
+def _int_desc(description, lo, hi):
+    return ParameterDescriptor(description=description,
+                               integer_range=[IntegerRange(from_value=int(lo), to_value=int(hi),
+                                                           step=1)])
+
+
+class SimNode(Node):
+    """The simulator node: one :class:`pwl_sim.Simulator`, four publishers and the truth."""
+
+    def __init__(self):
+        super().__init__(NODE_NAME)
+        self._declared: list[str] = []
+        flat, desc, settings = self._read_parameters()
+        self.desc = desc
+        self.settings = settings
+        try:
+            self.sim = simulator_from_parameters(flat, desc, settings)
+        except (DescriptionError, ExcitationError, SimulationError) as exc:
+            raise ConfigError(str(exc)) from None
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        depth = settings.qos_depth
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self._pubs = {topic: self.create_publisher(JointTrajectory, topic, qos)
+                      for topic in SAMPLE_TOPICS}
+        truth_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                               reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._truth_pub = self.create_publisher(JointState, '~/truth', truth_qos)
+        self._start_ns = int(round(settings.start_time * 1e9))
+        self._publish_truth()
+
+        self._n_total = settings.n_samples
+        self._spm = settings.samples_per_message
+        self._queue: deque = deque()          # (stamp_ns, {topic: bytes}) ready to publish
+        self._generated = 0                   # samples simulated
+        self._published_msgs = 0
+        self._published_samples = 0
+        self._batch = self._spm * max(1, math.ceil(_BATCH_SECONDS * settings.rate_hz / self._spm))
+        self._since_ack = 0
+        self._ack_every = max(1, depth // 2)
+        self._waiting_ack = False
+        self._t_wall0: float | None = None
+        self._finished = False
+        self._need = settings.subscribers_needed
+        period = self._spm / settings.rate_hz if settings.realtime else 0.0
+        self._timer = self.create_timer(min(period, 0.1) if settings.realtime else 0.001,
+                                        self._tick)
+        self.get_logger().info(
+            f'{desc.n_dofs} DOF(s) {list(desc.dofs)}, forced {list(desc.forced)}; '
+            f'{settings.rate_hz:g} Hz, {self.sim.substeps} RK4 substeps, '
+            f"duration {settings.duration:g} s{' (until stopped)' if not settings.duration else ''}"
+            f', {self._spm} samples/message, '
+            f"{'real time' if settings.realtime else 'as fast as subscribers take it'}"
+            + (f', waiting for {self._need} subscriber(s)' if self._need else ''))
+
+    # ------------------------------------------------------------------ parameters
+    def _declare(self, name, value, descriptor):
+        try:
+            p = self.declare_parameter(name, value, descriptor)
+        except ParameterException as exc:
+            raise ConfigError(f"parameter '{name}': {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"parameter '{name}': {exc}") from None
+        self._declared.append(name)
+        return p.value
+
+    def _read_parameters(self):
+        overrides = dict(getattr(self, '_parameter_overrides', {}) or {})
+        flat: dict = {}
+        for key in ('dofs', 'links', 'forced'):
+            v = self._declare(key, Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+                description={'dofs': 'degree-of-freedom names', 'links': 'link names',
+                             'forced': 'DOFs where a force acts and is measured'}[key]))
+            if v is None and key != 'forced':
+                raise ConfigError(f"parameter '{key}' is missing (give the system description "
+                                  'with --params-file)')
+            flat[key] = list(v) if v is not None else []
+        for link in flat['links']:
+            v = self._declare(f'{link}.between', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+                description=f'the two ends of link {link} (a DOF or ground); '
+                            'delta = x_b - x_a'))
+            if v is None:
+                raise ConfigError(f"parameter '{link}.between' is missing")
+            flat[f'{link}.between'] = list(v)
+            flat[f'{link}.spring'] = self._declare(f'{link}.spring', 'pwl', ParameterDescriptor(
+                description=f"spring of link {link}: 'pwl' (Eq. 1) or 'linear'"))
+        for dof in flat['dofs']:
+            self._truth_value(flat, f'{dof}.m', f'mass of {dof}, kg', 1e12)
+        for link in flat['links']:
+            self._truth_value(flat, f'{link}.c', f'damping of link {link}, N s/m', 1e15)
+            keys = ('k1', 'k2', 'xs') if flat[f'{link}.spring'] == 'pwl' else ('k',)
+            for k in keys:
+                what = {'k1': 'primary stiffness, N/m', 'k2': 'secondary stiffness, N/m',
+                        'xs': 'knot, m', 'k': 'stiffness, N/m'}[k]
+                self._truth_value(flat, f'{link}.{k}', f'{what} of link {link}',
+                                  1e6 if k == 'xs' else 1e15)
+        try:
+            desc = SystemDescription.from_parameters(flat)
+            desc.require_truth('pwl_sim_node')
+        except DescriptionError as exc:
+            raise ConfigError(str(exc)) from None
+
+        values = {}
+        for s in SETTINGS:
+            if s.type is bool:
+                d = ParameterDescriptor(description=s.description)
+                default = s.default
+            elif s.type is int:
+                d = _int_desc(s.description, s.lo, s.hi)
+                default = int(s.default)
+            else:
+                d = _float_desc(s.description, s.lo, s.hi)
+                default = float(s.default)
+            v = self._declare(s.name, default, d)
+            try:
+                values[s.name] = check_setting(s.name, v)
+            except SimulationError as exc:
+                raise ConfigError(str(exc)) from None
+        settings = SimSettings(**values)
+        flat.update(values)
+
+        for dof in desc.forced:
+            prefix = f'excitation.{dof}.'
+            kind = self._declare(prefix + 'type', Parameter.Type.STRING, ParameterDescriptor(
+                description=f"excitation of {dof}: one of {sorted(KINDS)}"))
+            if kind is None:
+                raise ConfigError(f"parameter '{prefix}type' is missing (every forced DOF needs "
+                                  'an excitation; use type: none for no force)')
+            flat[prefix + 'type'] = kind
+            if kind not in KINDS:
+                raise ConfigError(f"'{prefix}type' must be one of {sorted(KINDS)}, got {kind!r}")
+            required, optional = KINDS[kind]
+            for key in required + optional:
+                if key in _LIST_KEYS:
+                    v = self._declare(prefix + key, Parameter.Type.DOUBLE_ARRAY,
+                                      ParameterDescriptor(description=f'{key} of the {kind} '
+                                                          f'excitation of {dof}'))
+                    if v is not None:
+                        v = list(v)
+                else:
+                    unit = {'phase': 'rad', 'sweep_time': 's'}.get(
+                        key, 'N' if key == 'amplitude' else 'Hz')
+                    v = self._declare(prefix + key, Parameter.Type.DOUBLE, _float_desc(
+                        f'{key} of the {kind} excitation of {dof}, {unit}', -1e12, 1e12))
+                if v is not None:
+                    flat[prefix + key] = v
+        for dof in desc.dofs:
+            for q, unit in (('x', 'm'), ('v', 'm/s')):
+                name = f'initial.{dof}.{q}'
+                flat[name] = self._declare(name, 0.0, _float_desc(
+                    f'initial {"displacement" if q == "x" else "velocity"} of {dof}, {unit}',
+                    -INITIAL_LIMIT, INITIAL_LIMIT))
+        # parameters given for this node that nothing here reads (typos in our own blocks)
+        for name in overrides:
+            if (name.startswith('excitation.') or name.startswith('initial.')) \
+                    and name not in self._declared:
+                raise ConfigError(f"parameter '{name}' is not used by {NODE_NAME} (check the "
+                                  'excitation kind and DOF names)')
+        return flat, desc, settings
+
+    def _truth_value(self, flat, name, description, hi):
+        v = self._declare(name, Parameter.Type.DOUBLE, _float_desc(description, 0.0, hi))
+        if v is not None:
+            flat[name] = v
+
+    def _on_set_parameters(self, params):
+        names = ', '.join(p.name for p in params)
+        return SetParametersResult(successful=False,
+                                   reason=f'{NODE_NAME} parameters are fixed at start ({names})')
+
+    # ------------------------------------------------------------------ publishing
+    def _publish_truth(self):
+        names, values = truth_layout(self.desc)
+        msg = JointState()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self._start_ns, 1_000_000_000)
+        msg.name = names
+        msg.position = values
+        self._truth_pub.publish(msg)
+
+    def _subscribers_ready(self) -> bool:
+        return all(p.get_subscription_count() >= self._need for p in self._pubs.values())
+
+    def _remaining(self) -> int | None:
+        return None if self._n_total is None else self._n_total - self._generated
+
+    def _fill(self, want_msgs: int) -> None:
+        """Simulate until at least ``want_msgs`` messages are queued (or the end)."""
+        while len(self._queue) < want_msgs:
+            left = self._remaining()
+            if left is not None and left <= 0:
+                return
+            n = self._batch if left is None else min(self._batch, left)
+            chunk = self.sim.step(n)
+            self._generated += n
+            self._queue.extend(encode_messages(chunk, self._spm, self._start_ns))
+
+    def _publish_one(self) -> None:
+        stamp, msgs = self._queue.popleft()
+        for topic, data in msgs.items():
+            self._pubs[topic].publish(data)
+        self._published_msgs += 1
+        self._since_ack += 1
+
+    def _all_acked(self, timeout: Duration) -> bool:
+        return all(p.wait_for_all_acked(timeout) for p in self._pubs.values())
+
+    def _tick(self) -> None:
+        if self._finished:
+            return
+        if self._t_wall0 is None:
+            if not self._subscribers_ready():
+                return
+            self._t_wall0 = time.monotonic()
+            self.get_logger().info('publishing')
+        if self.settings.realtime:
+            self._tick_realtime()
+        else:
+            self._tick_fast()
+
+    def _done_generating(self) -> bool:
+        left = self._remaining()
+        return left is not None and left <= 0 and not self._queue
+
+    def _tick_realtime(self) -> None:
+        rate = self.settings.rate_hz
+        elapsed = time.monotonic() - self._t_wall0
+        # message j is due once its last sample's time has passed on the wall clock
+        due = int(math.floor((elapsed * rate + 1.0) / self._spm))
+        if self._n_total is not None:
+            due = min(due, math.ceil(self._n_total / self._spm))
+        while self._published_msgs < due:
+            self._fill(1)
+            if not self._queue:
+                break
+            self._publish_one()
+        if self._done_generating():
+            self._finish()
+
+    def _tick_fast(self) -> None:
+        if self._waiting_ack:
+            if not self._all_acked(_ACK_TIMEOUT):
+                return
+            self._waiting_ack = False
+            self._since_ack = 0
+        self._fill(self._ack_every)
+        while self._queue and self._since_ack < self._ack_every:
+            self._publish_one()
+        if self._since_ack >= self._ack_every:
+            self._waiting_ack = True
+        if self._done_generating():
+            self._finish()
+
+    def _finish(self) -> None:
+        self._finished = True
+        deadline = time.monotonic() + _FINAL_ACK_TIMEOUT_S
+        while time.monotonic() < deadline and not self._all_acked(_ACK_TIMEOUT):
+            pass
+        self.get_logger().info(f'published {self._published_msgs} messages '
+                               f'({self._n_total} samples, {self.settings.duration:g} s)')
+        if self.settings.exit_when_done:
+            raise SimulationDone()
+        self._timer.cancel()
+
+
+def main(args=None) -> int:
+    """Console script ``pwl_sim_node``; returns the exit code (2 for an invalid parameter)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimNode()
+        rclpy.spin(node)
+    except ConfigError as exc:
+        print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException, SimulationDone):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
