@@ -334,7 +334,11 @@ class PwlIdentifierNode(Node):
 
 def main(args=None):
     """Console script ``pwl_identifier_node``."""
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # noqa: BLE001 - e.g. a malformed --ros-args rule
+        print(f'{NODE_NAME}: cannot start: {exc}', file=sys.stderr)
+        return 2
     node = None
     code = 0
     try:

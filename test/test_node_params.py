@@ -1,0 +1,88 @@
+"""pwl_identifier_node parameters: rejected at start with a message naming the parameter (no
+traceback), and runtime changes validated (rejected with a reason, or applied)."""
+import subprocess
+
+import pytest
+
+from ros_helpers import (PYTHON, ROOT, RosProcesses, TestNode, free_domain_id, node_command,
+                         ros_env)
+
+pytestmark = pytest.mark.ros
+MOD = 'pwl_identifier.identifier_node'
+
+
+@pytest.mark.parametrize('args, expect', [
+    (dict(order=4), "'order'"),
+    (dict(order=8), "'order'"),
+    (dict(window=21, params='config/mdof3_paper.yaml'), "'window'"),  # not > 21 unknowns
+    (dict(window=5), "'window'"),            # below the descriptor's range
+    (dict(hop=0), "'hop'"),
+    (dict(scheme='both'), "'scheme'"),
+    (dict(lowpass_hz=-1.0), "'lowpass_hz'"),
+    (dict(lowpass_hz=800.0, sample_rate_hz=1000.0), "'lowpass_hz'"),
+    (dict(align_tolerance=0.7), "'align_tolerance'"),
+    (dict(polish='sure'), "'polish'"),       # wrong type
+    ({'f.spring': 'cubic'}, "'f.spring'"),
+    ({'f.between': ['ground', 'x9']}, "'f.between'"),
+])
+def test_invalid_parameter_exits_naming_it(args, expect):
+    args = {'params': 'config/sdof_paper.yaml', **args}
+    with free_domain_id() as dom:
+        proc = subprocess.run(node_command(MOD, **args),
+                              env=ros_env(dom), cwd=ROOT, capture_output=True, text=True,
+                              timeout=30)
+    assert proc.returncode == 2, proc.stderr
+    assert expect in proc.stderr
+    assert 'Traceback' not in proc.stderr + proc.stdout
+
+
+def test_missing_description_names_the_key():
+    with free_domain_id() as dom:
+        proc = subprocess.run([PYTHON, '-m', MOD], env=ros_env(dom), cwd=ROOT,
+                              capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2
+    assert "missing parameter 'dofs'" in proc.stderr
+    assert 'Traceback' not in proc.stderr
+
+
+def test_runtime_changes_are_validated():
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import GetParameters, SetParameters
+
+    def pv(name, **kw):
+        v = ParameterValue(**kw)
+        return Parameter(name=name, value=v)
+
+    I, S, D = ParameterType.PARAMETER_INTEGER, ParameterType.PARAMETER_STRING, \
+        ParameterType.PARAMETER_DOUBLE
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        procs.start('id', node_command(MOD, params='config/sdof_paper.yaml'))
+        cli = tn.node.create_client(SetParameters, '/pwl_identifier_node/set_parameters')
+        get = tn.node.create_client(GetParameters, '/pwl_identifier_node/get_parameters')
+        assert cli.wait_for_service(timeout_sec=20), procs.output('id')
+
+        def call(*params):
+            fut = cli.call_async(SetParameters.Request(parameters=list(params)))
+            assert tn.wait_for(fut.done, 10)
+            return fut.result().results
+
+        r = call(pv('order', type=I, integer_value=4))
+        assert not r[0].successful and 'order' in r[0].reason
+        r = call(pv('scheme', type=S, string_value='both'))
+        assert not r[0].successful and 'scheme' in r[0].reason
+        r = call(pv('window', type=I, integer_value=7))
+        assert not r[0].successful and 'window' in r[0].reason
+        r = call(pv('dofs', type=ParameterType.PARAMETER_STRING_ARRAY, string_array_value=['y']))
+        assert not r[0].successful
+        r = call(pv('order', type=I, integer_value=7))
+        assert r[0].successful, r[0].reason
+        r = call(pv('lowpass_hz', type=D, double_value=100.0))
+        assert r[0].successful, r[0].reason
+        fut = get.call_async(GetParameters.Request(names=['order', 'scheme', 'lowpass_hz']))
+        assert tn.wait_for(fut.done, 10)
+        vals = fut.result().values
+        assert vals[0].integer_value == 7 and vals[1].string_value == 'joint'
+        assert vals[2].double_value == 100.0
+        assert procs.procs['id'].poll() is None
+        assert procs.stop('id') == 0
+        assert 'Traceback' not in procs.output('id')
