@@ -11,7 +11,7 @@ Kinds and their parameters (YAML ``excitation: {<dof>: {type: <kind>, ...}}``):
     ``u = amplitude * sin(2 pi frequency t + phase)`` (the paper's excitation).
 ``white_noise``
     ``amplitude`` (rms, N), ``f_min`` (Hz, default 0), ``f_max`` (Hz, default ``rate_hz / 4``):
-    Gaussian white noise, band-limited by a 6th-order Butterworth filter (low-pass when
+    Gaussian white noise, band-limited by an 8th-order Butterworth filter (low-pass when
     ``f_min == 0``, else band-pass), scaled to the given rms in the stationary state (the filter
     starts at rest). It is generated at ``4 * rate_hz`` and linearly interpolated between those
     points, so the force is the same function of time for every ``substeps``.
@@ -49,7 +49,7 @@ KINDS = {
 #: White noise is generated at this multiple of the sample rate, then interpolated linearly.
 NOISE_OVERSAMPLING = 4
 _NOISE_BLOCK = 4096
-_NOISE_ORDER = 6
+_NOISE_ORDER = 8
 
 
 class ExcitationError(ValueError):

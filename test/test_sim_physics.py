@@ -1,0 +1,191 @@
+"""Physics of pwl_sim: equation of motion on the samples, analytic linear response, energy,
+step convergence, agreement of the fast integrator with plain RK4."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pwl_identifier.pwl import pwl_force
+from pwl_identifier.system import SystemDescription, load_description, load_parameters_file
+from pwl_sim import Excitation, Model, Simulator, excitation_from_parameters, simulate
+from pwl_sim.integrate import RK4Integrator, rk4_reference
+
+ROOT = Path(__file__).resolve().parent.parent
+SDOF = ROOT / 'config' / 'sdof_paper.yaml'
+MDOF3 = ROOT / 'config' / 'mdof3_paper.yaml'
+
+
+def paper(path):
+    flat = load_parameters_file(path)
+    desc = load_description(flat)
+    return flat, desc, excitation_from_parameters(flat, desc)
+
+
+def eom_residual(desc, sim):
+    """m a + sum of link forces (Eq. 1 spring + damper, sign convention of system.py) - u,
+    written out link by link, independently of pwl_sim.model."""
+    t = desc.truth
+    res = np.array([t[f'{d}.m'] for d in desc.dofs]) * sim.acceleration
+    for link in desc.links:
+        a, b = link.between
+        xa = 0.0 if a == 'ground' else sim.displacement[:, desc.dof_index(a)]
+        xb = 0.0 if b == 'ground' else sim.displacement[:, desc.dof_index(b)]
+        va = 0.0 if a == 'ground' else sim.velocity[:, desc.dof_index(a)]
+        vb = 0.0 if b == 'ground' else sim.velocity[:, desc.dof_index(b)]
+        d, dd = xb - xa, vb - va
+        if link.is_pwl:
+            f = pwl_force(d, t[f'{link.name}.k1'], t[f'{link.name}.k2'], t[f'{link.name}.xs'])
+        else:
+            f = t[f'{link.name}.k'] * d
+        f = f + t[f'{link.name}.c'] * dd
+        if a != 'ground':
+            res[:, desc.dof_index(a)] -= f
+        if b != 'ground':
+            res[:, desc.dof_index(b)] += f
+    for j, dof in enumerate(desc.forced):
+        res[:, desc.dof_index(dof)] -= sim.force[:, j]
+    return res
+
+
+@pytest.mark.parametrize('path', [SDOF, MDOF3], ids=['sdof', 'mdof3'])
+def test_equation_of_motion_holds_on_samples(path):
+    flat, desc, exc = paper(path)
+    sim = simulate(desc, flat['duration'], flat['rate_hz'], exc)
+    assert sim.displacement.shape == (int(flat['duration'] * flat['rate_hz']), desc.n_dofs)
+    res = eom_residual(desc, sim)
+    scale = np.abs(sim.force).max()
+    assert np.abs(res).max() / scale < 1e-12
+    # and the motion is not trivial: the PWL knots are crossed
+    xs = [desc.truth[f'{l.name}.xs'] for l in desc.links]
+    delta = sim.displacement @ desc.incidence().T
+    assert np.all(np.abs(delta).max(axis=0) > xs)
+
+
+def test_linear_sdof_matches_analytic_solution():
+    m, c, k, A, f = 2.0, 40.0, 5000.0, 10.0, 12.0
+    desc = SystemDescription.from_parameters({
+        'dofs': ['x'], 'links': ['s'], 'forced': ['x'], 'x.m': m,
+        's.between': ['ground', 'x'], 's.spring': 'linear', 's.c': c, 's.k': k})
+    sim = simulate(desc, 2.0, 1000.0, {'x': Excitation('harmonic', amplitude=A, frequency=f)})
+    t = sim.t
+    w = 2 * np.pi * f
+    # particular solution P sin wt + Q cos wt
+    P, Q = np.linalg.solve([[k - m * w * w, -c * w], [c * w, k - m * w * w]], [A, 0.0])
+    wn = np.sqrt(k / m)
+    zeta = c / (2 * np.sqrt(k * m))
+    wd = wn * np.sqrt(1 - zeta ** 2)
+    C1 = -Q
+    C2 = (zeta * wn * C1 - w * P) / wd
+    e = np.exp(-zeta * wn * t)
+    x = P * np.sin(w * t) + Q * np.cos(w * t) + e * (C1 * np.cos(wd * t) + C2 * np.sin(wd * t))
+    v = (w * P * np.cos(w * t) - w * Q * np.sin(w * t)
+         + e * ((-zeta * wn * C1 + wd * C2) * np.cos(wd * t)
+                + (-zeta * wn * C2 - wd * C1) * np.sin(wd * t)))
+    a = (A * np.sin(w * t) - c * v - k * x) / m
+    assert np.abs(sim.displacement[:, 0] - x).max() < 1e-8 * np.abs(x).max()
+    assert np.abs(sim.velocity[:, 0] - v).max() < 1e-8 * np.abs(v).max()
+    assert np.abs(sim.acceleration[:, 0] - a).max() < 1e-8 * np.abs(a).max()
+    # steady state after the transient (zeta wn = 10 /s: e^{-zeta wn t} < 1e-6 by t = 1.5 s)
+    late = t > 1.5
+    amp = np.hypot(P, Q)
+    assert amp == pytest.approx(A / np.hypot(k - m * w * w, c * w), rel=1e-12)
+    basis = np.column_stack([np.sin(w * t[late]), np.cos(w * t[late])])
+    (Ps, Qs), *_ = np.linalg.lstsq(basis, sim.displacement[late, 0], rcond=None)
+    assert np.hypot(Ps - P, Qs - Q) < 1e-6 * amp
+
+
+def _free_3dof():
+    flat = load_parameters_file(MDOF3)
+    for link in 'fgh':
+        flat[f'{link}.c'] = 0.0
+    flat['forced'] = []
+    return SystemDescription.from_parameters(flat)
+
+
+def test_energy_is_conserved_without_damping_and_force():
+    """c = 0, u = 0, released from x1 = 3 xs_f, x3 = -0.05 m (every knot is crossed).
+
+    Stated RK4 drift bound: |E(t)/E(0) - 1| <= 1e-6 over 10 s at the default step (measured
+    1.9e-7; RK4 is not symplectic and the kinks cost it order, so the drift shrinks with the
+    step: at half the step it must be at least 2x smaller).
+    """
+    desc = _free_3dof()
+    model = Model.from_description(desc)
+    drift = {}
+    for S in (None, 32):
+        sim = simulate(desc, 10.0, 500.0, {}, substeps=S, x0={'x1': 0.03, 'x3': -0.05})
+        delta = sim.displacement @ desc.incidence().T
+        assert np.all(np.abs(delta).max(axis=0) > [0.01, 0.02, 0.02])
+        E = model.energy(sim.displacement, sim.velocity)
+        drift[S] = np.abs(E / E[0] - 1).max()
+    assert drift[None] <= 1e-6
+    assert drift[32] < drift[None] / 2
+
+
+def test_halving_the_step_changes_3dof_response_less_than_1e_6():
+    flat, desc, exc = paper(MDOF3)
+    a = simulate(desc, 10.0, 500.0, exc)                       # default substeps
+    b = simulate(desc, 10.0, 500.0, exc, substeps=2 * a.substeps)
+    for ch in ('displacement', 'velocity', 'acceleration'):
+        x, y = getattr(a, ch), getattr(b, ch)
+        assert np.abs(x - y).max() / np.abs(y).max() < 1e-6, ch
+
+
+@pytest.mark.parametrize('path,duration', [(SDOF, 0.6), (MDOF3, 3.0)], ids=['sdof', 'mdof3'])
+def test_fast_integrator_is_plain_rk4(path, duration):
+    """The composite-map integrator does RK4's arithmetic (up to rounding). The SDOF case is
+    kept short: it amplifies rounding differences tenfold every 0.2 s."""
+    flat, desc, exc = paper(path)
+    rate = flat['rate_hz']
+    s = Simulator(desc, rate, exc, substeps=8, duration=duration)
+    n = int(duration * rate)
+    S = s.substeps
+    u = np.column_stack([src.fine(0, 2 * S * n + 1, S) for src in s._sources])
+    y0 = np.zeros(2 * desc.n_dofs)
+    fast = RK4Integrator(s.model, rate, S).advance(y0, u, n)
+    ref = rk4_reference(s.model, y0, u, rate, S, n)
+    assert np.abs(fast - ref).max() / np.abs(ref).max() < 1e-11
+    # the fast path did meet knot crossings (it had to leave a region)
+    integ = RK4Integrator(s.model, rate, S)
+    integ.advance(y0, u, n)
+    assert integ.regions_built >= 2
+
+
+def test_fast_integrator_random_pwl_chain():
+    """A 4-DOF chain with mixed linear / PWL links, forced at two DOFs, small knots."""
+    rng = np.random.default_rng(5)
+    params = {'dofs': ['a', 'b', 'c', 'd'], 'links': ['p', 'q', 'r', 's', 'w'],
+              'forced': ['a', 'd']}
+    ends = [['ground', 'a'], ['a', 'b'], ['b', 'c'], ['c', 'd'], ['a', 'c']]
+    for name, e in zip(params['links'], ends):
+        params[f'{name}.between'] = e
+        params[f'{name}.c'] = float(rng.uniform(0.5, 5))
+        if name == 's':
+            params[f'{name}.spring'] = 'linear'
+            params[f'{name}.k'] = float(rng.uniform(500, 3000))
+        else:
+            params[f'{name}.k1'] = float(rng.uniform(500, 3000))
+            params[f'{name}.k2'] = float(rng.uniform(500, 3000))
+            params[f'{name}.xs'] = float(rng.uniform(0.001, 0.005))
+    for d in params['dofs']:
+        params[f'{d}.m'] = float(rng.uniform(1, 5))
+    desc = SystemDescription.from_parameters(params)
+    exc = {'a': Excitation('multisine', amplitude=5.0, frequencies=[1.0, 3.0, 7.0]),
+           'd': Excitation('white_noise', amplitude=8.0, f_max=40.0)}
+    s = Simulator(desc, 200.0, exc, substeps=4, seed=3, duration=2.0)
+    n = 400
+    u = np.column_stack([src.fine(0, 8 * n + 1, 4) for src in s._sources])
+    y0 = np.zeros(8)
+    fast = RK4Integrator(s.model, 200.0, 4).advance(y0, u, n)
+    ref = rk4_reference(s.model, y0, u, 200.0, 4, n)
+    assert np.abs(fast - ref).max() / np.abs(ref).max() < 1e-11
+
+
+def test_no_pwl_links_and_no_force():
+    desc = SystemDescription.from_parameters({
+        'dofs': ['x'], 'links': ['s'], 'x.m': 1.0, 's.between': ['ground', 'x'],
+        's.spring': 'linear', 's.c': 0.0, 's.k': 4 * np.pi ** 2})      # 1 Hz
+    sim = simulate(desc, 2.0, 100.0, {}, x0={'x': 0.1})
+    assert sim.force.shape == (200, 0)
+    np.testing.assert_allclose(sim.displacement[:, 0], 0.1 * np.cos(2 * np.pi * sim.t),
+                               atol=1e-11)
