@@ -71,7 +71,7 @@ class SampleData:
             if raw is None:
                 raise IdentificationError(f'channel {name!r} is missing')
             try:
-                arr = np.array(raw, dtype=float)
+                arr = np.asarray(raw, dtype=float)
             except (TypeError, ValueError):
                 raise IdentificationError(
                     f'channel {name!r} must be a numeric array, got {type(raw).__name__}') from None
@@ -88,8 +88,8 @@ class SampleData:
             elif arr.shape[0] != n and not (width == 0):
                 raise IdentificationError(
                     f'channel {name!r} has {arr.shape[0]} samples, acceleration has {n}')
-            bad = ~np.isfinite(arr)
-            if bad.any():
+            if not np.isfinite(arr).all():
+                bad = ~np.isfinite(arr)
                 row, col = np.argwhere(bad)[0]
                 raise IdentificationError(
                     f'channel {name!r} of {names[col]!r} is not finite ({arr[row, col]}) at '

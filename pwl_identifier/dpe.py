@@ -27,13 +27,16 @@ from __future__ import annotations
 
 import math
 import time
+from functools import lru_cache
 
 import numpy as np
+from scipy.linalg import lapack
 
 from .data import IdentificationError, SampleData
-from .extraction import LinkStatus, extract_pwl
-from .legendre import legendre_odd_basis, series_fitness
+from .extraction import LinkStatus, PwlExtraction, extract_pwl
+from .legendre import _check_order, legendre_odd_basis, series_fitness
 from .pwl import pwl_force
+from .result import IdentificationResult, LinkEstimate
 from .system import SystemDescription
 
 __all__ = ['identify', 'SCHEMES', 'Problem', 'solve_scaled']
@@ -61,16 +64,23 @@ class Problem:
     def __init__(self, data: SampleData, desc: SystemDescription, xd=None):
         data = data.validated(desc)
         self.desc = desc
-        self.n = data.n_samples
-        self.B = desc.incidence()
+        self.n = n = data.n_samples
+        self.B = B = desc.incidence()
         self.acc, self.vel, self.disp = data.acceleration, data.velocity, data.displacement
+        forced = [desc.dof_index(d) for d in desc.forced]
+        self.forced_mask = np.zeros(desc.n_dofs, dtype=bool)
+        self.forced_mask[forced] = True
         self.u = np.zeros_like(self.acc)
-        for j, dof in enumerate(desc.forced):
-            self.u[:, desc.dof_index(dof)] = data.force[:, j]
-        self.delta = self.disp @ self.B.T
-        self.ddelta = self.vel @ self.B.T
+        self.u[:, forced] = data.force
+        if B.shape == (1, 1) and B[0, 0] == 1:
+            self.delta, self.ddelta = self.disp, self.vel
+        else:
+            self.delta, self.ddelta = self.disp @ B.T, self.vel @ B.T
+        # Variances of the measured forces and accelerations: the references of Eq. (26).
+        self.var_u = _variance(self.u)
+        self.var_acc = _variance(self.acc)
         if xd is None:
-            self.xd = np.max(np.abs(self.delta), axis=0) if self.n else np.zeros(len(desc.links))
+            self.xd = np.max(np.abs(self.delta), axis=0) if n else np.zeros(len(desc.links))
         else:
             self.xd = np.array([xd[l.name] for l in desc.links] if isinstance(xd, dict)
                                else np.broadcast_to(xd, (len(desc.links),)), dtype=float)
@@ -81,54 +91,91 @@ class Problem:
         if not desc.forced:
             raise IdentificationError('no forced DOF: the force scale is not identifiable '
                                       "(list the DOFs with a measured force in 'forced')")
+        if self.n < 2:
+            raise IdentificationError(f'{self.n} samples: too few samples')
         for dof in desc.forced:
             i = desc.dof_index(dof)
-            if not np.any(self.u[:, i] != 0):
-                raise IdentificationError(f'channel force of {dof!r} is zero: no excitation')
+            if not self.var_u[i] > 0:
+                what = 'zero' if not np.any(self.u[:, i]) else 'constant'
+                raise IdentificationError(f'channel force of {dof!r} is {what}: no excitation')
         for l, link in enumerate(desc.links):
             if not self.xd[l] > 0:
                 raise IdentificationError(
                     f'link {link.name!r}: relative displacement is zero (the link is not excited)')
         for i, dof in enumerate(desc.dofs):
-            if not np.any(self.acc[:, i] != 0):
+            if not self.var_acc[i] > 0:
                 raise IdentificationError(
-                    f'channel acceleration of {dof!r} is zero: its mass is not identifiable')
+                    f'channel acceleration of {dof!r} is constant: its mass is not identifiable')
 
     def eta(self, l: int) -> np.ndarray:
         return self.delta[:, l] / self.xd[l]
 
 
-def solve_scaled(A: np.ndarray, b: np.ndarray, names, what='window'):
-    """Least squares with unit-norm column scaling; returns (beta, cov_unscaled/s2, cond, resid).
+def solve_scaled(Ab: np.ndarray, names, what='window'):
+    """Least squares by Householder QR of the augmented matrix ``[A, b]``.
+
+    The QR factorisation is invariant to column scaling (``A S^-1 = Q (R S^-1)``), so the
+    column norms ``s`` come from ``R`` and the scaled triangle ``R S^-1`` gives the condition
+    number of the unit-norm-column design matrix, the rank test and the covariance, with no
+    pass over ``A`` beyond the factorisation.
+
+    Parameters
+    ----------
+    Ab : ndarray, shape (N, p + 1)
+        Design matrix with the right-hand side as its last column.
+    names : list of str
+        Names of the ``p`` unknowns (for error messages).
+
+    Returns
+    -------
+    beta : ndarray
+        The solution.
+    cov_unit : ndarray
+        ``(A^T A)^-1``; times ``s^2 = RSS / (N - p)`` it is the covariance of ``beta``.
+    cond : float
+        2-norm condition number of the column-scaled design matrix.
+    rss : float
+        Residual sum of squares.
 
     Raises
     ------
     IdentificationError
-        When the scaled design matrix is rank deficient; names the columns of the null space.
+        Too few equations, an all-zero regressor, or a rank-deficient design matrix (naming
+        the columns of the null space).
     """
-    N, p = A.shape
+    N, p = Ab.shape[0], Ab.shape[1] - 1
     if N < p + 1:
         raise IdentificationError(
             f'{what}: {N} equations for {p} unknowns: too few samples (need more than {p})')
-    scale = np.sqrt(np.einsum('ij,ij->j', A, A))
-    if np.any(scale == 0):
-        j = int(np.flatnonzero(scale == 0)[0])
+    qr, _, _, info = lapack.dgeqrf(Ab)           # LAPACK directly: the wrappers cost more here
+    if info != 0:
+        raise IdentificationError(f'{what}: QR factorisation failed (LAPACK info {info})')
+    R = qr[:p, :p] * _upper_mask(p)
+    qtb = qr[:p, p]
+    rss = float(qr[p, p] ** 2)
+    scale = np.sqrt(np.einsum('ij,ij->j', R, R))
+    if not np.all(scale > 0):
+        j = int(np.flatnonzero(~(scale > 0))[0])
         raise IdentificationError(f'{what}: the regressor of {names[j]!r} is identically zero')
-    As = A / scale
-    U, S, Vt = np.linalg.svd(As, full_matrices=False)
-    if S[-1] <= RCOND * S[0]:
-        null = np.abs(Vt[-1])
+    Rs = R / scale
+    S = lapack.dgesdd(Rs, compute_uv=0)[1]
+    if not S[-1] > RCOND * S[0]:
+        null = np.abs(np.linalg.svd(Rs)[2][-1])
         involved = [names[j] for j in np.argsort(null)[::-1][:3] if null[j] > 0.1]
         raise IdentificationError(
             f'{what}: design matrix is rank deficient (condition number '
             f'{S[0] / max(S[-1], 1e-300):.3g}); linearly dependent: {", ".join(involved)}')
-    Ub = U.T @ b
-    beta_s = Vt.T @ (Ub / S)
-    beta = beta_s / scale
-    resid = b - A @ beta
-    W = Vt.T / S
-    cov_unit = (W @ W.T) / np.outer(scale, scale)
-    return beta, cov_unit, float(S[0] / S[-1]), resid
+    Rinv = lapack.dtrtri(Rs)[0]
+    beta = (Rinv @ qtb) / scale
+    cov_unit = (Rinv @ Rinv.T) / np.outer(scale, scale)
+    return beta, cov_unit, float(S[0] / S[-1]), rss
+
+
+@lru_cache(maxsize=64)
+def _upper_mask(p: int) -> np.ndarray:
+    mask = np.triu(np.ones((p, p)))
+    mask.setflags(write=False)
+    return mask
 
 
 class _Columns:
@@ -166,34 +213,35 @@ def _link_block(prob: Problem, l: int, order: int) -> np.ndarray:
     return block
 
 
-def _design(prob: Problem, order: int, dofs, links, blocks):
-    """Design matrix over the equations of ``dofs`` for masses of ``dofs`` and ``links``."""
+def _design(prob: Problem, order: int, dofs, links, blocks, rhs):
+    """Augmented design ``[A, b]`` over the equations of ``dofs``, for the masses of ``dofs``
+    and the unknowns of ``links``; ``rhs`` (len(dofs) * n,) is the right-hand side."""
     cols = _Columns(prob, order, dofs, links)
-    n = prob.n
-    A = np.zeros((n * len(dofs), len(cols.names)))
-    for r, i in enumerate(dofs):
-        rows = slice(r * n, (r + 1) * n)
-        A[rows, cols.slices[('m', i)]] = prob.acc[:, i]
-        for l in links:
-            sign = prob.B[l, i]
-            if sign != 0:
-                A[rows, cols.slices[('l', l)]] = sign * blocks[l]
-    return A, cols
+    n, p = prob.n, len(cols.names)
+    if len(dofs) == 1 and len(links) == 1 and prob.B[links[0], dofs[0]] == 1:
+        # The common SDOF case: [a, block, b] side by side, no zero fill.
+        Ab = np.empty((n, p + 1), order='F')
+        Ab[:, 0] = prob.acc[:, dofs[0]]
+        Ab[:, 1:p] = blocks[links[0]]
+    else:
+        Ab = np.zeros((n * len(dofs), p + 1), order='F')
+        for r, i in enumerate(dofs):
+            rows = slice(r * n, (r + 1) * n)
+            Ab[rows, cols.slices[('m', i)]] = prob.acc[:, i]
+            for l in links:
+                sign = prob.B[l, i]
+                if sign != 0:
+                    Ab[rows, cols.slices[('l', l)]] = sign * blocks[l]
+    Ab[:, p] = rhs
+    return Ab, cols
 
 
-def _link_force(block, beta_link):
-    return block @ beta_link
-
-
-def _solve_joint(prob, order, blocks):
-    D, L = prob.desc.n_dofs, len(prob.desc.links)
-    dofs, links = list(range(D)), list(range(L))
-    A, cols = _design(prob, order, dofs, links, blocks)
-    b = prob.u.T.reshape(-1)
-    beta, cov_unit, cond, resid = solve_scaled(A, b, cols.names)
-    dof_resid = resid.reshape(D, prob.n)
-    s2 = float(resid @ resid) / max(A.shape[0] - A.shape[1], 1)
-    est = _Estimates(D, L)
+def _fit(prob, order, dofs, links, blocks, rhs, est, what='window'):
+    """Solve one least-squares problem; store estimates in ``est``; return (cond, residuals)."""
+    Ab, cols = _design(prob, order, dofs, links, blocks, rhs)
+    beta, cov_unit, cond, rss = solve_scaled(Ab, cols.names, what)
+    resid = Ab[:, -1] - Ab[:, :-1] @ beta
+    s2 = rss / max(Ab.shape[0] - Ab.shape[1] + 1, 1)
     for i in dofs:
         j = cols.slices[('m', i)]
         est.mass[i], est.mass_var[i] = beta[j], cov_unit[j, j] * s2
@@ -201,7 +249,15 @@ def _solve_joint(prob, order, blocks):
         sl = cols.slices[('l', l)]
         est.link[l] = beta[sl]
         est.link_cov[l] = cov_unit[sl, sl] * s2
-    return est, cond, dof_resid
+    return cond, resid
+
+
+def _solve_joint(prob, order, blocks):
+    D, L = prob.desc.n_dofs, len(prob.desc.links)
+    est = _Estimates(D, L)
+    cond, resid = _fit(prob, order, list(range(D)), list(range(L)), blocks,
+                       prob.u.T.reshape(-1), est)
+    return est, cond, resid.reshape(D, prob.n)
 
 
 def _sequential_order(desc: SystemDescription):
@@ -243,23 +299,15 @@ def _solve_sequential(prob, order, blocks):
     conds = []
     known_force = {}
     for i, unknown in _sequential_order(desc):
-        A, cols = _design(prob, order, [i], unknown, blocks)
-        b = prob.u[:, i].copy()
+        rhs = prob.u[:, i].copy()
         for l, f in known_force.items():
             if prob.B[l, i] != 0:
-                b -= prob.B[l, i] * f
-        what = f'equation of {desc.dofs[i]!r}'
-        beta, cov_unit, cond, resid = solve_scaled(A, b, cols.names, what)
+                rhs -= prob.B[l, i] * f
+        cond, dof_resid[i] = _fit(prob, order, [i], unknown, blocks, rhs, est,
+                                  f'equation of {desc.dofs[i]!r}')
         conds.append(cond)
-        s2 = float(resid @ resid) / max(A.shape[0] - A.shape[1], 1)
-        j = cols.slices[('m', i)]
-        est.mass[i], est.mass_var[i] = beta[j], cov_unit[j, j] * s2
         for l in unknown:
-            sl = cols.slices[('l', l)]
-            est.link[l] = beta[sl]
-            est.link_cov[l] = cov_unit[sl, sl] * s2
-            known_force[l] = _link_force(blocks[l], beta[sl])
-        dof_resid[i] = resid
+            known_force[l] = blocks[l] @ est.link[l]      # the identified link force, N
     return est, max(conds), dof_resid
 
 
@@ -271,6 +319,12 @@ class _Estimates:
         self.link_cov = [None] * L
 
 
+def _variance(x: np.ndarray) -> np.ndarray:
+    """Population variance of every column."""
+    d = x - x.mean(axis=0)
+    return np.einsum('ij,ij->j', d, d) / max(x.shape[0], 1)
+
+
 def _mse_percent(prob: Problem, dof_resid: np.ndarray, masses: np.ndarray):
     """Eq. (26) per DOF equation and over all equations, in %.
 
@@ -278,16 +332,14 @@ def _mse_percent(prob: Problem, dof_resid: np.ndarray, masses: np.ndarray):
     an unforced DOF's equation balances no measured force, so its inertia force ``m_i a_i``
     (with the identified mass) takes that place.
     """
-    var = np.empty(prob.desc.n_dofs)
-    forced = {prob.desc.dof_index(d) for d in prob.desc.forced}
-    for i in range(prob.desc.n_dofs):
-        ref = prob.u[:, i] if i in forced else masses[i] * prob.acc[:, i]
-        var[i] = np.var(ref)
-    ss = np.einsum('ij,ij->i', dof_resid, dof_resid)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        per = 100.0 * ss / (prob.n * var)
-    total = 100.0 * ss.sum() / (prob.n * var.sum()) if var.sum() > 0 else math.inf
-    return float(total), {prob.desc.dofs[i]: float(per[i]) for i in range(len(per))}
+    n = prob.n
+    var = np.where(prob.forced_mask, prob.var_u, masses * masses * prob.var_acc).tolist()
+    ss = np.einsum('ij,ij->i', dof_resid, dof_resid).tolist()
+    per = {d: (100.0 * e / (n * v) if v > 0 else math.inf)
+           for d, e, v in zip(prob.desc.dofs, ss, var)}
+    vsum = sum(var)
+    total = 100.0 * sum(ss) / (n * vsum) if vsum > 0 else math.inf
+    return total, per
 
 
 def _pwl_residual(prob: Problem, masses, link_params):
@@ -299,24 +351,27 @@ def _pwl_residual(prob: Problem, masses, link_params):
     return (prob.u - prob.acc * masses - f @ prob.B).T
 
 
-def _extraction_std_errors(a, cov, xd, z, rtol):
-    """Delta-method standard errors of (xs, k1, k2) from the covariance of (a1, a3, a5)."""
-    base = extract_pwl(a[0], a[1], a[2], xd, z=0.0, rtol=0.0)
-    if not base.ok:
-        return (math.nan, math.nan, math.nan)
-    J = np.zeros((3, 3))
-    for j in range(3):
-        h = 1e-6 * max(abs(a[j]), 1e-12 * max(abs(a[0]), 1e-300))
-        ap, am = np.array(a[:3], float), np.array(a[:3], float)
-        ap[j] += h
-        am[j] -= h
-        ep = extract_pwl(*ap, xd, z=0.0, rtol=0.0)
-        em = extract_pwl(*am, xd, z=0.0, rtol=0.0)
-        if not (ep.ok and em.ok):
-            return (math.nan, math.nan, math.nan)
-        J[:, j] = (np.array([ep.xs, ep.k1, ep.k2]) - np.array([em.xs, em.k1, em.k2])) / (2 * h)
+def _extraction_std_errors(ex, a, cov):
+    """Delta-method standard errors of (xs, k1, k2) from the covariance of (a1, a3, a5).
+
+    Analytic Jacobian of Eqs. (19)-(21) and (5): with ``q = a5 / a3``,
+    ``d eta/d a5 = 7 / (33 eta a3)``, ``d eta/d a3 = -q d eta/d a5``; ``r1 = a1 - g1(eta) a3``,
+    ``g1' = -(8/7) (eta^2 + 3 eta + 1) / (eta^2 (1 + eta)^3)``; ``r2 = a1 + g2(eta) a3``,
+    ``g2' = (8/7) eta (5 - eta^2) / (1 - eta^2)^3``.
+    """
+    e, xd = ex.eta_s, ex.xs / ex.eta_s
+    a3, a5 = a[1], a[2]
+    de5 = 7.0 / (33.0 * e * a3)
+    de3 = -(a5 / a3) * de5
+    g1 = 4.0 * (e + 2.0) / (7.0 * e * (1.0 + e) ** 2)
+    g1p = -8.0 / 7.0 * (e * e + 3.0 * e + 1.0) / (e * e * (1.0 + e) ** 3)
+    g2 = 4.0 * (3.0 - e * e) / (7.0 * (1.0 - e * e) ** 2)
+    g2p = 8.0 / 7.0 * e * (5.0 - e * e) / (1.0 - e * e) ** 3
+    J = np.array([[0.0, xd * de3, xd * de5],
+                  [1.0 / xd, (-g1 - a3 * g1p * de3) / xd, -a3 * g1p * de5 / xd],
+                  [1.0 / xd, (g2 + a3 * g2p * de3) / xd, a3 * g2p * de5 / xd]])
     var = np.einsum('ij,jk,ik->i', J, cov[:3, :3], J)
-    return tuple(float(math.sqrt(v)) if v >= 0 else math.nan for v in var)
+    return tuple(math.sqrt(v) if v >= 0 else math.nan for v in var.tolist())
 
 
 def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: str = 'joint',
@@ -358,9 +413,6 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
         Bad input: NaN/Inf, mismatched lengths, too few samples, zero excitation, or a rank
         deficient design matrix; the message names the channel or the problem.
     """
-    from .legendre import _check_order
-    from .result import IdentificationResult, LinkEstimate
-
     t0 = time.perf_counter()
     try:
         order = _check_order(order)
@@ -380,7 +432,7 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     link_params = []
     for l, link in enumerate(desc.links):
         beta, cov = est.link[l], est.link_cov[l]
-        se = np.sqrt(np.clip(np.diag(cov), 0, None))
+        se = np.sqrt(np.maximum(np.diag(cov), 0.0))
         xd_l = float(prob.xd[l])
         if link.is_pwl:
             a, a_se = beta[1:], se[1:]
@@ -390,11 +442,10 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
             if ex.ok:
                 beyond = int(np.count_nonzero(np.abs(prob.delta[:, l]) > ex.xs))
                 if beyond < max(3, min_beyond * prob.n):
-                    from .extraction import PwlExtraction
                     ex = PwlExtraction(None, ex.k, ex.k, LinkStatus.KNOT_NOT_EXCITED, ex.k,
                                        t_a3=ex.t_a3)
             if ex.ok and a.size >= 3:
-                se_phys = _extraction_std_errors(a, cov[1:, 1:], xd_l, z, rtol)
+                se_phys = _extraction_std_errors(ex, a, cov[1:, 1:])
                 fit = series_fitness(a, ex.r1, ex.r2, ex.eta_s)
             else:
                 se_phys = (math.nan, math.nan, math.nan)

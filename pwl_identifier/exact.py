@@ -63,7 +63,8 @@ def exact_fit(prob: Problem, knots: dict) -> ExactFit:
         else:
             names.append(f'{link.name}.k')
         link_cols.append(slice(start, len(names)))
-    A = np.zeros((D * n, len(names)))
+    Ab = np.zeros((D * n, len(names) + 1), order='F')
+    A = Ab[:, :-1]
     for l in range(len(desc.links)):
         xs = knots.get(l)
         block = np.empty((n, 2 if xs is None else 3))
@@ -77,8 +78,9 @@ def exact_fit(prob: Problem, knots: dict) -> ExactFit:
                 A[i * n:(i + 1) * n, link_cols[l]] = sign * block
     for i in range(D):
         A[i * n:(i + 1) * n, i] = prob.acc[:, i]
-    b = prob.u.T.reshape(-1)
-    beta, cov_unit, cond, resid = solve_scaled(A, b, names, 'exact PWL fit')
+    Ab[:, -1] = prob.u.T.reshape(-1)
+    beta, cov_unit, cond, rss = solve_scaled(Ab, names, 'exact PWL fit')
+    resid = Ab[:, -1] - A @ beta
     return ExactFit(beta, names, {k: j for j, k in enumerate(names)}, float(resid @ resid),
                     resid.reshape(D, n), A, cov_unit, cond)
 

@@ -25,7 +25,10 @@ numerical quadrature of Eq. (13).
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
+from numpy.polynomial import legendre as npleg
 
 from .pwl import normalize
 
@@ -64,6 +67,25 @@ def legendre_values(eta, n_max: int) -> np.ndarray:
     return out
 
 
+@lru_cache(maxsize=None)
+def _odd_power_to_legendre(order: int) -> np.ndarray:
+    """``C`` with ``P_{2j+1}(eta) = sum_k C[k, j] eta^(2k+1)`` (exact rational constants)."""
+    n = (order + 1) // 2
+    C = np.zeros((n, n))
+    for j in range(n):
+        c = np.zeros(2 * j + 2)
+        c[-1] = 1.0
+        odd = npleg.leg2poly(c)[1::2]
+        C[:odd.size, j] = odd
+    C.setflags(write=False)
+    return C
+
+
+#: Highest order evaluated through odd powers (cancellation error below 1e-13 on [-1, 1]);
+#: higher orders use Bonnet's recurrence.
+_POWER_BASIS_MAX_ORDER = 15
+
+
 def legendre_odd_basis(eta, order: int, out=None) -> np.ndarray:
     """Columns ``P_1(eta), P_3(eta), ..., P_order(eta)`` of the DPE design matrix (Eq. 24).
 
@@ -79,12 +101,27 @@ def legendre_odd_basis(eta, order: int, out=None) -> np.ndarray:
     Returns
     -------
     ndarray, shape (n, (order + 1) // 2)
+
+    Notes
+    -----
+    Up to order 15 the polynomials are evaluated as ``[eta, eta^3, ...] @ C`` with the exact
+    power-series coefficients of ``P_n`` (one matrix product instead of a recurrence over
+    the samples); above, by Bonnet's recurrence.
     """
     order = _check_order(order)
     eta = np.asarray(eta, dtype=float).ravel()
     ncol = (order + 1) // 2
     if out is None:
         out = np.empty((eta.size, ncol))
+    if order <= _POWER_BASIS_MAX_ORDER:
+        powers = np.empty((eta.size, ncol))
+        powers[:, 0] = eta
+        if ncol > 1:
+            eta2 = eta * eta
+            for k in range(1, ncol):
+                np.multiply(powers[:, k - 1], eta2, out=powers[:, k])
+        np.matmul(powers, _odd_power_to_legendre(order), out=out)
+        return out
     p_prev = np.ones_like(eta)   # P_{n-1}
     p_cur = eta.copy()           # P_n
     out[:, 0] = p_cur
@@ -96,6 +133,14 @@ def legendre_odd_basis(eta, order: int, out=None) -> np.ndarray:
             out[:, col] = p_cur
             col += 1
     return out
+
+
+def _legendre_at(x: float, n_max: int) -> list:
+    """``[P_0(x), ..., P_{n_max}(x)]`` at a scalar, by Bonnet's recurrence (Python floats)."""
+    p = [1.0, x]
+    for n in range(1, n_max):
+        p.append(((2 * n + 1) * x * p[n] - n * p[n - 1]) / (n + 1))
+    return p[:n_max + 1]
 
 
 def theoretical_coefficients_normalized(r1, r2, eta_s, order: int) -> np.ndarray:
@@ -120,15 +165,12 @@ def theoretical_coefficients_normalized(r1, r2, eta_s, order: int) -> np.ndarray
     if not np.isfinite(eta_s) or eta_s < 0:
         raise ValueError(f'eta_s must be finite and >= 0, got {eta_s!r}')
     e = min(float(eta_s), 1.0)
-    d = r1 - r2
-    n = odd_orders(order)
-    p = legendre_values(e, order + 2)
-    out = np.empty(n.size)
-    out[0] = r2 + 0.5 * d * e * (3.0 - e * e)                       # Eq. (16)
-    if n.size > 1:
-        m = n[1:]
-        out[1:] = -d * ((p[m + 2] - p[m]) / (2 * m + 3) - (p[m] - p[m - 2]) / (2 * m - 1))
-    return out
+    d = float(r1 - r2)
+    p = _legendre_at(e, order + 2)
+    out = [r2 + 0.5 * d * e * (3.0 - e * e)]                          # Eq. (16)
+    for m in range(3, order + 1, 2):
+        out.append(-d * ((p[m + 2] - p[m]) / (2 * m + 3) - (p[m] - p[m - 2]) / (2 * m - 1)))
+    return np.array(out)
 
 
 def theoretical_coefficients(k1, k2, xs, xd, order: int) -> np.ndarray:

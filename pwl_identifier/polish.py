@@ -16,7 +16,8 @@ import math
 
 import numpy as np
 
-from .dpe import Problem
+from .data import IdentificationError
+from .dpe import Problem, solve_scaled
 from .exact import exact_fit, exact_mse, exact_parameters
 from .result import IdentificationResult, PolishResult
 
@@ -75,13 +76,16 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
             converged = True
             break
         G = knot_jacobian(prob, fit, knots, order)
-        # (I - P) G via the thin QR of the (column-scaled) design matrix.
-        scale = np.sqrt(np.einsum('ij,ij->j', fit.A, fit.A))
-        Q, _ = np.linalg.qr(fit.A / scale)
-        PG = G - Q @ (Q.T @ G)
+        # (I - P) G = G - A (A^T A)^-1 A^T G, with (A^T A)^-1 from the fit's QR.
+        PG = G - fit.A @ (fit.cov_unit @ (fit.A.T @ G))
         r = fit.resid.reshape(-1)
-        # r = b - A beta; dr/dxs ~ -(I - P) G: Gauss-Newton step solves (I - P) G step = r.
-        step, *_ = np.linalg.lstsq(PG, r, rcond=None)
+        # r = b - A beta; dr/dxs ~ -(I - P) G: the Gauss-Newton step solves (I - P) G step = r
+        # in the least-squares sense (normal equations of the few knot unknowns).
+        try:
+            step = np.linalg.solve(PG.T @ PG, PG.T @ r)
+        except np.linalg.LinAlgError:
+            converged = False
+            break
         accepted = False
         for _ in range(40):
             trial = {l: float(np.clip(knots[l] + step[j], lo[l], hi[l]))
@@ -111,13 +115,12 @@ def _std_errors(prob, fit, knots, order):
     J = np.hstack([fit.A, G])
     N, p = J.shape
     s2 = fit.rss / max(N - p, 1)
-    scale = np.sqrt(np.einsum('ij,ij->j', J, J))
-    scale[scale == 0] = 1.0
+    Jb = np.zeros((N, p + 1), order='F')
+    Jb[:, :p] = J
     try:
-        _, S, Vt = np.linalg.svd(J / scale, full_matrices=False)
-        W = Vt.T / S
-        cov = (W @ W.T) / np.outer(scale, scale) * s2
-    except np.linalg.LinAlgError:
+        _, cov_unit, _, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in order], 'polish')
+        cov = cov_unit * s2
+    except IdentificationError:
         cov = np.full((p, p), np.nan)
     idx = dict(fit.index)
     for j, l in enumerate(order):

@@ -32,7 +32,7 @@ def pwl_force(x, k1, k2, xs):
     """
     x = np.asarray(x, dtype=float)
     xs = np.asarray(xs, dtype=float)
-    return k2 * x + (k1 - k2) * np.clip(x, -xs, xs)
+    return k2 * x + (k1 - k2) * np.minimum(np.maximum(x, -xs), xs)
 
 
 def pwl_stiffness(x, k1, k2, xs):

@@ -110,6 +110,15 @@ class SystemDescription:
         object.__setattr__(self, 'forced', tuple(self.forced))
         object.__setattr__(self, 'truth', dict(self.truth))
         self._validate()
+        B = np.zeros((len(self.links), len(self.dofs)))
+        for i, link in enumerate(self.links):
+            a, b = link.between
+            if a != GROUND:
+                B[i, self.dofs.index(a)] -= 1.0
+            if b != GROUND:
+                B[i, self.dofs.index(b)] += 1.0
+        B.setflags(write=False)
+        object.__setattr__(self, '_incidence', B)
 
     # ------------------------------------------------------------------ validation
     def _validate(self):
@@ -201,15 +210,9 @@ class SystemDescription:
         ``delta = B @ x`` gives every link's relative displacement (``x_b - x_a``), and the
         generalised force of the links on the DOFs in ``m a + B.T f_link = u`` is ``B.T @ f``
         with the sign convention of the module docstring, so ``B[l, a] = -1``, ``B[l, b] = +1``.
+        The array is read-only (computed once per description).
         """
-        B = np.zeros((len(self.links), self.n_dofs))
-        for i, link in enumerate(self.links):
-            a, b = link.between
-            if a != GROUND:
-                B[i, self.dof_index(a)] -= 1.0
-            if b != GROUND:
-                B[i, self.dof_index(b)] += 1.0
-        return B
+        return self._incidence
 
     def require_truth(self, what: str = 'the simulator') -> dict[str, float]:
         """The true values, checked complete (masses, dampers, springs) for ``what``."""

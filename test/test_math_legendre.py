@@ -77,10 +77,12 @@ def test_linear_spring_has_only_a1():
     assert a[0] == pytest.approx(1e3) and np.allclose(a[1:], 0, atol=1e-10)
 
 
-def test_basis_matches_numpy_legendre():
+@pytest.mark.parametrize('order', [1, 9, 15, 17, 21])
+def test_basis_matches_numpy_legendre(order):
     eta = np.linspace(-1, 1, 101)
-    P = legendre_odd_basis(eta, 11)
-    for j, n in enumerate(range(1, 12, 2)):
+    P = legendre_odd_basis(eta, order)
+    assert P.shape == (101, (order + 1) // 2)
+    for j, n in enumerate(range(1, order + 1, 2)):
         c = np.zeros(n + 1)
         c[n] = 1
         assert np.allclose(P[:, j], npleg.legval(eta, c), atol=1e-13)
