@@ -239,3 +239,68 @@ def test_sequential_needs_a_known_force():
     data = SampleData(rng.normal(size=(n, 2)), rng.normal(size=(n, 2)), X, rng.normal(size=(n, 1)))
     with pytest.raises(IdentificationError, match='sequential scheme cannot proceed.*a'):
         identify(data, desc, scheme='sequential')
+
+
+# ----------------------------------------------------------------------- noise and errors
+def test_sdof_5_percent_noise_low_passed_like_table4():
+    # Sec. 5.1's noisy case: 5 % of each channel's RMS as white Gaussian noise on all four
+    # channels, low-passed before identification (the paper does not give its filter; a
+    # zero-phase 200 Hz Butterworth on the whole record). Median over 10 noise draws; the
+    # paper's Table 4 (p = 9) is off by 1.5 % (xs), 0.7 % (k1), 6.6 % (k2).
+    from pwl_identifier import lowpass
+    desc = load_description(CONFIG / 'sdof_paper.yaml')
+    t, X, V, A, U = simulate_reference(desc, 4.0, 1000.0, 600.0, 60.0)
+    rng = np.random.default_rng(2008)
+    w = slice(2000, 3000)
+    est = []
+    for _ in range(10):
+        ch = [lowpass(z + 0.05 * np.sqrt(np.mean(z ** 2)) * rng.standard_normal(z.shape), 200.0,
+                      1000.0) for z in (A, V, X, U)]
+        res = identify(SampleData(*(c[w] for c in ch)), desc, order=9)
+        assert res.status['f'].ok
+        p = res.to_dict()
+        est.append([p['f.xs'], p['f.k1'], p['f.k2'], p['x.m']])
+        assert 0.1 < res.mse_percent < 2.0
+    med = np.median(est, axis=0)
+    err = np.abs(med / [4e-4, 330e3, 1.5e6, 25.0] - 1)
+    assert err[0] < 0.03 and err[1] < 0.03 and err[3] < 0.03
+    assert err[2] < 0.07
+
+
+def test_standard_errors_match_the_spread_of_estimates():
+    # With noise on the measured force only, ordinary least squares is unbiased and its
+    # covariance exact: the reported standard errors must match the spread over noise draws.
+    desc, clean = paper_case('sdof')
+    rng = np.random.default_rng(7)
+    sigma = 0.05 * np.sqrt(np.mean(clean.force ** 2))
+    draws, ses = [], []
+    for _ in range(300):
+        data = bad(clean, force=clean.force + sigma * rng.standard_normal(clean.force.shape))
+        res = identify(data, desc, order=9)
+        p, s = res.to_dict(), res.std_errors
+        draws.append([p['x.m'], p['f.c'], p['f.k1'], p['f.k2'], p['f.xs']])
+        ses.append([s['x.m'], s['f.c'], s['f.k1'], s['f.k2'], s['f.xs']])
+    spread = np.std(draws, axis=0, ddof=1)
+    reported = np.median(ses, axis=0)
+    # 300 draws: the sample std is within ~12 % of the truth at 3 sigma.
+    assert np.all(np.abs(spread / reported - 1) < 0.15), (spread, reported)
+
+
+def test_analytic_step2_jacobian_matches_finite_differences():
+    from pwl_identifier.dpe import _extraction_std_errors
+    from pwl_identifier.extraction import extract_pwl
+    from pwl_identifier.legendre import theoretical_coefficients
+    xd = 6e-4
+    a = theoretical_coefficients(330e3, 1.5e6, 4e-4, xd, 5)
+    cov = np.diag([0.3, 0.2, 0.1]) ** 2 + 0.01
+    ex = extract_pwl(*a, xd)
+    se = _extraction_std_errors(ex, a, cov)
+    J = np.zeros((3, 3))
+    for j in range(3):
+        h = 1e-6 * abs(a[j])
+        ap, am = a.copy(), a.copy()
+        ap[j] += h
+        am[j] -= h
+        p, m = extract_pwl(*ap, xd), extract_pwl(*am, xd)
+        J[:, j] = (np.array([p.xs, p.k1, p.k2]) - np.array([m.xs, m.k1, m.k2])) / (2 * h)
+    assert np.allclose(se, np.sqrt(np.diag(J @ cov @ J.T)), rtol=1e-5)
