@@ -29,7 +29,8 @@ import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.duration import Duration
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                               ParameterException)
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -130,9 +131,25 @@ class SimNode(Node):
     def _declare(self, name, value, descriptor):
         try:
             p = self.declare_parameter(name, value, descriptor)
-        except ParameterException as exc:
-            raise ConfigError(f"parameter '{name}': {exc}") from None
-        except (TypeError, ValueError) as exc:
+        except InvalidParameterTypeException as exc:
+            want = {Parameter.Type.DOUBLE: 'a double (write 4.0, not 4)',
+                    Parameter.Type.INTEGER: 'an integer', Parameter.Type.BOOL: 'true or false',
+                    Parameter.Type.STRING: 'a string',
+                    Parameter.Type.STRING_ARRAY: 'a list of names',
+                    Parameter.Type.DOUBLE_ARRAY: 'a list of doubles'}
+            kind = value if isinstance(value, Parameter.Type) \
+                else Parameter.Type.from_parameter_value(value)
+            raise ConfigError(f"parameter '{name}' must be {want.get(kind, kind.name)}: "
+                              f'{exc}') from None
+        except InvalidParameterValueException:
+            rng = list(descriptor.floating_point_range) + list(descriptor.integer_range)
+            given = self._parameter_overrides.get(name)
+            got = given.value if given is not None else value
+            if rng:
+                raise ConfigError(f"parameter '{name}' must be in [{rng[0].from_value:g}, "
+                                  f'{rng[0].to_value:g}], got {got!r}') from None
+            raise ConfigError(f"parameter '{name}': invalid value {got!r}") from None
+        except (ParameterException, TypeError, ValueError) as exc:
             raise ConfigError(f"parameter '{name}': {exc}") from None
         self._declared.append(name)
         return p.value
@@ -337,7 +354,11 @@ class SimNode(Node):
 
 def main(args=None) -> int:
     """Console script ``pwl_sim_node``; returns the exit code (2 for an invalid parameter)."""
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # noqa: BLE001 - rcl's argument parser: one line, no traceback
+        print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
+        return 2
     node = None
     try:
         node = SimNode()
