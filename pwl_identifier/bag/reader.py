@@ -261,11 +261,16 @@ class BagReader:
         """The samples of the sample topics as arrays (see :func:`read_samples`)."""
         t0 = time.perf_counter()
         required = list(topics) if required is None else list(required)
-        chans = {}
+        chans, fields = {}, {}
         for name in topics:
+            fld = cdr.TOPIC_FIELD.get(name.rstrip('/').rsplit('/', 1)[-1])
+            if fld is None:
+                raise BagError(f"'{name}' is not a sample topic (one of "
+                               f"{', '.join(SAMPLE_TOPICS)}): no known field holds its samples")
             ch = self.find_channel(name, TRAJECTORY_TYPE, namespace, required=name in required)
             if ch is not None:
                 chans[ch.id] = name
+                fields[ch.id] = fld
         parts: dict[int, list] = {cid: [] for cid in chans}
         names: dict[int, list] = {}
         counts = {cid: 0 for cid in chans}
@@ -278,7 +283,7 @@ class BagReader:
             t_read += tb - ta
             for cid, (lt, st, ln) in found.items():
                 topic = self.channels[cid].topic
-                fld = cdr.TOPIC_FIELD[chans[cid]]
+                fld = fields[cid]
                 counts[cid] += lt.shape[0]
                 for L in np.unique(ln):
                     sel = st[ln == L]
@@ -288,7 +293,7 @@ class BagReader:
             cid, _lt, _pt, _seq, d = read_loose_message(self.file.mv, off)
             if cid in chans:
                 counts[cid] += 1
-                self._decode_one(d, cdr.TOPIC_FIELD[chans[cid]], self.channels[cid].topic,
+                self._decode_one(d, fields[cid], self.channels[cid].topic,
                                  names, cid, parts[cid])
         tc = time.perf_counter()
         out = BagSamples(self.path)

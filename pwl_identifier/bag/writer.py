@@ -65,7 +65,8 @@ class BagWriter:
         self._stream.flush()
 
     # ------------------------------------------------------------------ API
-    def add_channel(self, topic: str, type_name: str, qos: Any = None) -> int:
+    def add_channel(self, topic: str, type_name: str, qos: Any = None, *,
+                    definition: str | bytes | None = None) -> int:
         """Register ``topic`` of ``type_name`` (``pkg/msg/Type``); returns its channel id.
 
         Parameters
@@ -74,9 +75,12 @@ class BagWriter:
             The topic name as recorded (rosbag2 records absolute names, e.g. ``/velocity``).
         type_name : str
             The message type, e.g. ``trajectory_msgs/msg/JointTrajectory``.
-        qos : QosProfile, mapping, rclpy QoSProfile or a list of them, optional
+        qos : QosProfile, mapping, rclpy QoSProfile, a list of them, or str, optional
             The offered QoS profile(s) stored in ``offered_qos_profiles`` (default: reliable,
-            volatile, keep last 100).
+            volatile, keep last 100); a str is stored verbatim (a copy from another bag).
+        definition : str or bytes, optional
+            The schema data (full ``ros2msg`` definition); default: built from the installed
+            ``.msg`` files (see :func:`.format.message_definition`).
 
         Raises
         ------
@@ -90,10 +94,16 @@ class BagWriter:
                                f"{self._topics[topic]['type']}, not {type_name}")
             return self._channels[topic]
         if type_name not in self._schemas:
+            if definition is None:
+                definition = message_definition(type_name)
+            if isinstance(definition, str):
+                definition = definition.encode('utf-8')
             self._schemas[type_name] = self._writer.register_schema(
-                name=type_name, encoding=SCHEMA_ENCODING,
-                data=message_definition(type_name).encode('utf-8'))
-        qos_text = offered_qos_yaml(qos if isinstance(qos, (list, tuple)) else [qos])
+                name=type_name, encoding=SCHEMA_ENCODING, data=bytes(definition))
+        if isinstance(qos, str):
+            qos_text = qos
+        else:
+            qos_text = offered_qos_yaml(qos if isinstance(qos, (list, tuple)) else [qos])
         thash = type_hash(type_name)
         cid = self._writer.register_channel(
             topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=self._schemas[type_name],

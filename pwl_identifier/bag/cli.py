@@ -1,0 +1,146 @@
+"""``pwl_bag``: record, play, inspect and recover rosbag2 MCAP bags.
+
+Subcommands::
+
+    pwl_bag record OUT.mcap [TOPIC ...] [--chunk-size B] [--compression C] [--flush-period S]
+    pwl_bag play BAG [--rate R | --fast] [--loop] [--topics T ...]
+    pwl_bag info BAG [--json]
+    pwl_bag recover IN.mcap OUT.mcap
+
+``record`` and ``play`` are ROS 2 nodes: anything after ``--ros-args`` goes to ROS (remappings,
+``-r __ns:=/rig1``, ``-p use_sim_time:=true``...). On bad input every subcommand prints one line
+naming the problem and exits with status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .format import BagError
+
+__all__ = ['main', 'build_parser']
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(2, f'{self.prog}: {message}\n')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .record import DEFAULT_TOPICS
+
+    p = _Parser(prog='pwl_bag', description='Record, play, inspect and recover rosbag2 MCAP '
+                'bags (they play with `ros2 bag play` and open in Foxglove).')
+    sub = p.add_subparsers(dest='command', metavar='COMMAND', parser_class=_Parser)
+    sub.required = True
+
+    r = sub.add_parser('record', help='record topics into a bag (a ROS 2 node)',
+                       description='Record topics, raw, into OUT.mcap until SIGINT/SIGTERM. '
+                       'Each topic is subscribed when a publisher appears, with matching QoS.')
+    r.add_argument('output', metavar='OUT.mcap', help='the bag to write (overwritten)')
+    r.add_argument('topics', nargs='*', metavar='TOPIC',
+                   help='topics to record (relative names resolve in the node namespace); '
+                   'default: ' + ' '.join(DEFAULT_TOPICS))
+    r.add_argument('--chunk-size', type=int, default=None, metavar='BYTES',
+                   help='uncompressed bytes per chunk (default 1 MiB)')
+    r.add_argument('--compression', choices=('zstd', 'lz4', 'none'), default=None,
+                   help='chunk compression (default zstd)')
+    r.add_argument('--flush-period', type=float, default=None, metavar='S',
+                   help='seconds between writing the chunk in progress to disk (default 1); '
+                   'a hard kill loses at most that much')
+
+    pl = sub.add_parser('play', help='publish a bag with its recorded timing (a ROS 2 node)',
+                        description='Publish the recorded bytes of BAG with the recorded '
+                        'timing, scaled by --rate, or as fast as subscribers take them (--fast).')
+    pl.add_argument('bag', metavar='BAG')
+    g = pl.add_mutually_exclusive_group()
+    g.add_argument('--rate', type=float, default=None, metavar='R',
+                   help='speed factor (default 1: as recorded)')
+    g.add_argument('--fast', action='store_true',
+                   help='wait for subscribers, then publish as fast as they acknowledge '
+                   '(reliable, no loss)')
+    pl.add_argument('--loop', action='store_true', help='replay until stopped')
+    pl.add_argument('--topics', nargs='+', default=None, metavar='TOPIC',
+                    help='play only these topics (recorded or relative names)')
+    pl.add_argument('--wait-for', nargs='+', default=None, metavar='TOPIC',
+                    help='with --fast: topics that need a subscriber first (default: the '
+                    'sample topics in the bag)')
+    pl.add_argument('--wait-timeout', type=float, default=None, metavar='S',
+                    help='with --fast: seconds to wait for subscribers (default 30)')
+    pl.add_argument('--burst', type=int, default=None, metavar='N',
+                    help='with --fast: messages between waits for acknowledgement (default 100)')
+    pl.add_argument('--max-rate', type=float, default=None, metavar='MSG_PER_S',
+                    help='with --fast: most messages per second, all topics (default 2000)')
+
+    i = sub.add_parser('info', help='topics, types, counts, duration, sample rate, DOF names',
+                       description='Summarise a bag.')
+    i.add_argument('bag', metavar='BAG')
+    i.add_argument('--json', action='store_true', help='print JSON instead of text')
+
+    rc = sub.add_parser('recover', help='salvage an unfinished (hard-killed) recording',
+                        description='Copy every complete chunk of IN (possibly truncated) into '
+                        'a new, complete bag OUT.')
+    rc.add_argument('input', metavar='IN.mcap')
+    rc.add_argument('output', metavar='OUT.mcap')
+    return p
+
+
+def main(argv=None) -> int:
+    """Console script ``pwl_bag``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args: list[str] = []
+    if '--ros-args' in argv:
+        k = argv.index('--ros-args')
+        argv, ros_args = argv[:k], argv[k:]
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == 'info':
+            from .info import bag_info, format_info
+            info = bag_info(args.bag)
+            print(json.dumps(info, indent=2) if args.json else format_info(info))
+            return 0
+        if args.command == 'recover':
+            from .recover import recover
+            rep = recover(args.input, args.output)
+            print(rep.summary())
+            for problem in rep.problems:
+                print(f'  skipped: {problem}')
+            return 0
+        if args.command == 'record':
+            from .record import main as record_main
+            if args.flush_period is not None and not args.flush_period > 0:
+                raise BagError('--flush-period must be > 0')
+            if args.chunk_size is not None and args.chunk_size < 1024:
+                raise BagError('--chunk-size must be >= 1024')
+            return record_main(['pwl_bag'] + ros_args, output=args.output, topics=args.topics,
+                               chunk_size=args.chunk_size, compression=args.compression,
+                               flush_period=args.flush_period)
+        if args.command == 'play':
+            from .play import main as play_main
+            if args.rate is not None and not args.rate > 0:
+                raise BagError('--rate must be > 0')
+            if args.burst is not None and args.burst < 1:
+                raise BagError('--burst must be >= 1')
+            if args.max_rate is not None and not args.max_rate >= 1:
+                raise BagError('--max-rate must be >= 1')
+            return play_main(['pwl_bag'] + ros_args, bag=args.bag, rate=args.rate,
+                             fast=args.fast or None, loop=args.loop or None, topics=args.topics,
+                             wait_for=args.wait_for, wait_timeout=args.wait_timeout,
+                             burst=args.burst, max_rate=args.max_rate)
+    except BagError as e:
+        print(f'pwl_bag {args.command}: {e}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:      # e.g. `pwl_bag info BAG | head`
+        return 0
+    except Exception as e:  # noqa: BLE001 - one line, never a traceback
+        print(f'pwl_bag {args.command}: internal error: {e.__class__.__name__}: {e}',
+              file=sys.stderr)
+        return 1
+    return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,283 @@
+"""ROS 2 node ``pwl_bag_player``: publish a bag's recorded bytes with the recorded timing.
+
+Run: ``pwl_bag play BAG [--rate R | --fast] [--loop] [--topics ...]``.
+
+- One publisher per recorded topic (its recorded name), with the recorded QoS (the first offered
+  profile: reliability and durability kept, keep-last history deep enough for 1 s of samples),
+  publishing the recorded CDR bytes as they are (no deserialisation).
+- Timing: message ``i`` goes out at ``start + (log_time_i - log_time_0) / rate`` (wall clock).
+- ``--fast``: waits until every sample topic of the bag (or ``--wait-for``) has a subscriber,
+  then publishes as fast as the subscribers acknowledge, capped at ``max_rate`` messages per
+  second: reliable QoS, and after every ``burst`` messages it waits until all of them are
+  acknowledged (``wait_for_all_acked``). DDS acknowledges a sample once it is in the reader's
+  queue, not once the application took it, so a keep-last subscriber that falls behind by more
+  than its depth would still lose messages: the cap (default 2000 messages/s, i.e. 5x real time
+  for 1 kHz samples, 10 per message, on 4 topics) bounds that; with a subscriber depth of 1000 it
+  tolerates a stall of 0.5 s. With Fast DDS the player's writers use a 5 ms heartbeat period
+  (a profile of its own, unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` is set), otherwise an
+  acknowledgement can take up to the default 3 s heartbeat.
+- ``--loop`` replays until stopped (sample times then jump back; the identifier resets).
+- SIGINT/SIGTERM stop it cleanly.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import time
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .format import SAMPLE_TOPICS, BagError
+from .reader import BagReader, match_topic
+from .record import message_class
+
+__all__ = ['BagPlayerNode', 'NODE_NAME', 'main']
+
+NODE_NAME = 'pwl_bag_player'
+
+
+class StartupError(RuntimeError):
+    """A bad parameter or an unreadable bag; the message names it."""
+
+
+class BagPlayerNode(Node):
+    """Loads a bag and publishes it (see :meth:`play`)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        p = self._declare()
+        if not p['bag']:
+            raise StartupError("parameter 'bag' (the .mcap file to play) is required")
+        self.settings = p
+        try:
+            reader = BagReader(p['bag'])
+        except BagError as e:
+            raise StartupError(str(e)) from None
+        try:
+            wanted = [t for t in p['topics'] if t.strip()]
+            chans = {cid: ch for cid, ch in reader.channels.items()
+                     if not wanted or any(match_topic(ch.topic, w) for w in wanted)}
+            if not chans:
+                raise StartupError(f"parameter 'topics': none of {', '.join(wanted)} is in "
+                                   f"{reader.path} (it has {', '.join(sorted(reader.topics()))})")
+            self._pubs = {}
+            for cid, ch in chans.items():
+                type_name = reader.type_of(cid)
+                try:
+                    cls = message_class(type_name)
+                except BagError as e:
+                    raise StartupError(f'{ch.topic}: {e}') from None
+                self._pubs[ch.topic] = self.create_publisher(cls, ch.topic,
+                                                             self._qos(reader, ch.topic))
+            self._messages = [(topic, lt, data) for topic, _t, lt, data
+                              in reader.iter_messages(list(self._pubs))]
+        except BagError as e:
+            raise StartupError(str(e)) from None
+        finally:
+            reader.close()
+        if not self._messages:
+            raise StartupError(f"{p['bag']} holds no messages on the selected topics")
+        waits = [t for t in p['wait_for'] if t.strip()]
+        if waits:
+            self._wait_topics = [t for t in self._pubs if any(match_topic(t, w) for w in waits)]
+        else:
+            self._wait_topics = [t for t in self._pubs
+                                 if any(match_topic(t, s) for s in SAMPLE_TOPICS)]
+        self.published = 0
+        self.get_logger().info(
+            f"playing {len(self._messages)} messages of {p['bag']} on "
+            f"{', '.join(sorted(self._pubs))} "
+            + ('as fast as subscribers take them' if p['fast'] else f"at rate {p['rate']}"))
+
+    def _declare(self) -> dict:
+        def desc(text, **kw):
+            return ParameterDescriptor(description=text, read_only=True, **kw)
+
+        self.declare_parameter('bag', '', desc('The .mcap bag to play.'))
+        self.declare_parameter('rate', 1.0, desc(
+            'Playback speed factor (2 = twice as fast as recorded).',
+            floating_point_range=[FloatingPointRange(from_value=1e-3, to_value=1e6)]))
+        self.declare_parameter('fast', False, desc(
+            'Publish as fast as subscribers acknowledge, after they have subscribed.'))
+        self.declare_parameter('loop', False, desc('Replay until stopped.'))
+        self.declare_parameter('topics', Parameter.Type.STRING_ARRAY, desc(
+            'Topics to play (recorded or relative names); empty: all.'))
+        self.declare_parameter('wait_for', Parameter.Type.STRING_ARRAY, desc(
+            'With fast: topics that must have a subscriber first; empty: the sample topics.'))
+        self.declare_parameter('wait_timeout', 30.0, desc(
+            'With fast: seconds to wait for subscribers before giving up.',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=86400.0)]))
+        self.declare_parameter('burst', 100, desc(
+            'With fast: messages published between two waits for acknowledgement.',
+            integer_range=[IntegerRange(from_value=1, to_value=1_000_000, step=1)]))
+        self.declare_parameter('max_rate', 2000.0, desc(
+            'With fast: most messages per second (all topics together).',
+            floating_point_range=[FloatingPointRange(from_value=1.0, to_value=1e7)]))
+        self.declare_parameter('depth', 1000, desc(
+            'Keep-last depth of every publisher.',
+            integer_range=[IntegerRange(from_value=1, to_value=1_000_000, step=1)]))
+
+        def arr(name):
+            try:
+                return list(self.get_parameter(name).value or [])
+            except Exception:  # noqa: BLE001 - unset STRING_ARRAY
+                return []
+
+        return {k: self.get_parameter(k).value for k in
+                ('bag', 'rate', 'fast', 'loop', 'wait_timeout', 'burst', 'max_rate',
+                 'depth')} | \
+            {'topics': arr('topics'), 'wait_for': arr('wait_for')}
+
+    def _qos(self, reader: BagReader, topic: str) -> QoSProfile:
+        try:
+            offers = reader.qos(topic)
+        except BagError:
+            offers = []
+        reliable = self.settings['fast'] or not offers or \
+            offers[0].reliability in ('reliable', 'system_default', 'unknown')
+        latched = bool(offers) and offers[0].durability == 'transient_local'
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.settings['depth'],
+                          reliability=ReliabilityPolicy.RELIABLE if reliable
+                          else ReliabilityPolicy.BEST_EFFORT,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                          else DurabilityPolicy.VOLATILE)
+
+    # ------------------------------------------------------------------ playing
+    def _sleep_until(self, t: float) -> bool:
+        while True:
+            if not self.context.ok():
+                return False
+            d = t - time.monotonic()
+            if d <= 0:
+                return True
+            time.sleep(min(d, 0.05))
+
+    def _wait_subscribers(self) -> bool:
+        deadline = time.monotonic() + self.settings['wait_timeout']
+        while self.context.ok():
+            missing = [t for t in self._wait_topics if self._pubs[t].get_subscription_count() == 0]
+            if not missing:
+                return True
+            if time.monotonic() > deadline:
+                raise StartupError('no subscriber appeared within '
+                                   f"{self.settings['wait_timeout']} s on "
+                                   + ', '.join(missing))
+            time.sleep(0.05)
+        return False
+
+    def _all_acked(self, timeout_s: float = 10.0) -> bool:
+        """Wait until every publisher's messages are acknowledged; False when stopped."""
+        deadline = time.monotonic() + timeout_s
+        for topic, pub in self._pubs.items():
+            while self.context.ok():
+                if pub.wait_for_all_acked(Duration(seconds=0.1)):
+                    break
+                if time.monotonic() > deadline:
+                    self.get_logger().warning(f'{topic}: messages not acknowledged within '
+                                              f'{timeout_s} s; going on')
+                    break
+            if not self.context.ok():
+                return False
+        return True
+
+    def play(self) -> int:
+        """Publish the bag (once, or until stopped with ``loop``); messages published."""
+        fast, rate = self.settings['fast'], self.settings['rate']
+        if fast and not self._wait_subscribers():
+            return self.published
+        t0 = self._messages[0][1]
+        gap = 1.0 / self.settings['max_rate']
+        while self.context.ok():
+            start = time.monotonic()
+            since_ack = 0
+            for i, (topic, lt, data) in enumerate(self._messages):
+                if fast:
+                    if since_ack >= self.settings['burst']:
+                        if not self._all_acked():
+                            return self.published
+                        since_ack = 0
+                    due = start + i * gap
+                    if due - time.monotonic() > 0.002 and not self._sleep_until(due):
+                        return self.published
+                elif not self._sleep_until(start + (lt - t0) * 1e-9 / rate):
+                    return self.published
+                if not self.context.ok():
+                    return self.published
+                self._pubs[topic].publish(data)
+                self.published += 1
+                since_ack += 1
+            self._all_acked()
+            if not self.settings['loop']:
+                break
+        return self.published
+
+
+_FAST_HEARTBEAT_XML = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <publisher profile_name="pwl_bag_player_writer" is_default_profile="true">
+    <times><heartbeatPeriod><sec>0</sec><nanosec>5000000</nanosec></heartbeatPeriod></times>
+  </publisher>
+</profiles>
+"""
+
+
+def _fast_heartbeat_profile():
+    """With Fast DDS and no user profile: a temporary profile with a 5 ms writer heartbeat."""
+    rmw = os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+    if not rmw.startswith('rmw_fastrtps') or os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') \
+            or os.environ.get('FASTDDS_DEFAULT_PROFILES_FILE'):
+        return None
+    fd, path = tempfile.mkstemp(prefix='pwl_bag_player_', suffix='.xml')
+    with os.fdopen(fd, 'w') as f:
+        f.write(_FAST_HEARTBEAT_XML)
+    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
+    return path
+
+
+def main(args=None, **params) -> int:
+    """Run the player (``params`` override parameters, as ``pwl_bag play`` passes them)."""
+    profile = _fast_heartbeat_profile()
+    try:
+        return _main(args, **params)
+    finally:
+        if profile is not None:
+            os.environ.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+            try:
+                os.unlink(profile)
+            except OSError:
+                pass
+
+
+def _main(args=None, **params) -> int:
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    overrides = []
+    for k, v in params.items():
+        if v is None:
+            continue
+        if isinstance(v, (list, tuple)):
+            overrides.append(Parameter(k, Parameter.Type.STRING_ARRAY, list(v)))
+        else:
+            overrides.append(Parameter(k, value=v))
+    try:
+        node = BagPlayerNode(parameter_overrides=overrides)
+        node.play()
+        node.get_logger().info(f'published {node.published} messages')
+    except StartupError as exc:
+        print(f'pwl_bag play: {exc}', file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
