@@ -64,10 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument('--topics', nargs='+', default=None, metavar='TOPIC',
                     help='play only these topics (recorded or relative names)')
     pl.add_argument('--wait-for', nargs='+', default=None, metavar='TOPIC',
-                    help='with --fast: topics that need a subscriber first (default: the '
-                    'sample topics in the bag)')
+                    help='topics that need a subscriber before playing starts (default: '
+                    'none; with --fast the sample topics in the bag)')
     pl.add_argument('--wait-timeout', type=float, default=None, metavar='S',
-                    help='with --fast: seconds to wait for subscribers (default 30)')
+                    help='seconds to wait for those subscribers (default 30)')
     pl.add_argument('--burst', type=int, default=None, metavar='N',
                     help='with --fast: messages between waits for acknowledgement (default 100)')
     pl.add_argument('--max-rate', type=float, default=None, metavar='MSG_PER_S',

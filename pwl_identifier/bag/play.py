@@ -16,6 +16,7 @@ Run: ``pwl_bag play BAG [--rate R | --fast] [--loop] [--topics ...]``.
   tolerates a stall of 0.5 s. With Fast DDS the player's writers use a 5 ms heartbeat period
   (a profile of its own, unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` is set), otherwise an
   acknowledgement can take up to the default 3 s heartbeat.
+- ``--wait-for TOPIC...``: wait for subscribers on these topics first (in any mode).
 - ``--loop`` replays until stopped (sample times then jump back; the identifier resets).
 - SIGINT/SIGTERM stop it cleanly.
 """
@@ -87,6 +88,9 @@ class BagPlayerNode(Node):
         waits = [t for t in p['wait_for'] if t.strip()]
         if waits:
             self._wait_topics = [t for t in self._pubs if any(match_topic(t, w) for w in waits)]
+            if not self._wait_topics:
+                raise StartupError(f"parameter 'wait_for': none of {', '.join(waits)} is played "
+                                   f"(playing {', '.join(sorted(self._pubs))})")
         else:
             self._wait_topics = [t for t in self._pubs
                                  if any(match_topic(t, s) for s in SAMPLE_TOPICS)]
@@ -110,9 +114,10 @@ class BagPlayerNode(Node):
         self.declare_parameter('topics', Parameter.Type.STRING_ARRAY, desc(
             'Topics to play (recorded or relative names); empty: all.'))
         self.declare_parameter('wait_for', Parameter.Type.STRING_ARRAY, desc(
-            'With fast: topics that must have a subscriber first; empty: the sample topics.'))
+            'Topics that must have a subscriber before playing starts; empty: none, or with '
+            'fast the sample topics.'))
         self.declare_parameter('wait_timeout', 30.0, desc(
-            'With fast: seconds to wait for subscribers before giving up.',
+            'Seconds to wait for subscribers (fast or wait_for) before giving up.',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=86400.0)]))
         self.declare_parameter('burst', 100, desc(
             'With fast: messages published between two waits for acknowledgement.',
@@ -190,7 +195,7 @@ class BagPlayerNode(Node):
     def play(self) -> int:
         """Publish the bag (once, or until stopped with ``loop``); messages published."""
         fast, rate = self.settings['fast'], self.settings['rate']
-        if fast and not self._wait_subscribers():
+        if (fast or self.settings['wait_for']) and not self._wait_subscribers():
             return self.published
         t0 = self._messages[0][1]
         gap = 1.0 / self.settings['max_rate']

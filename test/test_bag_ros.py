@@ -1,0 +1,190 @@
+"""``pwl_bag record`` / ``pwl_bag play`` on a real ROS graph (separate processes).
+
+- Record the live topics (samples, truth latched, estimate, diagnostics), stop with SIGINT or
+  SIGTERM, read the file with an independent reader (mcap + mcap_ros2): every sample equal, none
+  lost, schema names and Statistics present, QoS recorded.
+- Hard-kill (SIGKILL) the recorder mid-recording: ``pwl_bag recover`` salvages everything that
+  was flushed, in order, byte for byte.
+- Play a bag with ``--fast`` into subscribers: every message arrives, bytes equal, in order; with
+  the recorded timing the playback takes at least the recorded duration.
+"""
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from pwl_identifier import cdr
+from pwl_identifier.bag import SAMPLE_TOPICS, iter_messages
+from pwl_identifier.bag.recover import recover
+from ros_helpers import PYTHON, RosProcesses, TestNode, free_domain_id
+from test_bag_format import write_bag
+
+pytestmark = pytest.mark.ros
+
+NS = 1_000_000_000
+PWL_BAG = [PYTHON, '-m', 'pwl_identifier.bag.cli']
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def sample_publishers(tn):
+    from trajectory_msgs.msg import JointTrajectory
+    return {t: tn.node.create_publisher(JointTrajectory, t, RELIABLE) for t in SAMPLE_TOPICS}
+
+
+def sample_messages(n_msgs, spm=10, dofs=('x1', 'x2'), forced=('x2',), seed=0):
+    rng = np.random.default_rng(seed)
+    out = []   # (topic, bytes, times, values)
+    for j in range(n_msgs):
+        stamp = j * spm * 1_000_000
+        off = np.arange(spm, dtype=np.int64) * 1_000_000
+        for topic in SAMPLE_TOPICS:
+            names = list(forced if topic == 'force' else dofs)
+            vals = rng.standard_normal((spm, len(names)))
+            out.append((topic, cdr.encode_joint_trajectory(stamp, names, off,
+                                                           cdr.TOPIC_FIELD[topic], vals),
+                        stamp + off, vals))
+    return out
+
+
+def wait_matched(pubs, timeout=30.0):
+    assert TestNode.wait_for(lambda: all(p.get_subscription_count() > 0 for p in pubs),
+                             timeout), 'the recorder did not subscribe'
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_record_live_graph_round_trip(tmp_path, sig):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from sensor_msgs.msg import JointState
+
+    out = tmp_path / 'rec.mcap'
+    msgs = sample_messages(60)
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        pubs = sample_publishers(tn)
+        truth = tn.node.create_publisher(JointState, '/pwl_sim_node/truth', LATCHED)
+        truth.publish(cdr.encode_joint_state(0, ['x1.m', 'f.k1'], [50.0, 5000.0]))
+        est = tn.node.create_publisher(JointState, '/pwl_identifier_node/estimate', RELIABLE)
+        diag = tn.node.create_publisher(DiagnosticArray, '/diagnostics', RELIABLE)
+        proc = procs.start('rec', PWL_BAG + ['record', str(out), '--flush-period', '0.5'])
+        wait_matched(list(pubs.values()) + [est, diag])
+        for topic, data, _t, _v in msgs:
+            pubs[topic].publish(data)
+        est.publish(cdr.encode_joint_state(123, ['x1.m'], [49.5], [0.1]))
+        d = DiagnosticArray()
+        d.status = [DiagnosticStatus(name='pwl', message='ok')]
+        diag.publish(d)
+        for p in list(pubs.values()) + [est, diag]:
+            assert p.wait_for_all_acked()
+        time.sleep(0.5)
+        os.killpg(proc.pid, sig)
+        assert procs.wait('rec', 15) == 0, procs.output('rec')
+        assert f'wrote {len(msgs) + 3} messages' in procs.output('rec')
+
+    # an independent reader: mcap + mcap_ros2
+    got = {t: ([], []) for t in SAMPLE_TOPICS}
+    others = {}
+    with open(out, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        for schema, channel, message, m in reader.iter_decoded_messages():
+            topic = channel.topic.lstrip('/')
+            if topic in got:
+                fld = cdr.TOPIC_FIELD[topic]
+                stamp = m.header.stamp.sec * NS + m.header.stamp.nanosec
+                for p in m.points:
+                    got[topic][0].append(stamp + p.time_from_start.nanosec)
+                    got[topic][1].append(list(getattr(p, fld)))
+            else:
+                others.setdefault(channel.topic, []).append(m)
+    for topic in SAMPLE_TOPICS:
+        expect = [m for m in msgs if m[0] == topic]
+        assert np.array_equal(got[topic][0], np.concatenate([m[2] for m in expect])), topic
+        assert np.array_equal(np.array(got[topic][1]), np.concatenate([m[3] for m in expect]))
+    assert list(others['/pwl_sim_node/truth'][0].name) == ['x1.m', 'f.k1']
+    assert list(others['/pwl_identifier_node/estimate'][0].velocity) == [0.1]
+    assert others['/diagnostics'][0].status[0].message == 'ok'
+    assert {s.name for s in summary.schemas.values()} == {
+        'trajectory_msgs/msg/JointTrajectory', 'sensor_msgs/msg/JointState',
+        'diagnostic_msgs/msg/DiagnosticArray'}
+    assert summary.statistics.message_count == len(msgs) + 3
+    qos = {c.topic: c.metadata['offered_qos_profiles'] for c in summary.channels.values()}
+    assert 'durability: transient_local' in qos['/pwl_sim_node/truth']
+    assert 'durability: volatile' in qos['/velocity']
+
+
+def test_hard_killed_recording_is_recovered(tmp_path):
+    out = tmp_path / 'killed.mcap'
+    msgs = sample_messages(80, seed=1)
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        pubs = sample_publishers(tn)
+        proc = procs.start('rec', PWL_BAG + ['record', str(out), *SAMPLE_TOPICS,
+                                             '--flush-period', '0.2', '--chunk-size', '4096'])
+        wait_matched(pubs.values())
+        half = len(msgs) // 2
+        for topic, data, _t, _v in msgs[:half]:
+            pubs[topic].publish(data)
+        for p in pubs.values():
+            assert p.wait_for_all_acked()
+        time.sleep(1.0)                      # > flush period: all of these are on disk
+        for topic, data, _t, _v in msgs[half:]:
+            pubs[topic].publish(data)        # some of these may be lost with the kill
+        os.killpg(proc.pid, signal.SIGKILL)
+        assert procs.wait('rec', 10) == -signal.SIGKILL
+    rep = recover(out, tmp_path / 'recovered.mcap')
+    assert not rep.was_complete
+    got = {t: [d for tp, _ty, _lt, d in iter_messages(tmp_path / 'recovered.mcap')
+               if tp == '/' + t] for t in SAMPLE_TOPICS}
+    for topic in SAMPLE_TOPICS:
+        sent = [m[1] for m in msgs if m[0] == topic]
+        assert got[topic] == sent[:len(got[topic])], topic     # a prefix, byte for byte
+        assert len(got[topic]) >= half // len(SAMPLE_TOPICS), topic
+    # and the CLI says the same in one line
+    r = subprocess.run(PWL_BAG + ['recover', str(out), str(tmp_path / 'again.mcap')],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.startswith(f'recovered {rep.message_count} messages')
+
+
+def test_play_fast_delivers_every_message(tmp_path):
+    from trajectory_msgs.msg import JointTrajectory
+
+    bag = tmp_path / 'b.mcap'
+    write_bag(bag, n=3000, spm=10)           # 300 messages per topic + the truth
+    sent = {}
+    for topic, _ty, _lt, data in iter_messages(bag):
+        sent.setdefault(topic, []).append(data)
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        subs = {'/' + t: tn.subscribe(JointTrajectory, t, raw=True) for t in SAMPLE_TOPICS}
+        procs.start('play', PWL_BAG + ['play', str(bag), '--fast', '--max-rate', '5000'])
+        assert procs.wait('play', 60) == 0, procs.output('play')
+        assert TestNode.wait_for(lambda: all(len(subs[t]) >= len(sent[t]) for t in subs), 10)
+        time.sleep(0.2)
+        for t in subs:
+            with tn.lock:
+                assert [bytes(m) for m in subs[t]] == sent[t], t
+        assert 'published 1201 messages' in procs.output('play')
+
+
+def test_play_keeps_the_recorded_timing(tmp_path):
+    from trajectory_msgs.msg import JointTrajectory
+
+    bag = tmp_path / 'b.mcap'
+    write_bag(bag, n=1000, spm=10, truth=False)       # 0.99 s of recording
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        got = []
+
+        def cb(msg):
+            got.append(time.monotonic())
+        tn.node.create_subscription(JointTrajectory, 'velocity', cb, RELIABLE, raw=True)
+        procs.start('play', PWL_BAG + ['play', str(bag), '--rate', '2', '--topics', 'velocity',
+                                       '--wait-for', 'velocity'])
+        assert procs.wait('play', 30) == 0, procs.output('play')
+        assert TestNode.wait_for(lambda: len(got) >= 100, 5), procs.output('play')
+    # 100 messages spread over 0.99 s / rate 2: never faster than recorded (lower bound only)
+    assert got[-1] - got[0] >= 0.99 / 2 * 0.9
