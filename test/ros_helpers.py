@@ -193,6 +193,7 @@ class TestNode:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.lock = threading.Lock()
+        self.subscriptions = {}
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
         return self
@@ -219,8 +220,14 @@ class TestNode:
         def cb(msg):
             with self.lock:
                 received.append(msg)
-        self.node.create_subscription(msg_type, topic, cb, qos, raw=raw)
+        sub = self.node.create_subscription(msg_type, topic, cb, qos, raw=raw)
+        self.subscriptions[topic] = sub
         return received
+
+    def wait_matched(self, topic: str, timeout: float = 10.0) -> bool:
+        """Wait until the subscription on ``topic`` is matched with a publisher."""
+        sub = self.subscriptions[topic]
+        return self.wait_for(lambda: sub.get_publisher_count() > 0, timeout)
 
     @staticmethod
     def wait_for(predicate, timeout: float, period: float = 0.05) -> bool:

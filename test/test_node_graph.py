@@ -1,0 +1,130 @@
+"""pwl_sim_node -> pwl_identifier_node on a real ROS graph (separate processes, own domain):
+accuracy on the paper's cases, the polish, and a spring whose knot is never reached."""
+import math
+import statistics
+
+import pytest
+
+from ros_helpers import RosProcesses, TestNode, free_domain_id, node_command
+
+pytestmark = pytest.mark.ros
+
+
+def run_graph(config, n_windows, sim=None, idents=None, timeout=60.0):
+    """Run the simulator (real time) and one identifier node per entry of ``idents``
+    ({node name: parameter overrides}, default one plain node) beside it; collect truth,
+    estimates and diagnostics. Returns (truth, {name: [(stamp_ns, {name: value},
+    {name: se})]}, {name: [DiagnosticStatus of its estimate report]})."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from pwl_identifier import cdr
+
+    idents = idents or {'pwl_identifier_node': {}}
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        est = {n: tn.subscribe(JointState, f'/{n}/estimate', raw=True) for n in idents}
+        diag = tn.subscribe(DiagnosticArray, '/diagnostics')
+        truth = tn.subscribe(JointState, '/pwl_sim_node/truth', QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True)
+        for n, over in idents.items():
+            procs.start(n, node_command('pwl_identifier.identifier_node', params=config,
+                                        name=n, **over))
+        for n in idents:
+            assert tn.wait_matched(f'/{n}/estimate', 20), procs.output(n)
+        assert tn.wait_matched('/diagnostics', 20)
+        # real time: the simulator's loss-free fast mode waits seconds for DDS acks per batch
+        procs.start('sim', node_command('pwl_sim.sim_node', params=config, realtime=True,
+                                        wait_for_subscribers=len(idents), **(sim or {})))
+        rc = procs.wait('sim', timeout)
+        ok = tn.wait_for(lambda: all(len(e) >= n_windows for e in est.values()), 5.0)
+        tn.wait_for(lambda: len(diag) > 0 and len(truth) > 0, 5)
+        outs = {n: procs.output(n) for n in list(idents) + ['sim']}
+        alive = {n: procs.procs[n].poll() is None for n in idents}
+        codes = {n: procs.stop(n) for n in idents}
+        with tn.lock:
+            last = {s.name: (s.message, {kv.key: kv.value for kv in s.values})
+                    for d in diag[-2 * len(idents):] for s in d.status}
+        assert ok, f'{[len(e) for e in est.values()]} of {n_windows} estimates\n{outs}\n{last}'
+        assert rc == 0, outs['sim']
+        for n in idents:
+            assert alive[n] and codes[n] == 0, outs[n]
+            assert 'Traceback' not in outs[n]
+        with tn.lock:
+            t = cdr.decode_joint_state(truth[0]).as_dict()
+            ests = {n: [cdr.decode_joint_state(r) for r in e] for n, e in est.items()}
+            diags = {n: [s for d in diag for s in d.status if s.name == f'{n}: estimate']
+                     for n in idents}
+    return t, {n: [(e.stamp_ns, e.as_dict(), dict(zip(e.names, e.velocity))) for e in es]
+               for n, es in ests.items()}, diags
+
+
+def rel(est, truth, key):
+    return abs(est[key] / truth[key] - 1)
+
+
+def test_sdof_paper_case_median_and_polish():
+    """Noise-free Sec. 5.1: 4 s at 1 kHz, window 1000, hop 500 -> 7 windows; a second
+    identifier with the polish on listens to the same simulator."""
+    truth, runs, diags = run_graph('config/sdof_paper.yaml', 7, idents={
+        'pwl_identifier_node': {}, 'pwl_identifier_polished': {'polish': True}})
+    ests = runs['pwl_identifier_node']
+    assert len(ests) == 7
+    stamps = [s for s, _, _ in ests]
+    assert stamps == sorted(stamps)
+    later = [p for _, p, _ in ests[1:]]
+    for key, tol in (('f.xs', 0.02), ('f.k1', 0.02), ('f.k2', 0.05), ('x.m', 0.05)):
+        med = statistics.median(p[key] for p in later)
+        assert abs(med / truth[key] - 1) < tol, (key, med, truth[key])
+    for _, p, se in ests:
+        assert set(p) == {'x.m', 'f.c', 'f.k1', 'f.k2', 'f.xs'}
+        assert all(math.isfinite(v) for v in p.values())
+        assert all(math.isfinite(v) and v > 0 for v in se.values())
+    est_status = diags['pwl_identifier_node']
+    assert est_status and est_status[-1].level == b'\x00'
+    values = {kv.key: kv.value for kv in est_status[-1].values}
+    for key in ('mse_percent', 'condition_number', 'FI.f', 'samples_used', 'fit_time_ms'):
+        assert key in values
+
+    ests_p = runs['pwl_identifier_polished']
+    assert len(ests_p) == 7
+    for _, p, _ in ests_p:                      # every window, the first included
+        for key in ('f.xs', 'f.k1', 'f.k2', 'x.m', 'f.c'):
+            assert rel(p, truth, key) < 1e-3, (key, p[key], truth[key])
+
+
+def test_mdof3_paper_case_sequential():
+    """Noise-free Sec. 5.2, sequential scheme: 10 s at 500 Hz, window 1000, hop 500 -> 9
+    windows. The window on the paper's samples (500..1499) has every mass and every link's
+    xs, k1, k2 within 5 %; with the polish every window has every parameter within 0.5 %."""
+    truth, runs, _ = run_graph('config/mdof3_paper.yaml', 9, idents={
+        'pwl_identifier_node': {}, 'pwl_identifier_polished': {'polish': True}})
+    ests = runs['pwl_identifier_node']
+    assert len(ests) == 9
+    stamp, paper, _ = ests[1]
+    assert stamp == int(round(2.998e9))          # samples 500..1499 at 500 Hz
+    for key in truth:
+        if key.endswith('.c'):
+            continue
+        assert rel(paper, truth, key) < 0.05, (key, paper[key], truth[key])
+    for _, p, _ in runs['pwl_identifier_polished']:
+        for key in truth:
+            assert rel(p, truth, key) < 5e-3, (key, p[key], truth[key])
+
+
+def test_knot_never_reached_reports_linear_stiffness_and_says_why():
+    """xs = 10 mm, far beyond the response (< 1 mm): a linear spring in practice."""
+    truth, runs, diags = run_graph('config/sdof_paper.yaml', 7, sim={'f.xs': 0.01})
+    ests = runs['pwl_identifier_node']
+    assert truth['f.xs'] == 0.01
+    for _, p, se in ests:
+        assert set(p) == {'x.m', 'f.c', 'f.k'}
+        assert rel(p, {'f.k': truth['f.k1']}, 'f.k') < 0.01
+        assert rel(p, truth, 'x.m') < 0.01
+        assert math.isfinite(se['f.k'])
+    last = diags['pwl_identifier_node'][-1]
+    assert last.level == b'\x01'
+    assert 'knot not excited on link f' in last.message
+    values = {kv.key: kv.value for kv in last.values}
+    assert values['status.f'] != 'ok' and 'f.k' in values
