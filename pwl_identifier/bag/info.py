@@ -27,8 +27,9 @@ def bag_info(path) -> dict:
 
     Keys: ``path``, ``size_bytes``, ``profile``, ``library``, ``message_count``, ``start_ns``,
     ``end_ns``, ``duration_s``, ``chunks``, ``compression``, ``topics`` (a list of dicts with
-    ``topic``, ``type``, ``count``, ``qos``; JointTrajectory topics also ``names``, ``samples``,
-    ``sample_rate_hz``, ``nan_rows``; JointState topics ``names``), ``truth`` (or None).
+    ``topic``, ``type``, ``count``, ``qos``; sample topics also ``names``, ``samples``,
+    ``sample_rate_hz``, ``first_sample_ns``, ``last_sample_ns``, ``nan_rows``; JointState topics
+    ``names``), ``truth`` (or None). The duration is that of the log times (as rosbag2's).
 
     Raises
     ------
@@ -51,6 +52,8 @@ def bag_info(path) -> dict:
                 ts = s[ch.topic]
                 entry.update(names=ts.names, samples=int(ts.times_ns.size),
                              sample_rate_hz=_rate_hz(ts.times_ns),
+                             first_sample_ns=int(ts.times_ns[0]) if ts.times_ns.size else None,
+                             last_sample_ns=int(ts.times_ns[-1]) if ts.times_ns.size else None,
                              nan_rows=int(np.isnan(ts.values).any(axis=1).sum())
                              if ts.values.size else 0)
             elif t == JOINT_STATE_TYPE and entry['count']:
@@ -105,7 +108,8 @@ def format_info(info: dict) -> str:
         if 'samples' in t:
             rate = t['sample_rate_hz']
             rate_s = f'{rate:.6g} Hz' if rate else 'n/a'
-            lines.append(f"      {t['samples']} samples at {rate_s}; DOFs: "
+            span = (t['last_sample_ns'] - t['first_sample_ns']) * 1e-9 if t['samples'] else 0.0
+            lines.append(f"      {t['samples']} samples at {rate_s} over {span:.6g} s; DOFs: "
                          f"{', '.join(t['names']) or '(none)'}"
                          + (f"; {t['nan_rows']} samples lack the field" if t['nan_rows'] else ''))
         elif 'names' in t:
