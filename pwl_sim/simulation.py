@@ -26,17 +26,18 @@ __all__ = ['DEFAULT_SUBSTEPS', 'DEFAULT_NOISE_WINDOW', 'SimulationError', 'Simul
 
 #: Default RK4 substeps per sample.
 #:
-#: Measured (``benchmarks/bench_sim.py --convergence``; RK4 at ``substeps`` vs ``2 * substeps``,
-#: max |difference| over the record / max |response|): the paper's 3DOF case (10 s at 500 Hz)
-#: changes by 6.5e-5 (1), 1.2e-5 (2), 4.0e-6 (4), 8.7e-7 (8), 1.6e-7 (16) in displacement: the
-#: PWL kinks cut RK4's order to about 2, and 16 is the first power of two that leaves a margin
-#: under 1e-6 (``test/test_sim_physics.py`` checks it). The paper's SDOF case (60 Hz forcing,
-#: damping ratio 0.26 %) is sensitive to initial errors: two integrations that differ by rounding
-#: or by the step size part after about 1.5 s, for any step (differences grow about tenfold every
-#: 0.2 s), so no step makes its 4 s record converge; there 16 gives 4e-5 relative over the first
-#: 0.3 s. The samples satisfy the equation of motion either way, which is what identification
-#: needs.
-DEFAULT_SUBSTEPS = 16
+#: Measured (``benchmarks/bench_sim.py --convergence``: RK4 at ``substeps`` vs ``2 * substeps``,
+#: max |difference| / max |response|, displacement), with the knot crossings located
+#: (:mod:`pwl_sim.integrate`): the paper's 3DOF case (10 s at 500 Hz) changes by 1.7e-7 (1),
+#: 1.1e-8 (2), 6.7e-10 (4), 4.2e-11 (8), 2.6e-12 (16): fourth order, and 8 leaves four decades
+#: under the 1e-6 the tests ask. Without locating the knots, RK4's order drops to about 2 at the
+#: kinks (6.5e-5, 1.2e-5, 4.0e-6, 8.7e-7, 1.6e-7). The paper's SDOF case (60 Hz forcing, damping
+#: ratio 0.26 %) is sensitive to initial errors: two integrations that differ by rounding or by
+#: the step part after about 1.5 s, for any step (differences grow about tenfold every 0.2 s), so
+#: no step makes its whole 4 s record converge; over its first 0.3 s the default changes by 9e-8
+#: (1.4e-4 for plain RK4). The samples satisfy the equation of motion either way, which is what
+#: identification needs.
+DEFAULT_SUBSTEPS = 8
 #: Seconds of clean response whose RMS sets the noise level when the duration is unbounded.
 DEFAULT_NOISE_WINDOW = 10.0
 _CAL_CHUNK = 8192
@@ -181,6 +182,9 @@ class Simulator:
     noise_window : float, optional
         Seconds of clean response (from t = 0) whose RMS sets the noise level; 0: the whole
         ``duration`` (the paper's definition), or :data:`DEFAULT_NOISE_WINDOW` s if unbounded.
+    locate_knots : bool, optional
+        Step exactly to every knot crossing (default; RK4 keeps its fourth order), or plain RK4
+        on the kinked equations (second order at the kinks, somewhat faster).
 
     Notes
     -----
@@ -192,8 +196,10 @@ class Simulator:
     def __init__(self, desc: SystemDescription, rate_hz: float,
                  excitation: Mapping[str, Excitation] | None = None,
                  substeps: int | None = None, noise: float = 0.0, seed: int = 0,
-                 x0=None, v0=None, duration: float = 0.0, noise_window: float = 0.0):
+                 x0=None, v0=None, duration: float = 0.0, noise_window: float = 0.0,
+                 locate_knots: bool = True):
         self.desc = desc
+        self.locate_knots = bool(locate_knots)
         self.model = Model.from_description(desc)
         self.truth = desc.require_truth('the simulator')
         if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) \
@@ -241,7 +247,8 @@ class Simulator:
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Back to the initial state at sample 0."""
-        self._integ = RK4Integrator(self.model, self.rate_hz, self.substeps)
+        self._integ = RK4Integrator(self.model, self.rate_hz, self.substeps,
+                                    locate_knots=self.locate_knots)
         self._sources = [ForceSource(self.excitation[d], self.rate_hz, self.seed, i)
                          for i, d in enumerate(self.desc.forced)]
         self._y = np.concatenate([self._x0, self._v0])
@@ -252,7 +259,7 @@ class Simulator:
     def clone_clean(self) -> 'Simulator':
         """A new noise-free simulator with the same settings, at sample 0."""
         return Simulator(self.desc, self.rate_hz, self.excitation, self.substeps, 0.0, self.seed,
-                         self._x0, self._v0, self.duration, self.noise_window)
+                         self._x0, self._v0, self.duration, self.noise_window, self.locate_knots)
 
     @property
     def noise_window_samples(self) -> int:
@@ -330,7 +337,7 @@ class Simulator:
 def simulate(desc: SystemDescription, duration: float = 4.0, rate_hz: float = 1000.0,
              excitation: Mapping[str, Excitation] | None = None, substeps: int | None = None,
              noise: float = 0.0, seed: int = 0, x0=None, v0=None,
-             noise_window: float = 0.0) -> Simulation:
+             noise_window: float = 0.0, locate_knots: bool = True) -> Simulation:
     """Simulate ``duration`` seconds: ``round(duration * rate_hz)`` samples from ``t = 0``.
 
     Parameters are those of :class:`Simulator`; with noise, its standard deviation per channel
@@ -347,7 +354,7 @@ def simulate(desc: SystemDescription, duration: float = 4.0, rate_hz: float = 10
             or not math.isfinite(duration) or duration <= 0:
         raise SimulationError(f"'duration' must be a positive number of seconds, got {duration!r}")
     sim = Simulator(desc, rate_hz, excitation, substeps, noise, seed, x0, v0, duration,
-                    noise_window)
+                    noise_window, locate_knots)
     n = max(1, int(round(duration * sim.rate_hz)))
     if noise == 0 or sim.noise_window_samples > n:
         return sim.step(n)

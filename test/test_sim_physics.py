@@ -105,21 +105,23 @@ def _free_3dof():
 def test_energy_is_conserved_without_damping_and_force():
     """c = 0, u = 0, released from x1 = 3 xs_f, x3 = -0.05 m (every knot is crossed).
 
-    Stated RK4 drift bound: |E(t)/E(0) - 1| <= 1e-6 over 10 s at the default step (measured
-    1.9e-7; RK4 is not symplectic and the kinks cost it order, so the drift shrinks with the
-    step: at half the step it must be at least 2x smaller).
+    Stated RK4 drift bound: |E(t)/E(0) - 1| <= 1e-10 over 10 s at the default step with the
+    knots located (RK4's smooth-field energy error per step is about (w h)^6 / 72 ~ 1e-19 here;
+    measured 2e-13, rounding). Plain RK4 through the kinks drifts far more (measured 4e-7 at the
+    same step): the located crossings must be at least 100x better.
     """
     desc = _free_3dof()
     model = Model.from_description(desc)
     drift = {}
-    for S in (None, 32):
-        sim = simulate(desc, 10.0, 500.0, {}, substeps=S, x0={'x1': 0.03, 'x3': -0.05})
+    for locate in (True, False):
+        sim = simulate(desc, 10.0, 500.0, {}, x0={'x1': 0.03, 'x3': -0.05},
+                       locate_knots=locate)
         delta = sim.displacement @ desc.incidence().T
         assert np.all(np.abs(delta).max(axis=0) > [0.01, 0.02, 0.02])
         E = model.energy(sim.displacement, sim.velocity)
-        drift[S] = np.abs(E / E[0] - 1).max()
-    assert drift[None] <= 1e-6
-    assert drift[32] < drift[None] / 2
+        drift[locate] = np.abs(E / E[0] - 1).max()
+    assert drift[True] <= 1e-10
+    assert drift[True] * 100 < drift[False]
 
 
 def test_halving_the_step_changes_3dof_response_less_than_1e_6():
@@ -142,13 +144,11 @@ def test_fast_integrator_is_plain_rk4(path, duration):
     S = s.substeps
     u = np.column_stack([src.fine(0, 2 * S * n + 1, S) for src in s._sources])
     y0 = np.zeros(2 * desc.n_dofs)
-    fast = RK4Integrator(s.model, rate, S).advance(y0, u, n)
+    integ = RK4Integrator(s.model, rate, S, locate_knots=False)
+    fast = integ.advance(y0, u, n)
     ref = rk4_reference(s.model, y0, u, rate, S, n)
     assert np.abs(fast - ref).max() / np.abs(ref).max() < 1e-11
-    # the fast path did meet knot crossings (it had to leave a region)
-    integ = RK4Integrator(s.model, rate, S)
-    integ.advance(y0, u, n)
-    assert integ.regions_built >= 2
+    assert integ.regions_built >= 2          # the fast path did meet knot crossings
 
 
 def test_fast_integrator_random_pwl_chain():
@@ -176,7 +176,7 @@ def test_fast_integrator_random_pwl_chain():
     n = 400
     u = np.column_stack([src.fine(0, 8 * n + 1, 4) for src in s._sources])
     y0 = np.zeros(8)
-    fast = RK4Integrator(s.model, 200.0, 4).advance(y0, u, n)
+    fast = RK4Integrator(s.model, 200.0, 4, locate_knots=False).advance(y0, u, n)
     ref = rk4_reference(s.model, y0, u, 200.0, 4, n)
     assert np.abs(fast - ref).max() / np.abs(ref).max() < 1e-11
 
@@ -187,5 +187,88 @@ def test_no_pwl_links_and_no_force():
         's.spring': 'linear', 's.c': 0.0, 's.k': 4 * np.pi ** 2})      # 1 Hz
     sim = simulate(desc, 2.0, 100.0, {}, x0={'x': 0.1})
     assert sim.force.shape == (200, 0)
+    # RK4 phase error ~ w T (w h)^4 / 120 = 4e-10 relative at 8 substeps
     np.testing.assert_allclose(sim.displacement[:, 0], 0.1 * np.cos(2 * np.pi * sim.t),
-                               atol=1e-11)
+                               rtol=0, atol=0.1 * 2e-9)
+
+
+def event_reference(desc, exc, duration, rate, rtol=1e-12):
+    """An independent solution: DOP853 on each branch region's smooth field, restarted at every
+    knot crossing (terminal events), evaluated at the sample times."""
+    from scipy.integrate import solve_ivp
+
+    from pwl_sim.excitation import ForceSource
+    model = Model.from_description(desc)
+    n, B = desc.n_dofs, model.B
+    srcs = [ForceSource(exc[d].checked('', rate, duration), rate, 0, i)
+            for i, d in enumerate(desc.forced)]
+    pwl_links = np.flatnonzero(model.pwl)
+
+    def u_full(t):
+        return model.full_force(np.array([s.at_times(t) for s in srcs]))
+
+    def make(r):
+        kr = np.where(r != 0, model.k2, model.k1)
+        br = r * (model.k1 - model.k2) * model.xs
+
+        def f(t, y):
+            fl = kr * (B @ y[:n]) + br + model.c * (B @ y[n:])
+            return np.concatenate([y[n:], (u_full(t) - fl @ B) / model.m])
+        events, flips = [], []
+        for l in pwl_links:
+            bounds = [(+1, 1, 1), (-1, -1, -1)] if r[l] == 0 else [(r[l], -r[l], 0)]
+            for sign, direction, new in bounds:
+                def ev(t, y, l=l, sign=sign):
+                    return (B @ y[:n])[l] - sign * model.xs[l]
+                ev.terminal, ev.direction = True, direction
+                events.append(ev)
+                flips.append((l, new))
+        return f, events, flips
+
+    t_eval = np.arange(int(round(duration * rate))) / rate
+    out = np.zeros((t_eval.size, 2 * n))
+    t0, y0 = 0.0, np.zeros(2 * n)
+    d0 = B @ y0[:n]
+    r = np.where(model.pwl, (d0 > model.xs).astype(int) - (d0 < -model.xs), 0)
+    while True:
+        f, events, flips = make(r)
+        sol = solve_ivp(f, (t0, t_eval[-1]), y0, method='DOP853', rtol=rtol, atol=1e-16,
+                        events=events, dense_output=True)
+        hit = [i for i, te in enumerate(sol.t_events) if te.size]
+        t1 = sol.t[-1]
+        sel = (t_eval >= t0) & (t_eval <= t1)
+        if sel.any():
+            out[sel] = sol.sol(t_eval[sel]).T
+        if not hit or t1 >= t_eval[-1]:
+            return out
+        i = min(hit, key=lambda k: sol.t_events[k][0])
+        l, new = flips[i]
+        r = r.copy()
+        r[l] = new
+        t0, y0 = sol.t_events[i][0], sol.y_events[i][0]
+
+
+@pytest.mark.parametrize('path,duration,bound', [(MDOF3, 10.0, 1e-9), (SDOF, 0.3, 1e-6)],
+                         ids=['mdof3', 'sdof'])
+def test_accuracy_against_an_event_located_reference(path, duration, bound):
+    """Default settings vs DOP853 restarted at every knot (rtol 1e-12). Bounds: 25x the measured
+    step-halving differences (4e-11 for the 3DOF, 9e-8 for the SDOF's first 0.3 s); plain RK4
+    through the kinks must be at least 50x worse."""
+    flat, desc, exc = paper(path)
+    rate = flat['rate_hz']
+    ref = event_reference(desc, exc, duration, rate)
+    n = desc.n_dofs
+    err = {}
+    for locate in (True, False):
+        sim = simulate(desc, duration, rate, exc, locate_knots=locate)
+        err[locate] = np.abs(sim.displacement - ref[:, :n]).max() / np.abs(ref[:, :n]).max()
+    assert err[True] < bound
+    assert err[True] * 50 < err[False]
+
+
+def test_located_rk4_converges_at_fourth_order():
+    flat, desc, exc = paper(MDOF3)
+    x = {S: simulate(desc, 10.0, 500.0, exc, substeps=S).displacement for S in (1, 2, 4)}
+    d1 = np.abs(x[1] - x[2]).max()
+    d2 = np.abs(x[2] - x[4]).max()
+    assert d1 / d2 > 10          # 2^4 = 16 for fourth order; plain RK4 at the kinks gives ~3-5
