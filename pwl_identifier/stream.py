@@ -587,7 +587,9 @@ class SampleAligner:
             t_next = int(ta[n_dec])
             limit = t_next - tol      # keep s >= t_next - tol
         else:
-            limit = (a.last_t - tol + 1) if a.last_t != _NO_TIME else _NO_TIME
+            # (an anchor still on the run before a reset says nothing about the new run)
+            limit = (a.last_t - tol + 1) if (a.last_t != _NO_TIME and a.gen == self._gen) \
+                else _NO_TIME
             if final:
                 limit = np.iinfo(np.int64).max
         for c, pair in zip(others, idx if n else [None] * len(others)):

@@ -241,12 +241,13 @@ class TestNode:
 
 def publish_samples(test_node: 'TestNode', desc, t_ns, A, V, X, U, samples_per_message: int = 10,
                     namespace: str = '', pace_s: float = 0.0005, depth: int = 2000,
-                    wait_subscribers: float = 10.0, mutate=None):
+                    wait_subscribers: float = 10.0, mutate=None, skip=()):
     """Publish arrays on the four sample topics as the simulator would (raw CDR bytes).
 
-    ``mutate(channel, k, stamp_ns, names, offsets_ns, values) -> list of (stamp, names,
-    offsets, values) or None`` may alter or multiply each message (hostile-input tests).
-    Returns the number of messages published per channel.
+    ``mutate(channel, k, stamp_ns, names, offsets_ns, values)`` may alter or multiply message
+    ``k`` of ``channel``: it returns a list whose items are ``(stamp, names, offsets, values)``
+    or raw ``bytes`` (hostile-input tests). Channels in ``skip`` are not published (a silent
+    topic). Publishers are created once per test node and topic. Returns the number of rounds.
     """
     import numpy as np
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -257,8 +258,13 @@ def publish_samples(test_node: 'TestNode', desc, t_ns, A, V, X, U, samples_per_m
     qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
     chans = {'acceleration': (A, desc.dofs), 'velocity': (V, desc.dofs),
              'displacement': (X, desc.dofs), 'force': (U, desc.forced)}
-    pubs = {c: test_node.node.create_publisher(JointTrajectory, f'{namespace}{c}', qos)
-            for c in chans}
+    cache = test_node.__dict__.setdefault('_sample_pubs', {})
+    pubs = {}
+    for c in chans:
+        topic = f'{namespace}{c}'
+        if topic not in cache:
+            cache[topic] = test_node.node.create_publisher(JointTrajectory, topic, qos)
+        pubs[c] = cache[topic]
     if not TestNode.wait_for(lambda: all(p.get_subscription_count() > 0
                                          for p in pubs.values()), wait_subscribers):
         raise RuntimeError('the identifier did not subscribe to the sample topics')
@@ -269,12 +275,18 @@ def publish_samples(test_node: 'TestNode', desc, t_ns, A, V, X, U, samples_per_m
         e = min(n, s + samples_per_message)
         stamp = int(t_ns[s])
         for c, (arr, names) in chans.items():
+            if c in skip:
+                continue
             msgs = [(stamp, list(names), t_ns[s:e] - stamp, np.asarray(arr[s:e], float))]
             if mutate is not None:
                 msgs = mutate(c, k, *msgs[0])
-            for st, nm, off, vals in msgs or []:
-                pubs[c].publish(cdr.encode_joint_trajectory(st, nm, off, cdr.TOPIC_FIELD[c],
-                                                            vals))
+            for m in msgs or []:
+                if isinstance(m, (bytes, bytearray)):
+                    pubs[c].publish(bytes(m))
+                else:
+                    st, nm, off, vals = m[:4]
+                    fld = m[4] if len(m) > 4 else cdr.TOPIC_FIELD[c]
+                    pubs[c].publish(cdr.encode_joint_trajectory(st, nm, off, fld, vals))
         count += 1
         if pace_s:
             time.sleep(pace_s)

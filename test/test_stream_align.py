@@ -326,3 +326,28 @@ def test_any_split_and_interleaving_gives_the_same_aligned_samples(case, other_s
     np.testing.assert_array_equal(outs[0].t_ns, outs[1].t_ns)
     # an instant dropped is counted (lower bound: exact when one channel has every sample)
     assert outs[0].t_ns.size + al.stats.dropped <= n
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 4))
+def test_a_loop_under_any_interleaving_resets_once_and_keeps_the_new_run_whole(seed, lag):
+    """Each channel loops in its own order; the channels interleave with up to ``lag`` blocks
+    between them. Old-run blocks arriving after the reset are discarded, the new run is whole."""
+    rng = np.random.default_rng(seed)
+    al = SampleAligner(DESC, history=32)
+    per = {ch: blocks_of(ch, np.arange(100), [10] * 10) + blocks_of(ch, np.arange(60), [10] * 6,
+                                                                     t0=2 * 10**9)
+           for ch in CHANNELS}
+    pos = {ch: 0 for ch in CHANNELS}
+    outs = []
+    while any(pos[c] < 16 for c in CHANNELS):
+        ready = [c for c in CHANNELS if pos[c] < 16 and pos[c] <= min(pos.values()) + lag]
+        c = ready[rng.integers(len(ready))]
+        outs.append(al.push(c, *per[c][pos[c]]))
+        pos[c] += 1
+    outs.append(al.flush())
+    assert al.stats.resets == 1
+    i = max(i for i, o in enumerate(outs) if o.reset)
+    after = AlignedSamples.concatenate([o for o in outs[i:] if len(o)], 2, 1)
+    np.testing.assert_array_equal(after.t_ns, 2 * 10**9 + np.arange(60) * P)
+    np.testing.assert_array_equal(after.force, values('force', np.arange(60)))
