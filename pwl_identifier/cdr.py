@@ -608,14 +608,51 @@ class TrajectoryBatch:
         return getattr(self, TOPIC_FIELD.get(name, name))
 
 
-def decode_joint_trajectory_batch(data: np.ndarray, starts: np.ndarray,
-                                  length: int) -> TrajectoryBatch | None:
+class _Rows:
+    """Fields of ``m`` equally laid out messages in one buffer, as numpy arrays.
+
+    With equally spaced messages (the common case: topics interleaved in a fixed order) a field
+    is a strided view of the buffer, no index arrays; otherwise its bytes are gathered.
+    """
+
+    def __init__(self, data: np.ndarray, starts: np.ndarray):
+        self.data, self.starts = data, starts
+        m = starts.shape[0]
+        self.m = m
+        self.step = None
+        if m == 1:
+            self.step = 0
+        elif m > 1:
+            d = int(starts[1] - starts[0])
+            if d > 0 and (np.diff(starts) == d).all():
+                self.step = d
+
+    def get(self, dtype: str, offset: int, shape: tuple = (), strides: tuple = ()) -> np.ndarray:
+        """Array (m, *shape) of ``dtype`` at ``offset`` (in each message) with ``strides``."""
+        dt = np.dtype(dtype)
+        if self.step is not None:
+            return np.ndarray(shape=(self.m,) + shape, dtype=dt, buffer=self.data,
+                              offset=int(self.starts[0]) + offset,
+                              strides=(self.step,) + strides)
+        rel = np.full(shape, offset, np.int64)
+        for ax, st in enumerate(strides):
+            sh = [1] * len(shape)
+            sh[ax] = shape[ax]
+            rel = rel + (np.arange(shape[ax]) * st).reshape(sh)
+        idx = (rel.reshape(-1)[:, None] + np.arange(dt.itemsize)).reshape(-1)
+        g = self.data[self.starts[:, None] + idx]
+        return g.view(dt).reshape((self.m,) + shape)
+
+
+def decode_joint_trajectory_batch(data: np.ndarray, starts: np.ndarray, length: int,
+                                  fields: Sequence[str] = FIELDS) -> TrajectoryBatch | None:
     """Decode the ``JointTrajectory`` messages ``data[s:s + length]`` for ``s`` in ``starts``.
 
     The first message fixes the layout (frame_id, joint names, number of points, field lengths
     of each point, all points of one field length set); every message of the same byte length
     whose header bytes (all but the stamp) and element counts equal the first one's has that
-    layout and is decoded by fancy indexing, with no loop over messages or points.
+    layout and is decoded by strided views (or fancy indexing when the messages are not equally
+    spaced), with no loop over messages or points.
 
     Parameters
     ----------
@@ -625,6 +662,8 @@ def decode_joint_trajectory_batch(data: np.ndarray, starts: np.ndarray,
         Offset of each message in ``data``; each message is ``length`` bytes long.
     length : int
         The common byte length.
+    fields : sequence of str, optional
+        The point fields to decode (others come back as empty ``(m, k, 0)`` arrays).
 
     Returns
     -------
@@ -634,7 +673,7 @@ def decode_joint_trajectory_batch(data: np.ndarray, starts: np.ndarray,
     """
     starts = np.asarray(starts, np.int64)
     m = starts.shape[0]
-    if m == 0 or length < 4:
+    if m == 0 or length < 4 or starts.min() < 0 or starts.max() + length > data.shape[0]:
         return None
     first = data[starts[0]:starts[0] + length]
     try:
@@ -647,11 +686,10 @@ def decode_joint_trajectory_batch(data: np.ndarray, starts: np.ndarray,
         return None
     n = len(names)
     p0 = r.pos
-    rel0 = p0 - _ORIGIN
+    lens = [0, 0, 0, 0]
     if k:
         if _regular_points(r, k, n) is None:
             return None
-        lens = [0, 0, 0, 0]
         pos = p0
         for i in range(4):   # point 0's lengths (valid: _regular_points accepted them)
             pos += (-(pos - _ORIGIN)) % 4
@@ -659,48 +697,39 @@ def decode_joint_trajectory_batch(data: np.ndarray, starts: np.ndarray,
             pos += 4
             if lens[i]:
                 pos += (-(pos - _ORIGIN)) % 8 + 8 * lens[i]
-        c0, d0, t0, size0 = _layout(rel0, lens)
-        c1, d1, t1, stride = _layout(rel0 + size0, lens)
-        pstart = np.empty(k, np.int64)           # each point's start in the message
-        pstart[0] = p0
-        pstart[1:] = p0 + size0 + stride * np.arange(k - 1)
-    else:
-        lens = [0, 0, 0, 0]
+        c0, d0, t0, size0 = _layout(p0 - _ORIGIN, lens)
+        c1, d1, t1, stride = _layout(p0 - _ORIGIN + size0, lens)
+        p1 = p0 + size0                          # start of point 1 in the message
+    rows = _Rows(data, starts)
     # rows with the same header bytes (not the stamp) and the same element counts
-    fixed = np.concatenate([np.arange(0, 4), np.arange(12, p0)])
-    cols = [fixed]
+    ok = (rows.get('u1', 0, (4,), (1,)) == first[:4]).all(axis=1)
+    if p0 > 12:
+        ok &= (rows.get('u1', 12, (p0 - 12,), (1,)) == first[12:p0]).all(axis=1)
+    for i in range(4) if k else ():
+        ok &= rows.get('<u4', p0 + c0[i]) == lens[i]
+        if k > 1:
+            ok &= (rows.get('<u4', p1 + c1[i], (k - 1,), (stride,)) == lens[i]).all(axis=1)
+    stamps = rows.get('<i4', 4).astype(np.int64) * _NS + rows.get('<u4', 8)
+    offsets = np.empty((m, k), np.int64)
+    out = {}
     if k:
-        cnt = np.empty((k, 4), np.int64)
-        cnt[0] = c0
-        cnt[1:] = c1
-        cnt = (pstart[:, None] + cnt).reshape(-1)
-        cols.append((cnt[:, None] + np.arange(4)).reshape(-1))
-    cols = np.concatenate(cols)
-    if cols.size and cols.max() >= length:
-        return None
-    g = data[starts[:, None] + cols]
-    ok = (g == g[0]).all(axis=1)
-    sidx = starts[:, None] + np.arange(4, 12)
-    st = data[sidx].copy().view('<u4')
-    stamps = st[:, 0].view('<i4').astype(np.int64) * _NS + st[:, 1].astype(np.int64)
-    fields = []
-    if k:
-        tpos = pstart + np.where(np.arange(k) == 0, t0, t1)
-        tt = data[starts[:, None] + (tpos[:, None] + np.arange(8)).reshape(-1)]
-        tt = tt.reshape(m, k, 8).copy().view('<u4')
-        offsets = tt[..., 0].view('<i4').astype(np.int64) * _NS + tt[..., 1].astype(np.int64)
-        for i, L in enumerate(lens):
-            if L == n and n > 0:
-                dpos = pstart + np.where(np.arange(k) == 0, d0[i], d1[i])
-                idx = (dpos[:, None] + np.arange(8 * n)).reshape(-1)
-                v = data[starts[:, None] + idx].view('<f8').reshape(m, k, n).astype(np.float64)
-                fields.append(v)
-            else:
-                fields.append(np.full((m, k, n), np.nan))
-    else:
-        offsets = np.empty((m, 0), np.int64)
-        fields = [np.empty((m, 0, n)) for _ in FIELDS]
+        offsets[:, 0] = rows.get('<i4', p0 + t0).astype(np.int64) * _NS + \
+            rows.get('<u4', p0 + t0 + 4)
+        if k > 1:
+            offsets[:, 1:] = rows.get('<i4', p1 + t1, (k - 1,), (stride,)).astype(np.int64) \
+                * _NS + rows.get('<u4', p1 + t1 + 4, (k - 1,), (stride,))
+    for i, name in enumerate(FIELDS):
+        if name not in fields and TOPIC_FIELD.get(name) not in fields:
+            out[name] = np.empty((m, k, 0))
+        elif k and lens[i] == n and n > 0:
+            a = np.empty((m, k, n))
+            a[:, 0] = rows.get('<f8', p0 + d0[i], (n,), (8,))
+            if k > 1:
+                a[:, 1:] = rows.get('<f8', p1 + d1[i], (k - 1, n), (stride, 8))
+            out[name] = a
+        else:
+            out[name] = np.full((m, k, n), np.nan)
     lengths = np.empty((k, 4), np.int64)
     lengths[:] = lens
-    return TrajectoryBatch(stamps, frame, names, offsets, fields[0], fields[1], fields[2],
-                           fields[3], lengths, ok)
+    return TrajectoryBatch(stamps, frame, names, offsets, out['positions'], out['velocities'],
+                           out['accelerations'], out['effort'], lengths, ok)

@@ -383,3 +383,62 @@ def test_times_helpers():
     assert cdr.ns_to_time(-1) == (-1, NS - 1)
     assert cdr.time_to_ns(*cdr.ns_to_time(-1_234_567_890_123)) == -1_234_567_890_123
     assert math.isclose(cdr.time_to_ns(1, 5), 1e9 + 5)
+
+
+# ---------------------------------------------------------------------------------------------
+# batch decoding (bag reading)
+
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(case=one_field_messages(), m=st.integers(1, 12), spacing=st.sampled_from(['even', 'random']),
+       seed=st.integers(0, 2**32 - 1))
+def test_batch_decode_equals_one_by_one(case, m, spacing, seed):
+    """m messages of one layout in a buffer (equally spaced or not), some of them altered."""
+    stamp, names, offsets, field, vals, frame = case
+    rng = np.random.default_rng(seed)
+    msgs = []
+    for j in range(m):
+        v = rng.standard_normal(vals.shape)
+        msgs.append(encode_joint_trajectory(stamp + j * 7919, names, offsets, field, v, frame))
+    L = len(msgs[0])
+    # a row with other names (same byte length) must be flagged, not decoded as if regular
+    odd = None
+    if m > 2 and names and names[0]:
+        odd = m // 2
+        alt = ['\x01' * len(names[0].encode()) if i == 0 else nm for i, nm in enumerate(names)]
+        alt_b = encode_joint_trajectory(stamp, alt, offsets, field, vals, frame)
+        if len(alt_b) == L:
+            msgs[odd] = alt_b
+        else:
+            odd = None
+    parts, starts, pos = [b'\x07' * 3], [], 3
+    for b in msgs:
+        gap = 0 if spacing == 'even' else int(rng.integers(0, 9))
+        parts.append(b'\x00' * gap)
+        pos += gap
+        starts.append(pos)
+        parts.append(b)
+        pos += L
+    buf = np.frombuffer(b''.join(parts), np.uint8)
+    batch = cdr.decode_joint_trajectory_batch(buf, np.array(starts), L)
+    assert batch is not None
+    for j, b in enumerate(msgs):
+        if j == odd:
+            assert not batch.ok[j]
+            continue
+        assert batch.ok[j]
+        one = decode_joint_trajectory(b)
+        assert batch.stamps_ns[j] == one.stamp_ns
+        assert np.array_equal(batch.offsets_ns[j], one.offsets_ns)
+        for f in FIELDS:
+            assert np.array_equal(getattr(batch, f)[j], getattr(one, f), equal_nan=True)
+    assert batch.joint_names == names and batch.frame_id == frame
+
+
+def test_batch_decode_declines_irregular_first_message():
+    msg = trajectory_msg(0, ['a', 'b'], np.arange(3), 'positions', np.ones((3, 2)), '')
+    msg.points[1].positions = [1.0]
+    b = serialize_message(msg)
+    buf = np.frombuffer(b, np.uint8)
+    assert cdr.decode_joint_trajectory_batch(buf, np.array([0]), len(b)) is None
+    assert cdr.decode_joint_trajectory_batch(buf[:10], np.array([0]), 10) is None

@@ -271,7 +271,8 @@ class BagReader:
             if ch is not None:
                 chans[ch.id] = name
                 fields[ch.id] = fld
-        parts: dict[int, list] = {cid: [] for cid in chans}
+        totals = self._message_totals(set(chans))
+        parts: dict[int, _Samples] = {cid: _Samples(totals.get(cid, 0)) for cid in chans}
         names: dict[int, list] = {}
         counts = {cid: 0 for cid in chans}
         t_read = t_decode = 0.0
@@ -299,12 +300,10 @@ class BagReader:
         out = BagSamples(self.path)
         for cid, name in chans.items():
             topic = self.channels[cid].topic
-            if not parts[cid]:
+            if not parts[cid].count:
                 raise BagError(f'topic {topic} in {self.path} has no messages')
-            times = np.concatenate([p[0] for p in parts[cid]])
-            n = len(names[cid])
-            values = np.concatenate([p[1].reshape(-1, n) for p in parts[cid]])
-            if times.size > 1 and (np.diff(times) < 0).any():
+            times, values = parts[cid].result(len(names[cid]))
+            if times.size > 1 and (times[1:] < times[:-1]).any():
                 order = np.argsort(times, kind='stable')
                 times, values = times[order], values[order]
             out.topics[name] = TopicSamples(topic, list(names[cid]), times, values, counts[cid])
@@ -315,6 +314,13 @@ class BagReader:
                       'total_s': time.perf_counter() - t0}
         return out
 
+    def _message_totals(self, channel_ids: set) -> dict:
+        """Messages per channel (Statistics, else 0: then the sample buffers grow)."""
+        st = self.file.contents.statistics
+        if st is None or not self.file.contents.has_summary:
+            return {}
+        return {cid: int(st.channel_message_counts.get(cid, 0)) for cid in channel_ids}
+
     def _check_names(self, names, cid, got, topic):
         have = names.setdefault(cid, list(got))
         if have != list(got):
@@ -322,14 +328,18 @@ class BagReader:
                            f'{list(got)}')
 
     def _decode_group(self, data, starts, L, fld, topic, names, cid, out):
-        b = cdr.decode_joint_trajectory_batch(data, starts, L)
+        b = cdr.decode_joint_trajectory_batch(data, starts, L, fields=(fld,))
         bad = starts
         if b is not None:
             self._check_names(names, cid, b.joint_names, topic)
             ok = b.ok
+            if ok.all():
+                t = (b.stamps_ns[:, None] + b.offsets_ns).reshape(-1)
+                out.add(t, b.field(fld), ok.shape[0])
+                return
             if ok.any():
                 t = (b.stamps_ns[ok, None] + b.offsets_ns[ok]).reshape(-1)
-                out.append((t, b.field(fld)[ok].reshape(t.shape[0], -1)))
+                out.add(t, b.field(fld)[ok], int(ok.sum()))
             bad = starts[~ok]
         for s in bad.tolist():
             self._decode_one(data[s:s + L], fld, topic, names, cid, out)
@@ -340,7 +350,7 @@ class BagReader:
         except cdr.CdrError as e:
             raise BagError(f'a message on {topic} in {self.path} is malformed: {e}') from None
         self._check_names(names, cid, blk.joint_names, topic)
-        out.append((blk.stamp_ns + blk.offsets_ns, blk.field(fld)))
+        out.add(blk.stamp_ns + blk.offsets_ns, blk.field(fld), 1)
 
     # ------------------------------------------------------------------ truth
     def read_truth(self, name: str = 'truth', namespace: str | None = None) -> dict | None:
@@ -357,6 +367,44 @@ class BagReader:
             return cdr.decode_joint_state(last).as_dict()
         except cdr.CdrError as e:
             raise BagError(f'the message on {ch.topic} in {self.path} is malformed: {e}') from None
+
+
+class _Samples:
+    """Accumulates (times, values) blocks into one preallocated pair of arrays.
+
+    Capacity is ``messages x samples per message`` of the first block (fresh memory is slow to
+    touch the first time, so the samples are copied once, not kept as parts and concatenated);
+    a block that does not fit grows the arrays.
+    """
+
+    def __init__(self, messages: int):
+        self.messages = messages
+        self.t = None
+        self.v = None
+        self.count = 0
+
+    def add(self, t: np.ndarray, v: np.ndarray, messages: int) -> None:
+        """Append the samples ``t`` (k,) and ``v`` (k, n) (any shape of k*n) of ``messages``."""
+        k = t.shape[0]
+        v = v.reshape(k, -1)
+        if self.t is None:
+            per = -(-k // max(1, messages))
+            cap = max(k, self.messages * per)
+            self.t = np.empty(cap, np.int64)
+            self.v = np.empty((cap, v.shape[1]))
+        if self.count + k > self.t.shape[0]:
+            cap = max(self.count + k, 2 * self.t.shape[0])
+            t_new, v_new = np.empty(cap, np.int64), np.empty((cap, self.v.shape[1]))
+            t_new[:self.count], v_new[:self.count] = self.t[:self.count], self.v[:self.count]
+            self.t, self.v = t_new, v_new
+        self.t[self.count:self.count + k] = t
+        self.v[self.count:self.count + k] = v
+        self.count += k
+
+    def result(self, n: int):
+        if self.t is None:
+            return np.empty(0, np.int64), np.empty((0, n))
+        return self.t[:self.count], self.v[:self.count]
 
 
 def iter_messages(path, topics: Iterable[str] | None = None
