@@ -1,0 +1,107 @@
+"""The demo (pwl_demo / scripts/demo.sh) and the launch file doing the same on a real install."""
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from pwl_identifier.demo import converged
+from ros_helpers import PYTHON, ROOT, free_domain_id, ros_env
+
+LAUNCH = ROOT / 'launch' / 'demo.launch.py'
+
+
+def test_converged_rule():
+    truth = {'x.m': 25.0, 'f.c': 15.0, 'f.k1': 3e5}
+    good = {'x.m': 25.01, 'f.c': 15.0, 'f.k1': 3.001e5}
+    bad = {'x.m': 26.0, 'f.c': 15.0, 'f.k1': 3e5}
+    assert converged([bad, good, good, good], truth, 0.01, 3)[0]
+    ok, why = converged([good, bad, good, good][::-1], truth, 0.01, 3)
+    assert not ok and 'x.m' in why and '4 %' in why
+    ok, why = converged([good, {'x.m': 25.0, 'f.c': 15.0, 'f.k': 3e5}], truth, 0.01, 1)
+    assert not ok and 'f.k1 not identified' in why
+    assert not converged([good], truth, 0.01, 3)[0]
+    off_c = dict(good, **{'f.c': 30.0})
+    assert not converged([off_c] * 3, truth, 0.01, 3)[0]
+    assert converged([off_c] * 3, truth, 0.01, 3, skip_damping=True)[0]
+
+
+def _own_children(domain_id):
+    """Processes (other than us) running our node modules on our domain id."""
+    found = []
+    for pid in os.listdir('/proc'):
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            cmd = Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')
+            env = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
+        except OSError:
+            continue
+        if f'ROS_DOMAIN_ID={domain_id}'.encode() in env and \
+                any(c in (b'pwl_sim.sim_node', b'pwl_identifier.identifier_node') for c in cmd):
+            found.append(int(pid))
+    return found
+
+
+@pytest.mark.ros
+def test_demo_sdof_converges_prints_the_table_and_leaves_nothing_behind():
+    with free_domain_id() as dom:
+        proc = subprocess.run([PYTHON, '-m', 'pwl_identifier.demo', '--case', 'sdof',
+                               '--domain-id', str(dom)], env=ros_env(dom), cwd=ROOT,
+                              capture_output=True, text=True, timeout=90)
+        leftovers = _own_children(dom)
+    out = proc.stdout
+    assert proc.returncode == 0, out + proc.stderr
+    assert 'SDOF, paper Sec. 5.1' in out and 'CONVERGED: every parameter within' in out
+    assert out.count('parameter          truth      estimate') == 7      # one per window
+    for key in ('x.m', 'f.c', 'f.k1', 'f.k2', 'f.xs'):
+        assert f'    {key} ' in out
+    assert leftovers == []
+
+
+@pytest.mark.ros
+def test_demo_interrupted_stops_its_children():
+    with free_domain_id() as dom:
+        proc = subprocess.Popen([PYTHON, '-m', 'pwl_identifier.demo', '--case', 'mdof3',
+                                 '--domain-id', str(dom)], env=ros_env(dom), cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)
+        try:
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and len(_own_children(dom)) < 2:
+                time.sleep(0.2)
+            assert len(_own_children(dom)) == 2
+            proc.send_signal(signal.SIGTERM)
+            out, err = proc.communicate(timeout=20)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        assert proc.returncode == 130, out + err
+        assert 'interrupted' in err
+        assert _own_children(dom) == []
+
+
+def test_launch_file_compiles():
+    compile(LAUNCH.read_text(), str(LAUNCH), 'exec')
+
+
+def test_launch_file_describes_the_demo():
+    pytest.importorskip('launch_ros')
+    launch = pytest.importorskip('launch')
+    if not hasattr(launch, 'LaunchDescription'):
+        pytest.skip('launch is not installed (only a namespace package)')
+    import importlib.util
+    spec = importlib.util.spec_from_file_location('demo_launch', LAUNCH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    ld = mod.generate_launch_description()
+    assert isinstance(ld, launch.LaunchDescription)
+    ctx = launch.LaunchContext()
+    for entity in ld.entities:
+        entity.visit(ctx)
+    actions = mod._setup(ctx)
+    names = [getattr(a, 'node_executable', None) for a in actions]
+    assert {'pwl_identifier_node', 'pwl_sim_node', 'pwl_demo'} <= set(filter(None, names))
