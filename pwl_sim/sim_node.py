@@ -111,7 +111,11 @@ class SimNode(Node):
         self._published_samples = 0
         self._batch = self._spm * max(1, math.ceil(_BATCH_SECONDS * settings.rate_hz / self._spm))
         self._since_ack = 0
-        self._ack_every = max(1, depth // 2)
+        # fast mode: bursts of exactly `depth` messages once the previous burst is acknowledged.
+        # No unacknowledged message is ever pushed out of the keep-last history, and a writer
+        # whose history is full sends a heartbeat at once (Fast DDS), so the acknowledgements
+        # come in milliseconds instead of at the next periodic heartbeat (3 s).
+        self._ack_every = depth
         self._waiting_ack = False
         self._t_wall0: float | None = None
         self._finished = False

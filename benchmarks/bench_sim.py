@@ -1,0 +1,140 @@
+"""Speed (and accuracy) of pwl_sim on the paper's cases, against scipy's solve_ivp.
+
+Run::
+
+    .venv/bin/python benchmarks/bench_sim.py                 # speed table
+    .venv/bin/python benchmarks/bench_sim.py --convergence   # the substeps study
+
+Goals (issue 3): the SDOF case (4 s at 1 kHz) at >= 100x real time, the 3DOF case (10 s at
+500 Hz) at >= 20x, with the default settings (knots located, 8 substeps; 'plain' is RK4 through
+the kinks, ``locate_knots=False``). The rival is ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-10, atol 1e-13 of the
+response scale) on the same equations and force, evaluated at the sample times. The node's
+streaming path (3DOF at 10 kHz, 100 samples per message: simulate + CDR-encode four messages) is
+timed too.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from pwl_identifier.system import load_description, load_parameters_file  # noqa: E402
+from pwl_sim import Simulator, excitation_from_parameters, simulate  # noqa: E402
+from pwl_sim.messages import encode_messages  # noqa: E402
+from pwl_sim.model import Model  # noqa: E402
+
+CASES = {'sdof': ROOT / 'config' / 'sdof_paper.yaml', 'mdof3': ROOT / 'config' / 'mdof3_paper.yaml'}
+
+
+def load(name):
+    flat = load_parameters_file(CASES[name])
+    desc = load_description(flat)
+    return flat, desc, excitation_from_parameters(flat, desc)
+
+
+def best_of(fn, repeat):
+    best, out = np.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def scipy_rival(desc, exc, duration, rate):
+    """solve_ivp RK45 on the same EOM; returns (displacement at samples, seconds)."""
+    from scipy.integrate import solve_ivp
+
+    model = Model.from_description(desc)
+    n = desc.n_dofs
+    sim = Simulator(desc, rate, exc, duration=duration)
+    src = sim._sources
+
+    def u_at(t):
+        return np.array([s.at_times(t) for s in src]) if src else np.zeros(0)
+
+    def rhs(t, y):
+        return np.concatenate([y[n:], model.acceleration(y[:n], y[n:], u_at(t))])
+
+    t_eval = np.arange(int(round(duration * rate))) / rate
+    t0 = time.perf_counter()
+    r = solve_ivp(rhs, (0.0, t_eval[-1]), np.zeros(2 * n), method='RK45', t_eval=t_eval,
+                  rtol=1e-10, atol=1e-15)
+    el = time.perf_counter() - t0
+    return r.y[:n].T, el
+
+
+def speed(repeat):
+    print(f"{'case':6s} {'mode':8s} {'samples':>7s} {'S':>3s} {'pwl_sim s':>9s} "
+          f"{'x real time':>11s} {'goal':>5s} {'solve_ivp s':>11s} {'ratio':>6s} "
+          f"{'max|x - x_ivp|/max|x|':>22s}")
+    for name, goal in (('sdof', 100), ('mdof3', 20)):
+        flat, desc, exc = load(name)
+        duration, rate = flat['duration'], flat['rate_hz']
+        x_ivp, el_ivp = scipy_rival(desc, exc, duration, rate)
+        for locate in (True, False):
+            el, sim = best_of(lambda: simulate(desc, duration, rate, exc, locate_knots=locate),
+                              repeat)
+            # SDOF: sensitive to any difference after ~1.5 s, so compare the first second only
+            m = sim.n_samples if name == 'mdof3' else int(rate)
+            diff = np.abs(sim.displacement[:m] - x_ivp[:m]).max() / np.abs(x_ivp[:m]).max()
+            mode = 'located' if locate else 'plain'
+            print(f'{name:6s} {mode:8s} {sim.n_samples:7d} {sim.substeps:3d} {el:9.4f} '
+                  f'{duration / el:11.0f} {goal:5d} {el_ivp:11.3f} {el_ivp / el:6.0f} '
+                  f'{diff:22.2e}' + ('  (first 1 s)' if name == 'sdof' else ''))
+
+
+def streaming(repeat):
+    flat, desc, exc = load('mdof3')
+    rate, spm, seconds = 10000.0, 100, 2.0
+    n_msgs = int(seconds * rate / spm)
+
+    def run():
+        s = Simulator(desc, rate, exc, duration=0.0)
+        for _ in range(n_msgs):
+            for _stamp, _msgs in encode_messages(s.step(spm), spm):
+                pass
+    el, _ = best_of(run, repeat)
+    print(f'node path: 3DOF at {rate:g} Hz, {spm} samples/message: step + encode of '
+          f'{n_msgs} messages in {el:.3f} s = {seconds / el:.1f}x real time '
+          f'({el / n_msgs * 1e3:.2f} ms per message of 4 topics)')
+
+
+def convergence():
+    print('RK4 substeps study: max|R(S) - R(2S)| / max|R(2S)| per channel')
+    for name, duration in (('mdof3', 10.0), ('sdof', 0.3), ('sdof', 4.0)):
+        flat, desc, exc = load(name)
+        rate = flat['rate_hz']
+        for locate in (True, False):
+            res = {S: simulate(desc, duration, rate, exc, substeps=S, locate_knots=locate)
+                   for S in (1, 2, 4, 8, 16, 32)}
+            print(f"  {name} {duration:g} s at {rate:g} Hz, "
+                  f"{'knots located' if locate else 'plain RK4'}")
+            for S in (1, 2, 4, 8, 16):
+                cells = []
+                for ch in ('displacement', 'velocity', 'acceleration'):
+                    a, b = getattr(res[S], ch), getattr(res[2 * S], ch)
+                    cells.append(f'{ch[:5]} {np.abs(a - b).max() / np.abs(b).max():.1e}')
+                print(f'    S={S:2d} vs {2 * S:2d}: ' + ', '.join(cells))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    p.add_argument('--convergence', action='store_true', help='print the substeps study')
+    p.add_argument('--repeat', type=int, default=5, help='best of N runs (default 5)')
+    args = p.parse_args(argv)
+    if args.convergence:
+        convergence()
+        return
+    speed(args.repeat)
+    streaming(max(1, args.repeat // 2))
+
+
+if __name__ == '__main__':
+    main()
