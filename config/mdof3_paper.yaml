@@ -19,7 +19,7 @@
     duration: 10.0
     excitation:
       x3: {type: harmonic, amplitude: 40.0, frequency: 2.5}
-    substeps: 0                # RK4 steps per sample; 0 = default (16)
+    substeps: 0                # RK4 steps per sample; 0 = default (8)
     noise: 0.0                 # measurement noise, fraction of each channel's RMS (paper: 0.05)
     seed: 0
     samples_per_message: 10

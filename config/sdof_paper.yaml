@@ -14,7 +14,7 @@
     duration: 4.0
     excitation:
       x: {type: harmonic, amplitude: 600.0, frequency: 60.0}
-    substeps: 0                # RK4 steps per sample; 0 = default (16)
+    substeps: 0                # RK4 steps per sample; 0 = default (8)
     noise: 0.0                 # measurement noise, fraction of each channel's RMS (paper: 0.05)
     seed: 0
     samples_per_message: 10

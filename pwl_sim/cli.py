@@ -64,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="samples per message ('samples_per_message')")
     p.add_argument('--substeps', type=int, metavar='N',
                    help="RK4 steps per sample interval, 0 = default ('substeps')")
+    p.add_argument('--plain-rk4', action='store_true',
+                   help="plain RK4 through the PWL kinks instead of stepping to every knot "
+                        "crossing ('locate_knots: false'; faster, about second order)")
     p.add_argument('--node-name', default=NODE_NAME, metavar='NAME',
                    help=f'YAML section applied after /** and the truth topic prefix '
                         f'(default {NODE_NAME})')
@@ -79,7 +82,8 @@ def run(argv=None) -> int:
         desc = load_description(flat)
         settings = settings_from_parameters(
             flat, duration=args.duration, rate_hz=args.rate, noise=args.noise, seed=args.seed,
-            samples_per_message=args.samples_per_message, substeps=args.substeps)
+            samples_per_message=args.samples_per_message, substeps=args.substeps,
+            locate_knots=False if args.plain_rk4 else None)
         if settings.duration <= 0:
             raise CliError("'duration' must be > 0 for a file (0 means run until stopped)")
         sim = simulator_from_parameters(flat, desc, settings)
@@ -134,7 +138,8 @@ def run(argv=None) -> int:
         _save_npz(chunks, args.npz)
     where = ' and '.join(x for x in (args.output, args.npz) if x)
     print(f'{PROG}: {n_total} samples ({settings.duration:g} s at {settings.rate_hz:g} Hz, '
-          f'{sim.substeps} RK4 substeps, noise {settings.noise:g}) -> {where}')
+          f"{sim.substeps} RK4 substeps{'' if settings.locate_knots else ' (plain)'}, "
+          f'noise {settings.noise:g}) -> {where}')
     return 0
 
 

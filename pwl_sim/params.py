@@ -39,7 +39,10 @@ SETTINGS = (
     Setting('duration', float, 10.0, 0.0, 1e9,
             'simulated time, s; 0 = run until stopped'),
     Setting('substeps', int, 0, 0, 4096,
-            'RK4 steps per sample interval; 0 = the default (16, chosen by a convergence study)'),
+            'RK4 steps per sample interval; 0 = the default (8, chosen by a convergence study)'),
+    Setting('locate_knots', bool, True, None, None,
+            'true: RK4 steps exactly to every knot crossing (fourth order); false: plain RK4 '
+            'through the kinks (about second order, somewhat faster)'),
     Setting('noise', float, 0.0, 0.0, 10.0,
             'measurement noise std as a fraction of each channel RMS (0.05 = 5 %); 0 = none'),
     Setting('noise_window', float, 0.0, 0.0, 1e9,
@@ -95,6 +98,7 @@ class SimSettings:
     rate_hz: float = 1000.0
     duration: float = 10.0
     substeps: int = 0
+    locate_knots: bool = True
     noise: float = 0.0
     noise_window: float = 0.0
     seed: int = 0
@@ -163,4 +167,4 @@ def simulator_from_parameters(flat_params: Mapping[str, Any], desc: SystemDescri
     x0, v0 = initial_conditions(flat_params, desc)
     return Simulator(desc, settings.rate_hz, excitation, settings.substeps or None,
                      settings.noise, settings.seed, x0, v0, settings.duration,
-                     settings.noise_window)
+                     settings.noise_window, settings.locate_knots)

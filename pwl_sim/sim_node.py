@@ -12,7 +12,13 @@ node with a message naming it and exit code 2): the system description and its t
 conditions ``initial.<dof>.x`` / ``initial.<dof>.v``, and the settings of
 :data:`pwl_sim.params.SETTINGS` (``rate_hz``, ``duration``, ``substeps``, ``noise``,
 ``noise_window``, ``seed``, ``samples_per_message``, ``realtime``, ``wait_for_subscribers``,
-``exit_when_done``, ``start_time``). Parameters cannot change at run time.
+``exit_when_done``, ``start_time``, ``locate_knots``). Parameters cannot change at run time.
+
+``realtime: false`` publishes without loss for subscribers whose history holds a burst: the node
+sends ``depth`` messages (one second's worth), waits until every subscriber acknowledged them,
+then sends the next ``depth``; a subscriber should keep at least that depth (or keep-all) and
+take its messages as they come. ``wait_for_subscribers`` counts subscribers on *every* sample
+topic.
 
 Topics: ``acceleration``, ``velocity``, ``displacement``, ``force``
 (``trajectory_msgs/msg/JointTrajectory``, reliable, keep-last with a depth of one second of
@@ -125,7 +131,8 @@ class SimNode(Node):
                                         self._tick)
         self.get_logger().info(
             f'{desc.n_dofs} DOF(s) {list(desc.dofs)}, forced {list(desc.forced)}; '
-            f'{settings.rate_hz:g} Hz, {self.sim.substeps} RK4 substeps, '
+            f'{settings.rate_hz:g} Hz, {self.sim.substeps} RK4 substeps'
+            f"{'' if settings.locate_knots else ' (plain)'}, "
             f"duration {settings.duration:g} s{' (until stopped)' if not settings.duration else ''}"
             f', {self._spm} samples/message, '
             f"{'real time' if settings.realtime else 'as fast as subscribers take it'}"

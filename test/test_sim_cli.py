@@ -87,6 +87,15 @@ def test_overrides(tmp_path):
                  '--substeps', '4', '--seed', '3']) == 0
     z = np.load(out)
     assert z['t'].size == 400 and float(z['rate_hz']) == 2000.0 and int(z['substeps']) == 4
+    plain = tmp_path / 'p.npz'
+    assert main(['--params', str(SDOF), '--npz', str(plain), '--duration', '0.5',
+                 '--plain-rk4']) == 0
+    flat = load_parameters_file(SDOF)
+    desc = load_description(flat)
+    exc = excitation_from_parameters(flat, desc)
+    want = simulate(desc, 0.5, 1000.0, exc, locate_knots=False)
+    np.testing.assert_array_equal(np.load(plain)['displacement'], want.displacement)
+    assert not np.array_equal(want.displacement, simulate(desc, 0.5, 1000.0, exc).displacement)
 
 
 def test_help_documents_every_option():
