@@ -1,0 +1,424 @@
+"""``pwl_identify``: identify a recorded bag offline, with the node's windows and code path.
+
+::
+
+    pwl_identify BAG --params DESCRIPTION.yaml [--start N --count M | --window W --hop H]
+                 [--order p] [--scheme joint|sequential] [--lowpass HZ] [--polish]
+                 [--json] [--plot OUT.png]
+
+The bag's four sample topics are read with :func:`pwl_identifier.bag.read_samples`, aligned by
+:class:`pwl_identifier.stream.SampleAligner` and identified window by window by
+:class:`pwl_identifier.stream.WindowedIdentifier` -- the classes the identifier node runs -- so
+a bag identified offline gives the windows the node would give on the live graph (all of them:
+offline nothing is skipped). The identifier settings come from the parameters file (the node's
+``pwl_identifier_node`` section, else ``/**``) and the options override them.
+
+``--start N --count M`` identifies the single window of aligned samples ``N .. N + M - 1`` (the
+paper's ``2000 .. 2999`` is ``--start 2000 --count 1000``).
+
+Output: a table per window (the truth beside the estimates when the bag holds ``~/truth``, or
+the description holds true values), or with ``--json``
+``{"windows": [{"t_end": s, "parameters": {...}, "std_errors": {...}, "status": {link: ...},
+"mse_percent": ...}, ...]}``. ``--plot`` draws, for the last identified window, the measured
+restoring force of every link against its displacement with the exact (true), polynomial
+(Legendre series) and identified PWL curves (the paper's Figs 5, 6, 10-12), and the parameter
+tracks over the windows.
+
+Errors (missing/truncated bag, missing topics, wrong types, DOF names not matching the
+description, bad settings) print one line and exit with status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from .bag import BagError, read_samples
+from .stream import CHANNELS, SampleAligner, SettingsError, WindowedIdentifier, validate_settings
+from .system import DescriptionError, SystemDescription, load_parameters_file
+
+__all__ = ['main', 'run', 'build_parser', 'CliError', 'identify_bag']
+
+PROG = 'pwl_identify'
+NODE_NAME = 'pwl_identifier_node'
+_DEFAULTS = {'window': 1000, 'hop': 500, 'order': 9, 'scheme': 'joint', 'polish': False,
+             'lowpass_hz': 0.0, 'sample_rate_hz': 0.0, 'align_tolerance': 0.25}
+
+
+class CliError(Exception):
+    """A one-line user error."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(2, f'{self.prog}: {message}\n')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description='Identify a PWL system from a recorded MCAP bag, window '
+                'by window, as the pwl_identifier_node would (no ROS graph needed).')
+    p.add_argument('bag', metavar='BAG', help='the .mcap bag (the four sample topics)')
+    p.add_argument('--params', required=True, metavar='DESCRIPTION.yaml',
+                   help='ROS 2 parameters file with the system description (and optionally '
+                   'the identifier settings)')
+    p.add_argument('--start', type=int, metavar='N',
+                   help='one window: first aligned sample (use with --count)')
+    p.add_argument('--count', type=int, metavar='M', help='one window: number of samples')
+    p.add_argument('--window', type=int, metavar='W', help='samples per window (default 1000)')
+    p.add_argument('--hop', type=int, metavar='H', help='samples between windows (default 500)')
+    p.add_argument('--order', type=int, metavar='p', help='odd Legendre order (default 9)')
+    p.add_argument('--scheme', choices=('joint', 'sequential'), help='least-squares scheme')
+    p.add_argument('--lowpass', type=float, metavar='HZ',
+                   help='zero-phase low-pass cut-off inside each window, Hz (0 = off)')
+    p.add_argument('--polish', action='store_true', default=None,
+                   help='polish the knots on the exact PWL basis')
+    p.add_argument('--namespace', metavar='NS', help='read the topics of this namespace')
+    p.add_argument('--json', action='store_true', help='print JSON instead of a table')
+    p.add_argument('--plot', metavar='OUT.png', help='draw force-displacement curves and '
+                   'parameter tracks into this image')
+    p.add_argument('--timing', action='store_true',
+                   help='print where the time went (stderr)')
+    return p
+
+
+# ------------------------------------------------------------------------------ pipeline
+def _settings(flat: dict, args) -> dict:
+    s = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
+    for key, opt in (('window', args.window), ('hop', args.hop), ('order', args.order),
+                     ('scheme', args.scheme), ('lowpass_hz', args.lowpass),
+                     ('polish', args.polish)):
+        if opt is not None:
+            s[key] = opt
+    if args.window is not None and args.hop is None and 'hop' not in flat:
+        s['hop'] = max(1, args.window // 2)
+    return s
+
+
+def _check_names(samples, desc: SystemDescription, channels) -> None:
+    for ch in channels:
+        ts = samples[ch]
+        want = desc.forced if ch == 'force' else desc.dofs
+        missing = [d for d in want if d not in ts.names]
+        if missing:
+            raise CliError(f"DOF names on {ts.topic} ({', '.join(ts.names) or 'none'}) do not "
+                           f"match the description: missing {', '.join(missing)}")
+
+
+def align(samples, desc: SystemDescription, channels, period_ns=None, tolerance=0.25,
+          block: int = 20000):
+    """Feed whole-bag arrays through the node's :class:`SampleAligner`, in time order.
+
+    Returns a list of :class:`AlignedSamples` (runs split where time went backwards) and the
+    aligner (its ``stats``).
+    """
+    al = SampleAligner(desc, sample_period_ns=period_ns, tolerance=tolerance,
+                       max_pending=max(20000, 4 * block))
+    anchor = samples[channels[0]].times_ns
+    pos = {c: 0 for c in channels}
+    out = []
+    edges = list(anchor[block - 1::block]) + [None]
+    for edge in edges:
+        for c in channels:
+            ts = samples[c]
+            t = ts.times_ns
+            end = t.shape[0] if edge is None else int(np.searchsorted(t, edge, side='right'))
+            if end > pos[c]:
+                got = al.push(c, t[pos[c]:end], ts.names, ts.values[pos[c]:end])
+                if len(got) or got.reset:
+                    out.append(got)
+                pos[c] = end
+    got = al.flush()
+    if len(got) or got.reset:
+        out.append(got)
+    return out, al
+
+
+def identify_bag(bag: str, desc: SystemDescription, settings: dict, *, start=None, count=None,
+                 namespace=None, timing: dict | None = None):
+    """Read, align and identify a bag; returns ``(estimates, samples, aligned)``.
+
+    ``estimates`` are :class:`pwl_identifier.stream.WindowEstimate` in window order.
+    """
+    tm = timing if timing is not None else {}
+    t0 = time.perf_counter()
+    channels = CHANNELS if desc.forced else CHANNELS[:3]
+    samples = read_samples(bag, channels, namespace=namespace)
+    tm['read_s'] = time.perf_counter() - t0
+    tm.update({f'read_{k}': v for k, v in samples.timing.items()})
+    _check_names(samples, desc, channels)
+    rate = settings['sample_rate_hz']
+    period = int(round(1e9 / rate)) if rate > 0 else None
+    t1 = time.perf_counter()
+    runs, al = align(samples, desc, channels, period, settings['align_tolerance'])
+    tm['align_s'] = time.perf_counter() - t1
+    n_aligned = sum(len(r) for r in runs)
+    if n_aligned == 0:
+        raise CliError(f'{bag}: no sample is present on every topic at the same time '
+                       f'(aligner: {al.stats.as_dict()})')
+    t2 = time.perf_counter()
+    kw = dict(order=settings['order'], scheme=settings['scheme'], polish=settings['polish'],
+              lowpass_hz=settings['lowpass_hz'], sample_rate_hz=rate)
+    estimates = []
+    if start is not None:
+        cat = [r for r in runs if len(r)]
+        t = np.concatenate([r.t_ns for r in cat])
+        if start + count > t.shape[0]:
+            raise CliError(f'--start {start} --count {count} needs {start + count} aligned '
+                           f'samples, the bag has {t.shape[0]}')
+        sl = slice(start, start + count)
+        try:
+            wi = WindowedIdentifier(desc, window=count, hop=count, **kw)
+        except SettingsError as e:
+            raise CliError(f'invalid setting {e}') from None
+        estimates = wi.push(t[sl], *(np.concatenate([getattr(r, f) for r in cat])[sl]
+                                     for f in ('acceleration', 'velocity', 'displacement',
+                                               'force')))
+    else:
+        wi = WindowedIdentifier(desc, window=settings['window'], hop=settings['hop'], **kw)
+        for r in runs:
+            estimates.extend(wi.push(r.t_ns, r.acceleration, r.velocity, r.displacement,
+                                     r.force, reset=r.reset))
+    tm['identify_s'] = time.perf_counter() - t2
+    tm['windows'] = len(estimates)
+    tm['aligned_samples'] = n_aligned
+    tm['aligner_dropped'] = al.stats.dropped
+    return estimates, samples, runs
+
+
+# ------------------------------------------------------------------------------ output
+def _num(v):
+    return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else float(v)
+
+
+def windows_json(estimates) -> list:
+    out = []
+    for e in estimates:
+        w = {'index': e.index, 't_start': e.t_start_ns * 1e-9, 't_end': e.t_end_ns * 1e-9,
+             'n_samples': e.n_samples}
+        if e.ok:
+            r = e.result
+            w['parameters'] = {k: _num(v) for k, v in e.parameters().items()}
+            w['std_errors'] = {k: _num(v) for k, v in e.std_errors().items()}
+            w['status'] = {k: s.code for k, s in r.status.items()}
+            w['mse_percent'] = _num(r.mse_percent)
+            w['polished'] = r.polish is not None and r.polish.converged
+        else:
+            w.update(parameters={}, std_errors={}, status={}, mse_percent=None, error=e.error)
+        out.append(w)
+    return out
+
+
+def _fmt(v) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return '-'
+    return f'{v:.6g}'
+
+
+def table(estimates, truth: dict | None) -> str:
+    names = []
+    for e in estimates:
+        for k in e.parameters():
+            if k not in names:
+                names.append(k)
+    if truth:
+        names += [k for k in truth if k not in names and any(k in e.parameters()
+                                                             for e in estimates)]
+    head = ['window', 't_end [s]'] + names + ['MSE %', 'status']
+    rows = []
+    if truth:
+        rows.append(['truth', ''] + [_fmt(truth.get(k)) for k in names] + ['', ''])
+    for e in estimates:
+        p = e.parameters()
+        if e.ok:
+            st = ', '.join(f'{k}: {s.code}' for k, s in e.result.status.items())
+            rows.append([str(e.index), f'{e.t_end_ns * 1e-9:.4f}'] + [_fmt(p.get(k)) for k in names]
+                        + [_fmt(e.result.mse_percent), st])
+        else:
+            rows.append([str(e.index), f'{e.t_end_ns * 1e-9:.4f}'] + ['-'] * len(names)
+                        + ['-', f'error: {e.error}'])
+    ok = [e for e in estimates if e.ok]
+    if len(ok) > 1:
+        med = {k: float(np.median([e.parameters()[k] for e in ok if k in e.parameters()]))
+               for k in names if any(k in e.parameters() for e in ok)}
+        rows.append(['median', ''] + [_fmt(med.get(k)) for k in names] + ['', ''])
+        if truth:
+            rows.append(['error %', ''] + [
+                _fmt(100 * (med[k] - truth[k]) / truth[k]) if k in med and truth.get(k)
+                else '-' for k in names] + ['', ''])
+    elif len(ok) == 1 and truth:
+        p = ok[0].parameters()
+        rows.append(['error %', ''] + [
+            _fmt(100 * (p[k] - truth[k]) / truth[k]) if k in p and truth.get(k) else '-'
+            for k in names] + ['', ''])
+    widths = [max(len(head[i]), *(len(r[i]) for r in rows)) if rows else len(head[i])
+              for i in range(len(head))]
+    lines = ['  '.join(h.rjust(w) for h, w in zip(head, widths))]
+    lines += ['  '.join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
+    failed = len(estimates) - len(ok)
+    lines.append(f'{len(estimates)} window(s), {len(ok)} identified'
+                 + (f', {failed} failed' if failed else ''))
+    return '\n'.join(lines)
+
+
+def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None) -> None:
+    """Force-displacement per link (last identified window) and parameter tracks."""
+    try:
+        import matplotlib
+        matplotlib.use('Agg')
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise CliError('--plot needs matplotlib (pip install matplotlib)') from None
+    from .legendre import legendre_odd_basis
+    from .pwl import pwl_force
+
+    ok = [e for e in estimates if e.ok]
+    if not ok:
+        raise CliError('--plot: no window was identified')
+    last = ok[-1]
+    res = last.result
+    cat = [r for r in runs if len(r)]
+    t = np.concatenate([r.t_ns for r in cat])
+    sel = (t >= last.t_start_ns) & (t <= last.t_end_ns)
+    A, V, X = (np.concatenate([getattr(r, f) for r in cat])[sel]
+               for f in ('acceleration', 'velocity', 'displacement'))
+    U = np.concatenate([r.force for r in cat])[sel]
+    B = np.asarray(desc.incidence())                      # (links, dofs)
+    Ufull = np.zeros_like(A)
+    for j, d in enumerate(desc.forced):
+        Ufull[:, desc.dofs.index(d)] = U[:, j]
+    masses = np.array([res.masses[d] for d in desc.dofs])
+    # m a + B^T F = u: the links' total forces (least squares when B is not square)
+    F = np.linalg.lstsq(B.T, (Ufull - masses * A).T, rcond=None)[0].T
+    delta, ddelta = X @ B.T, V @ B.T
+    nl = len(desc.links)
+    params = [k for k in ok[-1].parameters()]
+    ncols = max(nl, 3)
+    nrows = 1 + -(-len(params) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 3.2 * nrows), squeeze=False)
+    for l, link in enumerate(desc.links):
+        ax = axes[0, l]
+        est = res.links[link.name]
+        f_meas = F[:, l] - est.c * ddelta[:, l]
+        d = delta[:, l]
+        ax.plot(d, f_meas, '.', ms=2, color='0.6', label='measured')
+        grid = np.linspace(d.min(), d.max(), 400)
+        tr = truth or {}
+        if link.is_pwl and all(f'{link.name}.{k}' in tr for k in ('k1', 'k2', 'xs')):
+            ax.plot(grid, pwl_force(grid, tr[f'{link.name}.k1'], tr[f'{link.name}.k2'],
+                                    tr[f'{link.name}.xs']), 'k-', lw=1.5, label='exact')
+        elif f'{link.name}.k' in tr:
+            ax.plot(grid, tr[f'{link.name}.k'] * grid, 'k-', lw=1.5, label='exact')
+        if link.is_pwl:
+            eta = grid / est.xd
+            inside = np.abs(eta) <= 1
+            ax.plot(grid[inside], legendre_odd_basis(eta[inside], res.order)
+                    @ est.coefficients, 'b--', lw=1.2, label=f'polynomial (p = {res.order})')
+        p = last.parameters()
+        if f'{link.name}.xs' in p:
+            ax.plot(grid, pwl_force(grid, p[f'{link.name}.k1'], p[f'{link.name}.k2'],
+                                    p[f'{link.name}.xs']), 'r-.', lw=1.2, label='identified PWL')
+        elif f'{link.name}.k' in p:
+            ax.plot(grid, p[f'{link.name}.k'] * grid, 'r-.', lw=1.2, label='identified linear')
+        ax.ticklabel_format(axis='x', style='sci', scilimits=(-2, 2))
+        ax.set_title(f'link {link.name} ({est.status.code})')
+        ax.set_xlabel('relative displacement [m]')
+        ax.set_ylabel('restoring force [N]')
+        ax.legend(fontsize=7)
+    for ax in axes[0, nl:]:
+        ax.axis('off')
+    tend = np.array([e.t_end_ns * 1e-9 for e in ok])
+    for i, name in enumerate(params):
+        ax = axes[1 + i // ncols, i % ncols]
+        vals = np.array([e.parameters().get(name, np.nan) for e in ok])
+        ax.plot(tend, vals, 'o-', ms=3, lw=0.8)
+        if truth and name in truth:
+            ax.axhline(truth[name], color='k', lw=1, ls='--', label='truth')
+            ax.legend(fontsize=7)
+        ax.set_title(name)
+        ax.set_xlabel('window end [s]')
+    for j in range(len(params), (nrows - 1) * ncols):
+        axes[1 + j // ncols, j % ncols].axis('off')
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as e:
+        raise CliError(f'--plot: cannot write {path}: {e.strerror}') from None
+    finally:
+        plt.close(fig)
+
+
+# ------------------------------------------------------------------------------ main
+def run(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if (args.start is None) != (args.count is None):
+        raise CliError('--start and --count go together')
+    if args.start is not None and (args.window is not None or args.hop is not None):
+        raise CliError('use either --start/--count or --window/--hop')
+    if args.start is not None and (args.start < 0 or args.count < 1):
+        raise CliError('--start must be >= 0 and --count >= 1')
+    try:
+        flat = load_parameters_file(args.params, NODE_NAME)
+        desc = SystemDescription.from_parameters(flat)
+    except DescriptionError as e:
+        raise CliError(str(e)) from None
+    s = _settings(flat, args)
+    try:
+        one = args.start is not None
+        validate_settings(desc, window=args.count if one else s['window'],
+                          hop=args.count if one else s['hop'], order=s['order'],
+                          scheme=s['scheme'],
+                          polish=s['polish'], lowpass_hz=s['lowpass_hz'],
+                          sample_rate_hz=s['sample_rate_hz'])
+        if not 0 < s['align_tolerance'] < 0.5:
+            raise SettingsError('align_tolerance', f"must be in (0, 0.5), got "
+                                                   f"{s['align_tolerance']!r}")
+    except SettingsError as e:
+        raise CliError(f'invalid setting {e}') from None
+    timing: dict = {}
+    t0 = time.perf_counter()
+    estimates, samples, runs = identify_bag(args.bag, desc, s, start=args.start,
+                                            count=args.count, namespace=args.namespace,
+                                            timing=timing)
+    truth = samples.truth or (dict(desc.truth) if desc.truth else None)
+    if args.json:
+        doc = {'bag': args.bag, 'settings': {k: s[k] for k in ('window', 'hop', 'order',
+                                                             'scheme', 'polish', 'lowpass_hz')},
+               'truth': truth, 'windows': windows_json(estimates)}
+        if args.start is not None:
+            doc['settings'].update(window=args.count, hop=args.count, start=args.start)
+        print(json.dumps(doc, indent=1, allow_nan=False))
+    else:
+        print(table(estimates, truth))
+    if args.plot:
+        t1 = time.perf_counter()
+        plot(args.plot, estimates, runs, desc, truth)
+        timing['plot_s'] = time.perf_counter() - t1
+    timing['total_s'] = time.perf_counter() - t0
+    if args.timing:
+        print(f'{PROG}: ' + ', '.join(f'{k} {v:.3f}' if isinstance(v, float) else f'{k} {v}'
+                                      for k, v in timing.items()), file=sys.stderr)
+    return 0
+
+
+def main(argv=None) -> int:
+    """Console script ``pwl_identify``."""
+    try:
+        return run(argv)
+    except (CliError, BagError) as e:
+        print(f'{PROG}: {e}', file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        return 0
+    except KeyboardInterrupt:
+        return 130
+    except Exception as e:  # noqa: BLE001 - one line, never a traceback
+        print(f'{PROG}: internal error: {e.__class__.__name__}: {e}', file=sys.stderr)
+        return 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
