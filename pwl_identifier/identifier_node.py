@@ -120,6 +120,7 @@ class PwlIdentifierNode(Node):
             raise StartupError(f'invalid parameter {exc}') from None
         self.aligner = self._make_aligner(self.settings)
         self.windowed = self._make_windowed(self.settings)
+        self.windowed._library()        # import the library now, not in the first window
         self._t0 = time.monotonic()
         self._last_rx = {c: None for c in self.aligner.channels}
         self._decode_errors = 0

@@ -491,14 +491,18 @@ class SampleAligner:
             st.resets += 1
             self._problem('reset', f'{ch.name}: time went backwards by {jump * 1e-9:.6g} s '
                                    f'(bag looping?): window reset')
+        d = np.diff(t)
+        if (ch.last_t == _NO_TIME or t[0] > ch.last_t + tol) and (d.size == 0 or d.min() > tol):
+            self._accept(ch, t, vals, bad_field)      # the usual case: all new, in order
+            return
         keep = np.ones(t.shape[0], bool)
         # duplicates: of the previous row of this part, or of a remembered time
         if t.shape[0] > 1:
             keep[1:] &= ~(np.abs(np.diff(t)) <= tol)
         if ch.hist.size:
             j = np.searchsorted(ch.hist, t)
-            lo = np.abs(t - ch.hist[np.clip(j - 1, 0, ch.hist.size - 1)])
-            hi = np.abs(ch.hist[np.clip(j, 0, ch.hist.size - 1)] - t)
+            lo = np.abs(t - ch.hist[np.maximum(j - 1, 0)])
+            hi = np.abs(ch.hist[np.minimum(j, ch.hist.size - 1)] - t)
             keep &= ~(np.minimum(lo, hi) <= tol)
         n_dup = int((~keep).sum())
         if n_dup:
@@ -515,7 +519,11 @@ class SampleAligner:
                                               f'newest dropped')
         if not keep.any():
             return
-        t, vals, bad_field = t[keep], vals[keep], bad_field[keep]
+        self._accept(ch, t[keep], vals[keep], bad_field[keep])
+
+    def _accept(self, ch: _Channel, t, vals, bad_field):
+        """Remember new in-order sample times; queue the rows with finite values."""
+        st = self.stats
         ch.hist = np.concatenate([ch.hist, t])[-self.history:]
         ch.last_t = int(t[-1])
         if ch.gen == self._gen:
@@ -551,6 +559,17 @@ class SampleAligner:
         ta = a.t
         n = ta.shape[0]
         st = self.stats
+        if n and not final:
+            # quick exit: some channel can neither match nor have passed the oldest anchor
+            t0 = int(ta[0])
+            for c in others:
+                reach = c.last_t - tol if (c.last_t != _NO_TIME and c.gen == self._gen) \
+                    else _NO_TIME
+                if c.t.shape[0]:
+                    reach = max(reach, int(c.t[-1]) + tol)
+                if reach < t0:
+                    self._bound_memory()
+                    return self._take_reset() if reset else self._empty()
         if n:
             decided = np.ones(n, bool)
             matched = np.ones(n, bool)
@@ -558,8 +577,9 @@ class SampleAligner:
             for c in others:
                 if c.t.shape[0]:
                     j = np.searchsorted(c.t, ta)
-                    jl = np.clip(j - 1, 0, c.t.shape[0] - 1)
-                    jh = np.clip(j, 0, c.t.shape[0] - 1)
+                    last = c.t.shape[0] - 1
+                    jl = np.maximum(j - 1, 0)
+                    jh = np.minimum(j, last)
                     dl = np.abs(ta - c.t[jl])
                     dh = np.abs(c.t[jh] - ta)
                     jj = np.where(dh < dl, jh, jl)
