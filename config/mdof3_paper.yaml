@@ -27,7 +27,12 @@
     wait_for_subscribers: -1   # -1: 0 when realtime, 1 otherwise
     exit_when_done: true
     # --- pwl_identifier_node ---
-    window: 1000
-    hop: 500
-    order: 9
-    scheme: sequential
+    window: 1000               # samples per identification window
+    hop: 500                   # new samples between refits
+    order: 9                   # highest odd Legendre order p (Eqs. 22-24)
+    scheme: sequential         # joint | sequential (the paper's, a chain forced at one end)
+    polish: false              # true: polish the knots on the exact PWL basis
+    lowpass_hz: 0.0            # zero-phase low-pass inside each window, Hz; 0 = off
+    sample_rate_hz: 0.0        # 0 = estimate from the stream
+    align_tolerance: 0.25      # channels within this fraction of a period are one sample
+    stale_timeout: 1.0         # s without a message before a topic is reported stale
