@@ -46,8 +46,8 @@ SETTINGS = (
     Setting('noise', float, 0.0, 0.0, 10.0,
             'measurement noise std as a fraction of each channel RMS (0.05 = 5 %); 0 = none'),
     Setting('noise_window', float, 0.0, 0.0, 1e9,
-            'seconds of clean response whose RMS sets the noise; 0 = the whole duration '
-            '(10 s when the duration is 0)'),
+            'seconds of clean response whose RMS sets the noise; 0 = the whole duration up to '
+            '60 s (10 s when the duration is 0)'),
     Setting('seed', int, 0, 0, 2**31 - 1, 'seed of the random excitation and of the noise'),
     Setting('samples_per_message', int, 10, 1, 100000,
             'consecutive samples per message on the sample topics'),

@@ -40,6 +40,8 @@ __all__ = ['DEFAULT_SUBSTEPS', 'DEFAULT_NOISE_WINDOW', 'SimulationError', 'Simul
 DEFAULT_SUBSTEPS = 8
 #: Seconds of clean response whose RMS sets the noise level when the duration is unbounded.
 DEFAULT_NOISE_WINDOW = 10.0
+#: The default noise window of a bounded run is its whole duration, up to this many seconds.
+MAX_DEFAULT_NOISE_WINDOW = 60.0
 _CAL_CHUNK = 8192
 
 
@@ -181,7 +183,8 @@ class Simulator:
         sine and the default noise window.
     noise_window : float, optional
         Seconds of clean response (from t = 0) whose RMS sets the noise level; 0: the whole
-        ``duration`` (the paper's definition), or :data:`DEFAULT_NOISE_WINDOW` s if unbounded.
+        ``duration`` (the paper's definition) up to :data:`MAX_DEFAULT_NOISE_WINDOW` s, or
+        :data:`DEFAULT_NOISE_WINDOW` s if unbounded.
     locate_knots : bool, optional
         Step exactly to every knot crossing (default; RK4 keeps its fourth order), or plain RK4
         on the kinked equations (second order at the kinks, somewhat faster).
@@ -267,7 +270,7 @@ class Simulator:
         if self.noise_window > 0:
             w = self.noise_window
         elif self.duration > 0:
-            w = self.duration
+            w = min(self.duration, MAX_DEFAULT_NOISE_WINDOW)
         else:
             w = DEFAULT_NOISE_WINDOW
         return max(1, int(round(w * self.rate_hz)))
@@ -341,8 +344,8 @@ def simulate(desc: SystemDescription, duration: float = 4.0, rate_hz: float = 10
     """Simulate ``duration`` seconds: ``round(duration * rate_hz)`` samples from ``t = 0``.
 
     Parameters are those of :class:`Simulator`; with noise, its standard deviation per channel
-    is ``noise`` times the RMS of that clean channel over the whole record (unless
-    ``noise_window`` says otherwise). The result is identical to the samples of
+    is ``noise`` times the RMS of that clean channel over the whole record (up to
+    :data:`MAX_DEFAULT_NOISE_WINDOW` s, unless ``noise_window`` says otherwise). The result is identical to the samples of
     ``Simulator(..., duration=duration).step(...)`` in any chunking.
 
     Returns

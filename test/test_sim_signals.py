@@ -237,3 +237,25 @@ def test_settings_of_the_paper_configs():
     flat['initial.x9.x'] = 1.0
     with pytest.raises(SimulationError, match="'initial.x9.x'"):
         initial_conditions(flat, desc)
+
+
+def test_unbounded_streaming_keeps_bounded_memory():
+    """duration 0: many chunks, the white-noise buffer and the noise cache stay small."""
+    desc = sdof_desc()
+    exc = {'x': Excitation('white_noise', amplitude=5.0, f_max=100.0)}
+    s = Simulator(desc, 1000.0, exc, substeps=2, noise=0.01, noise_window=0.5, duration=0.0)
+    sizes = []
+    for _ in range(300):
+        c = s.step(50)
+        sizes.append(s._sources[0]._buf.size)
+    assert c.t[-1] == pytest.approx((300 * 50 - 1) / 1000.0)
+    assert max(sizes) <= 2 * 4096 + 4 * 50 + 2           # two noise blocks at most
+    assert np.all(np.isfinite(c.displacement))
+
+
+def test_noise_window_default_caps_long_runs():
+    desc = sdof_desc()
+    s = Simulator(desc, 100.0, {'x': Excitation('none')}, noise=0.05, duration=3600.0)
+    assert s.noise_window_samples == 60 * 100
+    s = Simulator(desc, 100.0, {'x': Excitation('none')}, noise=0.05, duration=0.0)
+    assert s.noise_window_samples == 10 * 100
