@@ -1,0 +1,97 @@
+"""Offline identification throughput (issue 5): a 1-hour, 1 kHz, 3-DOF bag, window 1000, hop 1000.
+
+Run: ``. scripts/ros_env.sh && .venv/bin/python benchmarks/bench_bag_identify.py [--minutes 60]``
+
+Simulates the paper's 3-DOF system (``config/mdof3_paper.yaml``, sampled at 1 kHz) with
+``pwl_simulate`` into a temporary bag (not committed), then runs exactly what ``pwl_identify BAG
+--params config/mdof3_paper.yaml --window 1000 --hop 1000`` runs (read, align with the node's
+SampleAligner, identify every window with WindowedIdentifier) and prints where the time goes.
+Goal: under 30 s for the hour (moonshot 10 s). For comparison, the first ``--compare-minutes``
+are decoded through ``mcap``'s reader and rclpy's ``deserialize_message`` and the read time is
+extrapolated to the whole bag.
+"""
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pwl_identifier.identify_cli import _DEFAULTS, identify_bag
+from pwl_identifier.system import SystemDescription, load_parameters_file
+from pwl_sim.cli import main as simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+PARAMS = ROOT / 'config' / 'mdof3_paper.yaml'
+
+
+def rclpy_decode(path, minutes):
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+    from trajectory_msgs.msg import JointTrajectory
+
+    fields = {'/acceleration': 'accelerations', '/velocity': 'velocities',
+              '/displacement': 'positions', '/force': 'effort'}
+    t0 = time.perf_counter()
+    n = 0
+    out = {k: [] for k in fields}
+    with open(path, 'rb') as f:
+        reader = make_reader(f)
+        start = reader.get_summary().statistics.message_start_time
+        for _s, ch, msg in reader.iter_messages(topics=list(fields),
+                                                ending_before=start + int(minutes * 60e9)):
+            m = deserialize_message(msg.data, JointTrajectory)
+            stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+            out[ch.topic].extend((stamp + p.time_from_start.sec * 1_000_000_000
+                                  + p.time_from_start.nanosec, np.asarray(getattr(
+                                      p, fields[ch.topic]))) for p in m.points)
+            n += 1
+    for k, rows in out.items():
+        np.array([r[0] for r in rows], np.int64), np.array([r[1] for r in rows])
+    return n, time.perf_counter() - t0
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--minutes', type=float, default=60.0)
+    ap.add_argument('--compare-minutes', type=float, default=1.0)
+    args = ap.parse_args()
+    flat = load_parameters_file(PARAMS, 'pwl_identifier_node')
+    desc = SystemDescription.from_parameters(flat)
+    settings = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
+    settings.update(window=1000, hop=1000)
+    with tempfile.TemporaryDirectory() as d:
+        bag = os.path.join(d, 'hour.mcap')
+        t0 = time.perf_counter()
+        assert simulate(['--params', str(PARAMS), '-o', bag, '--rate', '1000',
+                         '--duration', str(args.minutes * 60)]) == 0
+        print(f'simulated and wrote the bag in {time.perf_counter() - t0:.1f} s '
+              f'({os.path.getsize(bag) / 1e6:.0f} MB)')
+        tm = {}
+        t1 = time.perf_counter()
+        est, samples, runs = identify_bag(bag, desc, settings, timing=tm)
+        total = time.perf_counter() - t1
+        ok = sum(e.ok for e in est)
+        print(f'pwl_identify path: {total:.2f} s for {tm["aligned_samples"]} aligned samples, '
+              f'{tm["windows"]} windows ({ok} identified), scheme {settings["scheme"]}')
+        print(f'  read bag (read_samples):  {tm["read_s"]:6.2f} s  '
+              f'[decompress+index {tm["read_read_decompress_s"]:.2f}, batch decode '
+              f'{tm["read_decode_s"]:.2f}, concat {tm["read_concat_sort_s"]:.2f}]')
+        print(f'  align (SampleAligner):    {tm["align_s"]:6.2f} s')
+        print(f'  identify (windows):       {tm["identify_s"]:6.2f} s  '
+              f'({1e3 * tm["identify_s"] / max(1, tm["windows"]):.2f} ms per window)')
+        goal = 'meets the 30 s goal' if total < 30 else 'MISSES the 30 s goal'
+        moon = ' and the 10 s moonshot' if total < 10 else ''
+        print(f'  {goal}{moon}' if args.minutes == 60 else
+              f'  (extrapolated to 1 hour: {total * 60 / args.minutes:.1f} s)')
+        n, tr = rclpy_decode(bag, min(args.compare_minutes, args.minutes))
+        msgs = sum(samples[c].message_count for c in samples.topics)
+        est_read = tr * msgs / max(1, n)
+        print(f'rclpy deserialize_message path: {n} messages in {tr:.2f} s -> read of the whole '
+              f'bag ~{est_read:.0f} s (extrapolated), i.e. ~{est_read + total - tm["read_s"]:.0f}'
+              f' s end to end; read speed-up {est_read / tm["read_s"]:.0f}x')
+
+
+if __name__ == '__main__':
+    main()
