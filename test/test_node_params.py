@@ -86,3 +86,18 @@ def test_runtime_changes_are_validated():
         assert procs.procs['id'].poll() is None
         assert procs.stop('id') == 0
         assert 'Traceback' not in procs.output('id')
+
+
+@pytest.mark.parametrize('sig', ['SIGINT', 'SIGTERM'])
+def test_clean_exit_on_signal(sig):
+    import os
+    import signal
+    import time
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        proc = procs.start('id', node_command(MOD, params='config/sdof_paper.yaml'))
+        assert tn.wait_for(lambda: tn.node.count_publishers('/diagnostics') > 0, 20)
+        time.sleep(0.3)
+        os.kill(proc.pid, getattr(signal, sig))
+        assert proc.wait(10) == 0
+        out = procs.output('id')
+    assert 'Traceback' not in out
