@@ -1,0 +1,61 @@
+"""Replay on a real ROS graph: ``pwl_bag play --fast`` -> ``pwl_identifier_node`` -> estimates.
+
+The node must give, window by window, what ``pwl_identify`` gives offline on the same bag (the
+same windows, the same code path), and the paper's SDOF window must be within the accuracy of the
+library issue (noise-free Sec. 5.1, p = 9: xs 1 %, k1 1.5 %, k2 3 %, m 0.5 %).
+"""
+import json
+import subprocess
+
+import numpy as np
+import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from pwl_identifier import cdr
+from pwl_sim.cli import main as simulate
+from ros_helpers import PYTHON, ROOT, RosProcesses, TestNode, free_domain_id, node_command
+
+pytestmark = pytest.mark.ros
+
+SDOF = ROOT / 'config' / 'sdof_paper.yaml'
+
+
+def test_replay_into_the_identifier_node_matches_offline(tmp_path):
+    from sensor_msgs.msg import JointState
+
+    bag = tmp_path / 'sdof.mcap'
+    assert simulate(['--params', str(SDOF), '-o', str(bag)]) == 0
+    offline = subprocess.run([PYTHON, '-m', 'pwl_identifier.identify_cli', str(bag), '--params',
+                              str(SDOF), '--json'], capture_output=True, text=True, timeout=60,
+                             cwd=ROOT)
+    assert offline.returncode == 0, offline.stderr
+    windows = json.loads(offline.stdout)['windows']
+    assert len(windows) == 7
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        got = tn.subscribe(JointState, '/pwl_identifier_node/estimate',
+                           QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+                           raw=True)
+        procs.start('node', node_command('pwl_identifier.identifier_node', params=SDOF))
+        assert TestNode.wait_for(
+            lambda: tn.node.count_publishers('/pwl_identifier_node/estimate') > 0, 30), \
+            procs.output('node')
+        procs.start('play', [PYTHON, '-m', 'pwl_identifier.bag.cli', 'play', str(bag), '--fast'])
+        assert procs.wait('play', 60) == 0, procs.output('play')
+        assert TestNode.wait_for(lambda: len(got) >= len(windows), 20), \
+            (len(got), procs.output('node'))
+        with tn.lock:
+            online = [cdr.decode_joint_state(bytes(m)) for m in got]
+    assert len(online) == len(windows)
+    for est, w in zip(online, windows):
+        assert est.stamp_ns * 1e-9 == pytest.approx(w['t_end'], abs=1e-9)
+        values = dict(zip(est.names, est.position))
+        assert values == pytest.approx(w['parameters'], rel=1e-9)
+        se = dict(zip(est.names, est.velocity))
+        for k, v in w['std_errors'].items():
+            assert (v is None and np.isnan(se[k])) or se[k] == pytest.approx(v, rel=1e-6)
+    # the paper's window (samples 2000..2999) within the library issue's accuracy
+    paper = next(dict(zip(e.names, e.position)) for e in online
+                 if abs(e.stamp_ns * 1e-9 - 2.999) < 1e-6)
+    for name, truth, tol in (('f.xs', 0.0004, 0.01), ('f.k1', 330000.0, 0.015),
+                             ('f.k2', 1.5e6, 0.03), ('x.m', 25.0, 0.005)):
+        assert paper[name] == pytest.approx(truth, rel=tol), name
