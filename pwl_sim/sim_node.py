@@ -303,7 +303,14 @@ class SimNode(Node):
         self._since_ack += 1
 
     def _all_acked(self, timeout: Duration) -> bool:
-        return all(p.wait_for_all_acked(timeout) for p in self._pubs.values())
+        if not self.context.ok():            # shutting down (SIGINT/SIGTERM): stop waiting
+            return True
+        try:
+            return all(p.wait_for_all_acked(timeout) for p in self._pubs.values())
+        except Exception:  # noqa: BLE001 - the context went away while waiting
+            if self.context.ok():
+                raise
+            return True
 
     def _tick(self) -> None:
         if self._finished:
@@ -329,6 +336,10 @@ class SimNode(Node):
         due = int(math.floor((elapsed * rate + 1.0) / self._spm))
         if self._n_total is not None:
             due = min(due, math.ceil(self._n_total / self._spm))
+        behind = due - self._published_msgs
+        if behind > self.settings.qos_depth:
+            self.get_logger().warn(f'{behind} messages behind real time (simulating slower than '
+                                   'the wall clock)', throttle_duration_sec=5.0)
         while self._published_msgs < due:
             self._fill(1)
             if not self._queue:

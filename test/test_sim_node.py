@@ -177,3 +177,24 @@ def test_missing_true_value_is_named(tmp_path):
                            capture_output=True, text=True, timeout=60)
     out = r.stdout + r.stderr
     assert r.returncode != 0 and "'f.xs'" in out and 'Traceback' not in out, out
+
+
+def test_exit_when_done_false_keeps_the_truth_available():
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        samples = subscribe_all(tn)
+        proc = procs.start('sim', node_command(MODULE, params=SDOF, duration=0.2,
+                                               realtime=False, exit_when_done=False))
+        assert tn.wait_for(lambda: sum(len(m.points) for m in samples['force']) >= 200, 30), \
+            procs.output('sim')
+        assert tn.wait_for(lambda: 'published' in procs.output('sim'), 15), procs.output('sim')
+        assert procs.wait('sim', 1.0) is None                    # still running when done
+        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        truth = tn.subscribe(JointState, '/pwl_sim_node/truth', qos)
+        assert tn.wait_for(lambda: len(truth) == 1, 15)
+        assert sum(len(m.points) for m in samples['force']) == 200  # nothing after the end
+        proc.send_signal(signal.SIGINT)
+        assert procs.wait('sim', 15) == 0, procs.output('sim')
+    assert 'Traceback' not in procs.output('sim')
