@@ -249,10 +249,10 @@ class McapFile:
 
     def close(self):
         self.arr = None
-        self.mv.release()
         try:
+            self.mv.release()
             self._mm.close()
-        except BufferError:   # numpy views still alive: the map goes with them
+        except BufferError:   # numpy views still alive: the map goes with the last of them
             pass
 
     def __enter__(self):

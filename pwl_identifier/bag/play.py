@@ -77,14 +77,21 @@ class BagPlayerNode(Node):
                     raise StartupError(f'{ch.topic}: {e}') from None
                 self._pubs[ch.topic] = self.create_publisher(cls, ch.topic,
                                                              self._qos(reader, ch.topic))
-            self._messages = [(topic, lt, data) for topic, _t, lt, data
-                              in reader.iter_messages(list(self._pubs))]
+            counts = reader.message_counts()
+            self._count = sum(counts.get(t, 0) for t in self._pubs)
+            first = next(iter(reader.iter_messages(list(self._pubs))), None)
         except BagError as e:
-            raise StartupError(str(e)) from None
-        finally:
             reader.close()
-        if not self._messages:
+            raise StartupError(str(e)) from None
+        except StartupError:
+            reader.close()
+            raise
+        if first is None:
+            reader.close()
             raise StartupError(f"{p['bag']} holds no messages on the selected topics")
+        # messages are streamed from the (memory-mapped) bag while playing, chunk by chunk
+        self._reader = reader
+        self._t0 = first[2]
         waits = [t for t in p['wait_for'] if t.strip()]
         if waits:
             self._wait_topics = [t for t in self._pubs if any(match_topic(t, w) for w in waits)]
@@ -96,7 +103,7 @@ class BagPlayerNode(Node):
                                  if any(match_topic(t, s) for s in SAMPLE_TOPICS)]
         self.published = 0
         self.get_logger().info(
-            f"playing {len(self._messages)} messages of {p['bag']} on "
+            f"playing {self._count} messages of {p['bag']} on "
             f"{', '.join(sorted(self._pubs))} "
             + ('as fast as subscribers take them' if p['fast'] else f"at rate {p['rate']}"))
 
@@ -197,12 +204,13 @@ class BagPlayerNode(Node):
         fast, rate = self.settings['fast'], self.settings['rate']
         if (fast or self.settings['wait_for']) and not self._wait_subscribers():
             return self.published
-        t0 = self._messages[0][1]
+        t0 = self._t0
         gap = 1.0 / self.settings['max_rate']
+        topics = list(self._pubs)
         while self.context.ok():
             start = time.monotonic()
             since_ack = 0
-            for i, (topic, lt, data) in enumerate(self._messages):
+            for i, (topic, _type, lt, data) in enumerate(self._reader.iter_messages(topics)):
                 if fast:
                     if since_ack >= self.settings['burst']:
                         if not self._all_acked():
@@ -222,6 +230,14 @@ class BagPlayerNode(Node):
             if not self.settings['loop']:
                 break
         return self.published
+
+
+    def destroy_node(self):
+        r = getattr(self, '_reader', None)
+        if r is not None:
+            self._reader = None
+            r.close()
+        return super().destroy_node()
 
 
 _FAST_HEARTBEAT_XML = """<?xml version="1.0" encoding="UTF-8" ?>
