@@ -7,8 +7,9 @@ Run::
 
 Goals (issue 3): the SDOF case (4 s at 1 kHz) at >= 100x real time, the 3DOF case (10 s at
 500 Hz) at >= 20x, with the default settings (knots located, 8 substeps; 'plain' is RK4 through
-the kinks, ``locate_knots=False``). The rival is ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-10, atol 1e-13 of the
-response scale) on the same equations and force, evaluated at the sample times. The node's
+the kinks, ``locate_knots=False``). The rival is ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-10,
+atol 1e-15, no event location) on the same equations and force, evaluated at the sample times.
+The node's
 streaming path (3DOF at 10 kHz, 100 samples per message: simulate + CDR-encode four messages) is
 timed too.
 """
@@ -29,7 +30,8 @@ from pwl_sim import Simulator, excitation_from_parameters, simulate  # noqa: E40
 from pwl_sim.messages import encode_messages  # noqa: E402
 from pwl_sim.model import Model  # noqa: E402
 
-CASES = {'sdof': ROOT / 'config' / 'sdof_paper.yaml', 'mdof3': ROOT / 'config' / 'mdof3_paper.yaml'}
+CASES = {'sdof': ROOT / 'config' / 'sdof_paper.yaml',
+         'mdof3': ROOT / 'config' / 'mdof3_paper.yaml'}
 
 
 def load(name):

@@ -197,7 +197,8 @@ class RK4Integrator:
         RR = np.zeros((4 * nr, 4 * n))
         for i in range(4):
             RR[i * nr:(i + 1) * nr, i * n:(i + 1) * n] = R
-        return _RegionMaps(RR=RR, W=W, b=b, n_state=2 * n, Ys=np.stack(Ys), C=C, cut=np.asarray(cut),
+        return _RegionMaps(RR=RR, W=W, b=b, n_state=2 * n, Ys=np.stack(Ys), C=C,
+                           cut=np.asarray(cut),
                            row_sub=np.asarray(row_sub, dtype=int),
                            row_first=np.asarray(row_first, dtype=bool), A=A, g=g, R=R, bnd=bnd,
                            flip_link=np.asarray(sel_rows, dtype=int),

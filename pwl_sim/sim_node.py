@@ -133,7 +133,8 @@ class SimNode(Node):
             f'{desc.n_dofs} DOF(s) {list(desc.dofs)}, forced {list(desc.forced)}; '
             f'{settings.rate_hz:g} Hz, {self.sim.substeps} RK4 substeps'
             f"{'' if settings.locate_knots else ' (plain)'}, "
-            f"duration {settings.duration:g} s{' (until stopped)' if not settings.duration else ''}"
+            f'duration {settings.duration:g} s'
+            f"{' (until stopped)' if not settings.duration else ''}"
             f', {self._spm} samples/message, '
             f"{'real time' if settings.realtime else 'as fast as subscribers take it'}"
             + (f', waiting for {self._need} subscriber(s)' if self._need else ''))

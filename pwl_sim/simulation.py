@@ -345,8 +345,9 @@ def simulate(desc: SystemDescription, duration: float = 4.0, rate_hz: float = 10
 
     Parameters are those of :class:`Simulator`; with noise, its standard deviation per channel
     is ``noise`` times the RMS of that clean channel over the whole record (up to
-    :data:`MAX_DEFAULT_NOISE_WINDOW` s, unless ``noise_window`` says otherwise). The result is identical to the samples of
-    ``Simulator(..., duration=duration).step(...)`` in any chunking.
+    :data:`MAX_DEFAULT_NOISE_WINDOW` s, unless ``noise_window`` says otherwise). The result is
+    identical to the samples of ``Simulator(..., duration=duration).step(...)`` in any
+    chunking.
 
     Returns
     -------
