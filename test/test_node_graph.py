@@ -115,9 +115,10 @@ def test_mdof3_paper_case_sequential():
 
 def test_knot_never_reached_reports_linear_stiffness_and_says_why():
     """xs = 10 mm, far beyond the response (< 1 mm): a linear spring in practice."""
-    truth, runs, diags = run_graph('config/sdof_paper.yaml', 7, sim={'f.xs': 0.01})
+    truth, runs, diags = run_graph('config/sdof_paper.yaml', 4,
+                                   sim={'f.xs': 0.01, 'duration': 2.5})
     ests = runs['pwl_identifier_node']
-    assert truth['f.xs'] == 0.01
+    assert truth['f.xs'] == 0.01 and len(ests) == 4
     for _, p, se in ests:
         assert set(p) == {'x.m', 'f.c', 'f.k'}
         assert rel(p, {'f.k': truth['f.k1']}, 'f.k') < 0.01

@@ -21,7 +21,7 @@ MOD = 'pwl_identifier.identifier_node'
     (dict(lowpass_hz=-1.0), "'lowpass_hz'"),
     (dict(lowpass_hz=800.0, sample_rate_hz=1000.0), "'lowpass_hz'"),
     (dict(align_tolerance=0.7), "'align_tolerance'"),
-    (dict(polish='sure'), "'polish'"),       # wrong type
+    (dict(max_condition='big'), "'max_condition'"),   # wrong type
     ({'f.spring': 'cubic'}, "'f.spring'"),
     ({'f.between': ['ground', 'x9']}, "'f.between'"),
 ])
