@@ -65,7 +65,8 @@ def main():
         ('encode  rclpy serialize_message only', best(serialize_message, msg)),
         ('decode  ours (bytes -> arrays)', best(decode_joint_trajectory, buf)),
         ('decode  rclpy deserialize_message + arrays', best(rclpy_deserialize_to_arrays, buf)),
-        ('decode  rclpy deserialize_message only', best(deserialize_message, buf, JointTrajectory)),
+        ('decode  rclpy deserialize_message only',
+         best(deserialize_message, buf, JointTrajectory)),
     ]
     print(f'JointTrajectory, {K} points x {N} joints, {len(buf)} bytes')
     for name, t in rows:

@@ -68,7 +68,8 @@ def ns_to_time(t_ns: int, what: str = 'time') -> tuple[int, int]:
     """
     sec, nsec = divmod(int(t_ns), _NS)
     if not _INT32_MIN <= sec <= _INT32_MAX:
-        raise ValueError(f'{what} {t_ns} ns does not fit a builtin_interfaces time (int32 seconds)')
+        raise ValueError(f'{what} {t_ns} ns does not fit a builtin_interfaces time '
+                         '(int32 seconds)')
     return sec, nsec
 
 
@@ -177,7 +178,8 @@ def _fill_points(block: np.ndarray, layout, field: int, values: np.ndarray,
     for i, off in enumerate(counts):
         block[:, off:off + 4] = np.frombuffer(_U32.pack(n if i == field else 0), np.uint8)
     if data is not None:
-        block[:, data:data + 8 * n] = np.ascontiguousarray(values, '<f8').view(np.uint8).reshape(m, 8 * n)
+        raw = np.ascontiguousarray(values, '<f8').view(np.uint8)
+        block[:, data:data + 8 * n] = raw.reshape(m, 8 * n)
     t = np.empty((m, 2), '<u4')
     t[:, 0] = secs.astype('<i4').view('<u4')
     t[:, 1] = nsecs
@@ -295,7 +297,8 @@ class _Reader:
         self.end = len(mv)
         self.what = what
         if self.end < 4:
-            raise CdrError(f'{what}: truncated buffer of {self.end} bytes, no encapsulation header')
+            raise CdrError(f'{what}: truncated buffer of {self.end} bytes, no encapsulation '
+                           'header')
         if mv[0] != 0 or mv[1] != 1:
             raise CdrError(f'{what}: unsupported encapsulation {bytes(mv[:2]).hex()} at offset 0 '
                            '(expected 0001, XCDR1 little endian)')
@@ -377,7 +380,8 @@ class TrajectoryBlock:
     offsets_ns : ndarray, shape (k,), int64
         ``time_from_start`` of each point in ns; the sample times are ``stamp_ns + offsets_ns``.
     positions, velocities, accelerations, effort : ndarray, shape (k, n), float64
-        The point fields; a row is NaN where that point's field is empty or its length is not ``n``.
+        The point fields; a row is NaN where that point's field is empty or its length is
+        not ``n``.
     lengths : ndarray, shape (k, 4), int64
         The raw length of each field (in :data:`FIELDS` order) of each point.
     """

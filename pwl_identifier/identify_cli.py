@@ -235,7 +235,8 @@ def table(estimates, truth: dict | None) -> str:
         p = e.parameters()
         if e.ok:
             st = ', '.join(f'{k}: {s.code}' for k, s in e.result.status.items())
-            rows.append([str(e.index), f'{e.t_end_ns * 1e-9:.4f}'] + [_fmt(p.get(k)) for k in names]
+            rows.append([str(e.index), f'{e.t_end_ns * 1e-9:.4f}']
+                        + [_fmt(p.get(k)) for k in names]
                         + [_fmt(e.result.mse_percent), st])
         else:
             rows.append([str(e.index), f'{e.t_end_ns * 1e-9:.4f}'] + ['-'] * len(names)

@@ -91,7 +91,7 @@ def test_info(tmp_path, capsys):
     out = capsys.readouterr().out
     assert '/velocity  [trajectory_msgs/msg/JointTrajectory]  20 messages' in out
     assert '200 samples at 1000 Hz over 0.199 s; DOFs: x1, x2, x3' in out
-    assert '200 samples at 1000 Hz over 0.199 s; DOFs: x3' in out              # force: the forced DOF only
+    assert '200 samples at 1000 Hz over 0.199 s; DOFs: x3' in out   # force: the forced DOF
     assert 'Truth:        x1.m=50, f.k1=5000' in out
     assert 'Duration:     0.190001 s' in out
     assert main(['info', '--json', str(tmp_path / 'b.mcap')]) == 0

@@ -118,7 +118,8 @@ def assert_msg_equal(a, b):
         elif name in ('name', 'joint_names', 'frame_id', 'sec', 'nanosec'):
             assert va == vb, name
         else:
-            assert np.array_equal(np.asarray(va, float), np.asarray(vb, float), equal_nan=True), name
+            assert np.array_equal(np.asarray(va, float), np.asarray(vb, float),
+                                  equal_nan=True), name
 
 
 def ns_time(t):
@@ -354,7 +355,8 @@ def test_garbage_never_crashes(tail, at, byte):
 
 
 def test_huge_counts_fail_fast_with_offset():
-    head = b'\x00\x01\x00\x00' + struct.pack('<iI', 0, 0) + struct.pack('<I', 1) + b'\x00\x00\x00\x00'
+    head = (b'\x00\x01\x00\x00' + struct.pack('<iI', 0, 0) + struct.pack('<I', 1)
+            + b'\x00\x00\x00\x00')
     with pytest.raises(CdrError, match=r'joint_names length 4294967295 .* at offset 20'):
         decode_joint_trajectory(head + struct.pack('<I', 0xFFFFFFFF))
     with pytest.raises(CdrError, match='points length'):
@@ -390,8 +392,8 @@ def test_times_helpers():
 
 @settings(max_examples=60, deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-@given(case=one_field_messages(), m=st.integers(1, 12), spacing=st.sampled_from(['even', 'random']),
-       seed=st.integers(0, 2**32 - 1))
+@given(case=one_field_messages(), m=st.integers(1, 12),
+       spacing=st.sampled_from(['even', 'random']), seed=st.integers(0, 2**32 - 1))
 def test_batch_decode_equals_one_by_one(case, m, spacing, seed):
     """m messages of one layout in a buffer (equally spaced or not), some of them altered."""
     stamp, names, offsets, field, vals, frame = case

@@ -49,7 +49,7 @@ SAMPLE_TOPICS = ('acceleration', 'velocity', 'displacement', 'force')
 
 
 class BagError(ValueError):
-    """A bag that cannot be read or written as asked; the message is one line naming the problem."""
+    """A bag that cannot be read or written as asked; the message (one line) names the problem."""
 
 
 # --------------------------------------------------------------------------------------------

@@ -99,7 +99,8 @@ def format_info(info: dict) -> str:
         f"Duration:     {info['duration_s']:.6f} s",
     ]
     if info['start_ns'] is not None:
-        lines.append(f"Start / end:  {info['start_ns'] * 1e-9:.9f} / {info['end_ns'] * 1e-9:.9f} s")
+        lines.append(f"Start / end:  {info['start_ns'] * 1e-9:.9f} / "
+                     f"{info['end_ns'] * 1e-9:.9f} s")
     lines += [f"Messages:     {info['message_count']}",
               f"Chunks:       {info['chunks']} ({', '.join(info['compression']) or '-'})",
               'Topics:']
@@ -115,5 +116,6 @@ def format_info(info: dict) -> str:
         elif 'names' in t:
             lines.append(f"      names: {', '.join(t['names']) or '(none)'}")
     if info['truth']:
-        lines.append('Truth:        ' + ', '.join(f'{k}={v:.6g}' for k, v in info['truth'].items()))
+        lines.append('Truth:        '
+                     + ', '.join(f'{k}={v:.6g}' for k, v in info['truth'].items()))
     return '\n'.join(lines)
