@@ -401,7 +401,8 @@ def test_batch_decode_equals_one_by_one(case, m, spacing, seed):
     msgs = []
     for j in range(m):
         v = rng.standard_normal(vals.shape)
-        msgs.append(encode_joint_trajectory(stamp + j * 7919, names, offsets, field, v, frame))
+        st_j = stamp - j * 7919 if stamp > 0 else stamp + j * 7919     # stays in range
+        msgs.append(encode_joint_trajectory(st_j, names, offsets, field, v, frame))
     L = len(msgs[0])
     # a row with other names (same byte length) must be flagged, not decoded as if regular
     odd = None
