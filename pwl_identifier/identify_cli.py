@@ -224,9 +224,6 @@ def table(estimates, truth: dict | None) -> str:
         for k in e.parameters():
             if k not in names:
                 names.append(k)
-    if truth:
-        names += [k for k in truth if k not in names and any(k in e.parameters()
-                                                             for e in estimates)]
     head = ['window', 't_end [s]'] + names + ['MSE %', 'status']
     rows = []
     if truth:
@@ -388,7 +385,8 @@ def run(argv=None) -> int:
     if args.json:
         doc = {'bag': args.bag, 'settings': {k: s[k] for k in ('window', 'hop', 'order',
                                                              'scheme', 'polish', 'lowpass_hz')},
-               'truth': truth, 'windows': windows_json(estimates)}
+               'truth': {k: _num(v) for k, v in truth.items()} if truth else None,
+               'windows': windows_json(estimates)}
         if args.start is not None:
             doc['settings'].update(window=args.count, hop=args.count, start=args.start)
         print(json.dumps(doc, indent=1, allow_nan=False))
