@@ -7,9 +7,10 @@ sample topics, the estimates and /diagnostics. Prints:
 - CPU use of each node (user + system time from /proc over the publishing interval, % of one
   core);
 - samples published vs aligned by the identifier, samples dropped, windows fitted vs expected;
-- the estimate latency, p50 / p99 / max, measured two ways:
-  (a) from the observer's reception of the last of the four messages carrying a window's
-      newest sample to the reception of that window's estimate;
+- the estimate latency, p50 / p99 / max, measured three ways:
+  (a) from the observer's reception of the ``force`` message (the simulator publishes it last
+      of the four) carrying a window's newest sample to the reception of that window's
+      estimate (samples and estimates are received by two nodes, each on its own thread);
   (b) from the simulator's scheduled publication of that message (real-time mode publishes a
       message once the wall clock passes its last sample: publication ~ t0 + t_sample, with
       t0 the earliest observed offset) to the reception of the estimate;
@@ -64,7 +65,8 @@ def main(argv=None) -> int:
 
     cfg = 'config/mdof3_paper.yaml'
     n_total = int(round(a.duration * a.rate))
-    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom, 'bench') as tn:
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom, 'bench') as tn, \
+            TestNode(dom, 'bench_samples') as ts:
         last_rx = {}                 # sample time (ns) of a message's last sample -> wall times
         rx_lock = threading.Lock()
         offsets = []
@@ -78,8 +80,9 @@ def main(argv=None) -> int:
                 offsets.append(now - t_last * 1e-9)
 
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        for ch in ('acceleration', 'velocity', 'displacement', 'force'):
-            tn.node.create_subscription(JointTrajectory, ch, on_samples, qos, raw=True)
+        # one topic only (the simulator publishes force last in each round), on a node of its
+        # own, so that the observer's work does not delay its reception of the estimates
+        ts.node.create_subscription(JointTrajectory, 'force', on_samples, qos, raw=True)
         est_rx = []
 
         def on_est(raw):
@@ -99,7 +102,7 @@ def main(argv=None) -> int:
         time.sleep(1.0)
         procs.start('sim', node_command('pwl_sim.sim_node', params=cfg, rate_hz=a.rate,
                                         samples_per_message=a.spm, duration=a.duration,
-                                        realtime=True, wait_for_subscribers=2))
+                                        realtime=True, wait_for_subscribers=1))
         sim_pid = procs.procs['sim'].pid
         c0 = {'sim': cpu_seconds(sim_pid), 'identifier': cpu_seconds(ident_pid)}
         # wait for the first samples, then measure CPU over the publishing interval
@@ -152,15 +155,23 @@ def main(argv=None) -> int:
     lat_rx, lat_pub = [], []
     for wall, stamp in est_rx:
         rx = last_rx.get(stamp)
-        if rx and len(rx) >= 4:
+        if rx:
             lat_rx.append(wall - max(rx))
         lat_pub.append(wall - (t0 + stamp * 1e-9))
-    for label, lat in (('(a) from the observer\'s reception of the window\'s last sample', lat_rx),
+    for label, lat in (('(a) from the observer\'s reception of the window\'s last sample '
+                        '(force topic)', lat_rx),
                        ('(b) from the scheduled publication of that sample', lat_pub)):
         if lat:
             q = np.percentile(np.array(lat) * 1e3, [50, 99, 100])
             print(f'  latency {label}: p50 {q[0]:.2f} ms, p99 {q[1]:.2f} ms, max {q[2]:.2f} ms '
                   f'(n = {len(lat)})')
+    if 'node_latency_ms_p50' in vals:
+        print(f'  latency inside the identifier (receipt of the message completing a window -> '
+              f'estimate published, last 1000 windows): p50 {vals["node_latency_ms_p50"]} ms, '
+              f'p99 {vals["node_latency_ms_p99"]} ms, max {vals["node_latency_ms_max"]} ms')
+    with open('/proc/loadavg') as f:
+        print(f'  machine load average (1, 5, 15 min): {" ".join(f.read().split()[:3])} on '
+              f'{os.cpu_count()} cores')
     ok = dropped == 0 and aligned == n_total and lat_pub and \
         np.percentile(np.array(lat_pub) * 1e3, 99) < 20.0
     print(f'  goal (no sample dropped, p99 < 20 ms): {"MET" if ok else "NOT MET"}')

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections import deque
 from functools import partial
 
 import rclpy
@@ -129,6 +130,8 @@ class PwlIdentifierNode(Node):
         self._fitted = self._failed = 0
         self._fit_time_max = math.nan
         self._published = 0
+        self._rx_now = time.monotonic()
+        self._latency: deque = deque(maxlen=1000)
 
         depth = self.settings['qos_depth']
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
@@ -257,7 +260,7 @@ class PwlIdentifierNode(Node):
 
     # ------------------------------------------------------------------ samples
     def _on_samples(self, channel: str, raw: bytes):
-        self._last_rx[channel] = time.monotonic()
+        self._last_rx[channel] = self._rx_now = time.monotonic()
         try:
             block = cdr.decode_joint_trajectory(raw)
         except cdr.CdrError as exc:
@@ -297,6 +300,8 @@ class PwlIdentifierNode(Node):
             est.t_end_ns, names, [params[n] for n in names],
             [se.get(n, math.nan) for n in names]))
         self._published += 1
+        # receipt of the message completing the window -> estimate published (in this node)
+        self._latency.append(time.monotonic() - self._rx_now)
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self):
@@ -316,6 +321,12 @@ class PwlIdentifierNode(Node):
                                windows_skipped=self.windowed.skipped,
                                max_condition=self.settings['max_condition'],
                                settings=settings, fit_time_max_s=self._fit_time_max)
+        if self._latency:
+            lat = sorted(self._latency)
+            rest.values['node_latency_ms_p50'] = f'{lat[len(lat) // 2] * 1e3:.3f}'
+            rest.values['node_latency_ms_p99'] = \
+                f'{lat[min(len(lat) - 1, int(0.99 * len(lat)))] * 1e3:.3f}'
+            rest.values['node_latency_ms_max'] = f'{lat[-1] * 1e3:.3f}'
         name = self.get_fully_qualified_name().lstrip('/')
         hw = self.settings['hardware_id'] or name
         msg = DiagnosticArray()
