@@ -188,3 +188,21 @@ def test_play_keeps_the_recorded_timing(tmp_path):
         assert TestNode.wait_for(lambda: len(got) >= 100, 5), procs.output('play')
     # 100 messages spread over 0.99 s / rate 2: never faster than recorded (lower bound only)
     assert got[-1] - got[0] >= 0.99 / 2 * 0.9
+
+
+def test_play_loop_until_stopped(tmp_path):
+    from trajectory_msgs.msg import JointTrajectory
+
+    bag = tmp_path / 'b.mcap'
+    write_bag(bag, n=100, spm=10, truth=False)          # 10 messages per topic
+    sent = [d for tp, _ty, _lt, d in iter_messages(bag) if tp == '/velocity']
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        got = tn.subscribe(JointTrajectory, 'velocity', raw=True)
+        proc = procs.start('play', PWL_BAG + ['play', str(bag), '--fast', '--loop',
+                                              '--wait-for', 'velocity'])
+        assert TestNode.wait_for(lambda: len(got) >= 3 * len(sent), 30), procs.output('play')
+        os.killpg(proc.pid, signal.SIGINT)
+        assert procs.wait('play', 10) == 0, procs.output('play')
+        with tn.lock:
+            first = [bytes(m) for m in got[:3 * len(sent)]]
+    assert first == sent * 3                              # the same bytes, loop after loop

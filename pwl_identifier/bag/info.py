@@ -40,16 +40,19 @@ def bag_info(path) -> dict:
         c = r.contents
         st = c.statistics
         counts = r.message_counts()
+        sample_topics = [ch.topic for cid, ch in r.channels.items()
+                         if r.type_of(cid) == TRAJECTORY_TYPE and counts.get(ch.topic, 0)
+                         and ch.topic.rsplit('/', 1)[-1] in cdr.TOPIC_FIELD]
+        # one pass over the chunks for every sample topic
+        samples = r.read_samples(sample_topics, truth=False) if sample_topics else None
         topics = []
         for cid, ch in sorted(r.channels.items()):
             t = r.type_of(cid)
             q = r.qos(ch.topic)
             entry = {'topic': ch.topic, 'type': t, 'count': int(counts.get(ch.topic, 0)),
                      'qos': (f'{q[0].reliability}, {q[0].durability}' if q else 'not recorded')}
-            if t == TRAJECTORY_TYPE and entry['count'] and \
-                    ch.topic.rsplit('/', 1)[-1] in cdr.TOPIC_FIELD:
-                s = r.read_samples([ch.topic], truth=False)
-                ts = s[ch.topic]
+            if ch.topic in sample_topics:
+                ts = samples[ch.topic]
                 entry.update(names=ts.names, samples=int(ts.times_ns.size),
                              sample_rate_hz=_rate_hz(ts.times_ns),
                              first_sample_ns=int(ts.times_ns[0]) if ts.times_ns.size else None,
