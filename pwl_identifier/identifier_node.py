@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
 from collections import deque
 from functools import partial
@@ -85,7 +86,8 @@ _SETTINGS = {
                     'Most samples held per topic waiting for the other topics.',
                     IntegerRange(from_value=100, to_value=100_000_000, step=1), False),
     'latest_only': (ParameterType.PARAMETER_BOOL, True,
-                    'When one message completes several windows, fit only the newest.',
+                    'Windows are fitted in a worker thread; while it is busy, keep only the '
+                    'newest completed window (true) or queue up to 1000 (false).',
                     None, False),
     'qos_depth': (ParameterType.PARAMETER_INTEGER, 1000,
                   'Keep-last depth of the sample subscriptions (hold >= 1 s of messages).',
@@ -130,8 +132,15 @@ class PwlIdentifierNode(Node):
         self._fitted = self._failed = 0
         self._fit_time_max = math.nan
         self._published = 0
-        self._rx_now = time.monotonic()
         self._latency: deque = deque(maxlen=1000)
+        self._queue: deque = deque()
+        self._max_queued = 1000
+        self._skipped = 0
+        self._busy = False
+        self._stopping = False
+        self._work = threading.Condition()
+        self._worker = threading.Thread(target=self._fit_loop, name='pwl_fit', daemon=True)
+        self._worker.start()
 
         depth = self.settings['qos_depth']
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
@@ -260,7 +269,8 @@ class PwlIdentifierNode(Node):
 
     # ------------------------------------------------------------------ samples
     def _on_samples(self, channel: str, raw: bytes):
-        self._last_rx[channel] = self._rx_now = time.monotonic()
+        rx = time.monotonic()
+        self._last_rx[channel] = rx
         try:
             block = cdr.decode_joint_trajectory(raw)
         except cdr.CdrError as exc:
@@ -271,19 +281,50 @@ class PwlIdentifierNode(Node):
             aligned = self.aligner.push_block(channel, block)
             if len(aligned) == 0 and not aligned.reset:
                 return
-            estimates = self.windowed.push(aligned.t_ns, aligned.acceleration,
-                                           aligned.velocity, aligned.displacement,
-                                           aligned.force, reset=aligned.reset,
-                                           latest_only=self.settings['latest_only'])
+            windowed = self.windowed
+            pending = windowed.push(aligned.t_ns, aligned.acceleration, aligned.velocity,
+                                    aligned.displacement, aligned.force, reset=aligned.reset,
+                                    fit=False)
         except Exception as exc:  # noqa: BLE001 - hostile input must never stop the node
             self._extra_problems.append(('internal', f'{channel}: {exc.__class__.__name__}: '
                                                      f'{exc}'))
             self.get_logger().error(f'internal error on {channel}: {exc!r}')
             return
-        for est in estimates:
-            self._on_estimate(est)
+        if pending:
+            self._hand_over(windowed, pending, rx)
 
-    def _on_estimate(self, est):
+    # ------------------------------------------------------------------ fitting (worker)
+    def _hand_over(self, windowed, pending, rx):
+        """Give completed windows to the fitting thread; the receive path never waits for a
+        fit. With ``latest_only`` only the newest unfitted window is kept (others skipped)."""
+        with self._work:
+            for pw in pending:
+                self._queue.append((windowed, pw, rx))
+            limit = 1 if self.settings['latest_only'] else self._max_queued
+            while len(self._queue) > limit:
+                self._queue.popleft()
+                self._skipped += 1
+            self._work.notify()
+
+    def _fit_loop(self):
+        while True:
+            with self._work:
+                while not self._queue and not self._stopping:
+                    self._work.wait()
+                if self._stopping:
+                    return
+                windowed, pw, rx = self._queue.popleft()
+                self._busy = True
+            try:
+                est = windowed.fit(pw)
+                if windowed is self.windowed:          # not from before a settings change
+                    self._on_estimate(est, rx)
+            except Exception as exc:  # noqa: BLE001 - the worker must survive anything
+                self._extra_problems.append(('internal', f'fit: {exc!r}'))
+            finally:
+                self._busy = False
+
+    def _on_estimate(self, est, rx):
         self._last_estimate = est
         self._fit_time_max = est.fit_time_s if math.isnan(self._fit_time_max) else \
             max(self._fit_time_max, est.fit_time_s)
@@ -301,7 +342,15 @@ class PwlIdentifierNode(Node):
             [se.get(n, math.nan) for n in names]))
         self._published += 1
         # receipt of the message completing the window -> estimate published (in this node)
-        self._latency.append(time.monotonic() - self._rx_now)
+        self._latency.append(time.monotonic() - rx)
+
+    def destroy_node(self):
+        with self._work:
+            self._stopping = True
+            self._work.notify_all()
+        if self._worker.is_alive() and threading.current_thread() is not self._worker:
+            self._worker.join(timeout=10.0)
+        return super().destroy_node()
 
     # ------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self):
@@ -318,7 +367,7 @@ class PwlIdentifierNode(Node):
         rest = estimate_report(self._last_estimate, filled=self.windowed.filled,
                                window=self.windowed.window, windows_fitted=self._fitted,
                                windows_failed=self._failed,
-                               windows_skipped=self.windowed.skipped,
+                               windows_skipped=self._skipped,
                                max_condition=self.settings['max_condition'],
                                settings=settings, fit_time_max_s=self._fit_time_max)
         if self._latency:

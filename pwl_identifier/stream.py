@@ -37,7 +37,7 @@ from .system import SystemDescription
 
 __all__ = [
     'CHANNELS', 'CHANNEL_FIELD', 'AlignedSamples', 'AlignerStats', 'SampleAligner',
-    'WindowEstimate', 'WindowedIdentifier', 'SettingsError', 'validate_settings',
+    'PendingWindow', 'WindowEstimate', 'WindowedIdentifier', 'SettingsError', 'validate_settings',
     'number_of_unknowns',
 ]
 
@@ -707,6 +707,22 @@ class WindowEstimate:
         return {k: float(se.get(k, math.nan)) for k in self.parameters()}
 
 
+@dataclass
+class PendingWindow:
+    """The samples of one window, not yet identified (see ``WindowedIdentifier.push``)."""
+
+    index: int
+    t_ns: np.ndarray
+    acceleration: np.ndarray
+    velocity: np.ndarray
+    displacement: np.ndarray
+    force: np.ndarray
+
+    @property
+    def t_end_ns(self) -> int:
+        return int(self.t_ns[-1])
+
+
 class WindowedIdentifier:
     """Sliding-window identification over a stream of aligned samples.
 
@@ -780,9 +796,12 @@ class WindowedIdentifier:
         return self._count
 
     # ------------------------------------------------------------------ online
-    def push(self, t_ns, A, V, X, U, reset: bool = False,
-             latest_only: bool = False) -> list[WindowEstimate]:
+    def push(self, t_ns, A, V, X, U, reset: bool = False, latest_only: bool = False,
+             fit: bool = True) -> list:
         """Add aligned samples; return the estimates of the windows they complete.
+
+        With ``fit=False`` the windows are returned unfitted (:class:`PendingWindow`), for a
+        caller that fits them elsewhere (:meth:`fit`, e.g. in a worker thread).
 
         Parameters
         ----------
@@ -819,7 +838,10 @@ class WindowedIdentifier:
         out = []
         for e in ends:
             lo, hi = e - self.window - base, e - base
-            out.append(self._fit(bt[lo:hi], bA[lo:hi], bV[lo:hi], bX[lo:hi], bU[lo:hi]))
+            pw = PendingWindow(self._index, bt[lo:hi], bA[lo:hi], bV[lo:hi], bX[lo:hi],
+                               bU[lo:hi])
+            self._index += 1
+            out.append(self.fit(pw) if fit else pw)
         keep = self.window
         self._t, self._A, self._V, self._X, self._U = \
             bt[-keep:], bA[-keep:], bV[-keep:], bX[-keep:], bU[-keep:]
@@ -844,17 +866,20 @@ class WindowedIdentifier:
             n = t.shape[0]
         e = self.window
         while e <= n:
-            yield self._fit(t[e - self.window:e], A[e - self.window:e], V[e - self.window:e],
-                            X[e - self.window:e], U[e - self.window:e])
+            w = slice(e - self.window, e)
+            pw = PendingWindow(self._index, t[w], A[w], V[w], X[w], U[w])
+            self._index += 1
+            yield self.fit(pw)
             e += self.hop
         self._count = n
 
     # ------------------------------------------------------------------ the fit
-    def _fit(self, t, A, V, X, U) -> WindowEstimate:
+    def fit(self, pw: 'PendingWindow') -> WindowEstimate:
+        """Identify one window (filter, ``identify``); never raises: errors become
+        ``WindowEstimate.error``. Safe to call from another thread than :meth:`push`."""
         t0 = time.perf_counter()
-        index = self._index
-        self._index += 1
-        est = WindowEstimate(index, int(t[0]), int(t[-1]), int(t.shape[0]))
+        t, A, V, X, U = pw.t_ns, pw.acceleration, pw.velocity, pw.displacement, pw.force
+        est = WindowEstimate(pw.index, int(t[0]), int(t[-1]), int(t.shape[0]))
         try:
             dropped = 0
             if self.lowpass_hz > 0:

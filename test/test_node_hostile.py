@@ -61,6 +61,7 @@ def test_hostile_input_is_survived_reported_and_never_corrupts_an_estimate():
         diag = tn.subscribe(DiagnosticArray, '/diagnostics')
         procs.start('id', node_command('pwl_identifier.identifier_node',
                                        params='config/sdof_paper.yaml', stale_timeout=0.5,
+                                       latest_only=False,
                                        diagnostics_period=0.25))
         assert tn.wait_matched('/pwl_identifier_node/estimate', 20), procs.output('id')
         assert tn.wait_matched('/diagnostics', 20)
