@@ -309,6 +309,13 @@ def _parser():
 
 def main(argv=None) -> int:
     """Console script ``pwl_demo``; returns the exit code."""
+    if argv is None:
+        argv = sys.argv[1:]
+    try:            # launch_ros appends --ros-args ... to every executable it starts
+        from rclpy.utilities import remove_ros_args
+        argv = remove_ros_args(['pwl_demo', *argv])[1:]
+    except ImportError:
+        pass
     args = _parser().parse_args(argv)
     if args.tolerance is None:
         args.tolerance = 0.01 if args.polish else 0.05
