@@ -57,6 +57,8 @@ def main(argv=None) -> int:
     ap.add_argument('--order', type=int, default=9)
     ap.add_argument('--scheme', default='sequential')
     ap.add_argument('--polish', action='store_true')
+    ap.add_argument('--latest-only', action='store_true',
+                    help='identifier keeps only the newest window while a fit runs')
     a = ap.parse_args(argv)
 
     from diagnostic_msgs.msg import DiagnosticArray
@@ -96,7 +98,7 @@ def main(argv=None) -> int:
 
         procs.start('identifier', node_command(
             'pwl_identifier.identifier_node', params=cfg, window=a.window, hop=a.hop,
-            order=a.order, scheme=a.scheme, polish=a.polish))
+            order=a.order, scheme=a.scheme, polish=a.polish, latest_only=a.latest_only))
         ident_pid = procs.procs['identifier'].pid
         if not TestNode.wait_for(lambda: tn.node.count_publishers(
                 '/pwl_identifier_node/estimate') > 0, 20):
@@ -131,7 +133,7 @@ def main(argv=None) -> int:
 
     print(f'bench_node: 3-DOF chain (mdof3_paper), {a.rate:g} Hz, {a.spm} samples/message, '
           f'{a.duration:g} s real time; identifier window {a.window}, hop {a.hop}, p = {a.order}, '
-          f'{a.scheme}, polish {a.polish}')
+          f'{a.scheme}, polish {a.polish}, latest_only {a.latest_only}')
     if rc != 0:
         print(f'simulator exit code {rc}:\n{sim_out}')
     span = w1 - w0

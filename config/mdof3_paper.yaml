@@ -36,3 +36,4 @@
     sample_rate_hz: 0.0        # 0 = estimate from the stream
     align_tolerance: 0.25      # channels within this fraction of a period are one sample
     stale_timeout: 1.0         # s without a message before a topic is reported stale
+    latest_only: false         # true: while a fit runs, keep only the newest window

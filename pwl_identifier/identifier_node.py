@@ -85,9 +85,10 @@ _SETTINGS = {
     'max_pending': (ParameterType.PARAMETER_INTEGER, 20000,
                     'Most samples held per topic waiting for the other topics.',
                     IntegerRange(from_value=100, to_value=100_000_000, step=1), False),
-    'latest_only': (ParameterType.PARAMETER_BOOL, True,
-                    'Windows are fitted in a worker thread; while it is busy, keep only the '
-                    'newest completed window (true) or queue up to 1000 (false).',
+    'latest_only': (ParameterType.PARAMETER_BOOL, False,
+                    'Windows are fitted in a worker thread; while it is busy, queue every '
+                    'completed window (false; beyond 100 the oldest are skipped) or keep only '
+                    'the newest (true: lowest latency when fits are slower than the hop).',
                     None, False),
     'qos_depth': (ParameterType.PARAMETER_INTEGER, 1000,
                   'Keep-last depth of the sample subscriptions (hold >= 1 s of messages).',
@@ -134,7 +135,7 @@ class PwlIdentifierNode(Node):
         self._published = 0
         self._latency: deque = deque(maxlen=1000)
         self._queue: deque = deque()
-        self._max_queued = 1000
+        self._max_queued = 100
         self._skipped = 0
         self._busy = False
         self._stopping = False
