@@ -297,7 +297,8 @@ def _parser():
                    help='number of newest windows that must all be within the tolerance')
     p.add_argument('--timeout', type=float, default=60.0, help='seconds per case')
     p.add_argument('--domain-id', type=int, default=None,
-                   help='ROS domain id (default: $ROS_DOMAIN_ID, else derived from the pid)')
+                   help='ROS domain id (default: $ROS_DOMAIN_ID, else one derived from the pid; '
+                        'with --monitor, else 0)')
     p.add_argument('--monitor', choices=list(CASES), default=None,
                    help='only watch a case started elsewhere (the launch file)')
     p.add_argument('--windows', type=int, default=0,
@@ -321,7 +322,10 @@ def main(argv=None) -> int:
         args.tolerance = 0.01 if args.polish else 0.05
     if args.domain_id is None:
         env_id = os.environ.get('ROS_DOMAIN_ID', '')
-        args.domain_id = int(env_id) if env_id.isdigit() else os.getpid() % 100 + 1
+        if env_id.isdigit():
+            args.domain_id = int(env_id)
+        else:   # a monitor joins the graph it is started in (ROS' default domain 0)
+            args.domain_id = 0 if args.monitor else os.getpid() % 100 + 1
     if not 0 <= args.domain_id <= 232:
         print(f'pwl_demo: --domain-id must be in 0..232, got {args.domain_id}', file=sys.stderr)
         return 2
