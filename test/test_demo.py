@@ -105,3 +105,23 @@ def test_launch_file_describes_the_demo():
     actions = mod._setup(ctx)
     names = [getattr(a, 'node_executable', None) for a in actions]
     assert {'pwl_identifier_node', 'pwl_sim_node', 'pwl_demo'} <= set(filter(None, names))
+
+
+@pytest.mark.ros
+def test_monitor_mode_watches_nodes_started_elsewhere_as_the_launch_file_does():
+    """What demo.launch.py starts, without launch: the nodes in the case's namespace with its
+    parameters file, and ``pwl_demo --monitor`` (with the --ros-args launch_ros appends)."""
+    from ros_helpers import RosProcesses, node_command
+    cfg = 'config/sdof_paper.yaml'
+    with free_domain_id() as dom, RosProcesses(dom) as procs:
+        procs.start('id', node_command('pwl_identifier.identifier_node', params=cfg,
+                                       polish=True) + ['-r', '__ns:=/sdof'])
+        procs.start('mon', [PYTHON, '-m', 'pwl_identifier.demo', '--monitor', 'sdof',
+                            '--windows', '7', '--ros-args', '-r', '__node:=pwl_demo_monitor'])
+        time.sleep(2.0)
+        procs.start('sim', node_command('pwl_sim.sim_node', params=cfg, realtime=True,
+                                        wait_for_subscribers=1) + ['-r', '__ns:=/sdof'])
+        rc = procs.wait('mon', 60)
+        out = procs.output('mon')
+    assert rc == 0, out
+    assert 'CONVERGED: every parameter within' in out
