@@ -1,0 +1,130 @@
+"""The committed bags (bags/README.md): each identifies offline within its case's accuracy.
+
+Offline identification goes through the ``pwl_identify`` command (subprocess, ``--json``), the
+same windows and code path as the identifier node. The noise-free thresholds are those of the
+library issue; the 5 % noise thresholds are the envelope of the paper's own noisy results
+(Table 4: at most 6.6 % off; Tables 5-6: at most 8.1 % off), rounded up to 7 % and 10 %.
+"""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from pwl_identifier import load_description
+from pwl_identifier.bag import iter_messages
+from pwl_identifier.cdr import decode_joint_state
+
+ROOT = Path(__file__).resolve().parents[1]
+BAGS = ROOT / 'bags'
+CONFIG = ROOT / 'config'
+PWL_IDENTIFY = Path(sys.executable).parent / 'pwl_identify'
+
+COMMITTED = ['sdof_paper', 'sdof_paper_noise5', 'mdof3_paper', 'mdof3_paper_noise5',
+             'sdof_live']
+
+
+def identify(bag, cfg, *args):
+    out = subprocess.run([str(PWL_IDENTIFY), str(BAGS / f'{bag}.mcap'), '--params',
+                          str(CONFIG / cfg), '--json', *args], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)['windows']
+
+
+def errors(params, truth, kinds):
+    return {k: abs(params[k] / v - 1) for k, v in truth.items() if k.rsplit('.', 1)[1] in kinds}
+
+
+def test_every_bag_is_committed_small_and_documented():
+    readme = (BAGS / 'README.md').read_text()
+    for name in COMMITTED:
+        f = BAGS / f'{name}.mcap'
+        assert f.is_file(), f
+        assert f.stat().st_size < 2_000_000
+        assert f'{name}.mcap' in readme
+
+
+def test_sdof_noise_free_two_step_and_polish():
+    truth = load_description(CONFIG / 'sdof_paper.yaml').truth
+    (w,) = identify('sdof_paper', 'sdof_paper.yaml', '--start', '2000', '--count', '1000')
+    assert w['status'] == {'f': 'ok'}
+    e = errors(w['parameters'], truth, {'xs', 'k1', 'k2', 'm'})
+    assert e['f.xs'] < 0.01 and e['f.k1'] < 0.015 and e['f.k2'] < 0.03 and e['x.m'] < 0.005, e
+    (w,) = identify('sdof_paper', 'sdof_paper.yaml', '--start', '2000', '--count', '1000',
+                    '--polish')
+    assert w['polished']
+    assert max(errors(w['parameters'], truth, {'xs', 'k1', 'k2', 'm', 'c'}).values()) < 1e-4
+
+
+def test_mdof3_noise_free_sequential_and_polish():
+    truth = load_description(CONFIG / 'mdof3_paper.yaml').truth
+    (w,) = identify('mdof3_paper', 'mdof3_paper.yaml', '--start', '501', '--count', '1000',
+                    '--scheme', 'sequential')
+    assert set(w['status'].values()) == {'ok'}
+    assert max(errors(w['parameters'], truth, {'m'}).values()) < 0.02
+    assert max(errors(w['parameters'], truth, {'xs', 'k1', 'k2'}).values()) < 0.05
+    (w,) = identify('mdof3_paper', 'mdof3_paper.yaml', '--start', '501', '--count', '1000',
+                    '--scheme', 'sequential', '--polish')
+    assert max(errors(w['parameters'], truth, {'m', 'c', 'xs', 'k1', 'k2'}).values()) < 0.005
+
+
+def test_sdof_5_percent_noise():
+    truth = load_description(CONFIG / 'sdof_paper.yaml').truth
+    (w,) = identify('sdof_paper_noise5', 'sdof_paper.yaml', '--start', '2000', '--count', '1000',
+                    '--lowpass', '200')
+    assert w['status'] == {'f': 'ok'}
+    assert max(errors(w['parameters'], truth, {'xs', 'k1', 'k2', 'm'}).values()) < 0.07
+    assert 0.05 < w['mse_percent'] < 2.0     # noise shows in Eq. (26); the paper: 0.555 %
+
+
+def test_mdof3_5_percent_noise():
+    truth = load_description(CONFIG / 'mdof3_paper.yaml').truth
+    (w,) = identify('mdof3_paper_noise5', 'mdof3_paper.yaml', '--start', '501', '--count',
+                    '1000', '--scheme', 'sequential', '--lowpass', '20')
+    assert set(w['status'].values()) == {'ok'}
+    assert max(errors(w['parameters'], truth, {'xs', 'k1', 'k2', 'm'}).values()) < 0.10
+
+
+def test_live_bag_holds_estimates_diagnostics_truth_and_they_reproduce_offline():
+    bag = BAGS / 'sdof_live.mcap'
+    topics = {}
+    recorded = []
+    for topic, type_name, _, data in iter_messages(bag):
+        topics[topic] = type_name
+        if topic.endswith('/estimate'):
+            recorded.append(decode_joint_state(data))
+    assert topics['/pwl_identifier_node/estimate'] == 'sensor_msgs/msg/JointState'
+    assert topics['/diagnostics'] == 'diagnostic_msgs/msg/DiagnosticArray'
+    assert topics['/pwl_sim_node/truth'] == 'sensor_msgs/msg/JointState'
+    assert len(recorded) >= 5
+    # The node's windows (window 1000, hop 500 from the config) are reproduced offline, to
+    # rounding, by pwl_identify on the recorded samples.
+    offline = {round(w['t_end'], 6): w for w in identify('sdof_live', 'sdof_paper.yaml')}
+    truth = load_description(CONFIG / 'sdof_paper.yaml').truth
+    matched = 0
+    for est in recorded:
+        w = offline.get(round(est.stamp_ns * 1e-9, 6))
+        if w is None:
+            continue
+        matched += 1
+        live = est.as_dict()
+        assert live.keys() == w['parameters'].keys()
+        for k, v in live.items():
+            assert v == pytest.approx(w['parameters'][k], rel=1e-9, abs=1e-12), k
+    assert matched >= len(recorded) - 1
+    # estimates after the first windows are near the truth (two-step, noise-free)
+    k1 = np.median([e.as_dict()['f.k1'] for e in recorded[1:]])
+    assert abs(k1 / truth['f.k1'] - 1) < 0.02
+    # diagnostics decode with an independent reader and carry the node's status
+    with open(bag, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        diags = [m.decoded_message for m in reader.iter_decoded_messages(topics=['/diagnostics'])]
+    names = {s.name for d in diags for s in d.status}
+    assert any('pwl_identifier_node' in n for n in names), names
+    levels = [s.level for d in diags for s in d.status if 'pwl_identifier_node' in s.name]
+    assert levels[-1] in (b'\x00', 0), levels   # OK once windows are identified
