@@ -375,8 +375,8 @@ def _extraction_std_errors(ex, a, cov):
 
 
 def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: str = 'joint',
-             polish: bool = False, *, xd=None, z: float = 3.0, rtol: float = 1e-6,
-             min_beyond: float = 0.01):
+             polish: bool = False, *, order_check: bool = False, xd=None, z: float = 3.0,
+             rtol: float = 1e-6, min_beyond: float = 0.01):
     """Identify masses, dampers and PWL springs of ``desc`` from one window of samples.
 
     Step 1 is the direct parameter estimation of Eq. (24) (see the module docstring); Step 2
@@ -395,6 +395,14 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     polish : bool
         Also refine the knots on the exact PWL basis by variable projection
         (:func:`pwl_identifier.polish.polish_knots`), starting from the closed-form knots.
+    order_check : bool
+        Also identify with order ``p + 2`` and report, per parameter, the relative change
+        (``result.order_sensitivity``). The least-squares standard errors assume white
+        residuals; the truncation error of the series is neither white nor small where the
+        window is nearly steady state (displacement and acceleration nearly collinear), and
+        then the two-step parameters can be biased far beyond their standard errors. The
+        change from ``p`` to ``p + 2`` tracks that bias (about the size of the actual error on
+        the paper's cases).
     xd : float or dict, optional
         Normalising displacement per link, m; default ``max |delta|`` of the window.
     z, rtol : float
@@ -423,6 +431,31 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     if not isinstance(data, SampleData):
         raise IdentificationError(f'data must be a SampleData, got {type(data).__name__}')
     prob = Problem(data, desc, xd)
+    result = _two_step(prob, order, scheme, z, rtol, min_beyond)
+    if order_check:
+        result.order_sensitivity = _order_sensitivity(
+            result, _two_step(prob, order + 2, scheme, z, rtol, min_beyond))
+    if polish:
+        from .polish import polish_knots
+        result.polish = polish_knots(prob, result)
+    result.fit_time = time.perf_counter() - t0
+    return result
+
+
+def _order_sensitivity(base, higher) -> dict:
+    """Relative change of every parameter of ``base`` in ``higher`` (inf where it vanished)."""
+    hp = higher.to_dict()
+    out = {}
+    for name, v in base.to_dict().items():
+        w = hp.get(name)
+        out[name] = math.inf if w is None else (abs(w - v) / abs(v) if v != 0 else abs(w - v))
+    return out
+
+
+def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
+              min_beyond: float) -> IdentificationResult:
+    """Steps 1 and 2 on validated data."""
+    desc = prob.desc
     blocks = [_link_block(prob, l, order) for l in range(len(desc.links))]
     solver = _solve_joint if scheme == 'joint' else _solve_sequential
     est, cond, dof_resid = solver(prob, order, blocks)
@@ -471,8 +504,4 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
                          for i, d in enumerate(desc.dofs)},
         links=links, mse_percent=mse_total, mse_by_dof=mse_by_dof, mse_pwl_percent=mse_pwl,
         condition_number=cond)
-    if polish:
-        from .polish import polish_knots
-        result.polish = polish_knots(prob, result)
-    result.fit_time = time.perf_counter() - t0
     return result

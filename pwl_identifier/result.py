@@ -124,6 +124,7 @@ class IdentificationResult:
     condition_number: float
     polish: PolishResult | None = None
     fit_time: float = math.nan
+    order_sensitivity: dict | None = None
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, float]:
@@ -193,6 +194,8 @@ class IdentificationResult:
             'coefficients': {k: v.tolist() for k, v in self.coefficients.items()},
             'xd': {k: l.xd for k, l in self.links.items()},
         }
+        if self.order_sensitivity is not None:
+            out['order_sensitivity'] = clean(self.order_sensitivity)
         if self.polish is not None:
             out['polished'] = clean(self.polish.parameters)
             out['polished_std_errors'] = clean(self.polish.std_errors)

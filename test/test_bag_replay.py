@@ -1,8 +1,10 @@
-"""Replay on a real ROS graph: ``pwl_bag play --fast`` -> ``pwl_identifier_node`` -> estimates.
+"""Replay of the committed bags on a real ROS graph: ``pwl_bag play --fast`` ->
+``pwl_identifier_node`` -> estimates.
 
 The node must give, window by window, what ``pwl_identify`` gives offline on the same bag (the
-same windows, the same code path), and the paper's SDOF window must be within the accuracy of the
-library issue (noise-free Sec. 5.1, p = 9: xs 1 %, k1 1.5 %, k2 3 %, m 0.5 %).
+same windows, the same code path), and the paper's window must be within the accuracy of the
+library issue (noise-free Sec. 5.1, p = 9: xs 1 %, k1 1.5 %, k2 3 %, m 0.5 %; Sec. 5.2,
+sequential: masses 2 %, xs, k1, k2 5 %).
 """
 import json
 import subprocess
@@ -12,25 +14,30 @@ import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from pwl_identifier import cdr
-from pwl_sim.cli import main as simulate
 from ros_helpers import PYTHON, ROOT, RosProcesses, TestNode, free_domain_id, node_command
 
 pytestmark = pytest.mark.ros
 
-SDOF = ROOT / 'config' / 'sdof_paper.yaml'
+CASES = {
+    # bag: (config, t_end of the paper's window, {parameter kind: tolerance})
+    'sdof_paper': ('sdof_paper.yaml', 2.999, {'xs': 0.01, 'k1': 0.015, 'k2': 0.03, 'm': 0.005}),
+    'mdof3_paper': ('mdof3_paper.yaml', 3.0, {'xs': 0.05, 'k1': 0.05, 'k2': 0.05, 'm': 0.02}),
+}
 
 
-def test_replay_into_the_identifier_node_matches_offline(tmp_path):
+@pytest.mark.parametrize('case', sorted(CASES))
+def test_replay_into_the_identifier_node_matches_offline(case):
     from sensor_msgs.msg import JointState
 
-    bag = tmp_path / 'sdof.mcap'
-    assert simulate(['--params', str(SDOF), '-o', str(bag)]) == 0
+    cfg, t_paper, tolerances = CASES[case]
+    SDOF = ROOT / 'config' / cfg
+    bag = ROOT / 'bags' / f'{case}.mcap'
     offline = subprocess.run([PYTHON, '-m', 'pwl_identifier.identify_cli', str(bag), '--params',
                               str(SDOF), '--json'], capture_output=True, text=True, timeout=60,
                              cwd=ROOT)
     assert offline.returncode == 0, offline.stderr
     windows = json.loads(offline.stdout)['windows']
-    assert len(windows) == 7
+    assert len(windows) >= 7
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
         got = tn.subscribe(JointState, '/pwl_identifier_node/estimate',
                            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
@@ -53,9 +60,13 @@ def test_replay_into_the_identifier_node_matches_offline(tmp_path):
         se = dict(zip(est.names, est.velocity))
         for k, v in w['std_errors'].items():
             assert (v is None and np.isnan(se[k])) or se[k] == pytest.approx(v, rel=1e-6)
-    # the paper's window (samples 2000..2999) within the library issue's accuracy
+    # the paper's window (SDOF: samples 2000..2999, 3DOF: 501..1500) within the library
+    # issue's accuracy
+    from pwl_identifier import load_description
+    truth = load_description(SDOF).truth
     paper = next(dict(zip(e.names, e.position)) for e in online
-                 if abs(e.stamp_ns * 1e-9 - 2.999) < 1e-6)
-    for name, truth, tol in (('f.xs', 0.0004, 0.01), ('f.k1', 330000.0, 0.015),
-                             ('f.k2', 1.5e6, 0.03), ('x.m', 25.0, 0.005)):
-        assert paper[name] == pytest.approx(truth, rel=tol), name
+                 if abs(e.stamp_ns * 1e-9 - t_paper) < 1e-6)
+    for name, value in truth.items():
+        tol = tolerances.get(name.rsplit('.', 1)[1])
+        if tol is not None:
+            assert paper[name] == pytest.approx(value, rel=tol), name

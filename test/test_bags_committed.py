@@ -128,3 +128,32 @@ def test_live_bag_holds_estimates_diagnostics_truth_and_they_reproduce_offline()
     assert any('pwl_identifier_node' in n for n in names), names
     levels = [s.level for d in diags for s in d.status if 'pwl_identifier_node' in s.name]
     assert levels[-1] in (b'\x00', 0), levels   # OK once windows are identified
+
+
+@pytest.mark.parametrize('bag,cfg,scheme', [('mdof3_paper', 'mdof3_paper.yaml', 'sequential'),
+                                            ('sdof_paper', 'sdof_paper.yaml', 'joint')])
+def test_order_check_tracks_the_truncation_bias_that_standard_errors_miss(bag, cfg, scheme):
+    # As the 3DOF response settles to steady state, displacement and acceleration become nearly
+    # collinear and the series' truncation error biases the two-step estimates far beyond their
+    # least-squares standard errors (which assume white residuals). The change of the estimates
+    # from order p to p + 2 tracks that bias: the actual error never exceeds 3 times it.
+    from pwl_identifier import SampleData
+    from pwl_identifier import identify as fit
+    from pwl_identifier.bag import read_samples
+    desc = load_description(CONFIG / cfg)
+    s = read_samples(BAGS / f'{bag}.mcap')
+    A, V, X, U = (s[c].values for c in ('acceleration', 'velocity', 'displacement', 'force'))
+    worst = []
+    for start in range(0, A.shape[0] - 999, 500):
+        w = slice(start, start + 1000)
+        res = fit(SampleData(A[w], V[w], X[w], U[w]), desc, scheme=scheme, order_check=True)
+        p = res.to_dict()
+        keys = [k for k in p if not k.endswith('.c')]
+        err = max(abs(p[k] / desc.truth[k] - 1) for k in keys)
+        sens = max(res.order_sensitivity[k] for k in keys)
+        z = max(abs(p[k] - desc.truth[k]) / res.std_errors[k] for k in keys)
+        assert err <= 3 * sens, (start, err, sens)
+        worst.append((err, z))
+    if bag == 'mdof3_paper':
+        err, z = worst[-1]
+        assert err > 0.2 and z > 100      # far outside the standard errors: they cannot tell
