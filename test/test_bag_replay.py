@@ -21,7 +21,8 @@ pytestmark = pytest.mark.ros
 CASES = {
     # bag: (config, t_end of the paper's window, {parameter kind: tolerance})
     'sdof_paper': ('sdof_paper.yaml', 2.999, {'xs': 0.01, 'k1': 0.015, 'k2': 0.03, 'm': 0.005}),
-    'mdof3_paper': ('mdof3_paper.yaml', 3.0, {'xs': 0.05, 'k1': 0.05, 'k2': 0.05, 'm': 0.02}),
+    # hop 500 from sample 0: the window 500..1499, one sample before the paper's 501..1500
+    'mdof3_paper': ('mdof3_paper.yaml', 2.998, {'xs': 0.05, 'k1': 0.05, 'k2': 0.05, 'm': 0.02}),
 }
 
 
