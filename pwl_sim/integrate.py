@@ -31,7 +31,10 @@ import numpy as np
 
 from .model import Model
 
-__all__ = ['RK4Integrator', 'rk4_reference']
+__all__ = ['RK4Integrator', 'rk4_reference', 'GRAZE_MARGIN']
+
+#: Relative distance to a knot within which an RK4 stage point counts as "near" (see _build).
+GRAZE_MARGIN = 1e-3
 
 
 class _RegionMaps:
@@ -191,7 +194,11 @@ class RK4Integrator:
         row_first += [True] * nr
         cut.append(sum(x.shape[0] for x in rows))
         C = np.vstack(rows) if rows else np.zeros((0, nz))
-        b = np.tile(bnd, 4 * S + 1)
+        # the composite check keeps a margin (GRAZE_MARGIN xs) from the knots: a stage point that
+        # close sends the interval to the substep-wise path, whose Hermite check also sees
+        # excursions past a knot *between* stage points (a graze), which RK4's stages can miss
+        margin = GRAZE_MARGIN * np.abs(bnd) if self.locate_knots else 0.0
+        b = np.tile(bnd - margin, 4 * S + 1)
         W = np.vstack([Ys[-1], C])
         # [x0, v0, x1, v1] -> [R x0, R v0, R x1, R v1]
         RR = np.zeros((4 * nr, 4 * n))
@@ -344,13 +351,17 @@ class RK4Integrator:
                 return y1, maps.region
             pos = P > tol
             first = np.where(pos.any(axis=0), pos.argmax(axis=0), len(s_grid))
-            c = int(np.argmin(first))
-            k = int(first[c])
+            k = int(first.min())
             if k == 0:
-                s_star = 0.0
+                s_star, c = 0.0, int(np.argmin(first))
             else:
-                s_star = _first_root(cf[:, c], float(tol[c]), s_grid[k - 1], s_grid[k],
-                                     float(P[k - 1, c]), float(P[k, c]))
+                # every bound first exceeded in that grid cell: the earliest refined root wins
+                s_star, c = 2.0, -1
+                for cand in np.flatnonzero(first == k):
+                    sc = _first_root(cf[:, cand], float(tol[cand]), s_grid[k - 1], s_grid[k],
+                                     float(P[k - 1, cand]), float(P[k, cand]))
+                    if sc < s_star:
+                        s_star, c = sc, int(cand)
             tau = s_star * rem
             if tau > 0:
                 y = self._affine_step(A, c0, c1, c2, y, t, tau)

@@ -4,6 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from pwl_identifier.pwl import pwl_force
 from pwl_identifier.system import SystemDescription, load_description, load_parameters_file
@@ -194,7 +195,8 @@ def test_no_pwl_links_and_no_force():
 
 def event_reference(desc, exc, duration, rate, rtol=1e-12):
     """An independent solution: DOP853 on each branch region's smooth field, restarted at every
-    knot crossing (terminal events), evaluated at the sample times."""
+    knot crossing (terminal events, steps of at most a quarter sample), evaluated at the sample
+    times."""
     from scipy.integrate import solve_ivp
 
     from pwl_sim.excitation import ForceSource
@@ -232,8 +234,10 @@ def event_reference(desc, exc, duration, rate, rtol=1e-12):
     r = np.where(model.pwl, (d0 > model.xs).astype(int) - (d0 < -model.xs), 0)
     while True:
         f, events, flips = make(r)
+        # max_step: events are sign changes between steps, so a brief excursion past a knot
+        # (in and out within one step) would go unseen with long steps
         sol = solve_ivp(f, (t0, t_eval[-1]), y0, method='DOP853', rtol=rtol, atol=1e-16,
-                        events=events, dense_output=True)
+                        events=events, dense_output=True, max_step=0.25 / rate)
         hit = [i for i, te in enumerate(sol.t_events) if te.size]
         t1 = sol.t[-1]
         sel = (t_eval >= t0) & (t_eval <= t1)
@@ -272,3 +276,43 @@ def test_located_rk4_converges_at_fourth_order():
     d1 = np.abs(x[1] - x[2]).max()
     d2 = np.abs(x[2] - x[4]).max()
     assert d1 / d2 > 10          # 2^4 = 16 for fourth order; plain RK4 at the kinks gives ~3-5
+
+
+@settings(max_examples=6, deadline=None)
+@given(st.integers(1, 3), st.integers(0, 2**32 - 1))
+def test_located_rk4_converges_on_random_chains(n_dofs, seed):
+    """Random chains (ground - x1 - ... - xn, an extra link to ground), random PWL springs with
+    knots well inside the motion, a harmonic force at the last DOF, a sample rate 40x the
+    highest natural frequency: against the event-restarted reference, the default integrator is
+    accurate and fourth order (16x smaller error at half the step; plain RK4 through the kinks
+    gets about 2-4x)."""
+    rng = np.random.default_rng(seed)
+    dofs = [f'x{i + 1}' for i in range(n_dofs)]
+    params = {'dofs': dofs, 'links': [], 'forced': [dofs[-1]]}
+    ends = [['ground', dofs[0]]] + [[dofs[i], dofs[i + 1]] for i in range(n_dofs - 1)]
+    if n_dofs > 1:
+        ends.append(['ground', dofs[-1]])
+    for i, e in enumerate(ends):
+        name = f'l{i}'
+        params['links'].append(name)
+        params[f'{name}.between'] = e
+        params[f'{name}.c'] = float(rng.uniform(0.0, 3.0))
+        params[f'{name}.k1'] = float(rng.uniform(200, 4000))
+        params[f'{name}.k2'] = float(rng.uniform(200, 4000))
+        params[f'{name}.xs'] = float(rng.uniform(0.002, 0.02))
+    for d in dofs:
+        params[f'{d}.m'] = float(rng.uniform(0.5, 5.0))
+    desc = SystemDescription.from_parameters(params)
+    wmax = Model.from_description(desc).max_natural_frequency()
+    f = float(rng.uniform(0.3, 1.2)) * wmax / (2 * np.pi)
+    rate = float(np.ceil(40 * wmax / (2 * np.pi)))
+    amp = float(rng.uniform(1, 4)) * max(params[f'l{i}.k1'] * params[f'l{i}.xs']
+                                         for i in range(len(ends)))
+    exc = {dofs[-1]: Excitation('harmonic', amplitude=amp, frequency=f)}
+    duration = max(min(20 / f, 1.5), 200 / rate)
+    ref = event_reference(desc, exc, duration, rate)[:, :n_dofs]
+    scale = np.abs(ref).max()
+    err = {S: np.abs(simulate(desc, duration, rate, exc, substeps=S).displacement - ref).max()
+           / scale for S in (8, 16)}
+    assert err[8] < 1e-5
+    assert err[16] < max(err[8] / 8, 1e-11)
