@@ -119,7 +119,7 @@ def test_monitor_mode_watches_nodes_started_elsewhere_as_the_launch_file_does():
         procs.start('mon', [PYTHON, '-m', 'pwl_identifier.demo', '--monitor', 'sdof',
                             '--windows', '7', '--ros-args', '-r', '__node:=pwl_demo_monitor'])
         time.sleep(2.0)
-        procs.start('sim', node_command('pwl_sim.sim_node', params=cfg, realtime=True,
+        procs.start('sim', node_command('pwl_sim.sim_node', params=cfg, realtime=False,
                                         wait_for_subscribers=1) + ['-r', '__ns:=/sdof'])
         rc = procs.wait('mon', 60)
         out = procs.output('mon')

@@ -11,7 +11,7 @@ pytestmark = pytest.mark.ros
 
 
 def run_graph(config, n_windows, sim=None, idents=None, timeout=60.0):
-    """Run the simulator (real time) and one identifier node per entry of ``idents``
+    """Run the simulator (loss-free, as fast as possible) and one identifier node per entry of ``idents``
     ({node name: parameter overrides}, default one plain node) beside it; collect truth,
     estimates and diagnostics. Returns (truth, {name: [(stamp_ns, {name: value},
     {name: se})]}, {name: [DiagnosticStatus of its estimate report]})."""
@@ -34,12 +34,15 @@ def run_graph(config, n_windows, sim=None, idents=None, timeout=60.0):
         for n in idents:
             assert tn.wait_matched(f'/{n}/estimate', 20), procs.output(n)
         assert tn.wait_matched('/diagnostics', 20)
-        # real time: the simulator's loss-free fast mode waits seconds for DDS acks per batch
-        procs.start('sim', node_command('pwl_sim.sim_node', params=config, realtime=True,
-                                        wait_for_subscribers=len(idents), **(sim or {})))
-        rc = procs.wait('sim', timeout)
-        ok = tn.wait_for(lambda: all(len(e) >= n_windows for e in est.values()), 5.0)
-        tn.wait_for(lambda: len(diag) > 0 and len(truth) > 0, 5)
+        # as fast as the identifiers take it, without loss
+        # (the simulator stays up when done, so that its transient-local truth is received)
+        procs.start('sim', node_command('pwl_sim.sim_node', params=config, realtime=False,
+                                        wait_for_subscribers=len(idents), exit_when_done=False,
+                                        **(sim or {})))
+        ok = tn.wait_for(lambda: all(len(e) >= n_windows for e in est.values()), timeout)
+        got_truth = tn.wait_for(lambda: len(diag) > 0 and len(truth) > 0, 10)
+        assert got_truth, 'no truth from pwl_sim_node'
+        rc = procs.stop('sim')
         outs = {n: procs.output(n) for n in list(idents) + ['sim']}
         alive = {n: procs.procs[n].poll() is None for n in idents}
         codes = {n: procs.stop(n) for n in idents}
