@@ -11,8 +11,8 @@ pytestmark = pytest.mark.ros
 
 
 def run_graph(config, n_windows, sim=None, idents=None, timeout=60.0):
-    """Run the simulator (loss-free, as fast as possible) and one identifier node per entry of ``idents``
-    ({node name: parameter overrides}, default one plain node) beside it; collect truth,
+    """Run the simulator (loss-free, as fast as possible) and one identifier node per entry
+    of ``idents`` ({node name: parameter overrides}, default one plain node); collect truth,
     estimates and diagnostics. Returns (truth, {name: [(stamp_ns, {name: value},
     {name: se})]}, {name: [DiagnosticStatus of its estimate report]})."""
     from diagnostic_msgs.msg import DiagnosticArray
