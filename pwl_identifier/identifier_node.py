@@ -371,6 +371,7 @@ class PwlIdentifierNode(Node):
                                windows_skipped=self._skipped,
                                max_condition=self.settings['max_condition'],
                                settings=settings, fit_time_max_s=self._fit_time_max)
+        rest.values['windows_queued'] = str(len(self._queue) + (1 if self._busy else 0))
         if self._latency:
             lat = sorted(self._latency)
             rest.values['node_latency_ms_p50'] = f'{lat[len(lat) // 2] * 1e3:.3f}'
