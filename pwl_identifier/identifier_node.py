@@ -178,7 +178,16 @@ class PwlIdentifierNode(Node):
         except InvalidParameterTypeException as exc:
             raise StartupError(f"invalid parameter '{name}': wrong type ({exc})") from None
         except InvalidParameterValueException as exc:
-            raise StartupError(f"invalid parameter '{name}': {exc}") from None
+            given = getattr(self, '_parameter_overrides', {}).get(name)
+            got = given.value if given is not None else default
+            if isinstance(rng, IntegerRange):
+                why = (f'must be in {rng.from_value}..{rng.to_value}'
+                       + (f' in steps of {rng.step}' if rng.step > 1 else '') + f', got {got!r}')
+            elif isinstance(rng, FloatingPointRange):
+                why = f'must be in [{rng.from_value:g}, {rng.to_value:g}], got {got!r}'
+            else:
+                why = str(exc)
+            raise StartupError(f"invalid parameter '{name}': {why}") from None
         except ParameterException as exc:
             raise StartupError(f"invalid parameter '{name}': {exc}") from None
         try:
