@@ -128,7 +128,7 @@ class PwlIdentifierNode(Node):
         self._t0 = time.monotonic()
         self._last_rx = {c: None for c in self.aligner.channels}
         self._decode_errors = 0
-        self._extra_problems: list = []
+        self._extra_problems: deque = deque(maxlen=64)
         self._last_estimate = None
         self._fitted = self._failed = 0
         self._fit_time_max = math.nan
@@ -368,8 +368,8 @@ class PwlIdentifierNode(Node):
         silent = {c: (None if t is None else now - t) for c, t in self._last_rx.items()}
         stats = self.aligner.stats.as_dict()
         stats['bad_messages'] += self._decode_errors
-        problems = self.aligner.take_problems() + self._extra_problems
-        self._extra_problems = []
+        problems = self.aligner.take_problems() + list(self._extra_problems)
+        self._extra_problems.clear()
         rin = input_report(stats, problems, silent, self.settings['stale_timeout'],
                            self.aligner.pending(), self.aligner.period_ns)
         settings = {k: self.settings[k] for k in ('window', 'hop', 'order', 'scheme', 'polish',

@@ -425,7 +425,9 @@ class SampleAligner:
                                               f'the description (got {list(names)})')
             else:
                 cols = np.array([index[c] for c in ch.columns], dtype=np.intp)
-                msg = f'{ch.name}: ignored unknown joint name(s) {unknown}' if unknown else None
+                what = 'joint name(s) not forced in the description' if ch.name == 'force' \
+                    else 'unknown joint name(s)'
+                msg = f'{ch.name}: ignored {what} {unknown}' if unknown else None
                 hit = (cols, 'unknown_names' if unknown else None, msg)
             if len(ch.names_cache) > 64:
                 ch.names_cache.clear()
