@@ -35,7 +35,7 @@ __all__ = ['DEFAULT_SUBSTEPS', 'DEFAULT_NOISE_WINDOW', 'SimulationError', 'Simul
 #: ratio 0.26 %) is sensitive to initial errors: two integrations that differ by rounding or by
 #: the step part after about 1.5 s, for any step (differences grow about tenfold every 0.2 s), so
 #: no step makes its whole 4 s record converge; over its first 0.3 s the default changes by 9e-8
-#: (1.4e-4 for plain RK4). The samples satisfy the equation of motion either way, which is what
+#: (1.5e-4 for plain RK4). The samples satisfy the equation of motion either way, which is what
 #: identification needs.
 DEFAULT_SUBSTEPS = 8
 #: Seconds of clean response whose RMS sets the noise level when the duration is unbounded.
