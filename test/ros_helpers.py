@@ -39,15 +39,16 @@ def free_domain_id():
     """Reserve a ROS domain id in 1..100 not used by another test run on this machine.
 
     The id is derived from the pid and a counter and held with an ``flock`` on
-    ``$TMPDIR/pwl_ros_domains/<id>.lock`` for the duration of the ``with`` block. The pytest
-    process's own id (``ROS_DOMAIN_ID``, set by conftest) is avoided.
+    ``$TMPDIR/pwl_ros_domains/<id>.lock`` for the duration of the ``with`` block. Ids that a
+    running process has in its environment (this pytest process's own, another test run's) are
+    avoided.
     """
     _LOCK_DIR.mkdir(exist_ok=True)
-    own = os.environ.get('ROS_DOMAIN_ID')
+    busy = _domains_in_use()
     start = os.getpid() * 7 + next(_counter) * 13
     for i in range(100):
         dom = (start + i) % 100 + 1
-        if str(dom) == own:
+        if str(dom) in busy:
             continue
         f = open(_LOCK_DIR / f'{dom}.lock', 'w')
         try:
@@ -62,6 +63,23 @@ def free_domain_id():
             f.close()
         return
     raise RuntimeError('no free ROS domain id in 1..100')
+
+
+def _domains_in_use() -> set:
+    """ROS_DOMAIN_ID values of the processes running now (ours included), from /proc: other
+    test runs set theirs without our lock files."""
+    used = {os.environ.get('ROS_DOMAIN_ID', '')}
+    for pid in os.listdir('/proc'):
+        if not pid.isdigit():
+            continue
+        try:
+            env = Path(f'/proc/{pid}/environ').read_bytes()
+        except OSError:
+            continue
+        for kv in env.split(b'\0'):
+            if kv.startswith(b'ROS_DOMAIN_ID='):
+                used.add(kv[14:].decode(errors='replace'))
+    return used
 
 
 def ros_env(domain_id: int, **extra) -> dict:
