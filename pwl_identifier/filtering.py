@@ -1,4 +1,5 @@
-"""Zero-phase low-pass filtering of measured channels (the paper filters its noisy data, Sec. 5.1)."""
+"""Zero-phase low-pass filtering of measured channels (the paper filters its noisy data,
+Sec. 5.1)."""
 from __future__ import annotations
 
 import numpy as np

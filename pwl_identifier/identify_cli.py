@@ -297,11 +297,11 @@ def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None
     ncols = max(nl, 3)
     nrows = 1 + -(-len(params) // ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 3.2 * nrows), squeeze=False)
-    for l, link in enumerate(desc.links):
-        ax = axes[0, l]
+    for j, link in enumerate(desc.links):
+        ax = axes[0, j]
         est = res.links[link.name]
-        f_meas = F[:, l] - est.c * ddelta[:, l]
-        d = delta[:, l]
+        f_meas = F[:, j] - est.c * ddelta[:, j]
+        d = delta[:, j]
         ax.plot(d, f_meas, '.', ms=2, color='0.6', label='measured')
         grid = np.linspace(d.min(), d.max(), 400)
         tr = truth or {}
@@ -383,8 +383,8 @@ def run(argv=None) -> int:
                                             timing=timing)
     truth = samples.truth or (dict(desc.truth) if desc.truth else None)
     if args.json:
-        doc = {'bag': args.bag, 'settings': {k: s[k] for k in ('window', 'hop', 'order',
-                                                             'scheme', 'polish', 'lowpass_hz')},
+        keys = ('window', 'hop', 'order', 'scheme', 'polish', 'lowpass_hz')
+        doc = {'bag': args.bag, 'settings': {k: s[k] for k in keys},
                'truth': {k: _num(v) for k, v in truth.items()} if truth else None,
                'windows': windows_json(estimates)}
         if args.start is not None:

@@ -272,7 +272,7 @@ class SystemDescription:
 
     def to_parameters(self, with_truth: bool = True) -> dict[str, Any]:
         """Flat ROS-style parameters, the inverse of :meth:`from_parameters`."""
-        out: dict[str, Any] = {'dofs': list(self.dofs), 'links': [l.name for l in self.links],
+        out: dict[str, Any] = {'dofs': list(self.dofs), 'links': [lk.name for lk in self.links],
                                'forced': list(self.forced)}
         for link in self.links:
             out[f'{link.name}.between'] = list(link.between)

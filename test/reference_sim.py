@@ -22,10 +22,10 @@ def simulate_reference(desc: SystemDescription, duration, rate_hz, amplitude, fr
     B = desc.incidence()
     D = desc.n_dofs
     m = np.array([tr[f'{d}.m'] for d in desc.dofs])
-    c = np.array([tr[f'{l.name}.c'] for l in desc.links])
-    k1 = np.array([tr[f'{l.name}.k1'] if l.is_pwl else tr[f'{l.name}.k'] for l in desc.links])
-    k2 = np.array([tr[f'{l.name}.k2'] if l.is_pwl else tr[f'{l.name}.k'] for l in desc.links])
-    xs = np.array([tr[f'{l.name}.xs'] if l.is_pwl else np.inf for l in desc.links])
+    c = np.array([tr[f'{lk.name}.c'] for lk in desc.links])
+    k1 = np.array([tr[f'{lk.name}.k1'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
+    k2 = np.array([tr[f'{lk.name}.k2'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
+    xs = np.array([tr[f'{lk.name}.xs'] if lk.is_pwl else np.inf for lk in desc.links])
     fi = desc.dof_index(desc.forced[0])
 
     def force(t):
@@ -60,7 +60,7 @@ def paper_case(name, c=None):
         desc = load_description(CONFIG / 'mdof3_paper.yaml')
         if c is not None:
             truth = dict(desc.truth)
-            truth.update({f'{l.name}.c': c for l in desc.links})
+            truth.update({f'{lk.name}.c': c for lk in desc.links})
             desc = SystemDescription(desc.dofs, desc.links, desc.forced, truth)
         t, X, V, A, U = simulate_reference(desc, 10.0, 500.0, 40.0, 2.5)
         window = slice(501, 1501)

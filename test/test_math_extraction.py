@@ -1,8 +1,7 @@
 import math
 
-import numpy as np
 import pytest
-from hypothesis import assume, given, settings, strategies as st
+from hypothesis import given, settings, strategies as st
 
 from pwl_identifier import LinkStatus, extract_pwl, theoretical_coefficients
 

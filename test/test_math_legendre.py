@@ -51,7 +51,8 @@ def test_eqs_17_18_as_printed(eta_s, d):
     r2 = 100.0
     a = theoretical_coefficients_normalized(r2 + d, r2, eta_s, 5)
     assert a[1] == pytest.approx(-7 / 8 * d * eta_s * (1 - eta_s ** 2) ** 2, abs=1e-9)
-    assert a[2] == pytest.approx(11 / 16 * d * eta_s * (1 - 3 * eta_s ** 2) * (1 - eta_s ** 2) ** 2,
+    a5 = 11 / 16 * d * eta_s * (1 - 3 * eta_s ** 2) * (1 - eta_s ** 2) ** 2
+    assert a[2] == pytest.approx(a5,
                                  abs=1e-9)
 
 
@@ -95,7 +96,8 @@ def test_fitness_indicator_increases_to_one_fig3():
     assert 0.9 < fi[0] < fi[4] < 1.0 and fi[-1] > 0.9999
     # The exact series' FI equals the closed-form FI of any series with those coefficients.
     a = theoretical_coefficients_normalized(r1, r2, e, 9)
-    assert series_fitness(a, r1, r2, e) == pytest.approx(fitness_indicator(r1, r2, e, 9), rel=1e-12)
+    fi9 = fitness_indicator(r1, r2, e, 9)
+    assert series_fitness(a, r1, r2, e) == pytest.approx(fi9, rel=1e-12)
     assert series_fitness(a * 1.1, r1, r2, e) < fitness_indicator(r1, r2, e, 9)
 
 

@@ -57,7 +57,7 @@ def test_equation_of_motion_holds_on_samples(path):
     scale = np.abs(sim.force).max()
     assert np.abs(res).max() / scale < 1e-12
     # and the motion is not trivial: the PWL knots are crossed
-    xs = [desc.truth[f'{l.name}.xs'] for l in desc.links]
+    xs = [desc.truth[f'{lk.name}.xs'] for lk in desc.links]
     delta = sim.displacement @ desc.incidence().T
     assert np.all(np.abs(delta).max(axis=0) > xs)
 
@@ -217,14 +217,14 @@ def event_reference(desc, exc, duration, rate, rtol=1e-12):
             fl = kr * (B @ y[:n]) + br + model.c * (B @ y[n:])
             return np.concatenate([y[n:], (u_full(t) - fl @ B) / model.m])
         events, flips = [], []
-        for l in pwl_links:
-            bounds = [(+1, 1, 1), (-1, -1, -1)] if r[l] == 0 else [(r[l], -r[l], 0)]
+        for j in pwl_links:
+            bounds = [(+1, 1, 1), (-1, -1, -1)] if r[j] == 0 else [(r[j], -r[j], 0)]
             for sign, direction, new in bounds:
-                def ev(t, y, l=l, sign=sign):
-                    return (B @ y[:n])[l] - sign * model.xs[l]
+                def ev(t, y, j=j, sign=sign):
+                    return (B @ y[:n])[j] - sign * model.xs[j]
                 ev.terminal, ev.direction = True, direction
                 events.append(ev)
-                flips.append((l, new))
+                flips.append((j, new))
         return f, events, flips
 
     t_eval = np.arange(int(round(duration * rate))) / rate

@@ -21,7 +21,7 @@ def test_paper_configs():
     assert sdof.truth == {'x.m': 25.0, 'f.c': 15.0, 'f.k1': 330000.0, 'f.k2': 1500000.0,
                           'f.xs': 0.0004}
     m3 = load_description(CONFIG / 'mdof3_paper.yaml')
-    assert m3.dofs == ('x1', 'x2', 'x3') and [l.name for l in m3.links] == ['f', 'g', 'h']
+    assert m3.dofs == ('x1', 'x2', 'x3') and [lk.name for lk in m3.links] == ['f', 'g', 'h']
     assert m3.parameter_names()[:3] == ['x1.m', 'x2.m', 'x3.m']
     assert m3.require_truth() == m3.truth
     # Eq. (27): f(x1) - g(x2 - x1) on x1, g(x2 - x1) - h(x3 - x2) on x2, h(x3 - x2) on x3.

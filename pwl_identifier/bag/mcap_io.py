@@ -271,8 +271,7 @@ class McapFile:
         op, n = _REC.unpack_from(mv, foot)
         if op != OP_FOOTER or n != 20:
             return None
-        summary_start, _summary_offset_start = _U64.unpack_from(mv, foot + 9)[0], \
-            _U64.unpack_from(mv, foot + 17)[0]
+        summary_start = _U64.unpack_from(mv, foot + 9)[0]
         if summary_start == 0:
             return None   # valid, but no summary: scan
         if not len(MAGIC) <= summary_start <= foot:
@@ -357,7 +356,8 @@ class McapFile:
         if e > self.size:
             raise BagError(f'{self.path}: chunk at offset {ch.offset} runs past the end of file')
         b = _Buf(mv, s, e, 'Chunk')
-        _st, _et, usize, crc = b.u64(), b.u64(), b.u64(), b.u32()
+        b.u64(), b.u64()                      # message start / end times
+        usize, crc = b.u64(), b.u32()
         comp = b.string()
         n = b.u64()
         if b.pos + n > e:

@@ -231,7 +231,6 @@ class BagPlayerNode(Node):
                 break
         return self.published
 
-
     def destroy_node(self):
         r = getattr(self, '_reader', None)
         if r is not None:
