@@ -67,6 +67,9 @@ def test_hostile_input_is_survived_reported_and_never_corrupts_an_estimate():
         assert tn.wait_matched('/diagnostics', 20)
         publish_samples(tn, desc, RUN1_BASE + t_rel[:n1], A[:n1], V[:n1], X[:n1], U[:n1],
                         mutate=hostile)
+        # let run 1 be delivered whole (a sample DDS repairs late would arrive after the loop
+        # and, rightly, be discarded as the old run's): its three windows come first
+        tn.wait_for(lambda: len(est) >= 3, 10)
         publish_samples(tn, desc, RUN2_BASE + t_rel[:4000], A[:4000], V[:4000], X[:4000],
                         U[:4000])
         # then force falls silent while the other topics go on for 1.2 s
@@ -91,7 +94,8 @@ def test_hostile_input_is_survived_reported_and_never_corrupts_an_estimate():
     assert len(lost) == 24 and len(run1) == 3 and len(run2) == 7
     got1 = [e for e in ests if e.stamp_ns >= RUN1_BASE]
     got2 = [e for e in ests if e.stamp_ns < RUN1_BASE]
-    assert [e.stamp_ns for e in got1] == [w.t_end_ns for w in run1]
+    final = {kv.key: kv.value for kv in inputs[-1].values}
+    assert [e.stamp_ns for e in got1] == [w.t_end_ns for w in run1], final
     assert [e.stamp_ns for e in got2] == [w.t_end_ns for w in run2]
     for got, ref in zip(got1 + got2, run1 + run2):
         p = ref.parameters()
@@ -113,7 +117,6 @@ def test_hostile_input_is_survived_reported_and_never_corrupts_an_estimate():
         assert phrase in said, (phrase, said)
     silent = [s.message for s in inputs if 'force silent' in s.message]
     assert any('acceleration silent' not in m for m in silent)    # only force was silent
-    final = {kv.key: kv.value for kv in inputs[-1].values}
     assert final['nonfinite'] == '4' and final['missing_field'] == '10'
     assert final['duplicates'] == '10' and final['resets'] == '1'
     assert int(final['bad_messages']) == 3               # missing name + garbage + truncated
