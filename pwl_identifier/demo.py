@@ -248,7 +248,9 @@ def _watch(case, mon, args, children=None, out=print):
             logs = '' if children is None else ''.join(
                 f'\n--- {name} (last lines) ---\n{children.tail(name)}'
                 for name in children.procs)
-            return False, f'no estimate within {args.timeout:g} s{logs}'
+            what = (f'{len(pending)} estimate(s) but no truth from pwl_sim_node' if pending
+                    else 'no estimate')
+            return False, f'{what} within {args.timeout:g} s{logs}'
     if truth is None:
         return False, 'no truth received from pwl_sim_node'
     return converged(history, truth, args.tolerance, args.settle, skip_damping)

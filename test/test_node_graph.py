@@ -40,8 +40,16 @@ def run_graph(config, n_windows, sim=None, idents=None, timeout=60.0):
                                         wait_for_subscribers=len(idents), exit_when_done=False,
                                         **(sim or {})))
         ok = tn.wait_for(lambda: all(len(e) >= n_windows for e in est.values()), timeout)
-        got_truth = tn.wait_for(lambda: len(diag) > 0 and len(truth) > 0, 10)
+        got_truth = tn.wait_for(lambda: len(truth) > 0, 10)
         assert got_truth, 'no truth from pwl_sim_node'
+
+        def reported_all():   # a /diagnostics of every identifier after its last window
+            with tn.lock:
+                done = {s.name for d in diag for s in d.status if s.name.endswith(': estimate')
+                        and any(kv.key == 'windows_fitted' and int(kv.value) >= n_windows
+                                for kv in s.values)}
+            return all(f'{n}: estimate' in done for n in idents)
+        tn.wait_for(reported_all, 5)
         rc = procs.stop('sim')
         outs = {n: procs.output(n) for n in list(idents) + ['sim']}
         alive = {n: procs.procs[n].poll() is None for n in idents}
