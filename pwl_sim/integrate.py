@@ -17,17 +17,27 @@ kinked equations, :func:`rk4_reference`).
 
 Speed: in one branch region, ``substeps`` RK4 steps compose into one affine map of
 ``z = [1, y, U]`` (state at the sample and the interval's fine-grid forces). The same affine maps
-give every stage's link deltas, so one matrix-vector product per sample yields the next state
-*and* a check that every stage stayed in the region. When a stage leaves it, the substeps before
-are taken from the composite map, the offending substep is stepped across the knot (or, plain, is
-one RK4 step on the nonlinear equations), and the rest of the interval continues from the new
-region.
+give every stage's link deltas. Sample intervals are advanced in batches: one matrix-vector
+product per sample gives the next state, and one matrix product per batch checks that every
+stage of every interval stayed in the region (the decision is re-taken per interval with the
+same arithmetic whatever the batch, so chunked runs stay bit-identical to one-go runs). When a
+stage leaves the region, the substeps before are taken from the composite map, the offending
+substep is stepped across the knot (or, plain, is one RK4 step on the nonlinear equations), and
+the rest of the interval continues from the new region. Across a knot, an RK4 step of any size
+``tau`` from any time ``t`` inside the substep is a precomputed polynomial in ``(tau, t)`` of
+each region (two matrix-vector products), and the Hermite check is done per bound in scalar
+arithmetic, exactly (the cubic's monotone pieces), with a cheap bound rejecting most bounds.
+
+Measured (``benchmarks/bench_sim.py``, 2-core machine): the paper's SDOF case (4 s at 1 kHz,
+about 400 knot crossings) in about 25 ms, the 3DOF case (10 s at 500 Hz) in about 25 ms.
 """
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from .model import Model
 
@@ -35,17 +45,75 @@ __all__ = ['RK4Integrator', 'rk4_reference', 'GRAZE_MARGIN']
 
 #: Relative distance to a knot within which an RK4 stage point counts as "near" (see _build).
 GRAZE_MARGIN = 1e-3
+#: Sample intervals per batch (speed only, not results): from _MIN_BATCH, doubled while no
+#: interval leaves its region, up to _MAX_BATCH.
+_MIN_BATCH = 8
+_MAX_BATCH = 256
+#: Relative band below a region bound within which the batch check's verdict is re-taken with
+#: the per-interval arithmetic (a matrix product's rounding may depend on the batch size).
+_RECHECK_BAND = 1e-8
+#: Largest value of the Hermite basis functions s (1 - s)^2 and s^2 (1 - s) on [0, 1].
+_H_MAX = 4.0 / 27.0
+#: Powers of the step and of the start time in the polynomial form of an RK4 step.
+_P_TAU, _P_T = 6, 3
 
 
 class _RegionMaps:
-    """Composite RK4 maps of one branch region (see module docstring)."""
+    """Composite RK4 maps and per-region constants of one branch region (see module docstring).
 
-    __slots__ = ('W', 'b', 'n_state', 'Ys', 'C', 'cut', 'row_sub', 'row_first', 'A', 'g',
-                 'R', 'RR', 'bnd', 'flip_link', 'flip_to', 'region', 'tol')
+    Attributes
+    ----------
+    Wst : (2n, nz) the interval's end state from ``z``;  Ys : (S + 1, 2n, nz) the state after
+    ``j`` substeps;  Ypair : (S, 4n, nz) the states after ``j`` and ``j + 1`` substeps;
+    C, Ct : (rows, nz) and its transpose, the stage points' bound values; b, b_lo : their
+    limits (and the re-check band's lower edge);  cut, row_sub, row_first : lists over rows;
+    R2 : (2 nr, 2n) ``[R x; R v]``;  bnd, tol : lists of the bounds and their slack (m);
+    F3 : (18 * 2n, 1 + 2n + 3 nf) the polynomial RK4 step;  flip_link, flip_to : lists;
+    region : tuple of the links' branches;  nr : number of bounds.
+    """
+
+    __slots__ = ('Wst', 'Ys', 'Ypair', 'C', 'Ct', 'b', 'b_lo', 'cut', 'row_sub', 'row_first',
+                 'R2', 'bnd', 'tol', 'F3', 'flip_link', 'flip_to', 'region', 'nr')
 
     def __init__(self, **kw):
         for k, v in kw.items():
             setattr(self, k, v)
+
+
+def _poly_rk4(A, N):
+    """One RK4 step of size ``tau`` on ``y' = A y + d0 + d1 s + d2 s^2`` (``s`` from the step's
+    start) as a polynomial in ``tau``: array (6, N, 4N), coefficient ``p`` acting on
+    ``[y, d0, d1, d2]``."""
+    eye = np.eye(N)
+
+    def unit(i):
+        P = np.zeros((1, N, 4 * N))
+        P[0, :, i * N:(i + 1) * N] = eye
+        return P
+
+    def add(*terms):
+        deg = max(P.shape[0] for _, P in terms)
+        out = np.zeros((deg, N, 4 * N))
+        for a, P in terms:
+            out[:P.shape[0]] += a * P
+        return out
+
+    def mul_a(P):
+        return np.einsum('ij,pjk->pik', A, P)
+
+    def times_tau(P, k=1):
+        return np.concatenate([np.zeros((k, N, 4 * N)), P])
+
+    Y, D0, D1, D2 = unit(0), unit(1), unit(2), unit(3)
+    dh = add((1.0, D0), (0.5, times_tau(D1)), (0.25, times_tau(D2, 2)))
+    de = add((1.0, D0), (1.0, times_tau(D1)), (1.0, times_tau(D2, 2)))
+    k1 = add((1.0, mul_a(Y)), (1.0, D0))
+    k2 = add((1.0, mul_a(add((1.0, Y), (0.5, times_tau(k1))))), (1.0, dh))
+    k3 = add((1.0, mul_a(add((1.0, Y), (0.5, times_tau(k2))))), (1.0, dh))
+    k4 = add((1.0, mul_a(add((1.0, Y), (1.0, times_tau(k3))))), (1.0, de))
+    out = add((1.0, Y), (1.0 / 6.0, times_tau(add((1.0, k1), (2.0, k2), (2.0, k3), (1.0, k4)))))
+    assert out.shape[0] == _P_TAU
+    return out
 
 
 class RK4Integrator:
@@ -61,6 +129,8 @@ class RK4Integrator:
         RK4 steps per sample interval (``h = 1 / (rate_hz * substeps)``).
     max_regions : int, optional
         How many branch regions' composite maps to keep (least recently used are dropped).
+    locate_knots : bool, optional
+        Step to every knot crossing (default) or plain RK4 through the kinks.
     """
 
     def __init__(self, model: Model, rate_hz: float, substeps: int, max_regions: int = 256,
@@ -68,35 +138,39 @@ class RK4Integrator:
         self.model = model
         self.locate_knots = bool(locate_knots)
         self._max_crossings = 8
-        sg = np.linspace(0.0, 1.0, 17)
-        self._s_grid = sg
-        # cubic Hermite basis at the grid: rows s, columns (h00, h10, h01, h11)
-        self._hermite = np.column_stack([2 * sg**3 - 3 * sg**2 + 1, sg**3 - 2 * sg**2 + sg,
-                                         -2 * sg**3 + 3 * sg**2, sg**3 - sg**2])
         self.S = int(substeps)
         self.h = 1.0 / (float(rate_hz) * self.S)
         n, nf = model.n_dofs, model.n_forced
         self.n, self.nf = n, nf
-        self.n_state = 2 * n
-        self.nz = 1 + 2 * n + (2 * self.S + 1) * nf
+        self.n_state = n2 = 2 * n
+        self.nz = nz = 1 + 2 * n + (2 * self.S + 1) * nf
         self._max_regions = int(max_regions)
-        self._maps: OrderedDict[bytes, _RegionMaps] = OrderedDict()
+        self._maps: OrderedDict[tuple, _RegionMaps] = OrderedDict()
         self._pwl_idx = np.flatnonzero(model.pwl)
         self._Bp = model.B[self._pwl_idx]
         self._xs_p = model.xs[self._pwl_idx]
-        self._dk_p = (model.k1 - model.k2)[self._pwl_idx]
+        self._xs_list = self._xs_p.tolist()
         self._minv = 1.0 / model.m
         self._B, self._nB = model.B, -model.B
         self._k2, self._dk, self._c = model.k2, model.k1 - model.k2, model.c
         self._xs, self._nxs = model.xs, -model.xs
         self._forced = model.forced
-        self._z = np.zeros(self.nz)
         # affine pieces shared by every region
         self._C_mat = model.B.T @ (model.c[:, None] * model.B)
         G = np.zeros((2 * n, max(nf, 0)))
         for j, i in enumerate(model.forced):
             G[n + i, j] = self._minv[i]
         self._G = G
+        # work buffers: a batch's rows z_k = [1, y_k, U_k] (row k + 1's y written from row k),
+        # a re-based z inside an interval, and the polynomial step's [1, y, u0, uh, u1]
+        self._Zb = np.zeros((_MAX_BATCH + 1, nz))
+        self._Zb[:, 0] = 1.0
+        self._rows = list(self._Zb)
+        self._outs = [self._Zb[i + 1, 1:1 + n2] for i in range(_MAX_BATCH)]
+        self._zr = np.zeros(nz)
+        self._zr[0] = 1.0
+        self._w = np.zeros(1 + n2 + 3 * nf)
+        self._w[0] = 1.0
         self.regions_built = 0
 
     # ------------------------------------------------------------------ regions
@@ -105,21 +179,26 @@ class RK4Integrator:
         d = self._Bp @ x
         return ((d > self._xs_p).astype(np.int8) - (d < -self._xs_p).astype(np.int8))
 
-    def _region_maps(self, r: np.ndarray) -> _RegionMaps:
-        key = r.tobytes()
+    def _region_key(self, x) -> tuple:
+        return tuple(1 if d > s else (-1 if d < -s else 0)
+                     for d, s in zip((self._Bp @ x).tolist(), self._xs_list))
+
+    def _region_maps(self, key: tuple) -> _RegionMaps:
         maps = self._maps.get(key)
         if maps is not None:
             self._maps.move_to_end(key)
             return maps
-        maps = self._build(r)
+        maps = self._build(key)
         self._maps[key] = maps
         self.regions_built += 1
         if len(self._maps) > self._max_regions:
             self._maps.popitem(last=False)
         return maps
 
-    def _build(self, r: np.ndarray) -> _RegionMaps:
+    def _build(self, key: tuple) -> _RegionMaps:
         mdl, n, nf, S, h, nz = self.model, self.n, self.nf, self.S, self.h, self.nz
+        N = 2 * n
+        r = np.array(key, dtype=np.int8)
         # spring of every link in this region: f = kr * delta + br
         kr = mdl.k1.copy()
         br = np.zeros(mdl.n_links)
@@ -128,31 +207,26 @@ class RK4Integrator:
         kr[idx] = mdl.k2[idx]
         br[idx] = r[out] * (mdl.k1 - mdl.k2)[idx] * mdl.xs[idx]
         K = mdl.B.T @ (kr[:, None] * mdl.B)
-        A = np.zeros((2 * n, 2 * n))
+        A = np.zeros((N, N))
         A[:n, n:] = np.eye(n)
         A[n:, :n] = -self._minv[:, None] * K
         A[n:, n:] = -self._minv[:, None] * self._C_mat
-        g = np.zeros(2 * n)
+        g = np.zeros(N)
         g[n:] = -self._minv * (mdl.B.T @ br)
 
         # constraint rows of one stage point P (2n x nz): rows @ P[:n] <= bounds
         # crossing a row's bound moves link sel_rows[i] to branch flip_to[i]
         sel_rows, sel_sign, bounds, flip_to = [], [], [], []
-        for j, reg in enumerate(r):
-            xs = self._xs_p[j]
+        for j, reg in enumerate(key):
+            xs = float(self._xs_p[j])
             if reg == 0:
                 sel_rows += [j, j]
                 sel_sign += [1.0, -1.0]
                 bounds += [xs, xs]
                 flip_to += [1, -1]
-            elif reg > 0:
-                sel_rows.append(j)
-                sel_sign.append(-1.0)
-                bounds.append(-xs)
-                flip_to.append(0)
             else:
                 sel_rows.append(j)
-                sel_sign.append(1.0)
+                sel_sign.append(-float(reg))
                 bounds.append(-xs)
                 flip_to.append(0)
         R = np.asarray(sel_sign)[:, None] * self._Bp[np.asarray(sel_rows, dtype=int)] \
@@ -168,8 +242,8 @@ class RK4Integrator:
                 F[:, c0:c0 + nf] += self._G
             return F
 
-        Y = np.zeros((2 * n, nz))
-        Y[:, 1:1 + 2 * n] = np.eye(2 * n)
+        Y = np.zeros((N, nz))
+        Y[:, 1:1 + N] = np.eye(N)
         Ys = [Y.copy()]
         rows, row_sub, row_first, cut = [], [], [], []
         for j in range(S):
@@ -193,25 +267,43 @@ class RK4Integrator:
         row_sub += [S] * nr
         row_first += [True] * nr
         cut.append(sum(x.shape[0] for x in rows))
-        C = np.vstack(rows) if rows else np.zeros((0, nz))
+        C = np.ascontiguousarray(np.vstack(rows)) if rows else np.zeros((0, nz))
         # the composite check keeps a margin (GRAZE_MARGIN xs) from the knots: a stage point that
         # close sends the interval to the substep-wise path, whose Hermite check also sees
         # excursions past a knot *between* stage points (a graze), which RK4's stages can miss
         margin = GRAZE_MARGIN * np.abs(bnd) if self.locate_knots else 0.0
         b = np.tile(bnd - margin, 4 * S + 1)
-        W = np.vstack([Ys[-1], C])
-        # [x0, v0, x1, v1] -> [R x0, R v0, R x1, R v1]
-        RR = np.zeros((4 * nr, 4 * n))
-        for i in range(4):
-            RR[i * nr:(i + 1) * nr, i * n:(i + 1) * n] = R
-        return _RegionMaps(RR=RR, W=W, b=b, n_state=2 * n, Ys=np.stack(Ys), C=C,
-                           cut=np.asarray(cut),
-                           row_sub=np.asarray(row_sub, dtype=int),
-                           row_first=np.asarray(row_first, dtype=bool), A=A, g=g, R=R, bnd=bnd,
-                           flip_link=np.asarray(sel_rows, dtype=int),
-                           flip_to=np.asarray(flip_to, dtype=np.int8), region=r.copy(),
+        b_lo = b - np.tile(_RECHECK_BAND * np.abs(bnd), 4 * S + 1)
+        Ys = np.stack(Ys)
+        Ypair = np.ascontiguousarray(np.concatenate([Ys[:-1], Ys[1:]], axis=1))
+        R2 = np.zeros((2 * nr, N))
+        R2[:nr, :n] = R
+        R2[nr:, n:] = R
+
+        # the polynomial form of one RK4 step on this region's field from local time t in a
+        # substep with the force u(s) = u0 + q1 s + q2 s^2 through (u0, uh, u1) at s = 0, h/2, h:
+        # coefficient (p, q) of tau^p t^q acting on w = [1, y, u0, uh, u1]
+        Q = _poly_rk4(A, N)
+        Qy, Q0, Q1, Q2 = (Q[:, :, i * N:(i + 1) * N] for i in range(4))
+        Gm = self._G
+        Z = np.zeros_like(Gm)
+        Gu0 = np.hstack([Gm, Z, Z])
+        Gq1 = np.hstack([-3.0 * Gm, 4.0 * Gm, -Gm]) / h
+        Gq2 = np.hstack([2.0 * Gm, -4.0 * Gm, 2.0 * Gm]) / (h * h)
+        M = 1 + N + 3 * nf
+        F = np.zeros((_P_TAU, _P_T, N, M))
+        F[:, 0, :, 0] = Q0 @ g
+        F[:, 0, :, 1:1 + N] = Qy
+        F[:, 0, :, 1 + N:] = Q0 @ Gu0 + Q1 @ Gq1 + Q2 @ Gq2
+        F[:, 1, :, 1 + N:] = Q0 @ Gq1 + 2.0 * (Q1 @ Gq2)
+        F[:, 2, :, 1 + N:] = Q0 @ Gq2
+        return _RegionMaps(Wst=np.ascontiguousarray(Ys[-1]), Ys=Ys, Ypair=Ypair, C=C,
+                           Ct=np.ascontiguousarray(C.T), b=b, b_lo=b_lo, cut=cut,
+                           row_sub=row_sub, row_first=row_first, R2=R2, bnd=bounds,
                            # slack of each bound: crossings by less than this are none (m)
-                           tol=1e-10 * np.maximum(np.abs(bnd), 1e-300))
+                           tol=[1e-10 * max(abs(x), 1e-300) for x in bounds],
+                           F3=F.reshape(_P_TAU * _P_T * N, M), flip_link=sel_rows,
+                           flip_to=flip_to, region=tuple(key), nr=nr)
 
     # ------------------------------------------------------------------ explicit step
     def _accel(self, x, v, u):
@@ -239,137 +331,124 @@ class RK4Integrator:
         return out
 
     # ------------------------------------------------------------------ stepping
-    def _fallback(self, y, useg, maps, viol):
-        """Finish one interval after the composite map of ``maps`` failed at row ``viol``.
+    def _fallback(self, z, maps, viol):
+        """Finish one interval after the composite check of ``maps`` failed at row ``viol``.
 
-        Returns the state at the end of the interval and the branch region it is in (None:
-        classify from the state).
+        ``z`` is the interval's ``[1, y, U]`` (read only). Returns the state at the end of the
+        interval and the branch region it is in (None: classify from the state).
         """
         n2, nf, S = self.n_state, self.nf, self.S
+        locate = self.locate_knots
+        dot = np.dot
+        zc = z                  # [1, y, forces] re-based at the current substep
         j0 = 0                  # substeps done in this interval
         m = S                   # substeps left
         while True:
-            j = int(maps.row_sub[viol])            # first offending substep (m: end state only)
-            if self.locate_knots:
+            j = maps.row_sub[viol]                 # first offending substep (m: end state only)
+            if locate:
                 # a substep's start (or the end state) outside: the crossing was in the one before
                 js = j - 1 if maps.row_first[viol] and j > 0 else j
             else:
                 js = min(j, m)
             if js >= m:
-                ncol = 1 + n2 + (2 * m + 1) * nf
-                z = np.empty(ncol)
-                z[0] = 1.0
-                z[1:1 + n2] = y
-                z[1 + n2:] = useg[2 * j0 * nf:(2 * (j0 + m) + 1) * nf]
-                return maps.Ys[m, :, :ncol] @ z, None
+                return dot(maps.Ys[m], zc), None
             # the states at the start and (in this region) the end of substep js
-            ncol = 1 + n2 + (2 * js + 3) * nf
-            z = np.empty(ncol)
-            z[0] = 1.0
-            z[1:1 + n2] = y
-            z[1 + n2:] = useg[2 * j0 * nf:(2 * (j0 + js) + 3) * nf]
-            pair = maps.Ys[js:js + 2, :, :ncol] @ z
-            y = pair[0]
-            base = 2 * (j0 + js) * nf
-            u0, uh, u1 = (useg[base:base + nf], useg[base + nf:base + 2 * nf],
-                          useg[base + 2 * nf:base + 3 * nf])
-            if self.locate_knots:
-                y, region = self._located_step(y, maps, u0, uh, u1, pair[1])
+            pair = dot(maps.Ypair[js], zc)
+            base = 1 + n2 + 2 * js * nf
+            u = zc[base:base + 3 * nf]             # u0, uh, u1 of the substep
+            if locate:
+                y, key = self._located_step(pair[:n2], pair[n2:], maps, u)
             else:
-                y, region = self._explicit_step(y, u0, uh, u1), None
+                y, key = self._explicit_step(pair[:n2], u[:nf], u[nf:2 * nf], u[2 * nf:]), None
             j0 += js + 1
             m -= js + 1
             if m == 0:
-                return y, region
-            if region is None:
-                region = self.region_of(y[:n2 // 2])
-            maps = self._region_maps(region)
-            ncol = 1 + n2 + (2 * m + 1) * nf
-            z = np.empty(ncol)
-            z[0] = 1.0
-            z[1:1 + n2] = y
-            z[1 + n2:] = useg[2 * j0 * nf:(2 * (j0 + m) + 1) * nf]
+                return y, key
+            if key is None:
+                key = self._region_key(y[:n2 // 2])
+            maps = self._region_maps(key)
+            zr = self._zr
+            zr[1:1 + n2] = y
+            zr[1 + n2:1 + n2 + (2 * m + 1) * nf] = z[1 + n2 + 2 * j0 * nf:]
+            zr[1 + n2 + (2 * m + 1) * nf:] = 0.0
             ncut = maps.cut[m]
-            cons = maps.C[:ncut, :ncol] @ z
-            bad = np.flatnonzero(cons > maps.b[:ncut])
-            if bad.size == 0:
-                return maps.Ys[m, :, :ncol] @ z, maps.region
-            viol = bad[0]
+            bad = dot(maps.C[:ncut], zr) > maps.b[:ncut]
+            if not bad.any():
+                return dot(maps.Ys[m], zr), key
+            viol = int(bad.argmax())
+            zc = zr
 
     # ------------------------------------------------------------------ knot location
-    @staticmethod
-    def _affine_step(A, c0, c1, c2, y, t, tau):
-        """RK4 step of size ``tau`` from local time ``t`` on the affine field
-        ``A y + c0 + c1 t + c2 t^2`` (a branch region's smooth field with a quadratic force)."""
-        th = t + 0.5 * tau
-        t1 = t + tau
-        k1 = A @ y + (c0 + t * (c1 + t * c2))
-        ch = c0 + th * (c1 + th * c2)
-        k2 = A @ (y + (0.5 * tau) * k1) + ch
-        k3 = A @ (y + (0.5 * tau) * k2) + ch
-        k4 = A @ (y + tau * k3) + (c0 + t1 * (c1 + t1 * c2))
-        return y + (tau / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    def _poly_step(self, maps, y, t, tau):
+        """RK4 step of size ``tau`` from local time ``t`` of the substep on the region's field
+        (the force in ``self._w``), from the polynomial form (see _build)."""
+        w = self._w
+        w[1:1 + self.n_state] = y
+        t2 = t * t
+        coef = []
+        tp = 1.0
+        for _ in range(_P_TAU):
+            coef += (tp, tp * t, tp * t2)
+            tp *= tau
+        return np.dot(coef, np.dot(maps.F3, w).reshape(_P_TAU * _P_T, self.n_state))
 
-    def _located_step(self, y, maps, u0, uh, u1, y1_trial=None):
+    def _located_step(self, y, y1, maps, u):
         """One substep across knots: RK4 on the smooth field of the current branch region up to
         the first knot crossing (located on the cubic Hermite interpolant of the step), then on
         to the next region; returns the state and the region it ends in.
 
-        The crossing time needs little precision: both regions' fields agree on the knot, so an
-        error e in it costs O(e^2) in the state.
+        ``y1`` is the state RK4 reaches at the substep's end on this region's field; ``u`` the
+        substep's forces at its start, middle and end. The crossing time needs little
+        precision: both regions' fields agree on the knot, so an error e in it costs O(e^2) in
+        the state.
         """
-        h, n = self.h, self.n
-        G = self._G
-        if self.nf:
-            c1 = G @ ((-3.0 * u0 + 4.0 * uh - u1) / h)
-            c2 = G @ ((2.0 * u0 - 4.0 * uh + 2.0 * u1) / (h * h))
-            gq0 = G @ u0
-        else:
-            c1 = c2 = gq0 = np.zeros(2 * n)
+        h = self.h
+        self._w[1 + self.n_state:] = u
         t = 0.0
-        s_grid = self._s_grid
-        H = self._hermite
         for it in range(self._max_crossings):
             rem = h - t
-            A, c0 = maps.A, maps.g + gq0
-            if it == 0 and y1_trial is not None:
-                y1 = y1_trial
-            else:
-                y1 = self._affine_step(A, c0, c1, c2, y, t, rem)
-            nr = maps.R.shape[0]
-            if nr == 0:
+            if it:
+                y1 = self._poly_step(maps, y, t, rem)
+            if not maps.nr:
                 return y1, maps.region
-            # rows: R x0, R v0, R x1, R v1 -> Hermite data of every bound's margin
-            cf = (maps.RR @ np.concatenate([y, y1])).reshape(4, nr)
-            cf[0] -= maps.bnd
-            cf[2] -= maps.bnd
-            cf[1] *= rem
-            cf[3] *= rem
-            P = H @ cf                                        # (len(s_grid), rows)
-            tol = maps.tol
-            if (P.max(axis=0) <= tol).all():
+            hit = self._first_crossing(maps, y, y1, rem)
+            if hit is None:
                 return y1, maps.region
-            pos = P > tol
-            first = np.where(pos.any(axis=0), pos.argmax(axis=0), len(s_grid))
-            k = int(first.min())
-            if k == 0:
-                s_star, c = 0.0, int(np.argmin(first))
-            else:
-                # every bound first exceeded in that grid cell: the earliest refined root wins
-                s_star, c = 2.0, -1
-                for cand in np.flatnonzero(first == k):
-                    sc = _first_root(cf[:, cand], float(tol[cand]), s_grid[k - 1], s_grid[k],
-                                     float(P[k - 1, cand]), float(P[k, cand]))
-                    if sc < s_star:
-                        s_star, c = sc, int(cand)
+            s_star, c = hit
             tau = s_star * rem
             if tau > 0:
-                y = self._affine_step(A, c0, c1, c2, y, t, tau)
+                y = self._poly_step(maps, y, t, tau)
                 t += tau
-            region = maps.region.copy()
+            region = list(maps.region)
             region[maps.flip_link[c]] = maps.flip_to[c]
-            maps = self._region_maps(region)
-        return self._affine_step(maps.A, maps.g + gq0, c1, c2, y, t, h - t), maps.region
+            maps = self._region_maps(tuple(region))
+        return self._poly_step(maps, y, t, h - t), maps.region
+
+    @staticmethod
+    def _first_crossing(maps, y, y1, rem):
+        """First time (fraction ``s`` of ``rem``) at which a bound's cubic Hermite interpolant
+        between ``y`` and ``y1`` (a step of ``rem`` seconds) exceeds its slack: ``(s, row)``,
+        the lowest row on ties, or None."""
+        d0 = np.dot(maps.R2, y).tolist()
+        d1 = np.dot(maps.R2, y1).tolist()
+        nr = maps.nr
+        bnd, tol = maps.bnd, maps.tol
+        best, row = 2.0, -1
+        for c in range(nr):
+            tc = tol[c]
+            a0 = d0[c] - bnd[c]
+            if a0 > tc:
+                return 0.0, c
+            a2 = d1[c] - bnd[c]
+            a1 = d0[nr + c] * rem
+            a3 = d1[nr + c] * rem
+            # p = a0 h00 + a1 h10 + a2 h01 + a3 h11 <= max(a0, a2) + (a1+ + a3-) 4/27
+            if max(a0, a2) + _H_MAX * (max(a1, 0.0) - min(a3, 0.0)) <= tc:
+                continue
+            s = _first_exceedance(a0 - tc, a1, a2 - tc, a3)
+            if s is not None and s < best:
+                best, row = s, c
+        return None if row < 0 else (best, row)
 
     def advance(self, y0, u_fine, n_samples: int):
         """Integrate over ``n_samples`` sample intervals.
@@ -394,58 +473,93 @@ class RK4Integrator:
         if u_fine.shape != (2 * S * n_samples + 1, nf):
             raise ValueError(f'u_fine must have shape {(2 * S * n_samples + 1, nf)}, '
                              f'got {u_fine.shape}')
-        flat = u_fine.reshape(-1)
         out = np.empty((n_samples, n2))
+        if n_samples == 0:
+            return out
+        # the forces of interval k: row k of a (n_samples, (2S + 1) nf) view
+        U = sliding_window_view(u_fine.reshape(-1), (2 * S + 1) * nf)[::2 * S * nf] \
+            if nf else None
+        Zb, rows, outs, dot = self._Zb, self._rows, self._outs, np.dot
         y = np.array(y0, dtype=float)
-        z = self._z
-        z[0] = 1.0
-        step = 2 * S * nf
-        width = (2 * S + 1) * nf
-        maps = self._region_maps(self.region_of(y[:self.n]))
-        for k in range(n_samples):
-            useg = flat[k * step:k * step + width]
-            z[1:1 + n2] = y
-            z[1 + n2:] = useg
-            w = maps.W @ z
-            cons = w[n2:]
-            if (cons <= maps.b).all():
-                y = w[:n2]
-            else:
-                viol = int(np.argmax(cons > maps.b))
-                y, region = self._fallback(y, useg, maps, viol)
-                maps = self._region_maps(self.region_of(y[:self.n]) if region is None
-                                         else region)
+        maps = self._region_maps(self._region_key(y[:self.n]))
+        Zb[0, 1:1 + n2] = y
+        k, K = 0, _MIN_BATCH
+        while k < n_samples:
+            K = min(K, n_samples - k)
+            if nf:
+                Zb[:K, 1 + n2:] = U[k:k + K]
+            W = maps.Wst
+            for i in range(K):
+                dot(W, rows[i], outs[i])
+            good = K            # intervals of the batch that stayed in the region
+            if maps.nr:
+                flag = dot(Zb[:K], maps.Ct) > maps.b_lo
+                if flag.any():
+                    # the verdict of every flagged interval, with the per-interval arithmetic
+                    for i in np.flatnonzero(flag.any(axis=1)).tolist():
+                        bad = dot(maps.C, rows[i]) > maps.b
+                        if bad.any():
+                            good = i
+                            break
+            out[k:k + good] = Zb[1:good + 1, 1:1 + n2]
+            k += good
+            if good == K:
+                Zb[0, 1:1 + n2] = Zb[K, 1:1 + n2]
+                K = min(2 * K, _MAX_BATCH)
+                continue
+            y, key = self._fallback(rows[good], maps, int(bad.argmax()))
             out[k] = y
+            k += 1
+            maps = self._region_maps(self._region_key(y[:self.n]) if key is None else key)
+            Zb[0, 1:1 + n2] = y
+            K = max(_MIN_BATCH, good + 2)
         return out
 
 
-def _first_root(a, tol, lo, hi, p_lo, p_hi):
-    """Where the cubic Hermite ``a0 h00 + a1 h10 + a2 h01 + a3 h11`` first exceeds ``tol`` in
-    ``[lo, hi]`` (``p(lo) <= tol < p(hi)``): safeguarded regula falsi (Illinois), to 1e-9."""
-    a0, a1, a2, a3 = (float(x) for x in a)
-    f_lo, f_hi = p_lo - tol, p_hi - tol
-    side = 0
-    for _ in range(60):
-        s = hi - f_hi * (hi - lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (lo + hi)
-        if not lo < s < hi:
-            s = 0.5 * (lo + hi)
-        s2 = s * s
-        s3 = s2 * s
-        f = (a0 * (2 * s3 - 3 * s2 + 1) + a1 * (s3 - 2 * s2 + s) + a2 * (-2 * s3 + 3 * s2)
-             + a3 * (s3 - s2)) - tol
-        if f > 0:
-            hi, f_hi = s, f
-            if side == 1:
-                f_lo *= 0.5
-            side = 1
-        else:
-            lo, f_lo = s, f
-            if side == -1:
-                f_hi *= 0.5
-            side = -1
-        if hi - lo < 1e-9:
+def _first_exceedance(e0, a1, e2, a3):
+    """First ``s`` in (0, 1] where ``e0 h00 + a1 h10 + e2 h01 + a3 h11`` (a cubic Hermite, shifted
+    by its slack) is positive, given ``e0 <= 0``; None if it stays <= 0.
+
+    The cubic ``e0 + a1 s + g s^2 + d s^3`` is split at its critical points into monotone
+    pieces; in the first piece that ends positive, safeguarded Newton finds the root.
+    """
+    g = 3.0 * (e2 - e0) - 2.0 * a1 - a3
+    d = 2.0 * (e0 - e2) + a1 + a3
+    crit = []
+    if d != 0.0:
+        disc = g * g - 3.0 * d * a1
+        if disc > 0.0:
+            q = -(g + math.copysign(math.sqrt(disc), g))
+            crit = sorted(x for x in ((q / (3.0 * d)), (a1 / q if q != 0.0 else 2.0))
+                          if 0.0 < x < 1.0)
+    elif g != 0.0:
+        x = -a1 / (2.0 * g)
+        if 0.0 < x < 1.0:
+            crit = [x]
+    lo, f_lo = 0.0, e0
+    for hi in crit + [1.0]:
+        f_hi = e2 if hi == 1.0 else e0 + hi * (a1 + hi * (g + hi * d))
+        if f_hi > 0.0:
             break
-    return hi
+        lo, f_lo = hi, f_hi
+    else:
+        return None
+    # safeguarded Newton in [lo, hi], f(lo) <= 0 < f(hi), f monotone
+    s = lo - f_lo * (hi - lo) / (f_hi - f_lo)
+    for _ in range(50):
+        f = e0 + s * (a1 + s * (g + s * d))
+        if f > 0.0:
+            hi = s
+        else:
+            lo = s
+        fp = a1 + s * (2.0 * g + 3.0 * d * s)
+        s_new = s - f / fp if fp > 0.0 else 0.5 * (lo + hi)
+        if not lo <= s_new <= hi:
+            s_new = 0.5 * (lo + hi)
+        if abs(s_new - s) <= 1e-12:
+            return s_new
+        s = s_new
+    return s
 
 
 def rk4_reference(model: Model, y0, u_fine, rate_hz: float, substeps: int, n_samples: int):
@@ -455,7 +569,7 @@ def rk4_reference(model: Model, y0, u_fine, rate_hz: float, substeps: int, n_sam
     substeps), for tests and comparisons.
     """
     integ = RK4Integrator(model, rate_hz, substeps, locate_knots=False)
-    S, nf = integ.S, integ.nf
+    S = integ.S
     u = np.asarray(u_fine, float)
     y = np.array(y0, dtype=float)
     out = np.empty((n_samples, 2 * model.n_dofs))
