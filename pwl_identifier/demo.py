@@ -195,13 +195,26 @@ class _Children:
         self.tmp.cleanup()
 
 
+def _case_facts(case):
+    """True values and the number of windows a run of the case's parameters file gives."""
+    from .system import load_description, load_parameters_file
+    path = config_dir() / CASES[case][0]
+    flat = load_parameters_file(path, 'pwl_identifier_node')
+    n = int(round(float(flat.get('duration', 0)) * float(flat.get('rate_hz', 0))))
+    window, hop = int(flat.get('window', 1000)), int(flat.get('hop', 500))
+    windows = 0 if n < window else 1 + (n - window) // hop
+    return dict(load_description(path).truth), windows
+
+
 def _watch(case, mon, args, children=None, out=print):
     """Print estimates as they arrive; return (ok, message)."""
     from . import cdr
     cfg, title, _ = CASES[case]
     truth, history, n = None, [], 0
+    file_truth, expected = _case_facts(case)
     pending = []
-    deadline = time.monotonic() + args.timeout
+    started = time.monotonic()
+    deadline = started + args.timeout
     skip_damping = not args.polish
     sim_done_at = None
     last_at = time.monotonic()
@@ -217,6 +230,12 @@ def _watch(case, mon, args, children=None, out=print):
                 truth = msg.as_dict()
             else:
                 pending.append(msg)
+        if truth is None and pending and time.monotonic() - started > 5.0:
+            # the simulator's truth topic is late (it is published once, transient local):
+            # the simulator reads its true values from the same parameters file
+            truth = file_truth
+            out(f'{title}: no truth from pwl_sim_node yet: showing the true values of '
+                f'{cfg}')
         if truth is not None:
             for msg in pending:
                 est = msg.as_dict()
@@ -237,8 +256,10 @@ def _watch(case, mon, args, children=None, out=print):
                     sim_done_at = time.monotonic()
                 if name == 'pwl_identifier_node':
                     return False, f'{name} stopped early:\n{children.tail(name)}'
-            # the simulation is over: give the last window a moment, then judge
+            # the simulation is over (or every window is in): give the last window a moment
             if sim_done_at is not None and time.monotonic() - sim_done_at > 1.5:
+                break
+            if expected and len(history) >= expected:
                 break
         elif truth is not None and (len(history) >= args.windows or (
                 len(history) >= args.settle and time.monotonic() - last_at > args.idle)):
@@ -251,8 +272,14 @@ def _watch(case, mon, args, children=None, out=print):
             what = (f'{len(pending)} estimate(s) but no truth from pwl_sim_node' if pending
                     else 'no estimate')
             return False, f'{what} within {args.timeout:g} s{logs}'
+    if truth is None and not pending:
+        logs = '' if children is None else ''.join(
+            f'\n--- {name} (last lines) ---\n{children.tail(name)}' for name in children.procs)
+        return False, f'neither truth nor estimates received{logs}'
     if truth is None:
-        return False, 'no truth received from pwl_sim_node'
+        truth = file_truth
+    for msg in pending:
+        history.append(msg.as_dict())
     return converged(history, truth, args.tolerance, args.settle, skip_damping)
 
 
@@ -346,7 +373,7 @@ def main(argv=None) -> int:
     try:
         if args.monitor:
             if not args.windows:
-                args.windows = 7 if args.monitor == 'sdof' else 9
+                args.windows = _case_facts(args.monitor)[1]
             mon = _Monitor(CASES[args.monitor][2], args.domain_id)
             try:
                 results.append((args.monitor, *_watch(args.monitor, mon, args)))
