@@ -52,6 +52,9 @@ _MAX_BATCH = 256
 #: Relative band below a region bound within which the batch check's verdict is re-taken with
 #: the per-interval arithmetic (a matrix product's rounding may depend on the batch size).
 _RECHECK_BAND = 1e-8
+#: Relative distance past a bound at a substep's start that counts as on it, when the motion heads
+#: back inside (the error of the Hermite-located step onto a knot; about 1e-8 in the paper's SDOF)
+_START_BAND = 1e-6
 #: Largest value of the Hermite basis functions s (1 - s)^2 and s^2 (1 - s) on [0, 1].
 _H_MAX = 4.0 / 27.0
 #: Powers of the step and of the start time in the polynomial form of an RK4 step.
@@ -73,47 +76,11 @@ class _RegionMaps:
     """
 
     __slots__ = ('Wst', 'Ys', 'Ypair', 'C', 'Ct', 'b', 'b_lo', 'cut', 'row_sub', 'row_first',
-                 'R2', 'bnd', 'tol', 'F3', 'flip_link', 'flip_to', 'region', 'nr')
+                 'R2', 'bnd', 'tol', 'band', 'F3', 'flip_link', 'flip_to', 'region', 'nr')
 
     def __init__(self, **kw):
         for k, v in kw.items():
             setattr(self, k, v)
-
-
-def _poly_rk4(A, N):
-    """One RK4 step of size ``tau`` on ``y' = A y + d0 + d1 s + d2 s^2`` (``s`` from the step's
-    start) as a polynomial in ``tau``: array (6, N, 4N), coefficient ``p`` acting on
-    ``[y, d0, d1, d2]``."""
-    eye = np.eye(N)
-
-    def unit(i):
-        P = np.zeros((1, N, 4 * N))
-        P[0, :, i * N:(i + 1) * N] = eye
-        return P
-
-    def add(*terms):
-        deg = max(P.shape[0] for _, P in terms)
-        out = np.zeros((deg, N, 4 * N))
-        for a, P in terms:
-            out[:P.shape[0]] += a * P
-        return out
-
-    def mul_a(P):
-        return np.einsum('ij,pjk->pik', A, P)
-
-    def times_tau(P, k=1):
-        return np.concatenate([np.zeros((k, N, 4 * N)), P])
-
-    Y, D0, D1, D2 = unit(0), unit(1), unit(2), unit(3)
-    dh = add((1.0, D0), (0.5, times_tau(D1)), (0.25, times_tau(D2, 2)))
-    de = add((1.0, D0), (1.0, times_tau(D1)), (1.0, times_tau(D2, 2)))
-    k1 = add((1.0, mul_a(Y)), (1.0, D0))
-    k2 = add((1.0, mul_a(add((1.0, Y), (0.5, times_tau(k1))))), (1.0, dh))
-    k3 = add((1.0, mul_a(add((1.0, Y), (0.5, times_tau(k2))))), (1.0, dh))
-    k4 = add((1.0, mul_a(add((1.0, Y), (1.0, times_tau(k3))))), (1.0, de))
-    out = add((1.0, Y), (1.0 / 6.0, times_tau(add((1.0, k1), (2.0, k2), (2.0, k3), (1.0, k4)))))
-    assert out.shape[0] == _P_TAU
-    return out
 
 
 class RK4Integrator:
@@ -161,6 +128,14 @@ class RK4Integrator:
         for j, i in enumerate(model.forced):
             G[n + i, j] = self._minv[i]
         self._G = G
+        self._row_info = {}     # nr -> (cut, row_sub, row_first) of a region's check rows
+        # the force's place in every substep's stages 1 and 2-3 (fine-grid points 2j, 2j + 1)
+        S = self.S
+        self._Gpat = np.zeros((2, S, 2 * n, nz))
+        for j in range(S):
+            for i in range(2):
+                c = 1 + 2 * n + (2 * j + i) * nf
+                self._Gpat[i, j, :, c:c + nf] = G
         # work buffers: a batch's rows z_k = [1, y_k, U_k] (row k + 1's y written from row k),
         # a re-based z inside an interval, and the polynomial step's [1, y, u0, uh, u1]
         self._Zb = np.zeros((_MAX_BATCH + 1, nz))
@@ -234,60 +209,26 @@ class RK4Integrator:
         bnd = np.asarray(bounds, float)
         nr = R.shape[0]
 
-        def rhs(P, i):
-            F = A @ P
-            F[:, 0] += g
-            if nf:
-                c0 = 1 + 2 * n + i * nf
-                F[:, c0:c0 + nf] += self._G
-            return F
-
-        Y = np.zeros((N, nz))
-        Y[:, 1:1 + N] = np.eye(N)
-        Ys = [Y.copy()]
-        rows, row_sub, row_first, cut = [], [], [], []
-        for j in range(S):
-            k1 = rhs(Y, 2 * j)
-            Y2 = Y + 0.5 * h * k1
-            k2 = rhs(Y2, 2 * j + 1)
-            Y3 = Y + 0.5 * h * k2
-            k3 = rhs(Y3, 2 * j + 1)
-            Y4 = Y + h * k3
-            k4 = rhs(Y4, 2 * j + 2)
-            # stage 1 (the substep's start) first, so that a prefix of rows covers whole substeps
-            rows.append(R @ Y[:n])
-            cut.append(sum(x.shape[0] for x in rows))
-            for P in (Y2, Y3, Y4):
-                rows.append(R @ P[:n])
-            row_sub += [j] * (4 * nr)
-            row_first += [True] * nr + [False] * (3 * nr)
-            Y = Y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            Ys.append(Y.copy())
-        rows.append(R @ Y[:n])     # the end state: on success the next interval keeps the region
-        row_sub += [S] * nr
-        row_first += [True] * nr
-        cut.append(sum(x.shape[0] for x in rows))
-        C = np.ascontiguousarray(np.vstack(rows)) if rows else np.zeros((0, nz))
-        # the composite check keeps a margin (GRAZE_MARGIN xs) from the knots: a stage point that
-        # close sends the interval to the substep-wise path, whose Hermite check also sees
-        # excursions past a knot *between* stage points (a graze), which RK4's stages can miss
-        margin = GRAZE_MARGIN * np.abs(bnd) if self.locate_knots else 0.0
-        b = np.tile(bnd - margin, 4 * S + 1)
-        b_lo = b - np.tile(_RECHECK_BAND * np.abs(bnd), 4 * S + 1)
-        Ys = np.stack(Ys)
-        Ypair = np.ascontiguousarray(np.concatenate([Ys[:-1], Ys[1:]], axis=1))
-        R2 = np.zeros((2 * nr, N))
-        R2[:nr, :n] = R
-        R2[nr:, n:] = R
-
-        # the polynomial form of one RK4 step on this region's field from local time t in a
-        # substep with the force u(s) = u0 + q1 s + q2 s^2 through (u0, uh, u1) at s = 0, h/2, h:
+        # one RK4 step of size tau on y' = A y + d0 + d1 s + d2 s^2 (s from the step's start),
+        # y1 = sum_p tau^p (Qy_p y + Q0_p d0 + Q1_p d1 + Q2_p d2), from the stages
+        # k1 = A y + d0, k2,3 = A (y + tau/2 k1,2) + d(tau/2), k4 = A (y + tau k3) + d(tau)
+        eye = np.eye(N)
+        A2 = A @ A
+        A3 = A2 @ A
+        Qy, Q0, Q1, Q2 = np.zeros((4, _P_TAU, N, N))
+        for P, terms in ((Qy, ((0, eye), (1, A), (2, A2 / 2.0), (3, A3 / 6.0),
+                               (4, (A3 @ A) / 24.0))),
+                         (Q0, ((1, eye), (2, A / 2.0), (3, A2 / 6.0), (4, A3 / 24.0))),
+                         (Q1, ((2, eye / 2.0), (3, A / 6.0), (4, A2 / 24.0))),
+                         (Q2, ((3, eye / 3.0), (4, A / 12.0), (5, A2 / 48.0)))):
+            for p, T in terms:
+                P[p] = T
+        # in a substep with the force u(s) = u0 + q1 s + q2 s^2 through (u0, uh, u1) at
+        # s = 0, h/2, h, a step from local time t has d0 = g + G u(t), d1 = G u'(t), d2 = G q2:
         # coefficient (p, q) of tau^p t^q acting on w = [1, y, u0, uh, u1]
-        Q = _poly_rk4(A, N)
-        Qy, Q0, Q1, Q2 = (Q[:, :, i * N:(i + 1) * N] for i in range(4))
         Gm = self._G
-        Z = np.zeros_like(Gm)
-        Gu0 = np.hstack([Gm, Z, Z])
+        Zf = np.zeros_like(Gm)
+        Gu0 = np.hstack([Gm, Zf, Zf])
         Gq1 = np.hstack([-3.0 * Gm, 4.0 * Gm, -Gm]) / h
         Gq2 = np.hstack([2.0 * Gm, -4.0 * Gm, 2.0 * Gm]) / (h * h)
         M = 1 + N + 3 * nf
@@ -297,11 +238,64 @@ class RK4Integrator:
         F[:, 0, :, 1 + N:] = Q0 @ Gu0 + Q1 @ Gq1 + Q2 @ Gq2
         F[:, 1, :, 1 + N:] = Q0 @ Gq1 + 2.0 * (Q1 @ Gq2)
         F[:, 2, :, 1 + N:] = Q0 @ Gq2
-        return _RegionMaps(Wst=np.ascontiguousarray(Ys[-1]), Ys=Ys, Ypair=Ypair, C=C,
-                           Ct=np.ascontiguousarray(C.T), b=b, b_lo=b_lo, cut=cut,
+
+        # composite maps: Ys[j] takes z = [1, y, U] to the state after j substeps
+        # (from one substep's increment y1 - y on w = [1, y, u0, uh, u1], by RK4's stages)
+        W = np.zeros((N, M))
+        W[:, 1:1 + N] = eye
+        E = np.zeros((3, N, M))
+        E[:, :, 0] = g
+        for i in range(3):
+            E[i, :, 1 + N + i * nf:1 + N + (i + 1) * nf] = Gm
+        k1 = A @ W + E[0]
+        k2 = A @ (W + (0.5 * h) * k1) + E[1]
+        k3 = A @ (W + (0.5 * h) * k2) + E[1]
+        k4 = A @ (W + h * k3) + E[2]
+        inc = (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        D, c1, Gam = inc[:, 1:1 + N], inc[:, 0], inc[:, 1 + N:]
+        Ys = np.zeros((S + 1, N, nz))
+        Ys[0, :, 1:1 + N] = eye
+        for j in range(S):
+            Y = Ys[j + 1]
+            np.dot(D, Ys[j], out=Y)
+            Y[:, 0] += c1
+            Y[:, 1 + N + 2 * j * nf:1 + N + (2 * j + 3) * nf] += Gam
+            Y += Ys[j]
+        # every substep's stage points (x rows only; the x rows of A P are P's v rows)
+        Y0 = Ys[:S]
+        K1 = A @ Y0 + self._Gpat[0]
+        K1[:, :, 0] += g
+        Y2 = Y0 + (0.5 * h) * K1
+        K2 = A @ Y2 + self._Gpat[1]
+        K2[:, :, 0] += g
+        Y3 = Y0 + (0.5 * h) * K2
+        X = np.stack([Y0[:, :n], Y2[:, :n], Y3[:, :n], Y0[:, :n] + h * Y3[:, n:]], axis=1)
+        # rows per substep: stage 1 (the substep's start) first, so that a prefix of rows covers
+        # whole substeps; then the end state (on success the next interval keeps the region)
+        C = np.concatenate([(R @ X).reshape(4 * S * nr, nz), R @ Ys[S, :n]])
+        rows = self._row_info.get(nr)
+        if rows is None:
+            rows = self._row_info[nr] = (
+                [4 * nr * j + nr for j in range(S + 1)],
+                [j for j in range(S) for _ in range(4 * nr)] + [S] * nr,
+                ([True] * nr + [False] * (3 * nr)) * S + [True] * nr)
+        cut, row_sub, row_first = rows
+        # the composite check keeps a margin (GRAZE_MARGIN xs) from the knots: a stage point that
+        # close sends the interval to the substep-wise path, whose Hermite check also sees
+        # excursions past a knot *between* stage points (a graze), which RK4's stages can miss
+        margin = GRAZE_MARGIN * np.abs(bnd) if self.locate_knots else 0.0
+        b = np.broadcast_to(bnd - margin, (4 * S + 1, nr)).ravel()
+        b_lo = b - np.broadcast_to(_RECHECK_BAND * np.abs(bnd), (4 * S + 1, nr)).ravel()
+        R2 = np.zeros((2 * nr, N))
+        R2[:nr, :n] = R
+        R2[nr:, n:] = R
+        return _RegionMaps(Wst=np.ascontiguousarray(Ys[S]), Ys=Ys,
+                           Ypair=np.ascontiguousarray(np.concatenate([Ys[:-1], Ys[1:]], axis=1)),
+                           C=C, Ct=np.ascontiguousarray(C.T), b=b, b_lo=b_lo, cut=cut,
                            row_sub=row_sub, row_first=row_first, R2=R2, bnd=bounds,
                            # slack of each bound: crossings by less than this are none (m)
                            tol=[1e-10 * max(abs(x), 1e-300) for x in bounds],
+                           band=[_START_BAND * abs(x) for x in bounds],
                            F3=F.reshape(_P_TAU * _P_T * N, M), flip_link=sel_rows,
                            flip_to=flip_to, region=tuple(key), nr=nr)
 
@@ -432,15 +426,19 @@ class RK4Integrator:
         d0 = np.dot(maps.R2, y).tolist()
         d1 = np.dot(maps.R2, y1).tolist()
         nr = maps.nr
-        bnd, tol = maps.bnd, maps.tol
+        bnd, tol, band = maps.bnd, maps.tol, maps.band
         best, row = 2.0, -1
         for c in range(nr):
             tc = tol[c]
             a0 = d0[c] - bnd[c]
-            if a0 > tc:
-                return 0.0, c
-            a2 = d1[c] - bnd[c]
             a1 = d0[nr + c] * rem
+            if a0 > tc:
+                # past the bound at the start: crossing now, unless by no more than the
+                # interpolation error of the step that just reached a knot, heading inside
+                if a1 >= 0.0 or a0 > band[c]:
+                    return 0.0, c
+                a0 = tc
+            a2 = d1[c] - bnd[c]
             a3 = d1[nr + c] * rem
             # p = a0 h00 + a1 h10 + a2 h01 + a3 h11 <= max(a0, a2) + (a1+ + a3-) 4/27
             if max(a0, a2) + _H_MAX * (max(a1, 0.0) - min(a3, 0.0)) <= tc:
