@@ -55,8 +55,6 @@ _RECHECK_BAND = 1e-8
 #: Relative distance past a bound at a substep's start that counts as on it, when the motion heads
 #: back inside (the error of the Hermite-located step onto a knot; about 1e-8 in the paper's SDOF)
 _START_BAND = 1e-6
-#: Largest value of the Hermite basis functions s (1 - s)^2 and s^2 (1 - s) on [0, 1].
-_H_MAX = 4.0 / 27.0
 #: Powers of the step and of the start time in the polynomial form of an RK4 step.
 _P_TAU, _P_T = 6, 3
 
@@ -67,16 +65,18 @@ class _RegionMaps:
     Attributes
     ----------
     Wst : (2n, nz) the interval's end state from ``z``;  Ys : (S + 1, 2n, nz) the state after
-    ``j`` substeps;  Ypair : (S, 4n, nz) the states after ``j`` and ``j + 1`` substeps;
-    C, Ct : (rows, nz) and its transpose, the stage points' bound values; b, b_lo : their
-    limits (and the re-check band's lower edge);  cut, row_sub, row_first : lists over rows;
-    R2 : (2 nr, 2n) ``[R x; R v]``;  bnd, tol : lists of the bounds and their slack (m);
-    F3 : (18 * 2n, 1 + 2n + 3 nf) the polynomial RK4 step;  flip_link, flip_to : lists;
-    region : tuple of the links' branches;  nr : number of bounds.
+    ``j`` substeps;  Ypair : (S, 4n + 4 Lp, nz) the states after ``j`` and ``j + 1`` substeps
+    and their PWL links' deltas and rates (``P2 @ y``, Lp PWL links);
+    C, Ct : (rows, nz) and its transpose, the stage points' bound values; b : their limits;
+    b_lo, b_hi : the re-check band's edges (b_hi a list);  cut, row_sub, row_first : lists
+    over rows;  sign, bnd, tol, band : lists per bound (``sign * delta <= bnd``, m);
+    F3 : (18 (2n + 2 Lp), 1 + 2n + 3 nf) the polynomial RK4 step (state and ``P2 @ state``);
+    flip_link, flip_to : lists;  region : tuple of the links' branches;  nr : number of bounds.
     """
 
-    __slots__ = ('Wst', 'Ys', 'Ypair', 'C', 'Ct', 'b', 'b_lo', 'cut', 'row_sub', 'row_first',
-                 'R2', 'bnd', 'tol', 'band', 'F3', 'flip_link', 'flip_to', 'region', 'nr')
+    __slots__ = ('Wst', 'Ys', 'Ypair', 'C', 'Ct', 'b', 'b_lo', 'b_hi', 'cut', 'row_sub',
+                 'row_first', 'sign', 'bnd', 'tol', 'band', 'F3', 'flip_link', 'flip_to',
+                 'region', 'nr')
 
     def __init__(self, **kw):
         for k, v in kw.items():
@@ -117,6 +117,11 @@ class RK4Integrator:
         self._Bp = model.B[self._pwl_idx]
         self._xs_p = model.xs[self._pwl_idx]
         self._xs_list = self._xs_p.tolist()
+        Lp = self._pwl_idx.size
+        # the PWL links' deltas and their rates from a state: [Bp x; Bp v]
+        self._P2 = np.zeros((2 * Lp, 2 * n))
+        self._P2[:Lp, :n] = self._Bp
+        self._P2[Lp:, n:] = self._Bp
         self._minv = 1.0 / model.m
         self._B, self._nB = model.B, -model.B
         self._k2, self._dk, self._c = model.k2, model.k1 - model.k2, model.c
@@ -285,18 +290,18 @@ class RK4Integrator:
         # excursions past a knot *between* stage points (a graze), which RK4's stages can miss
         margin = GRAZE_MARGIN * np.abs(bnd) if self.locate_knots else 0.0
         b = np.broadcast_to(bnd - margin, (4 * S + 1, nr)).ravel()
-        b_lo = b - np.broadcast_to(_RECHECK_BAND * np.abs(bnd), (4 * S + 1, nr)).ravel()
-        R2 = np.zeros((2 * nr, N))
-        R2[:nr, :n] = R
-        R2[nr:, n:] = R
-        return _RegionMaps(Wst=np.ascontiguousarray(Ys[S]), Ys=Ys,
-                           Ypair=np.ascontiguousarray(np.concatenate([Ys[:-1], Ys[1:]], axis=1)),
-                           C=C, Ct=np.ascontiguousarray(C.T), b=b, b_lo=b_lo, cut=cut,
-                           row_sub=row_sub, row_first=row_first, R2=R2, bnd=bounds,
+        band = np.broadcast_to(_RECHECK_BAND * np.abs(bnd), (4 * S + 1, nr)).ravel()
+        P2 = self._P2
+        Fa = np.concatenate([F, P2 @ F], axis=2)
+        Ypair = np.concatenate([Ys[:-1], Ys[1:], P2 @ Ys[:-1], P2 @ Ys[1:]], axis=1)
+        return _RegionMaps(Wst=np.ascontiguousarray(Ys[S]), Ys=Ys, Ypair=Ypair,
+                           C=C, Ct=np.ascontiguousarray(C.T), b=b, b_lo=b - band,
+                           b_hi=(b + band).tolist(), cut=cut,
+                           row_sub=row_sub, row_first=row_first, sign=sel_sign, bnd=bounds,
                            # slack of each bound: crossings by less than this are none (m)
                            tol=[1e-10 * max(abs(x), 1e-300) for x in bounds],
                            band=[_START_BAND * abs(x) for x in bounds],
-                           F3=F.reshape(_P_TAU * _P_T * N, M), flip_link=sel_rows,
+                           F3=Fa.reshape(-1, M), flip_link=sel_rows,
                            flip_to=flip_to, region=tuple(key), nr=nr)
 
     # ------------------------------------------------------------------ explicit step
@@ -351,7 +356,7 @@ class RK4Integrator:
             base = 1 + n2 + 2 * js * nf
             u = zc[base:base + 3 * nf]             # u0, uh, u1 of the substep
             if locate:
-                y, key = self._located_step(pair[:n2], pair[n2:], maps, u)
+                y, key = self._located_step(pair, maps, u)
             else:
                 y, key = self._explicit_step(pair[:n2], u[:nf], u[nf:2 * nf], u[2 * nf:]), None
             j0 += js + 1
@@ -375,7 +380,8 @@ class RK4Integrator:
     # ------------------------------------------------------------------ knot location
     def _poly_step(self, maps, y, t, tau):
         """RK4 step of size ``tau`` from local time ``t`` of the substep on the region's field
-        (the force in ``self._w``), from the polynomial form (see _build)."""
+        (the force in ``self._w``), from the polynomial form (see _build); returns the state
+        and its PWL links' deltas and rates."""
         w = self._w
         w[1:1 + self.n_state] = y
         t2 = t * t
@@ -384,69 +390,89 @@ class RK4Integrator:
         for _ in range(_P_TAU):
             coef += (tp, tp * t, tp * t2)
             tp *= tau
-        return np.dot(coef, np.dot(maps.F3, w).reshape(_P_TAU * _P_T, self.n_state))
+        return np.dot(coef, np.dot(maps.F3, w).reshape(_P_TAU * _P_T, -1))
 
-    def _located_step(self, y, y1, maps, u):
+    def _located_step(self, pair, maps, u):
         """One substep across knots: RK4 on the smooth field of the current branch region up to
         the first knot crossing (located on the cubic Hermite interpolant of the step), then on
         to the next region; returns the state and the region it ends in.
 
-        ``y1`` is the state RK4 reaches at the substep's end on this region's field; ``u`` the
-        substep's forces at its start, middle and end. The crossing time needs little
-        precision: both regions' fields agree on the knot, so an error e in it costs O(e^2) in
-        the state.
+        ``pair`` holds the states at the substep's start and (RK4 on this region's field) end,
+        then both states' PWL link deltas and rates (``Ypair @ z``); ``u`` the substep's forces
+        at its start, middle and end. The crossing time needs little precision: both regions'
+        fields agree on the knot, so an error e in it costs O(e^2) in the state.
         """
-        h = self.h
-        self._w[1 + self.n_state:] = u
+        h, N = self.h, self.n_state
+        self._w[1 + N:] = u
+        y, y1 = pair[:N], pair[N:2 * N]
+        dl = pair[2 * N:].tolist()
+        half = len(dl) // 2
+        dl0, dl1 = dl[:half], dl[half:]
         t = 0.0
         for it in range(self._max_crossings):
             rem = h - t
             if it:
-                y1 = self._poly_step(maps, y, t, rem)
+                ya = self._poly_step(maps, y, t, rem)
+                y1, dl1 = ya[:N], ya[N:].tolist()
             if not maps.nr:
                 return y1, maps.region
-            hit = self._first_crossing(maps, y, y1, rem)
+            hit = self._first_crossing(maps, dl0, dl1, rem)
             if hit is None:
                 return y1, maps.region
             s_star, c = hit
             tau = s_star * rem
             if tau > 0:
-                y = self._poly_step(maps, y, t, tau)
+                ya = self._poly_step(maps, y, t, tau)
+                y, dl0 = ya[:N], ya[N:].tolist()
                 t += tau
             region = list(maps.region)
             region[maps.flip_link[c]] = maps.flip_to[c]
             maps = self._region_maps(tuple(region))
-        return self._poly_step(maps, y, t, h - t), maps.region
+        return self._poly_step(maps, y, t, h - t)[:N], maps.region
 
     @staticmethod
-    def _first_crossing(maps, y, y1, rem):
+    def _first_crossing(maps, dl0, dl1, rem):
         """First time (fraction ``s`` of ``rem``) at which a bound's cubic Hermite interpolant
-        between ``y`` and ``y1`` (a step of ``rem`` seconds) exceeds its slack: ``(s, row)``,
-        the lowest row on ties, or None."""
-        d0 = np.dot(maps.R2, y).tolist()
-        d1 = np.dot(maps.R2, y1).tolist()
-        nr = maps.nr
-        bnd, tol, band = maps.bnd, maps.tol, maps.band
+        over a step of ``rem`` seconds exceeds its slack: ``(s, row)``, the lowest row on ties,
+        or None. ``dl0``, ``dl1``: the PWL links' deltas and then their rates at the step's
+        start and end (lists)."""
+        nl = len(dl0) // 2
+        link, sign, bnd, tol, band = maps.flip_link, maps.sign, maps.bnd, maps.tol, maps.band
         best, row = 2.0, -1
-        for c in range(nr):
+        for c in range(maps.nr):
             tc = tol[c]
-            a0 = d0[c] - bnd[c]
-            a1 = d0[nr + c] * rem
+            j, sg = link[c], sign[c]
+            a0 = sg * dl0[j] - bnd[c]
+            a1 = sg * dl0[nl + j] * rem
             if a0 > tc:
                 # past the bound at the start: crossing now, unless by no more than the
                 # interpolation error of the step that just reached a knot, heading inside
                 if a1 >= 0.0 or a0 > band[c]:
                     return 0.0, c
                 a0 = tc
-            a2 = d1[c] - bnd[c]
-            a3 = d1[nr + c] * rem
-            # p = a0 h00 + a1 h10 + a2 h01 + a3 h11 <= max(a0, a2) + (a1+ + a3-) 4/27
-            if max(a0, a2) + _H_MAX * (max(a1, 0.0) - min(a3, 0.0)) <= tc:
+            a2 = sg * dl1[j] - bnd[c]
+            a3 = sg * dl1[nl + j] * rem
+            # p = a0 h00 + a1 h10 + a2 h01 + a3 h11 is at most its Bezier control values
+            if max(a0, a2, a0 + a1 / 3.0, a2 - a3 / 3.0) <= tc:
                 continue
             s = _first_exceedance(a0 - tc, a1, a2 - tc, a3)
             if s is not None and s < best:
                 best, row = s, c
         return None if row < 0 else (best, row)
+
+    def _recheck(self, maps, flagged, i):
+        """The first interval of the batch (from ``i`` on, among the ``flagged``) whose check,
+        with the per-interval arithmetic, fails, and its first failing row; ``(K, -1)`` if
+        none."""
+        K = flagged.size
+        while True:
+            bad = np.dot(maps.C, self._rows[i]) > maps.b
+            if bad.any():
+                return i, int(bad.argmax())
+            later = np.flatnonzero(flagged[i + 1:])
+            if not later.size:
+                return K, -1
+            i += 1 + int(later[0])
 
     def advance(self, y0, u_fine, n_samples: int):
         """Integrate over ``n_samples`` sample intervals.
@@ -491,21 +517,24 @@ class RK4Integrator:
                 dot(W, rows[i], outs[i])
             good = K            # intervals of the batch that stayed in the region
             if maps.nr:
-                flag = dot(Zb[:K], maps.Ct) > maps.b_lo
-                if flag.any():
-                    # the verdict of every flagged interval, with the per-interval arithmetic
-                    for i in np.flatnonzero(flag.any(axis=1)).tolist():
-                        bad = dot(maps.C, rows[i]) > maps.b
-                        if bad.any():
-                            good = i
-                            break
+                cons = dot(Zb[:K], maps.Ct)
+                flag = cons > maps.b_lo
+                i, c = divmod(int(flag.argmax()), cons.shape[1])
+                if flag[i, c]:
+                    # interval i is the first with a stage point near or past a bound, c its
+                    # first such row; the verdict (and the row) must not depend on the batch's
+                    # rounding: clear beyond the band, else re-taken per interval
+                    if cons[i, c] > maps.b_hi[c]:
+                        good, viol = i, c
+                    else:
+                        good, viol = self._recheck(maps, flag.any(axis=1), i)
             out[k:k + good] = Zb[1:good + 1, 1:1 + n2]
             k += good
             if good == K:
                 Zb[0, 1:1 + n2] = Zb[K, 1:1 + n2]
                 K = min(2 * K, _MAX_BATCH)
                 continue
-            y, key = self._fallback(rows[good], maps, int(bad.argmax()))
+            y, key = self._fallback(rows[good], maps, viol)
             out[k] = y
             k += 1
             maps = self._region_maps(self._region_key(y[:self.n]) if key is None else key)
