@@ -48,7 +48,11 @@ RCOND = 1e-12
 
 
 class Problem:
-    """Validated window data in the form the estimators use (no copies on the hot path).
+    """Validated window data in the form the estimators use.
+
+    The four channels are copied once into one float64 Fortran-order buffer (columns: forces,
+    accelerations, velocities, displacements); the attributes are views of it. One
+    column-sum pass over the buffer gives both the NaN/Inf test and the means of the variances.
 
     Attributes
     ----------
@@ -57,58 +61,124 @@ class Problem:
         External force per DOF (zero at unforced DOFs).
     delta, ddelta : ndarray, shape (n, n_links)
         Relative displacement and velocity of every link.
+    abs_delta : ndarray, shape (n, n_links)
+        ``|delta|``.
     xd : ndarray, shape (n_links,)
         Normalising displacement of every link, m.
+    var_u, var_acc : ndarray, shape (n_dofs,)
+        Population variances of the force (zero at unforced DOFs) and acceleration of every
+        DOF: the references of Eq. (26).
+    sdof : bool
+        One DOF on one link to the ground (``delta = x``).
     """
 
     def __init__(self, data: SampleData, desc: SystemDescription, xd=None):
-        data = data.validated(desc)
+        X, sums = _stack_channels(data, desc)
+        D, F, L = desc.n_dofs, len(desc.forced), len(desc.links)
         self.desc = desc
-        self.n = n = data.n_samples
+        self.n = n = X.shape[0]
         self.B = B = desc.incidence()
-        self.acc, self.vel, self.disp = data.acceleration, data.velocity, data.displacement
         forced = [desc.dof_index(d) for d in desc.forced]
-        self.forced_mask = np.zeros(desc.n_dofs, dtype=bool)
-        self.forced_mask[forced] = True
-        self.u = np.zeros_like(self.acc)
-        self.u[:, forced] = data.force
-        if B.shape == (1, 1) and B[0, 0] == 1:
+        force = X[:, :F]
+        self.acc, self.vel, self.disp = X[:, F:F + D], X[:, F + D:F + 2 * D], X[:, F + 2 * D:]
+        self._avd = X[:, F:]                     # [acc, vel, disp] side by side
+        self._forced = [i in forced for i in range(D)]
+        self.forced_mask = np.array(self._forced, dtype=bool)
+        var = _variance(X[:, :F + D], sums[:F + D]).tolist()
+        self._var_acc = var[F:]
+        self._var_u = [0.0] * D
+        for j, i in enumerate(forced):
+            self._var_u[i] = var[j]
+        self.var_u, self.var_acc = np.array(self._var_u), np.array(self._var_acc)
+        if forced == list(range(D)):
+            self.u = force
+        else:
+            self.u = np.zeros((n, D), order='F')
+            self.u[:, forced] = force
+        self.sdof = B.shape == (1, 1) and B[0, 0] == 1
+        if self.sdof:
             self.delta, self.ddelta = self.disp, self.vel
         else:
             self.delta, self.ddelta = self.disp @ B.T, self.vel @ B.T
-        # Variances of the measured forces and accelerations: the references of Eq. (26).
-        self.var_u = _variance(self.u)
-        self.var_acc = _variance(self.acc)
+        self.abs_delta = np.abs(self.delta)
         if xd is None:
-            self.xd = np.max(np.abs(self.delta), axis=0) if n else np.zeros(len(desc.links))
+            self.xd = np.maximum.reduce(self.abs_delta, axis=0) if n else np.zeros(L)
         else:
             self.xd = np.array([xd[l.name] for l in desc.links] if isinstance(xd, dict)
-                               else np.broadcast_to(xd, (len(desc.links),)), dtype=float)
-        self._check_excitation()
+                               else np.broadcast_to(xd, (L,)), dtype=float)
+        self._check_excitation(forced)
 
-    def _check_excitation(self):
+    def _check_excitation(self, forced):
         desc = self.desc
         if not desc.forced:
             raise IdentificationError('no forced DOF: the force scale is not identifiable '
                                       "(list the DOFs with a measured force in 'forced')")
         if self.n < 2:
             raise IdentificationError(f'{self.n} samples: too few samples')
-        for dof in desc.forced:
-            i = desc.dof_index(dof)
-            if not self.var_u[i] > 0:
+        for dof, i in zip(desc.forced, forced):
+            if not self._var_u[i] > 0:
                 what = 'zero' if not np.any(self.u[:, i]) else 'constant'
                 raise IdentificationError(f'channel force of {dof!r} is {what}: no excitation')
-        for l, link in enumerate(desc.links):
-            if not self.xd[l] > 0:
+        for link, xd in zip(desc.links, self.xd.tolist()):
+            if not xd > 0:
                 raise IdentificationError(
                     f'link {link.name!r}: relative displacement is zero (the link is not excited)')
-        for i, dof in enumerate(desc.dofs):
-            if not self.var_acc[i] > 0:
+        for dof, v in zip(desc.dofs, self._var_acc):
+            if not v > 0:
                 raise IdentificationError(
                     f'channel acceleration of {dof!r} is constant: its mass is not identifiable')
 
     def eta(self, l: int) -> np.ndarray:
         return self.delta[:, l] / self.xd[l]
+
+
+def _stack_channels(data: SampleData, desc: SystemDescription):
+    """The channels side by side, ``[force, acceleration, velocity, displacement]``, and the
+    column sums.
+
+    Regular input (arrays of the right shapes, all finite) costs one copy and one summation
+    pass; anything else goes through :meth:`SampleData.validated`, which names the problem.
+    """
+    D, F = desc.n_dofs, len(desc.forced)
+    widths = (F, D, D, D)
+    arrays = _regular_channels(data, widths)
+    checked = arrays is None
+    if checked:
+        v = data.validated(desc)
+        arrays = (v.force, v.acceleration, v.velocity, v.displacement)
+    n = arrays[1].shape[0]
+    X = np.empty((n, 3 * D + F), order='F')
+    col = 0
+    for arr, w in zip(arrays, widths):
+        X[:, col:col + w] = arr
+        col += w
+    sums = np.add.reduce(X, axis=0)
+    # A NaN or Inf anywhere makes its column sum non-finite (so may an overflow of finite
+    # values: then validated() finds nothing wrong and the window goes on).
+    if not checked and not np.isfinite(sums).all():
+        data.validated(desc)
+    return X, sums
+
+
+def _regular_channels(data: SampleData, widths):
+    """Force, acceleration, velocity and displacement as float arrays of shape (n, width),
+    or None if any is missing or irregular."""
+    out = []
+    n = None
+    for raw, w in zip((data.force, data.acceleration, data.velocity, data.displacement), widths):
+        if raw is None:
+            return None
+        try:
+            arr = np.asarray(raw, dtype=float)
+        except (TypeError, ValueError):
+            return None
+        if arr.ndim == 1 and w == 1:
+            arr = arr[:, None]
+        if arr.ndim != 2 or arr.shape[1] != w or (n is not None and arr.shape[0] != n):
+            return None
+        n = arr.shape[0]
+        out.append(arr)
+    return out
 
 
 def solve_scaled(Ab: np.ndarray, names, what='window'):
@@ -154,21 +224,22 @@ def solve_scaled(Ab: np.ndarray, names, what='window'):
     qtb = qr[:p, p]
     rss = float(qr[p, p] ** 2)
     scale = np.sqrt(np.einsum('ij,ij->j', R, R))
-    if not np.all(scale > 0):
+    if not all(s > 0 for s in scale.tolist()):
         j = int(np.flatnonzero(~(scale > 0))[0])
         raise IdentificationError(f'{what}: the regressor of {names[j]!r} is identically zero')
     Rs = R / scale
     S = lapack.dgesdd(Rs, compute_uv=0)[1]
-    if not S[-1] > RCOND * S[0]:
+    s_max, s_min = float(S[0]), float(S[-1])
+    if not s_min > RCOND * s_max:
         null = np.abs(np.linalg.svd(Rs)[2][-1])
         involved = [names[j] for j in np.argsort(null)[::-1][:3] if null[j] > 0.1]
         raise IdentificationError(
             f'{what}: design matrix is rank deficient (condition number '
-            f'{S[0] / max(S[-1], 1e-300):.3g}); linearly dependent: {", ".join(involved)}')
+            f'{s_max / max(s_min, 1e-300):.3g}); linearly dependent: {", ".join(involved)}')
     Rinv = lapack.dtrtri(Rs)[0]
     beta = (Rinv @ qtb) / scale
-    cov_unit = (Rinv @ Rinv.T) / np.outer(scale, scale)
-    return beta, cov_unit, float(S[0] / S[-1]), rss
+    cov_unit = (Rinv @ Rinv.T) / (scale[:, None] * scale)
+    return beta, cov_unit, s_max / s_min, rss
 
 
 @lru_cache(maxsize=64)
@@ -179,17 +250,17 @@ def _upper_mask(p: int) -> np.ndarray:
 
 
 class _Columns:
-    """Column layout of a DPE design for a set of unknown links and masses."""
+    """Column layout of a DPE design for the masses of ``dofs`` and the unknowns of the links
+    ``unknown`` (indices into ``dof_names`` and ``links``)."""
 
-    def __init__(self, prob: Problem, order: int, dofs, links):
+    def __init__(self, dof_names, links, order: int, dofs, unknown):
         self.names = []
         self.slices = {}
-        desc = prob.desc
         for i in dofs:
             self.slices[('m', i)] = len(self.names)
-            self.names.append(f'{desc.dofs[i]}.m')
-        for l in links:
-            link = desc.links[l]
+            self.names.append(f'{dof_names[i]}.m')
+        for l in unknown:
+            link = links[l]
             start = len(self.names)
             self.names.append(f'{link.name}.c')
             if link.is_pwl:
@@ -199,15 +270,21 @@ class _Columns:
             self.slices[('l', l)] = slice(start, len(self.names))
 
 
-def _link_block(prob: Problem, l: int, order: int) -> np.ndarray:
+@lru_cache(maxsize=256)
+def _columns(dof_names: tuple, links: tuple, order: int, dofs: tuple, unknown: tuple):
+    """Cached :class:`_Columns` (shared: read only)."""
+    return _Columns(dof_names, links, order, dofs, unknown)
+
+
+def _link_block(prob: Problem, l: int, order: int, out=None) -> np.ndarray:
     """Regressors of link ``l`` (n, ncol): ``[d(delta)/dt, P_1(eta), P_3(eta), ...]`` or
-    ``[d(delta)/dt, delta]``."""
+    ``[d(delta)/dt, delta]``; written into ``out`` when given."""
     link = prob.desc.links[l]
+    ncol = 1 + (order + 1) // 2 if link.is_pwl else 2
+    block = np.empty((prob.n, ncol), order='F') if out is None else out
     if link.is_pwl:
-        block = np.empty((prob.n, 1 + (order + 1) // 2))
         legendre_odd_basis(prob.eta(l), order, out=block[:, 1:])
     else:
-        block = np.empty((prob.n, 2))
         block[:, 1] = prob.delta[:, l]
     block[:, 0] = prob.ddelta[:, l]
     return block
@@ -215,15 +292,28 @@ def _link_block(prob: Problem, l: int, order: int) -> np.ndarray:
 
 def _design(prob: Problem, order: int, dofs, links, blocks, rhs):
     """Augmented design ``[A, b]`` over the equations of ``dofs``, for the masses of ``dofs``
-    and the unknowns of ``links``; ``rhs`` (len(dofs) * n,) is the right-hand side."""
-    cols = _Columns(prob, order, dofs, links)
+    and the unknowns of ``links``; ``rhs`` (len(dofs) * n,) is the right-hand side.
+
+    ``blocks[l]`` is the regressor block of link ``l`` (:func:`_link_block`); a ``None`` entry
+    is computed here and stored back (straight into ``[A, b]`` where the block is one
+    contiguous run of columns).
+    """
+    desc = prob.desc
+    cols = _columns(desc.dofs, desc.links, order, tuple(dofs), tuple(links))
     n, p = prob.n, len(cols.names)
     if len(dofs) == 1 and len(links) == 1 and prob.B[links[0], dofs[0]] == 1:
         # The common SDOF case: [a, block, b] side by side, no zero fill.
+        l = links[0]
         Ab = np.empty((n, p + 1), order='F')
         Ab[:, 0] = prob.acc[:, dofs[0]]
-        Ab[:, 1:p] = blocks[links[0]]
+        if blocks[l] is None:
+            blocks[l] = _link_block(prob, l, order, out=Ab[:, 1:p])
+        else:
+            Ab[:, 1:p] = blocks[l]
     else:
+        for l in links:
+            if blocks[l] is None:
+                blocks[l] = _link_block(prob, l, order)
         Ab = np.zeros((n * len(dofs), p + 1), order='F')
         for r, i in enumerate(dofs):
             rows = slice(r * n, (r + 1) * n)
@@ -237,10 +327,23 @@ def _design(prob: Problem, order: int, dofs, links, blocks, rhs):
 
 
 def _fit(prob, order, dofs, links, blocks, rhs, est, what='window'):
-    """Solve one least-squares problem; store estimates in ``est``; return (cond, residuals)."""
+    """Solve one least-squares problem; store estimates in ``est``.
+
+    Returns
+    -------
+    cond : float
+        Condition number of the scaled design matrix.
+    ss : list of float
+        Residual sum of squares of the equations of every DOF in ``dofs``, N^2 (for a
+        single DOF, that of the QR factorisation: no pass over the residuals).
+    """
     Ab, cols = _design(prob, order, dofs, links, blocks, rhs)
     beta, cov_unit, cond, rss = solve_scaled(Ab, cols.names, what)
-    resid = Ab[:, -1] - Ab[:, :-1] @ beta
+    if len(dofs) == 1:
+        ss = [rss]
+    else:
+        resid = (Ab[:, -1] - Ab[:, :-1] @ beta).reshape(len(dofs), prob.n)
+        ss = np.einsum('ij,ij->i', resid, resid).tolist()
     s2 = rss / max(Ab.shape[0] - Ab.shape[1] + 1, 1)
     for i in dofs:
         j = cols.slices[('m', i)]
@@ -249,15 +352,14 @@ def _fit(prob, order, dofs, links, blocks, rhs, est, what='window'):
         sl = cols.slices[('l', l)]
         est.link[l] = beta[sl]
         est.link_cov[l] = cov_unit[sl, sl] * s2
-    return cond, resid
+    return cond, ss
 
 
-def _solve_joint(prob, order, blocks):
+def _solve_joint(prob, order):
     D, L = prob.desc.n_dofs, len(prob.desc.links)
     est = _Estimates(D, L)
-    cond, resid = _fit(prob, order, list(range(D)), list(range(L)), blocks,
-                       prob.u.T.reshape(-1), est)
-    return est, cond, resid.reshape(D, prob.n)
+    cond, ss = _fit(prob, order, range(D), range(L), [None] * L, prob.u.T.reshape(-1), est)
+    return est, cond, ss
 
 
 def _sequential_order(desc: SystemDescription):
@@ -291,11 +393,12 @@ def _sequential_order(desc: SystemDescription):
     return plan
 
 
-def _solve_sequential(prob, order, blocks):
+def _solve_sequential(prob, order):
     desc = prob.desc
     D, L = desc.n_dofs, len(desc.links)
     est = _Estimates(D, L)
-    dof_resid = np.zeros((D, prob.n))
+    blocks = [None] * L
+    ss = [0.0] * D
     conds = []
     known_force = {}
     for i, unknown in _sequential_order(desc):
@@ -303,12 +406,14 @@ def _solve_sequential(prob, order, blocks):
         for l, f in known_force.items():
             if prob.B[l, i] != 0:
                 rhs -= prob.B[l, i] * f
-        cond, dof_resid[i] = _fit(prob, order, [i], unknown, blocks, rhs, est,
-                                  f'equation of {desc.dofs[i]!r}')
+        cond, (ss[i],) = _fit(prob, order, [i], unknown, blocks, rhs, est,
+                              f'equation of {desc.dofs[i]!r}')
         conds.append(cond)
         for l in unknown:
-            known_force[l] = blocks[l] @ est.link[l]      # the identified link force, N
-    return est, max(conds), dof_resid
+            # The identified link force, N (a row-major block: the summation order of the
+            # matrix-vector product, and so the rounding, is that of a standalone block).
+            known_force[l] = np.ascontiguousarray(blocks[l]) @ est.link[l]
+    return est, max(conds), ss
 
 
 class _Estimates:
@@ -319,36 +424,61 @@ class _Estimates:
         self.link_cov = [None] * L
 
 
-def _variance(x: np.ndarray) -> np.ndarray:
-    """Population variance of every column."""
-    d = x - x.mean(axis=0)
-    return np.einsum('ij,ij->j', d, d) / max(x.shape[0], 1)
+def _variance(x: np.ndarray, sums=None) -> np.ndarray:
+    """Population variance of every column (``sums``: the column sums, if known)."""
+    n = max(x.shape[0], 1)
+    d = x - (np.add.reduce(x, axis=0) if sums is None else sums) / n
+    return np.einsum('ij,ij->j', d, d) / n
 
 
-def _mse_percent(prob: Problem, dof_resid: np.ndarray, masses: np.ndarray):
+def _mse_percent(prob: Problem, dof_resid: np.ndarray, masses):
+    """Eq. (26) per DOF equation and over all equations, in %, from the residuals
+    ``dof_resid`` (n_dofs, n) and the identified masses; see :func:`_mse_from_ss`."""
+    ss = np.einsum('ij,ij->i', dof_resid, dof_resid).tolist()
+    return _mse_from_ss(prob, ss, np.asarray(masses).tolist())
+
+
+def _mse_from_ss(prob: Problem, ss, masses, by_dof=True):
     """Eq. (26) per DOF equation and over all equations, in %.
 
-    The reference variance of a forced DOF's equation is that of its measured force (Eq. 26);
-    an unforced DOF's equation balances no measured force, so its inertia force ``m_i a_i``
-    (with the identified mass) takes that place.
+    ``ss`` are the residual sums of squares of the DOF equations (N^2), ``masses`` the
+    identified masses (lists). The reference variance of a forced DOF's equation is that of its
+    measured force (Eq. 26); an unforced DOF's equation balances no measured force, so its
+    inertia force ``m_i a_i`` (with the identified mass) takes that place. Without ``by_dof``
+    the per-DOF dict is None.
     """
     n = prob.n
-    var = np.where(prob.forced_mask, prob.var_u, masses * masses * prob.var_acc).tolist()
-    ss = np.einsum('ij,ij->i', dof_resid, dof_resid).tolist()
-    per = {d: (100.0 * e / (n * v) if v > 0 else math.inf)
-           for d, e, v in zip(prob.desc.dofs, ss, var)}
+    var = [vu if f else m * m * va
+           for f, vu, m, va in zip(prob._forced, prob._var_u, masses, prob._var_acc)]
     vsum = sum(var)
     total = 100.0 * sum(ss) / (n * vsum) if vsum > 0 else math.inf
+    if not by_dof:
+        return total, None
+    per = {d: (100.0 * e / (n * v) if v > 0 else math.inf)
+           for d, e, v in zip(prob.desc.dofs, ss, var)}
     return total, per
 
 
-def _pwl_residual(prob: Problem, masses, link_params):
-    """Residuals of every DOF equation with each link's force from its physical parameters."""
+def _pwl_residual_ss(prob: Problem, masses, link_params) -> list:
+    """Residual sum of squares of every DOF equation (Eq. 22) with each link's force from its
+    physical parameters ``(c, k1, k2, xs)`` (Eq. 1 written as ``k2 delta + (k1 - k2)
+    clip(delta, -xs, xs)``; ``xs = None``: linear, stiffness ``k2``), N^2."""
+    if prob.sdof:
+        # r = u - [a, v, x] @ (m, c, k2) - (k1 - k2) clip(x, -xs, xs)
+        ((c, k1, k2, xs),) = link_params
+        r = prob.u[:, 0] - prob._avd @ np.array((masses[0], c, k2))
+        if xs is not None:
+            clip = np.maximum(prob.delta[:, 0], -xs)
+            np.minimum(clip, xs, out=clip)
+            clip *= k1 - k2
+            r -= clip
+        return [float(r @ r)]
     f = np.empty_like(prob.delta)
     for l, (c, k1, k2, xs) in enumerate(link_params):
         spring = k2 * prob.delta[:, l] if xs is None else pwl_force(prob.delta[:, l], k1, k2, xs)
         f[:, l] = c * prob.ddelta[:, l] + spring
-    return (prob.u - prob.acc * masses - f @ prob.B).T
+    r = prob.u - prob.acc * masses - f @ prob.B
+    return np.einsum('ij,ij->j', r, r).tolist()
 
 
 def _extraction_std_errors(ex, a, cov):
@@ -357,21 +487,27 @@ def _extraction_std_errors(ex, a, cov):
     Analytic Jacobian of Eqs. (19)-(21) and (5): with ``q = a5 / a3``,
     ``d eta/d a5 = 7 / (33 eta a3)``, ``d eta/d a3 = -q d eta/d a5``; ``r1 = a1 - g1(eta) a3``,
     ``g1' = -(8/7) (eta^2 + 3 eta + 1) / (eta^2 (1 + eta)^3)``; ``r2 = a1 + g2(eta) a3``,
-    ``g2' = (8/7) eta (5 - eta^2) / (1 - eta^2)^3``.
+    ``g2' = (8/7) eta (5 - eta^2) / (1 - eta^2)^3``. Scalar arithmetic (3 x 3).
     """
     e, xd = ex.eta_s, ex.xs / ex.eta_s
-    a3, a5 = a[1], a[2]
+    a3, a5 = float(a[1]), float(a[2])
     de5 = 7.0 / (33.0 * e * a3)
     de3 = -(a5 / a3) * de5
     g1 = 4.0 * (e + 2.0) / (7.0 * e * (1.0 + e) ** 2)
     g1p = -8.0 / 7.0 * (e * e + 3.0 * e + 1.0) / (e * e * (1.0 + e) ** 3)
     g2 = 4.0 * (3.0 - e * e) / (7.0 * (1.0 - e * e) ** 2)
     g2p = 8.0 / 7.0 * e * (5.0 - e * e) / (1.0 - e * e) ** 3
-    J = np.array([[0.0, xd * de3, xd * de5],
-                  [1.0 / xd, (-g1 - a3 * g1p * de3) / xd, -a3 * g1p * de5 / xd],
-                  [1.0 / xd, (g2 + a3 * g2p * de3) / xd, a3 * g2p * de5 / xd]])
-    var = np.einsum('ij,jk,ik->i', J, cov[:3, :3], J)
-    return tuple(math.sqrt(v) if v >= 0 else math.nan for v in var.tolist())
+    J = ((0.0, xd * de3, xd * de5),
+         (1.0 / xd, (-g1 - a3 * g1p * de3) / xd, -a3 * g1p * de5 / xd),
+         (1.0 / xd, (g2 + a3 * g2p * de3) / xd, a3 * g2p * de5 / xd))
+    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = \
+        np.asarray(cov, dtype=float)[:3, :3].tolist()
+    out = []
+    for j0, j1, j2 in J:                                   # diag(J C J^T)
+        v = (j0 * (c00 * j0 + c01 * j1 + c02 * j2) + j1 * (c10 * j0 + c11 * j1 + c12 * j2)
+             + j2 * (c20 * j0 + c21 * j1 + c22 * j2))
+        out.append(math.sqrt(v) if v >= 0 else math.nan)
+    return tuple(out)
 
 
 def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: str = 'joint',
@@ -456,52 +592,57 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
               min_beyond: float) -> IdentificationResult:
     """Steps 1 and 2 on validated data."""
     desc = prob.desc
-    blocks = [_link_block(prob, l, order) for l in range(len(desc.links))]
     solver = _solve_joint if scheme == 'joint' else _solve_sequential
-    est, cond, dof_resid = solver(prob, order, blocks)
-    mse_total, mse_by_dof = _mse_percent(prob, dof_resid, est.mass)
+    est, cond, ss = solver(prob, order)
+    mass, mass_var = est.mass.tolist(), est.mass_var.tolist()
+    mse_total, mse_by_dof = _mse_from_ss(prob, ss, mass)
 
     links = {}
     link_params = []
+    xd = prob.xd.tolist()
     for l, link in enumerate(desc.links):
         beta, cov = est.link[l], est.link_cov[l]
-        se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        xd_l = float(prob.xd[l])
+        b = beta.tolist()
+        se = [_sqrt_clipped(v) for v in cov.diagonal().tolist()]
+        xd_l = xd[l]
         if link.is_pwl:
-            a, a_se = beta[1:], se[1:]
-            a5 = a[2] if a.size > 2 else 0.0
-            ex = extract_pwl(a[0], a[1] if a.size > 1 else 0.0, a5, xd_l,
-                             se_a3=a_se[1] if a.size > 1 else None, z=z, rtol=rtol)
+            a, a_se = b[1:], se[1:]
+            n_a = len(a)
+            ex = extract_pwl(a[0], a[1] if n_a > 1 else 0.0, a[2] if n_a > 2 else 0.0, xd_l,
+                             se_a3=a_se[1] if n_a > 1 else None, z=z, rtol=rtol)
             if ex.ok:
-                beyond = int(np.count_nonzero(np.abs(prob.delta[:, l]) > ex.xs))
+                beyond = int(np.count_nonzero(prob.abs_delta[:, l] > ex.xs))
                 if beyond < max(3, min_beyond * prob.n):
                     ex = PwlExtraction(None, ex.k, ex.k, LinkStatus.KNOT_NOT_EXCITED, ex.k,
                                        t_a3=ex.t_a3)
-            if ex.ok and a.size >= 3:
+            if ex.ok and n_a >= 3:
                 se_phys = _extraction_std_errors(ex, a, cov[1:, 1:])
                 fit = series_fitness(a, ex.r1, ex.r2, ex.eta_s)
             else:
                 se_phys = (math.nan, math.nan, math.nan)
                 fit = math.nan
             links[link.name] = LinkEstimate(
-                name=link.name, spring=link.spring, c=float(beta[0]), c_se=float(se[0]),
-                xd=xd_l, coefficients=a.copy(), coefficient_std_errors=a_se.copy(),
+                name=link.name, spring=link.spring, c=b[0], c_se=se[0], xd=xd_l,
+                coefficients=beta[1:].copy(), coefficient_std_errors=np.array(a_se),
                 extraction=ex, xs_se=se_phys[0], k1_se=se_phys[1], k2_se=se_phys[2],
-                k_se=float(a_se[0] / xd_l), fitness=fit)
-            link_params.append((float(beta[0]), ex.k1, ex.k2, ex.xs))
+                k_se=a_se[0] / xd_l, fitness=fit)
+            link_params.append((b[0], ex.k1, ex.k2, ex.xs))
         else:
             links[link.name] = LinkEstimate(
-                name=link.name, spring=link.spring, c=float(beta[0]), c_se=float(se[0]), xd=xd_l,
-                coefficients=beta[1:].copy(), coefficient_std_errors=se[1:].copy(),
-                extraction=None, k=float(beta[1]), k_se=float(se[1]))
-            link_params.append((float(beta[0]), float(beta[1]), float(beta[1]), None))
-    pwl_resid = _pwl_residual(prob, est.mass, link_params)
-    mse_pwl, _ = _mse_percent(prob, pwl_resid, est.mass)
-    result = IdentificationResult(
+                name=link.name, spring=link.spring, c=b[0], c_se=se[0], xd=xd_l,
+                coefficients=beta[1:].copy(), coefficient_std_errors=np.array(se[1:]),
+                extraction=None, k=b[1], k_se=se[1])
+            link_params.append((b[0], b[1], b[1], None))
+    mse_pwl, _ = _mse_from_ss(prob, _pwl_residual_ss(prob, est.mass, link_params), mass,
+                              by_dof=False)
+    return IdentificationResult(
         description=desc, order=order, scheme=scheme, n_samples=prob.n,
-        masses={d: float(est.mass[i]) for i, d in enumerate(desc.dofs)},
-        mass_std_errors={d: float(math.sqrt(max(est.mass_var[i], 0.0)))
-                         for i, d in enumerate(desc.dofs)},
+        masses=dict(zip(desc.dofs, mass)),
+        mass_std_errors={d: math.sqrt(max(v, 0.0)) for d, v in zip(desc.dofs, mass_var)},
         links=links, mse_percent=mse_total, mse_by_dof=mse_by_dof, mse_pwl_percent=mse_pwl,
         condition_number=cond)
-    return result
+
+
+def _sqrt_clipped(v: float) -> float:
+    """``sqrt(max(v, 0))`` of a variance (NaN stays NaN)."""
+    return math.sqrt(v) if v > 0 else (0.0 if v <= 0 else math.nan)

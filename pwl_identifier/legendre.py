@@ -25,6 +25,7 @@ numerical quadrature of Eq. (13).
 """
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -114,7 +115,7 @@ def legendre_odd_basis(eta, order: int, out=None) -> np.ndarray:
     if out is None:
         out = np.empty((eta.size, ncol))
     if order <= _POWER_BASIS_MAX_ORDER:
-        powers = np.empty((eta.size, ncol))
+        powers = np.empty((eta.size, ncol), order='F')     # contiguous columns
         powers[:, 0] = eta
         if ncol > 1:
             eta2 = eta * eta
@@ -161,8 +162,13 @@ def theoretical_coefficients_normalized(r1, r2, eta_s, order: int) -> np.ndarray
     ndarray, shape ((order + 1) // 2,)
         Coefficients in N.
     """
+    return np.array(_theoretical_coefficients_list(r1, r2, eta_s, order))
+
+
+def _theoretical_coefficients_list(r1, r2, eta_s, order: int) -> list:
+    """:func:`theoretical_coefficients_normalized` as a list of floats (scalar arithmetic)."""
     order = _check_order(order)
-    if not np.isfinite(eta_s) or eta_s < 0:
+    if not math.isfinite(eta_s) or eta_s < 0:
         raise ValueError(f'eta_s must be finite and >= 0, got {eta_s!r}')
     e = min(float(eta_s), 1.0)
     d = float(r1 - r2)
@@ -170,7 +176,13 @@ def theoretical_coefficients_normalized(r1, r2, eta_s, order: int) -> np.ndarray
     out = [r2 + 0.5 * d * e * (3.0 - e * e)]                          # Eq. (16)
     for m in range(3, order + 1, 2):
         out.append(-d * ((p[m + 2] - p[m]) / (2 * m + 3) - (p[m] - p[m - 2]) / (2 * m - 1)))
-    return np.array(out)
+    return out
+
+
+@lru_cache(maxsize=None)
+def _orthogonality_weights(order: int) -> tuple:
+    """``int_{-1}^{1} P_i^2 d eta = 2 / (2i + 1)`` for ``i = 1, 3, ..., order`` (Eq. 8)."""
+    return tuple(2.0 / (2 * i + 1) for i in range(1, order + 1, 2))
 
 
 def theoretical_coefficients(k1, k2, xs, xd, order: int) -> np.ndarray:
@@ -243,12 +255,14 @@ def series_fitness(coefficients, r1, r2, eta_s) -> float:
     r1, r2, eta_s : float
         The normalised PWL function to compare with.
     """
-    a = np.asarray(coefficients, dtype=float)
-    order = 2 * a.size - 1
-    b = theoretical_coefficients_normalized(r1, r2, eta_s, order)
-    w = 2.0 / (2 * odd_orders(order) + 1)
+    a = np.asarray(coefficients, dtype=float).ravel().tolist()
+    order = 2 * len(a) - 1
+    b = _theoretical_coefficients_list(r1, r2, eta_s, order)
+    w = _orthogonality_weights(order)
     energy = pwl_normalized_energy(r1, r2, eta_s)
-    err = float(np.sum(w * a * a) - 2 * np.sum(w * a * b) + energy)
+    saa = sum(wi * ai * ai for wi, ai in zip(w, a))
+    sab = sum(wi * ai * bi for wi, ai, bi in zip(w, a, b))
+    err = saa - 2 * sab + energy
     if energy == 0:
         return 1.0 if err == 0 else -np.inf
     return 1.0 - max(err, 0.0) / energy
