@@ -36,4 +36,6 @@
     sample_rate_hz: 0.0        # 0 = estimate from the stream
     align_tolerance: 0.25      # channels within this fraction of a period are one sample
     stale_timeout: 1.0         # s without a message before a topic is reported stale
+    order_check: true          # also fit p + 2: warn when estimates move (truncation bias)
+    max_order_sensitivity: 0.1   # relative move from p to p + 2 that is reported
     latest_only: false         # true: while a fit runs, keep only the newest window

@@ -104,7 +104,8 @@ def input_report(stats: Mapping[str, int], problems: Iterable[tuple[str, str]],
 
 def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
                     windows_failed: int, windows_skipped: int, max_condition: float,
-                    settings: Mapping[str, object], fit_time_max_s: float = math.nan) -> Report:
+                    settings: Mapping[str, object], fit_time_max_s: float = math.nan,
+                    max_order_sensitivity: float = math.inf) -> Report:
     """Health of the identification.
 
     Parameters
@@ -117,6 +118,9 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
         A window whose (scaled) condition number exceeds this is reported ill-conditioned.
     settings : mapping
         window, hop, order, scheme, polish, lowpass_hz (shown as values).
+    max_order_sensitivity : float
+        With the order check on, a published two-step estimate that moves by more than this
+        (relative) from order p to p + 2 is reported biased by the truncation of the series.
     """
     values = {k: _fmt(v) for k, v in settings.items()}
     values.update(samples_in_window=str(filled), windows_fitted=str(windows_fitted),
@@ -157,6 +161,24 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
         if not polish.converged:
             level = WARN
             reasons.append('knot polish did not converge (reporting the closed form)')
+    sens = getattr(res, 'order_sensitivity', None)
+    if sens:
+        name, worst = max(sens.items(), key=lambda kv: kv[1])
+        values['order_sensitivity_max'] = _fmt(float(worst))
+        values['order_sensitivity_parameter'] = name
+        for k, v in sens.items():
+            values[f'order_sensitivity.{k}'] = _fmt(float(v))
+        polished = polish is not None and polish.converged
+        moved = sorted(((v, k) for k, v in sens.items() if v > max_order_sensitivity),
+                       reverse=True)
+        if not polished and moved:
+            level = WARN
+            listed = ', '.join(f'{k} ({100 * v:.3g} %)' for v, k in moved[:4])
+            more = f' and {len(moved) - 4} more' if len(moved) > 4 else ''
+            reasons.append(f'truncation bias: {listed}{more} move by more than '
+                           f'{100 * max_order_sensitivity:g} % from order p to p + 2 (standard '
+                           f'errors do not cover it; use the polish or a window with more '
+                           f'transient)')
     for k, v in last.parameters().items():
         values[k] = _fmt(float(v))
     msg = '; '.join(reasons) if reasons else \

@@ -82,6 +82,14 @@ _SETTINGS = {
     'max_condition': (ParameterType.PARAMETER_DOUBLE, 1e8,
                       'Condition number above which a window is reported ill-conditioned.',
                       FloatingPointRange(from_value=1.0, to_value=1e300), False),
+    'order_check': (ParameterType.PARAMETER_BOOL, True,
+                    'Also fit order p + 2 and warn when the estimates move by more than '
+                    'max_order_sensitivity: the truncation bias the standard errors miss.',
+                    None, False),
+    'max_order_sensitivity': (ParameterType.PARAMETER_DOUBLE, 0.1,
+                              'Relative change of an estimate from p to p + 2 above which the '
+                              'window is reported biased by the series truncation.',
+                              FloatingPointRange(from_value=0.0, to_value=1e6), False),
     'max_pending': (ParameterType.PARAMETER_INTEGER, 20000,
                     'Most samples held per topic waiting for the other topics.',
                     IntegerRange(from_value=100, to_value=100_000_000, step=1), False),
@@ -96,7 +104,8 @@ _SETTINGS = {
     'hardware_id': (ParameterType.PARAMETER_STRING, '',
                     'hardware_id of the diagnostic statuses.', None, True),
 }
-_REBUILD_WINDOW = {'window', 'hop', 'order', 'scheme', 'polish', 'lowpass_hz', 'sample_rate_hz'}
+_REBUILD_WINDOW = {'window', 'hop', 'order', 'scheme', 'polish', 'lowpass_hz', 'sample_rate_hz',
+                   'order_check'}
 _REBUILD_ALIGNER = {'sample_rate_hz', 'align_tolerance', 'max_pending'}
 
 
@@ -232,7 +241,7 @@ class PwlIdentifierNode(Node):
     def _check(self, s):
         validate_settings(self.desc, window=s['window'], hop=s['hop'], order=s['order'],
                           scheme=s['scheme'], polish=s['polish'], lowpass_hz=s['lowpass_hz'],
-                          sample_rate_hz=s['sample_rate_hz'])
+                          sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'])
         if not 0 < s['align_tolerance'] < 0.5:
             raise SettingsError('align_tolerance', f'must be in (0, 0.5), got '
                                                    f'{s["align_tolerance"]!r}')
@@ -246,7 +255,8 @@ class PwlIdentifierNode(Node):
         return WindowedIdentifier(self.desc, window=s['window'], hop=s['hop'], order=s['order'],
                                   scheme=s['scheme'], polish=s['polish'],
                                   lowpass_hz=s['lowpass_hz'],
-                                  sample_rate_hz=s['sample_rate_hz'])
+                                  sample_rate_hz=s['sample_rate_hz'],
+                                  order_check=s['order_check'])
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         new = dict(self.settings)
@@ -379,7 +389,8 @@ class PwlIdentifierNode(Node):
                                windows_failed=self._failed,
                                windows_skipped=self._skipped,
                                max_condition=self.settings['max_condition'],
-                               settings=settings, fit_time_max_s=self._fit_time_max)
+                               settings=settings, fit_time_max_s=self._fit_time_max,
+                               max_order_sensitivity=self.settings['max_order_sensitivity'])
         rest.values['windows_queued'] = str(len(self._queue) + (1 if self._busy else 0))
         if self._latency:
             lat = sorted(self._latency)

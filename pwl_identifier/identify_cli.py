@@ -46,7 +46,8 @@ __all__ = ['main', 'run', 'build_parser', 'CliError', 'identify_bag']
 PROG = 'pwl_identify'
 NODE_NAME = 'pwl_identifier_node'
 _DEFAULTS = {'window': 1000, 'hop': 500, 'order': 9, 'scheme': 'joint', 'polish': False,
-             'lowpass_hz': 0.0, 'sample_rate_hz': 0.0, 'align_tolerance': 0.25}
+             'lowpass_hz': 0.0, 'sample_rate_hz': 0.0, 'align_tolerance': 0.25,
+             'order_check': True}
 
 
 class CliError(Exception):
@@ -76,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='zero-phase low-pass cut-off inside each window, Hz (0 = off)')
     p.add_argument('--polish', action='store_true', default=None,
                    help='polish the knots on the exact PWL basis')
+    p.add_argument('--no-order-check', dest='order_check', action='store_false', default=None,
+                   help='skip the order p + 2 fit that reports how much each estimate moves '
+                        '(the truncation-bias check, on by default as in the node)')
     p.add_argument('--namespace', metavar='NS', help='read the topics of this namespace')
     p.add_argument('--json', action='store_true', help='print JSON instead of a table')
     p.add_argument('--plot', metavar='OUT.png', help='draw force-displacement curves and '
@@ -90,7 +94,7 @@ def _settings(flat: dict, args) -> dict:
     s = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
     for key, opt in (('window', args.window), ('hop', args.hop), ('order', args.order),
                      ('scheme', args.scheme), ('lowpass_hz', args.lowpass),
-                     ('polish', args.polish)):
+                     ('polish', args.polish), ('order_check', args.order_check)):
         if opt is not None:
             s[key] = opt
     if args.window is not None and args.hop is None and 'hop' not in flat:
@@ -161,7 +165,8 @@ def identify_bag(bag: str, desc: SystemDescription, settings: dict, *, start=Non
                        f'(aligner: {al.stats.as_dict()})')
     t2 = time.perf_counter()
     kw = dict(order=settings['order'], scheme=settings['scheme'], polish=settings['polish'],
-              lowpass_hz=settings['lowpass_hz'], sample_rate_hz=rate)
+              lowpass_hz=settings['lowpass_hz'], sample_rate_hz=rate,
+              order_check=settings['order_check'])
     estimates = []
     if start is not None:
         cat = [r for r in runs if len(r)]
@@ -206,6 +211,8 @@ def windows_json(estimates) -> list:
             w['status'] = {k: s.code for k, s in r.status.items()}
             w['mse_percent'] = _num(r.mse_percent)
             w['polished'] = r.polish is not None and r.polish.converged
+            if r.order_sensitivity is not None:
+                w['order_sensitivity'] = {k: _num(v) for k, v in r.order_sensitivity.items()}
         else:
             w.update(parameters={}, std_errors={}, status={}, mse_percent=None, error=e.error)
         out.append(w)
@@ -370,7 +377,7 @@ def run(argv=None) -> int:
                           hop=args.count if one else s['hop'], order=s['order'],
                           scheme=s['scheme'],
                           polish=s['polish'], lowpass_hz=s['lowpass_hz'],
-                          sample_rate_hz=s['sample_rate_hz'])
+                          sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'])
         if not 0 < s['align_tolerance'] < 0.5:
             raise SettingsError('align_tolerance', f"must be in (0, 0.5), got "
                                                    f"{s['align_tolerance']!r}")

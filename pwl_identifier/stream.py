@@ -71,7 +71,7 @@ def number_of_unknowns(desc: SystemDescription, order: int) -> int:
 
 def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: int,
                       scheme: str, polish: bool, lowpass_hz: float,
-                      sample_rate_hz: float = 0.0) -> None:
+                      sample_rate_hz: float = 0.0, order_check: bool = False) -> None:
     """Check the identifier settings; raise :class:`SettingsError` naming the first bad one.
 
     Parameters
@@ -87,6 +87,9 @@ def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: 
     lowpass_hz : float
         Cut-off of the zero-phase low-pass filter in Hz, 0 = off; below Nyquist when the
         sample rate is known.
+    order_check : bool
+        Also fit order p + 2 and report how much each estimate moves (a truncation-bias
+        indicator, see :func:`pwl_identifier.identify`).
     sample_rate_hz : float
         Sample rate in Hz, 0 = estimate from the stream.
     """
@@ -110,6 +113,8 @@ def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: 
         raise SettingsError('scheme', f"must be 'joint' or 'sequential', got {scheme!r}")
     if not isinstance(polish, (bool, np.bool_)):
         raise SettingsError('polish', f'must be true or false, got {polish!r}')
+    if not isinstance(order_check, (bool, np.bool_)):
+        raise SettingsError('order_check', f'must be true or false, got {order_check!r}')
     if not is_num(sample_rate_hz) or not math.isfinite(sample_rate_hz) or sample_rate_hz < 0:
         raise SettingsError('sample_rate_hz', f'must be >= 0 (0 = estimate), '
                                               f'got {sample_rate_hz!r}')
@@ -751,22 +756,28 @@ class WindowedIdentifier:
         filter are left out (``WindowEstimate.filter_dropped``).
     sample_rate_hz : float
         Sample rate for the filter and gap detection, Hz; 0 = median spacing in the window.
+    order_check : bool
+        Also fit order p + 2 (``IdentificationResult.order_sensitivity``).
     identify : callable, optional
-        ``identify(SampleData, desc, order=, scheme=, polish=)``; default
+        ``identify(SampleData, desc, order=, scheme=, polish=)`` (and ``order_check=True``
+        when asked for); default
         :func:`pwl_identifier.identify` (injectable for tests).
     """
 
     def __init__(self, desc: SystemDescription, window: int = 1000, hop: int | None = None,
                  order: int = 9, scheme: str = 'joint', polish: bool = False,
                  lowpass_hz: float = 0.0, sample_rate_hz: float = 0.0,
-                 identify: Callable | None = None, sample_data: Callable | None = None):
+                 identify: Callable | None = None, sample_data: Callable | None = None,
+                 order_check: bool = False):
         if hop is None:
             hop = max(1, int(window) // 2) if isinstance(window, int) else window
         validate_settings(desc, window=window, hop=hop, order=order, scheme=scheme,
-                          polish=polish, lowpass_hz=lowpass_hz, sample_rate_hz=sample_rate_hz)
+                          polish=polish, lowpass_hz=lowpass_hz, sample_rate_hz=sample_rate_hz,
+                          order_check=order_check)
         self.desc = desc
         self.window, self.hop, self.order = int(window), int(hop), int(order)
         self.scheme, self.polish = scheme, bool(polish)
+        self.order_check = bool(order_check)
         self.lowpass_hz, self.sample_rate_hz = float(lowpass_hz), float(sample_rate_hz)
         self._identify = identify
         self._sample_data = sample_data
@@ -891,8 +902,9 @@ class WindowedIdentifier:
             identify, SampleData = self._library()
             data = SampleData(acceleration=A, velocity=V, displacement=X, force=U,
                               t=t * 1e-9)
+            extra = {'order_check': True} if self.order_check else {}
             res = identify(data, self.desc, order=self.order, scheme=self.scheme,
-                           polish=self.polish)
+                           polish=self.polish, **extra)
             params = dict(res.parameters())
             bad = [k for k, v in params.items()
                    if not isinstance(v, (int, float, np.floating)) or not math.isfinite(v)]

@@ -53,6 +53,11 @@ def test_sdof_noise_free_two_step_and_polish():
     truth = load_description(CONFIG / 'sdof_paper.yaml').truth
     (w,) = identify('sdof_paper', 'sdof_paper.yaml', '--start', '2000', '--count', '1000')
     assert w['status'] == {'f': 'ok'}
+    assert w['order_sensitivity'].keys() == w['parameters'].keys()
+    assert max(w['order_sensitivity'].values()) < 0.1
+    (w0,) = identify('sdof_paper', 'sdof_paper.yaml', '--start', '2000', '--count', '1000',
+                     '--no-order-check')
+    assert 'order_sensitivity' not in w0 and w0['parameters'] == w['parameters']
     e = errors(w['parameters'], truth, {'xs', 'k1', 'k2', 'm'})
     assert e['f.xs'] < 0.01 and e['f.k1'] < 0.015 and e['f.k2'] < 0.03 and e['x.m'] < 0.005, e
     (w,) = identify('sdof_paper', 'sdof_paper.yaml', '--start', '2000', '--count', '1000',

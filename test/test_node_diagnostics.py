@@ -60,3 +60,48 @@ def test_estimate_filling_ok_error_knot_and_conditioning():
     r = estimate_report(est(Res({'f': LinkStatus.OK}, cond=1e12)), **KW)
     assert r.level == WARN and 'ill-conditioned' in r.message
     assert not math.isnan(float(r.values['condition_number']))
+
+
+def test_truncation_bias_of_late_3dof_windows_is_reported():
+    # The committed 3DOF bag's last window (near steady state): the two-step estimates are
+    # tens of % off while their standard errors are tiny; the order check says so, and the
+    # polish, which has no truncation, silences it.
+    from pathlib import Path
+
+    from pwl_identifier import SampleData, identify, load_description
+    from pwl_identifier.bag import read_samples
+    root = Path(__file__).resolve().parents[1]
+    desc = load_description(root / 'config' / 'mdof3_paper.yaml')
+    s = read_samples(root / 'bags' / 'mdof3_paper.mcap')
+    w = slice(4000, 5000)
+    data = SampleData(*(s[c].values[w] for c in ('acceleration', 'velocity', 'displacement',
+                                                  'force')))
+    settings = dict(window=1000, hop=500, order=9, scheme='sequential', polish=False,
+                    lowpass_hz=0.0)
+
+    def report(res):
+        est = WindowEstimate(8, 0, 1, 1000)
+        est.result = res
+        return estimate_report(est, filled=1000, window=1000, windows_fitted=9, windows_failed=0,
+                               windows_skipped=0, max_condition=1e8, settings=settings,
+                               max_order_sensitivity=0.1)
+
+    def flagged(r):
+        return {k for k in desc.truth if f'{k} (' in r.message}
+
+    r = report(identify(data, desc, scheme='sequential', order_check=True))
+    assert r.level == WARN and 'truncation bias' in r.message, r.message
+    assert float(r.values['order_sensitivity_max']) > 0.1
+    assert any(k.endswith('.m') for k in flagged(r)), r.message
+    r = report(identify(data, desc, scheme='sequential', order_check=True, polish=True))
+    assert 'truncation bias' not in r.message
+    # On the paper's window only damping is flagged -- and it is off by tens of % there too
+    # (f.c: 6.0 against 10; the paper's Table 6 has 8.33).
+    w = slice(501, 1501)
+    data = SampleData(*(s[c].values[w] for c in ('acceleration', 'velocity', 'displacement',
+                                                  'force')))
+    res = identify(data, desc, scheme='sequential', order_check=True)
+    r = report(res)
+    assert flagged(r) and all(k.endswith('.c') for k in flagged(r)), r.message
+    for k in flagged(r):
+        assert abs(res.to_dict()[k] / desc.truth[k] - 1) > 0.05, k
