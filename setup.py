@@ -32,7 +32,8 @@ setup(
     zip_safe=True,
     maintainer='pwl_identifier maintainers',
     maintainer_email='maintainers@pwl-identifier.invalid',
-    description='Two-step identification of piecewise-linear mechanical systems, online and offline.',
+    description='Two-step identification of piecewise-linear mechanical systems, online and '
+                'offline.',
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={

@@ -125,7 +125,6 @@ def main(argv=None) -> int:
             time.sleep(0.1)
         rc = procs.wait('sim', 5)
         time.sleep(1.5)
-        c2_id = cpu_seconds(ident_pid)
         sim_out = procs.output('sim')
         procs.stop('identifier')
         with tn.lock:

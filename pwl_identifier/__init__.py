@@ -19,7 +19,8 @@ from .data import CHANNELS, IdentificationError, SampleData
 from .dpe import SCHEMES, identify
 from .extraction import LinkStatus, PwlExtraction, extract_pwl
 from .filtering import lowpass
-from .legendre import fitness_indicator, legendre_odd_basis, series_fitness, theoretical_coefficients
+from .legendre import (fitness_indicator, legendre_odd_basis, series_fitness,
+                       theoretical_coefficients)
 from .pwl import denormalize, normalize, pwl_force
 from .result import IdentificationResult, LinkEstimate, PolishResult
 from .system import (GROUND, DescriptionError, Link, SystemDescription, load_description,

@@ -63,26 +63,26 @@ def grid_search_knot(data: SampleData, desc: SystemDescription, bounds: dict | N
         raise IdentificationError(f'n_grid must be an integer >= 2, got {n_grid!r}')
     prob = Problem(data, desc)
     bounds = dict(bounds or {})
-    pwl = [l for l, link in enumerate(desc.links) if link.is_pwl]
+    pwl = [j for j, link in enumerate(desc.links) if link.is_pwl]
     grids = {}
-    for l in pwl:
-        name = desc.links[l].name
-        lo, hi = bounds.get(name, (0.05 * prob.xd[l], 0.95 * prob.xd[l]))
+    for j in pwl:
+        name = desc.links[j].name
+        lo, hi = bounds.get(name, (0.05 * prob.xd[j], 0.95 * prob.xd[j]))
         if not (0 < lo < hi):
             raise IdentificationError(f'bounds of link {name!r} must satisfy 0 < lo < hi, '
                                       f'got ({lo!r}, {hi!r})')
-        grids[l] = np.linspace(lo, hi, n_grid)
-    knots = {l: float((start or {}).get(desc.links[l].name, grids[l][n_grid // 2])) for l in pwl}
+        grids[j] = np.linspace(lo, hi, n_grid)
+    knots = {j: float((start or {}).get(desc.links[j].name, grids[j][n_grid // 2])) for j in pwl}
     curves = {}
     n_fits = 0
-    for l in pwl:
+    for j in pwl:
         mse = np.empty(n_grid)
-        for j, xs in enumerate(grids[l]):
-            fit = exact_fit(prob, {**knots, l: float(xs)})
-            mse[j] = exact_mse(prob, fit)
+        for g, xs in enumerate(grids[j]):
+            fit = exact_fit(prob, {**knots, j: float(xs)})
+            mse[g] = exact_mse(prob, fit)
             n_fits += 1
-        knots[l] = float(grids[l][int(np.argmin(mse))])
-        curves[desc.links[l].name] = mse
+        knots[j] = float(grids[j][int(np.argmin(mse))])
+        curves[desc.links[j].name] = mse
     fit = exact_fit(prob, knots)
     return GridSearchResult(exact_parameters(prob, fit, knots), exact_mse(prob, fit),
-                            {desc.links[l].name: grids[l] for l in pwl}, curves, n_fits)
+                            {desc.links[j].name: grids[j] for j in pwl}, curves, n_fits)

@@ -74,8 +74,8 @@ def test_truncation_bias_of_late_3dof_windows_is_reported():
     desc = load_description(root / 'config' / 'mdof3_paper.yaml')
     s = read_samples(root / 'bags' / 'mdof3_paper.mcap')
     w = slice(4000, 5000)
-    data = SampleData(*(s[c].values[w] for c in ('acceleration', 'velocity', 'displacement',
-                                                  'force')))
+    channels = ('acceleration', 'velocity', 'displacement', 'force')
+    data = SampleData(*(s[c].values[w] for c in channels))
     settings = dict(window=1000, hop=500, order=9, scheme='sequential', polish=False,
                     lowpass_hz=0.0)
 
@@ -98,8 +98,7 @@ def test_truncation_bias_of_late_3dof_windows_is_reported():
     # On the paper's window only damping is flagged -- and it is off by tens of % there too
     # (f.c: 6.0 against 10; the paper's Table 6 has 8.33).
     w = slice(501, 1501)
-    data = SampleData(*(s[c].values[w] for c in ('acceleration', 'velocity', 'displacement',
-                                                  'force')))
+    data = SampleData(*(s[c].values[w] for c in channels))
     res = identify(data, desc, scheme='sequential', order_check=True)
     r = report(res)
     assert flagged(r) and all(k.endswith('.c') for k in flagged(r)), r.message

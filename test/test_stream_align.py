@@ -335,8 +335,8 @@ def test_a_loop_under_any_interleaving_resets_once_and_keeps_the_new_run_whole(s
     between them. Old-run blocks arriving after the reset are discarded, the new run is whole."""
     rng = np.random.default_rng(seed)
     al = SampleAligner(DESC, history=32)
-    per = {ch: blocks_of(ch, np.arange(100), [10] * 10) + blocks_of(ch, np.arange(60), [10] * 6,
-                                                                     t0=2 * 10**9)
+    per = {ch: (blocks_of(ch, np.arange(100), [10] * 10)
+                + blocks_of(ch, np.arange(60), [10] * 6, t0=2 * 10**9))
            for ch in CHANNELS}
     pos = {ch: 0 for ch in CHANNELS}
     outs = []
