@@ -82,8 +82,8 @@ def input_report(stats: Mapping[str, int], problems: Iterable[tuple[str, str]],
             reasons.append('no message yet on ' + ', '.join(never))
         if stale:
             level = WARN
-            silent_for = ', '.join(f'{c} silent for {s:.1f} s' for c, s in stale.items())
-            reasons.append('stale input: ' + silent_for)
+            listed = ', '.join(f'{c} silent for {s:.1f} s' for c, s in stale.items())
+            reasons.append('stale input: ' + listed)
     problems = list(problems)
     if problems:
         level = max(level, WARN)
