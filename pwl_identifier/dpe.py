@@ -34,7 +34,7 @@ from scipy.linalg import lapack
 
 from .data import IdentificationError, SampleData
 from .extraction import LinkStatus, PwlExtraction, extract_pwl
-from .legendre import _check_order, legendre_odd_basis, series_fitness
+from .legendre import _check_order, _odd_basis, _series_fitness
 from .pwl import pwl_force
 from .result import IdentificationResult, LinkEstimate
 from .system import SystemDescription
@@ -83,13 +83,11 @@ class Problem:
         self.acc, self.vel, self.disp = X[:, F:F + D], X[:, F + D:F + 2 * D], X[:, F + 2 * D:]
         self._avd = X[:, F:]                     # [acc, vel, disp] side by side
         self._forced = [i in forced for i in range(D)]
-        self.forced_mask = np.array(self._forced, dtype=bool)
         var = _variance(X[:, :F + D], sums[:F + D]).tolist()
         self._var_acc = var[F:]
         self._var_u = [0.0] * D
         for j, i in enumerate(forced):
             self._var_u[i] = var[j]
-        self.var_u, self.var_acc = np.array(self._var_u), np.array(self._var_acc)
         if forced == list(range(D)):
             self.u = force
         else:
@@ -128,6 +126,19 @@ class Problem:
                 raise IdentificationError(
                     f'channel acceleration of {dof!r} is constant: its mass is not identifiable')
 
+    @property
+    def forced_mask(self) -> np.ndarray:
+        """True at the forced DOFs, shape (n_dofs,)."""
+        return np.array(self._forced, dtype=bool)
+
+    @property
+    def var_u(self) -> np.ndarray:
+        return np.array(self._var_u)
+
+    @property
+    def var_acc(self) -> np.ndarray:
+        return np.array(self._var_acc)
+
     def eta(self, l: int) -> np.ndarray:
         return self.delta[:, l] / self.xd[l]
 
@@ -153,9 +164,9 @@ def _stack_channels(data: SampleData, desc: SystemDescription):
         X[:, col:col + w] = arr
         col += w
     sums = np.add.reduce(X, axis=0)
-    # A NaN or Inf anywhere makes its column sum non-finite (so may an overflow of finite
-    # values: then validated() finds nothing wrong and the window goes on).
-    if not checked and not np.isfinite(sums).all():
+    # A NaN or Inf anywhere makes the sum of all samples non-finite (so may an overflow of
+    # finite values: then validated() finds nothing wrong and the window goes on).
+    if not checked and not math.isfinite(sum(sums.tolist())):
         data.validated(desc)
     return X, sums
 
@@ -181,7 +192,7 @@ def _regular_channels(data: SampleData, widths):
     return out
 
 
-def solve_scaled(Ab: np.ndarray, names, what='window'):
+def solve_scaled(Ab: np.ndarray, names, what='window', overwrite=False):
     """Least squares by Householder QR of the augmented matrix ``[A, b]``.
 
     The QR factorisation is invariant to column scaling (``A S^-1 = Q (R S^-1)``), so the
@@ -195,6 +206,10 @@ def solve_scaled(Ab: np.ndarray, names, what='window'):
         Design matrix with the right-hand side as its last column.
     names : list of str
         Names of the ``p`` unknowns (for error messages).
+    what : str
+        What is solved (for error messages).
+    overwrite : bool
+        Let the factorisation overwrite ``Ab`` (Fortran-ordered: no copy).
 
     Returns
     -------
@@ -217,7 +232,8 @@ def solve_scaled(Ab: np.ndarray, names, what='window'):
     if N < p + 1:
         raise IdentificationError(
             f'{what}: {N} equations for {p} unknowns: too few samples (need more than {p})')
-    qr, _, _, info = lapack.dgeqrf(Ab)           # LAPACK directly: the wrappers cost more here
+    # LAPACK directly: the wrappers cost more here.
+    qr, _, _, info = lapack.dgeqrf(Ab, overwrite_a=overwrite)
     if info != 0:
         raise IdentificationError(f'{what}: QR factorisation failed (LAPACK info {info})')
     R = qr[:p, :p] * _upper_mask(p)
@@ -283,7 +299,7 @@ def _link_block(prob: Problem, l: int, order: int, out=None) -> np.ndarray:
     ncol = 1 + (order + 1) // 2 if link.is_pwl else 2
     block = np.empty((prob.n, ncol), order='F') if out is None else out
     if link.is_pwl:
-        legendre_odd_basis(prob.eta(l), order, out=block[:, 1:])
+        _odd_basis(prob.delta[:, l], prob.xd[l], order, block[:, 1:])     # P_k(delta / xd)
     else:
         block[:, 1] = prob.delta[:, l]
     block[:, 0] = prob.ddelta[:, l]
@@ -326,7 +342,7 @@ def _design(prob: Problem, order: int, dofs, links, blocks, rhs):
     return Ab, cols
 
 
-def _fit(prob, order, dofs, links, blocks, rhs, est, what='window'):
+def _fit(prob, order, dofs, links, blocks, rhs, est, what='window', keep_blocks=False):
     """Solve one least-squares problem; store estimates in ``est``.
 
     Returns
@@ -338,8 +354,12 @@ def _fit(prob, order, dofs, links, blocks, rhs, est, what='window'):
         single DOF, that of the QR factorisation: no pass over the residuals).
     """
     Ab, cols = _design(prob, order, dofs, links, blocks, rhs)
-    beta, cov_unit, cond, rss = solve_scaled(Ab, cols.names, what)
-    if len(dofs) == 1:
+    single = len(dofs) == 1
+    # A single DOF's equation needs neither the residuals nor, once solved, the design matrix
+    # (unless ``keep_blocks``: the blocks are views into it).
+    beta, cov_unit, cond, rss = solve_scaled(Ab, cols.names, what,
+                                             overwrite=single and not keep_blocks)
+    if single:
         ss = [rss]
     else:
         resid = (Ab[:, -1] - Ab[:, :-1] @ beta).reshape(len(dofs), prob.n)
@@ -347,7 +367,7 @@ def _fit(prob, order, dofs, links, blocks, rhs, est, what='window'):
     s2 = rss / max(Ab.shape[0] - Ab.shape[1] + 1, 1)
     for i in dofs:
         j = cols.slices[('m', i)]
-        est.mass[i], est.mass_var[i] = beta[j], cov_unit[j, j] * s2
+        est.mass[i], est.mass_var[i] = float(beta[j]), float(cov_unit[j, j]) * s2
     for l in links:
         sl = cols.slices[('l', l)]
         est.link[l] = beta[sl]
@@ -407,7 +427,7 @@ def _solve_sequential(prob, order):
             if prob.B[l, i] != 0:
                 rhs -= prob.B[l, i] * f
         cond, (ss[i],) = _fit(prob, order, [i], unknown, blocks, rhs, est,
-                              f'equation of {desc.dofs[i]!r}')
+                              f'equation of {desc.dofs[i]!r}', keep_blocks=True)
         conds.append(cond)
         for l in unknown:
             # The identified link force, N (a row-major block: the summation order of the
@@ -417,9 +437,12 @@ def _solve_sequential(prob, order):
 
 
 class _Estimates:
+    """Step-1 estimates: masses and their variances (lists), and per link its unknowns and
+    their covariance (arrays)."""
+
     def __init__(self, D, L):
-        self.mass = np.zeros(D)
-        self.mass_var = np.zeros(D)
+        self.mass = [0.0] * D
+        self.mass_var = [0.0] * D
         self.link = [None] * L
         self.link_cov = [None] * L
 
@@ -435,7 +458,7 @@ def _mse_percent(prob: Problem, dof_resid: np.ndarray, masses):
     """Eq. (26) per DOF equation and over all equations, in %, from the residuals
     ``dof_resid`` (n_dofs, n) and the identified masses; see :func:`_mse_from_ss`."""
     ss = np.einsum('ij,ij->i', dof_resid, dof_resid).tolist()
-    return _mse_from_ss(prob, ss, np.asarray(masses).tolist())
+    return _mse_from_ss(prob, ss, np.asarray(masses, dtype=float).tolist())
 
 
 def _mse_from_ss(prob: Problem, ss, masses, by_dof=True):
@@ -594,7 +617,7 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
     desc = prob.desc
     solver = _solve_joint if scheme == 'joint' else _solve_sequential
     est, cond, ss = solver(prob, order)
-    mass, mass_var = est.mass.tolist(), est.mass_var.tolist()
+    mass, mass_var = est.mass, est.mass_var
     mse_total, mse_by_dof = _mse_from_ss(prob, ss, mass)
 
     links = {}
@@ -617,7 +640,7 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
                                        t_a3=ex.t_a3)
             if ex.ok and n_a >= 3:
                 se_phys = _extraction_std_errors(ex, a, cov[1:, 1:])
-                fit = series_fitness(a, ex.r1, ex.r2, ex.eta_s)
+                fit = _series_fitness(a, ex.r1, ex.r2, ex.eta_s)
             else:
                 se_phys = (math.nan, math.nan, math.nan)
                 fit = math.nan

@@ -111,18 +111,29 @@ def legendre_odd_basis(eta, order: int, out=None) -> np.ndarray:
     """
     order = _check_order(order)
     eta = np.asarray(eta, dtype=float).ravel()
-    ncol = (order + 1) // 2
     if out is None:
-        out = np.empty((eta.size, ncol))
+        out = np.empty((eta.size, (order + 1) // 2))
+    return _odd_basis(eta, None, order, out)
+
+
+def _odd_basis(x: np.ndarray, scale, order: int, out: np.ndarray) -> np.ndarray:
+    """:func:`legendre_odd_basis` of ``eta = x / scale`` (``scale=None``: ``eta = x``) into
+    ``out``, for a checked ``order`` and a 1-D float array ``x``."""
+    ncol = (order + 1) // 2
     if order <= _POWER_BASIS_MAX_ORDER:
-        powers = np.empty((eta.size, ncol), order='F')     # contiguous columns
-        powers[:, 0] = eta
+        powers = np.empty((x.size, ncol), order='F')     # contiguous columns
+        eta = powers[:, 0]
+        if scale is None:
+            eta[:] = x
+        else:
+            np.divide(x, scale, out=eta)
         if ncol > 1:
             eta2 = eta * eta
             for k in range(1, ncol):
                 np.multiply(powers[:, k - 1], eta2, out=powers[:, k])
         np.matmul(powers, _odd_power_to_legendre(order), out=out)
         return out
+    eta = x if scale is None else x / scale
     p_prev = np.ones_like(eta)   # P_{n-1}
     p_cur = eta.copy()           # P_n
     out[:, 0] = p_cur
@@ -255,13 +266,19 @@ def series_fitness(coefficients, r1, r2, eta_s) -> float:
     r1, r2, eta_s : float
         The normalised PWL function to compare with.
     """
-    a = np.asarray(coefficients, dtype=float).ravel().tolist()
+    return _series_fitness(np.asarray(coefficients, dtype=float).ravel().tolist(), r1, r2, eta_s)
+
+
+def _series_fitness(a: list, r1, r2, eta_s) -> float:
+    """:func:`series_fitness` of a list of floats (scalar arithmetic)."""
     order = 2 * len(a) - 1
     b = _theoretical_coefficients_list(r1, r2, eta_s, order)
-    w = _orthogonality_weights(order)
+    saa = sab = 0.0
+    for wi, ai, bi in zip(_orthogonality_weights(order), a, b):
+        wa = wi * ai
+        saa += wa * ai
+        sab += wa * bi
     energy = pwl_normalized_energy(r1, r2, eta_s)
-    saa = sum(wi * ai * ai for wi, ai in zip(w, a))
-    sab = sum(wi * ai * bi for wi, ai, bi in zip(w, a, b))
     err = saa - 2 * sab + energy
     if energy == 0:
         return 1.0 if err == 0 else -np.inf
