@@ -40,13 +40,14 @@ def load(name):
     return flat, desc, excitation_from_parameters(flat, desc)
 
 
-def best_of(fn, repeat):
-    best, out = np.inf, None
+def timed(fn, repeat):
+    """Median and best wall time of ``repeat`` runs of ``fn`` (s), and its last result."""
+    times, out = [], None
     for _ in range(repeat):
         t0 = time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), min(times), out
 
 
 def scipy_rival(desc, exc, duration, rate):
@@ -73,7 +74,8 @@ def scipy_rival(desc, exc, duration, rate):
 
 
 def speed(repeat):
-    print(f"{'case':6s} {'mode':8s} {'samples':>7s} {'S':>3s} {'pwl_sim s':>9s} "
+    print(f'pwl_sim: median (best) of {repeat} runs; x real time and ratio from the median')
+    print(f"{'case':6s} {'mode':8s} {'samples':>7s} {'S':>3s} {'median s':>8s} {'best s':>7s} "
           f"{'x real time':>11s} {'goal':>5s} {'solve_ivp s':>11s} {'ratio':>6s} "
           f"{'max|x - x_ivp|/max|x|':>22s}")
     for name, goal in (('sdof', 100), ('mdof3', 20)):
@@ -81,13 +83,13 @@ def speed(repeat):
         duration, rate = flat['duration'], flat['rate_hz']
         x_ivp, el_ivp = scipy_rival(desc, exc, duration, rate)
         for locate in (True, False):
-            el, sim = best_of(lambda: simulate(desc, duration, rate, exc, locate_knots=locate),
-                              repeat)
+            el, best, sim = timed(
+                lambda: simulate(desc, duration, rate, exc, locate_knots=locate), repeat)
             # SDOF: sensitive to any difference after ~1.5 s, so compare the first second only
             m = sim.n_samples if name == 'mdof3' else int(rate)
             diff = np.abs(sim.displacement[:m] - x_ivp[:m]).max() / np.abs(x_ivp[:m]).max()
             mode = 'located' if locate else 'plain'
-            print(f'{name:6s} {mode:8s} {sim.n_samples:7d} {sim.substeps:3d} {el:9.4f} '
+            print(f'{name:6s} {mode:8s} {sim.n_samples:7d} {sim.substeps:3d} {el:8.4f} {best:7.4f} '
                   f'{duration / el:11.0f} {goal:5d} {el_ivp:11.3f} {el_ivp / el:6.0f} '
                   f'{diff:22.2e}' + ('  (first 1 s)' if name == 'sdof' else ''))
 
@@ -102,10 +104,10 @@ def streaming(repeat):
         for _ in range(n_msgs):
             for _stamp, _msgs in encode_messages(s.step(spm), spm):
                 pass
-    el, _ = best_of(run, repeat)
+    el, best, _ = timed(run, repeat)
     print(f'node path: 3DOF at {rate:g} Hz, {spm} samples/message: step + encode of '
-          f'{n_msgs} messages in {el:.3f} s = {seconds / el:.1f}x real time '
-          f'({el / n_msgs * 1e3:.2f} ms per message of 4 topics)')
+          f'{n_msgs} messages in {el:.3f} s (median; best {best:.3f} s) = {seconds / el:.1f}x '
+          f'real time ({el / n_msgs * 1e3:.2f} ms per message of 4 topics)')
 
 
 def convergence():
@@ -129,7 +131,8 @@ def convergence():
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--convergence', action='store_true', help='print the substeps study')
-    p.add_argument('--repeat', type=int, default=5, help='best of N runs (default 5)')
+    p.add_argument('--repeat', type=int, default=7,
+                   help='median (and best) of N runs (default 7)')
     args = p.parse_args(argv)
     if args.convergence:
         convergence()

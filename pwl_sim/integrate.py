@@ -18,18 +18,27 @@ kinked equations, :func:`rk4_reference`).
 Speed: in one branch region, ``substeps`` RK4 steps compose into one affine map of
 ``z = [1, y, U]`` (state at the sample and the interval's fine-grid forces). The same affine maps
 give every stage's link deltas. Sample intervals are advanced in batches: one matrix-vector
-product per sample gives the next state, and one matrix product per batch checks that every
-stage of every interval stayed in the region (the decision is re-taken per interval with the
-same arithmetic whatever the batch, so chunked runs stay bit-identical to one-go runs). When a
-stage leaves the region, the substeps before are taken from the composite map, the offending
-substep is stepped across the knot (or, plain, is one RK4 step on the nonlinear equations), and
-the rest of the interval continues from the new region. Across a knot, an RK4 step of any size
-``tau`` from any time ``t`` inside the substep is a precomputed polynomial in ``(tau, t)`` of
-each region (two matrix-vector products), and the Hermite check is done per bound in scalar
-arithmetic, exactly (the cubic's monotone pieces), with a cheap bound rejecting most bounds.
+product per interval gives the next state, then one matrix product per batch gives every stage
+point's distance to the region's bounds (kept ``GRAZE_MARGIN xs`` away from the knots when they
+are located). The verdict is that of the per-interval arithmetic whatever the batch size (within
+a rounding band of a bound it is re-taken per interval), so chunked runs stay bit-identical to
+one-go runs. When a stage leaves the region, the substeps before are taken from the composite
+map, the offending substep is stepped across the knot (or, plain, is one RK4 step on the
+nonlinear equations), and the rest of the interval continues from the new region.
 
-Measured (``benchmarks/bench_sim.py``, 2-core machine): the paper's SDOF case (4 s at 1 kHz,
-about 400 knot crossings) in about 25 ms, the 3DOF case (10 s at 500 Hz) in about 25 ms.
+Across a knot the work is per crossing, so it is kept to a few small products: an RK4 step of
+any size ``tau`` from any time ``t`` in the substep, on a region's field with the quadratic
+force, is a polynomial in ``(tau, t)`` whose matrices are precomputed per region (one
+matrix-vector product and one dot with the 18 powers ``tau^p t^q``); the states come with their
+PWL links' deltas and rates; the Hermite check is scalar arithmetic per bound, with the cubic's
+Bezier control values rejecting most bounds and, otherwise, the exact first exceedance (the
+cubic's monotone pieces, safeguarded Newton), so that a brief excursion past a knot between any
+two points of the step is seen.
+
+Measured (``benchmarks/bench_sim.py``, this 2-core machine, medians of 7 runs, while other jobs
+ran): the paper's SDOF case (4 s at 1 kHz, about 400 knot crossings) in 20-29 ms (140-200x real
+time; 63x before this scheme: 0.1 ms per crossing), the 3DOF case (10 s at 500 Hz) in 23-30 ms
+(330-430x; 195x before).
 """
 from __future__ import annotations
 
@@ -45,15 +54,16 @@ __all__ = ['RK4Integrator', 'rk4_reference', 'GRAZE_MARGIN']
 
 #: Relative distance to a knot within which an RK4 stage point counts as "near" (see _build).
 GRAZE_MARGIN = 1e-3
-#: Sample intervals per batch (speed only, not results): from _MIN_BATCH, doubled while no
-#: interval leaves its region, up to _MAX_BATCH.
+#: Sample intervals per batch (speed only, not results): _MIN_BATCH or two more than the last
+#: stay in a region, doubled while no interval leaves its region, up to _MAX_BATCH.
 _MIN_BATCH = 8
 _MAX_BATCH = 256
-#: Relative band below a region bound within which the batch check's verdict is re-taken with
+#: Relative band about a region bound within which the batch check's verdict is re-taken with
 #: the per-interval arithmetic (a matrix product's rounding may depend on the batch size).
 _RECHECK_BAND = 1e-8
-#: Relative distance past a bound at a substep's start that counts as on it, when the motion heads
-#: back inside (the error of the Hermite-located step onto a knot; about 1e-8 in the paper's SDOF)
+#: Relative distance past a bound at a substep's start that counts as on it when the motion heads
+#: back inside: the error of the Hermite-located step onto a knot (up to 8e-9 in the paper's SDOF
+#: at the default step; a larger one flips back and steps on as before, correct but slower).
 _START_BAND = 1e-6
 #: Powers of the step and of the start time in the polynomial form of an RK4 step.
 _P_TAU, _P_T = 6, 3
@@ -385,11 +395,12 @@ class RK4Integrator:
         w = self._w
         w[1:1 + self.n_state] = y
         t2 = t * t
-        coef = []
-        tp = 1.0
-        for _ in range(_P_TAU):
-            coef += (tp, tp * t, tp * t2)
-            tp *= tau
+        p2 = tau * tau
+        p3 = p2 * tau
+        p4 = p3 * tau
+        p5 = p4 * tau
+        coef = [1.0, t, t2, tau, tau * t, tau * t2, p2, p2 * t, p2 * t2, p3, p3 * t, p3 * t2,
+                p4, p4 * t, p4 * t2, p5, p5 * t, p5 * t2]      # tau^p t^q, p < 6, q < 3
         return np.dot(coef, np.dot(maps.F3, w).reshape(_P_TAU * _P_T, -1))
 
     def _located_step(self, pair, maps, u):
