@@ -35,10 +35,10 @@ Bezier control values rejecting most bounds and, otherwise, the exact first exce
 cubic's monotone pieces, safeguarded Newton), so that a brief excursion past a knot between any
 two points of the step is seen.
 
-Measured (``benchmarks/bench_sim.py``, this 2-core machine, medians of 7 runs, while other jobs
-ran): the paper's SDOF case (4 s at 1 kHz, about 400 knot crossings) in 20-29 ms (140-200x real
-time; 63x before this scheme: 0.1 ms per crossing), the 3DOF case (10 s at 500 Hz) in 23-30 ms
-(330-430x; 195x before).
+Measured (``benchmarks/bench_sim.py``, medians of 7 runs on this 2-core machine while other jobs
+ran): the paper's SDOF case (4 s at 1 kHz, about 400 knot crossings) in 17-29 ms, 140-230x real
+time (the previous scheme, about 0.1 ms per crossing: 40-63x; 3.9x slower side by side); the
+3DOF case (10 s at 500 Hz) in 24-40 ms, 250-420x (previously 107-195x).
 """
 from __future__ import annotations
 
@@ -54,8 +54,9 @@ __all__ = ['RK4Integrator', 'rk4_reference', 'GRAZE_MARGIN']
 
 #: Relative distance to a knot within which an RK4 stage point counts as "near" (see _build).
 GRAZE_MARGIN = 1e-3
-#: Sample intervals per batch (speed only, not results): _MIN_BATCH or two more than the last
-#: stay in a region, doubled while no interval leaves its region, up to _MAX_BATCH.
+#: Sample intervals per batch (speed only, not results): after a crossing, _MIN_BATCH or two more
+#: than the batch's intervals before it, doubled while no interval leaves its region, up to
+#: _MAX_BATCH.
 _MIN_BATCH = 8
 _MAX_BATCH = 256
 #: Relative band about a region bound within which the batch check's verdict is re-taken with
