@@ -13,7 +13,7 @@ import numpy as np
 
 from .dpe import Problem, _mse_percent, solve_scaled
 
-__all__ = ['ExactFit', 'exact_fit']
+__all__ = ['ExactFit', 'ExactDesign', 'exact_fit']
 
 
 @dataclass
@@ -49,40 +49,88 @@ class ExactFit:
         return float(self.beta[self.index[name]])
 
 
+class ExactDesign:
+    """The exact-basis design of a window for a fixed set of knotted links.
+
+    Everything but the clip columns ``clip(delta_l, -xs_l, xs_l)`` is independent of the knot
+    values, so it is built once; :meth:`fit` fills in the clip columns of a copy and solves.
+    The fits are the same, to the last bit, as building the design from scratch.
+
+    Parameters
+    ----------
+    prob : Problem
+    knotted : iterable of int
+        Indices of the links with a knot (the others have one stiffness ``k``).
+    """
+
+    def __init__(self, prob: Problem, knotted):
+        desc = prob.desc
+        D, n = desc.n_dofs, prob.n
+        self.prob = prob
+        self.knotted = frozenset(knotted)
+        names = [f'{d}.m' for d in desc.dofs]
+        link_cols = []
+        for l, link in enumerate(desc.links):
+            start = len(names)
+            names.append(f'{link.name}.c')
+            if l in self.knotted:
+                names.extend([f'{link.name}.k2', f'{link.name}.dk'])
+            else:
+                names.append(f'{link.name}.k')
+            link_cols.append(slice(start, len(names)))
+        self.names = names
+        self.index = {k: j for j, k in enumerate(names)}
+        #: per knotted link: its clip column and the (row block, sign) of every DOF it acts on
+        self._clip = []
+        Ab = np.zeros((D * n, len(names) + 1), order='F')
+        for l in range(len(desc.links)):
+            cols = link_cols[l]
+            rows = []
+            for i in range(D):
+                sign = prob.B[l, i]
+                if sign != 0:
+                    r = slice(i * n, (i + 1) * n)
+                    Ab[r, cols.start] = sign * prob.ddelta[:, l]
+                    Ab[r, cols.start + 1] = sign * prob.delta[:, l]
+                    rows.append((r, sign))
+            if l in self.knotted:
+                self._clip.append((l, cols.start + 2, rows))
+        for i in range(D):
+            Ab[i * n:(i + 1) * n, i] = prob.acc[:, i]
+        Ab[:, -1] = prob.u.T.reshape(-1)
+        self._template = Ab
+        self._buf = np.empty(n)
+
+    def buffer(self) -> np.ndarray:
+        """A copy of the design with its knot-independent columns, for :meth:`fit`."""
+        return self._template.copy(order='F')
+
+    def fit(self, knots: dict, into: np.ndarray | None = None) -> ExactFit:
+        """Fit for the knots ``{link index: xs}`` (m) of the knotted links.
+
+        ``into`` is the design array to fill in (from :meth:`buffer`; the fit's ``A`` is a
+        view of it, valid until it is filled in again); default a new copy.
+        """
+        prob = self.prob
+        Ab = self.buffer() if into is None else into
+        clip = self._buf
+        for l, col, rows in self._clip:
+            xs = knots[l]
+            np.maximum(prob.delta[:, l], -xs, out=clip)
+            np.minimum(clip, xs, out=clip)                        # clip(delta, -xs, xs)
+            for r, sign in rows:
+                np.multiply(clip, sign, out=Ab[r, col])
+        A = Ab[:, :-1]
+        beta, cov_unit, cond, rss = solve_scaled(Ab, self.names, 'exact PWL fit')
+        resid = Ab[:, -1] - A @ beta
+        return ExactFit(beta, list(self.names), self.index, float(resid @ resid),
+                        resid.reshape(prob.desc.n_dofs, prob.n), A, cov_unit, cond)
+
+
 def exact_fit(prob: Problem, knots: dict) -> ExactFit:
     """Fit masses, dampers and stiffnesses for the knots ``{link index: xs or None}`` (m)."""
-    desc = prob.desc
-    D, n = desc.n_dofs, prob.n
-    names = [f'{d}.m' for d in desc.dofs]
-    link_cols = []
-    for l, link in enumerate(desc.links):
-        start = len(names)
-        names.append(f'{link.name}.c')
-        if knots.get(l) is not None:
-            names.extend([f'{link.name}.k2', f'{link.name}.dk'])
-        else:
-            names.append(f'{link.name}.k')
-        link_cols.append(slice(start, len(names)))
-    Ab = np.zeros((D * n, len(names) + 1), order='F')
-    A = Ab[:, :-1]
-    for l in range(len(desc.links)):
-        xs = knots.get(l)
-        block = np.empty((n, 2 if xs is None else 3))
-        block[:, 0] = prob.ddelta[:, l]
-        block[:, 1] = prob.delta[:, l]
-        if xs is not None:
-            np.clip(prob.delta[:, l], -xs, xs, out=block[:, 2])
-        for i in range(D):
-            sign = prob.B[l, i]
-            if sign != 0:
-                A[i * n:(i + 1) * n, link_cols[l]] = sign * block
-    for i in range(D):
-        A[i * n:(i + 1) * n, i] = prob.acc[:, i]
-    Ab[:, -1] = prob.u.T.reshape(-1)
-    beta, cov_unit, cond, rss = solve_scaled(Ab, names, 'exact PWL fit')
-    resid = Ab[:, -1] - A @ beta
-    return ExactFit(beta, names, {k: j for j, k in enumerate(names)}, float(resid @ resid),
-                    resid.reshape(D, n), A, cov_unit, cond)
+    design = ExactDesign(prob, [l for l, xs in knots.items() if xs is not None])
+    return design.fit(knots, into=design._template)
 
 
 def exact_parameters(prob: Problem, fit: ExactFit, knots: dict):
@@ -102,5 +150,5 @@ def exact_parameters(prob: Problem, fit: ExactFit, knots: dict):
 
 
 def exact_mse(prob: Problem, fit: ExactFit) -> float:
-    masses = np.array([fit.value(f'{d}.m') for d in prob.desc.dofs])
+    masses = [fit.value(f'{d}.m') for d in prob.desc.dofs]
     return _mse_percent(prob, fit.resid, masses)[0]

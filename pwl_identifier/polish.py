@@ -18,7 +18,7 @@ import numpy as np
 
 from .data import IdentificationError
 from .dpe import Problem, solve_scaled
-from .exact import exact_fit, exact_mse, exact_parameters
+from .exact import ExactDesign, exact_mse, exact_parameters
 from .result import IdentificationResult, PolishResult
 
 __all__ = ['polish_knots', 'knot_jacobian']
@@ -27,15 +27,14 @@ __all__ = ['polish_knots', 'knot_jacobian']
 def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
     """``(dA/dxs_l) beta`` for each knotted link ``l`` in ``order``: shape (n_dofs * n, len)."""
     desc, n = prob.desc, prob.n
-    G = np.zeros((desc.n_dofs * n, len(order)))
+    G = np.empty((n, len(order))) if prob.sdof else np.zeros((desc.n_dofs * n, len(order)))
     for j, l in enumerate(order):
         dk = fit.value(f'{desc.links[l].name}.dk')
-        d = prob.delta[:, l]
-        g = dk * np.sign(d) * (np.abs(d) > knots[l])
+        g = dk * np.sign(prob.delta[:, l]) * (prob.abs_delta[:, l] > knots[l])
         for i in range(desc.n_dofs):
             sign = prob.B[l, i]
             if sign != 0:
-                G[i * n:(i + 1) * n, j] = sign * g
+                np.multiply(g, sign, out=G[i * n:(i + 1) * n, j])
     return G
 
 
@@ -66,9 +65,15 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
         if est.extraction is not None and est.extraction.ok:
             knots[l] = float(est.extraction.xs)
     order = sorted(knots)
-    lo = {l: 1e-9 * prob.xd[l] for l in order}
-    hi = {l: (1 - 1e-9) * prob.xd[l] for l in order}
-    fit = exact_fit(prob, knots)
+    xd = prob.xd.tolist()
+    lo = {l: 1e-9 * xd[l] for l in order}
+    hi = {l: (1 - 1e-9) * xd[l] for l in order}
+    # The knot-independent columns are built once; two design buffers take turns: the
+    # current fit's and the trials'.
+    design = ExactDesign(prob, order)
+    bufs = [design.buffer(), design.buffer()]
+    cur = 0
+    fit = design.fit(knots, into=bufs[cur])
     it, converged = 0, not order
     while order and it < max_iter:
         it += 1
@@ -81,16 +86,21 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
         r = fit.resid.reshape(-1)
         # r = b - A beta; dr/dxs ~ -(I - P) G: the Gauss-Newton step solves (I - P) G step = r
         # in the least-squares sense (normal equations of the few knot unknowns).
-        try:
-            step = np.linalg.solve(PG.T @ PG, PG.T @ r)
-        except np.linalg.LinAlgError:
-            converged = False
-            break
+        M, v = PG.T @ PG, PG.T @ r
+        if M.shape == (1, 1):           # one knot: a scalar normal equation
+            if M[0, 0] == 0:
+                break
+            step = v / M[0, 0]
+        else:
+            try:
+                step = np.linalg.solve(M, v)
+            except np.linalg.LinAlgError:
+                break
         accepted = False
         for _ in range(40):
-            trial = {l: float(np.clip(knots[l] + step[j], lo[l], hi[l]))
-                     for j, l in enumerate(order)}
-            trial_fit = exact_fit(prob, {**knots, **trial})
+            trial = {l: min(max(knots[l] + s, lo[l]), hi[l])
+                     for l, s in zip(order, step.tolist())}
+            trial_fit = design.fit(trial, into=bufs[1 - cur])
             if trial_fit.rss <= fit.rss:
                 accepted = True
                 break
@@ -98,9 +108,9 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
         if not accepted:
             converged = True   # no descent direction left: a (local) minimum
             break
-        moved = max(abs(trial[l] - knots[l]) / prob.xd[l] for l in order)
+        moved = max(abs(trial[l] - knots[l]) / xd[l] for l in order)
         knots.update(trial)
-        fit = trial_fit
+        fit, cur = trial_fit, 1 - cur
         if moved < xtol:
             converged = True
             break
@@ -111,14 +121,18 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
 
 def _std_errors(prob, fit, knots, order):
     desc = prob.desc
-    G = knot_jacobian(prob, fit, knots, order) if order else np.zeros((fit.A.shape[0], 0))
-    J = np.hstack([fit.A, G])
-    N, p = J.shape
+    N, pA = fit.A.shape
+    p = pA + len(order)
     s2 = fit.rss / max(N - p, 1)
-    Jb = np.zeros((N, p + 1), order='F')
-    Jb[:, :p] = J
+    # [J_f, 0] with J_f = [A, (dA/dxs) beta]; a zero right-hand side (only the covariance).
+    Jb = np.empty((N, p + 1), order='F')
+    Jb[:, :pA] = fit.A
+    if order:
+        Jb[:, pA:p] = knot_jacobian(prob, fit, knots, order)
+    Jb[:, p] = 0.0
     try:
-        _, cov_unit, _, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in order], 'polish')
+        _, cov_unit, _, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in order], 'polish',
+                                         overwrite=True)
         cov = cov_unit * s2
     except IdentificationError:
         cov = np.full((p, p), np.nan)
