@@ -82,12 +82,13 @@ class _RegionMaps:
     b_lo, b_hi : the re-check band's edges (b_hi a list);  cut, row_sub, row_first : lists
     over rows;  sign, bnd, tol, band : lists per bound (``sign * delta <= bnd``, m);
     F3 : (18 (2n + 2 Lp), 1 + 2n + 3 nf) the polynomial RK4 step (state and ``P2 @ state``);
-    flip_link, flip_to : lists;  region : tuple of the links' branches;  nr : number of bounds.
+    flip_link, flip_to : lists;  region : tuple of the links' branches;  nr : number of bounds;
+    A, g : the region's field ``y' = A y + g + G u``.
     """
 
     __slots__ = ('Wst', 'Ys', 'Ypair', 'C', 'Ct', 'b', 'b_lo', 'b_hi', 'cut', 'row_sub',
                  'row_first', 'sign', 'bnd', 'tol', 'band', 'F3', 'flip_link', 'flip_to',
-                 'region', 'nr')
+                 'region', 'nr', 'A', 'g')
 
     def __init__(self, **kw):
         for k, v in kw.items():
@@ -313,7 +314,7 @@ class RK4Integrator:
                            tol=[1e-10 * max(abs(x), 1e-300) for x in bounds],
                            band=[_START_BAND * abs(x) for x in bounds],
                            F3=Fa.reshape(-1, M), flip_link=sel_rows,
-                           flip_to=flip_to, region=tuple(key), nr=nr)
+                           flip_to=flip_to, region=tuple(key), nr=nr, A=A, g=g)
 
     # ------------------------------------------------------------------ explicit step
     def _accel(self, x, v, u):
@@ -339,6 +340,26 @@ class RK4Integrator:
         out[:n] = x + (h / 6.0) * (v + 2.0 * v2 + 2.0 * v3 + v4)
         out[n:] = v + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         return out
+
+    def _kinked_step(self, y, u):
+        """One plain RK4 substep on the kinked equations (``locate_knots=False``): every stage
+        on the field of the branch region its point is in (the arithmetic of
+        :meth:`_explicit_step` up to rounding, a little faster); ``u`` = ``[u0, uh, u1]``."""
+        n, h = self.n, self.h
+        fu = np.dot(u.reshape(3, self.nf), self._G.T)          # the force term at 0, h/2, h
+        key, maps = self._region_key, self._region_maps
+        m = maps(key(y[:n]))
+        k1 = np.dot(m.A, y) + (m.g + fu[0])
+        P = y + (0.5 * h) * k1
+        m = maps(key(P[:n]))
+        k2 = np.dot(m.A, P) + (m.g + fu[1])
+        P = y + (0.5 * h) * k2
+        m = maps(key(P[:n]))
+        k3 = np.dot(m.A, P) + (m.g + fu[1])
+        P = y + h * k3
+        m = maps(key(P[:n]))
+        k4 = np.dot(m.A, P) + (m.g + fu[2])
+        return y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
 
     # ------------------------------------------------------------------ stepping
     def _fallback(self, z, maps, viol):
@@ -369,7 +390,7 @@ class RK4Integrator:
             if locate:
                 y, key = self._located_step(pair, maps, u)
             else:
-                y, key = self._explicit_step(pair[:n2], u[:nf], u[nf:2 * nf], u[2 * nf:]), None
+                y, key = self._kinked_step(pair[:n2], u), None
             j0 += js + 1
             m -= js + 1
             if m == 0:

@@ -187,8 +187,8 @@ class Simulator:
         :data:`DEFAULT_NOISE_WINDOW` s if unbounded.
     locate_knots : bool, optional
         Step exactly to every knot crossing (default; RK4 keeps its fourth order), or plain RK4
-        on the kinked equations (second order at the kinks; no faster: measured 1.0-1.4x the
-        default's time on the paper's cases).
+        on the kinked equations (second order at the kinks; about as fast as the default on the
+        paper's cases, ``benchmarks/bench_sim.py``).
 
     Notes
     -----
