@@ -37,8 +37,9 @@ two points of the step is seen.
 
 Measured (``benchmarks/bench_sim.py``, medians of 7 runs on this 2-core machine while other jobs
 ran): the paper's SDOF case (4 s at 1 kHz, about 400 knot crossings) in 17-29 ms, 140-230x real
-time (the previous scheme, about 0.1 ms per crossing: 40-63x; 3.9x slower side by side); the
-3DOF case (10 s at 500 Hz) in 24-40 ms, 250-420x (previously 107-195x).
+time (the previous scheme, about 0.1 ms per crossing: 40-63x; 3.6-3.9x slower side by side); the
+3DOF case (10 s at 500 Hz) in 22-40 ms, 250-440x (previously 107-195x; 1.9-2.3x). Plain RK4
+(``locate_knots=False``) takes about as long.
 """
 from __future__ import annotations
 
@@ -344,7 +345,7 @@ class RK4Integrator:
     def _kinked_step(self, y, u):
         """One plain RK4 substep on the kinked equations (``locate_knots=False``): every stage
         on the field of the branch region its point is in (the arithmetic of
-        :meth:`_explicit_step` up to rounding, a little faster); ``u`` = ``[u0, uh, u1]``."""
+        :meth:`_explicit_step` up to rounding, about 2x faster); ``u`` = ``[u0, uh, u1]``."""
         n, h = self.n, self.h
         fu = np.dot(u.reshape(3, self.nf), self._G.T)          # the force term at 0, h/2, h
         key, maps = self._region_key, self._region_maps
