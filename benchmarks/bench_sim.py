@@ -89,8 +89,8 @@ def speed(repeat):
             m = sim.n_samples if name == 'mdof3' else int(rate)
             diff = np.abs(sim.displacement[:m] - x_ivp[:m]).max() / np.abs(x_ivp[:m]).max()
             mode = 'located' if locate else 'plain'
-            print(f'{name:6s} {mode:8s} {sim.n_samples:7d} {sim.substeps:3d} {el:8.4f} {best:7.4f} '
-                  f'{duration / el:11.0f} {goal:5d} {el_ivp:11.3f} {el_ivp / el:6.0f} '
+            print(f'{name:6s} {mode:8s} {sim.n_samples:7d} {sim.substeps:3d} {el:8.4f} '
+                  f'{best:7.4f} {duration / el:11.0f} {goal:5d} {el_ivp:11.3f} {el_ivp / el:6.0f} '
                   f'{diff:22.2e}' + ('  (first 1 s)' if name == 'sdof' else ''))
 
 
