@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="RK4 steps per sample interval, 0 = default ('substeps')")
     p.add_argument('--plain-rk4', action='store_true',
                    help="plain RK4 through the PWL kinks instead of stepping to every knot "
-                        "crossing ('locate_knots: false'; faster, about second order)")
+                        "crossing ('locate_knots: false'; about as fast, about second order)")
     p.add_argument('--node-name', default=NODE_NAME, metavar='NAME',
                    help=f'YAML section applied after /** and the truth topic prefix '
                         f'(default {NODE_NAME})')

@@ -42,7 +42,7 @@ SETTINGS = (
             'RK4 steps per sample interval; 0 = the default (8, chosen by a convergence study)'),
     Setting('locate_knots', bool, True, None, None,
             'true: RK4 steps exactly to every knot crossing (fourth order); false: plain RK4 '
-            'through the kinks (about second order, somewhat faster)'),
+            'through the kinks (about second order, about as fast)'),
     Setting('noise', float, 0.0, 0.0, 10.0,
             'measurement noise std as a fraction of each channel RMS (0.05 = 5 %); 0 = none'),
     Setting('noise_window', float, 0.0, 0.0, 1e9,
