@@ -80,8 +80,10 @@ class Problem:
         self.B = B = desc.incidence()
         forced = [desc.dof_index(d) for d in desc.forced]
         force = X[:, :F]
-        self.acc, self.vel, self.disp = X[:, F:F + D], X[:, F + D:F + 2 * D], X[:, F + 2 * D:]
-        self._avd = X[:, F:]                     # [acc, vel, disp] side by side
+        self.acc, self.vel = X[:, F:F + D], X[:, F + D:F + 2 * D]
+        self.disp = X[:, F + 2 * D:F + 3 * D]
+        # [acc, vel, disp, scratch] of a single DOF side by side (for the PWL residual)
+        self._avdc = X[:, F:] if D == 1 else None
         self._forced = [i in forced for i in range(D)]
         var = _variance(X[:, :F + D], sums[:F + D]).tolist()
         self._var_acc = var[F:]
@@ -144,8 +146,8 @@ class Problem:
 
 
 def _stack_channels(data: SampleData, desc: SystemDescription):
-    """The channels side by side, ``[force, acceleration, velocity, displacement]``, and the
-    column sums.
+    """The channels side by side, ``[force, acceleration, velocity, displacement, scratch]``,
+    and the column sums (without the scratch column).
 
     Regular input (arrays of the right shapes, all finite) costs one copy and one summation
     pass; anything else goes through :meth:`SampleData.validated`, which names the problem.
@@ -158,12 +160,12 @@ def _stack_channels(data: SampleData, desc: SystemDescription):
         v = data.validated(desc)
         arrays = (v.force, v.acceleration, v.velocity, v.displacement)
     n = arrays[1].shape[0]
-    X = np.empty((n, 3 * D + F), order='F')
+    X = np.empty((n, 3 * D + F + 1), order='F')       # + a scratch column, left out below
     col = 0
     for arr, w in zip(arrays, widths):
         X[:, col:col + w] = arr
         col += w
-    sums = np.add.reduce(X, axis=0)
+    sums = np.add.reduce(X[:, :col], axis=0)
     # A NaN or Inf anywhere makes the sum of all samples non-finite (so may an overflow of
     # finite values: then validated() finds nothing wrong and the window goes on).
     if not checked and not math.isfinite(sum(sums.tolist())):
@@ -487,14 +489,15 @@ def _pwl_residual_ss(prob: Problem, masses, link_params) -> list:
     physical parameters ``(c, k1, k2, xs)`` (Eq. 1 written as ``k2 delta + (k1 - k2)
     clip(delta, -xs, xs)``; ``xs = None``: linear, stiffness ``k2``), N^2."""
     if prob.sdof:
-        # r = u - [a, v, x] @ (m, c, k2) - (k1 - k2) clip(x, -xs, xs)
+        # r = u - [a, v, x, clip(x, -xs, xs)] @ (m, c, k2, k1 - k2)
         ((c, k1, k2, xs),) = link_params
-        r = prob.u[:, 0] - prob._avd @ np.array((masses[0], c, k2))
-        if xs is not None:
-            clip = np.maximum(prob.delta[:, 0], -xs)
-            np.minimum(clip, xs, out=clip)
-            clip *= k1 - k2
-            r -= clip
+        avdc = prob._avdc
+        if xs is None:
+            r = prob.u[:, 0] - avdc[:, :3] @ np.array((masses[0], c, k2))
+        else:
+            np.maximum(prob.delta[:, 0], -xs, out=avdc[:, 3])
+            np.minimum(avdc[:, 3], xs, out=avdc[:, 3])
+            r = prob.u[:, 0] - avdc @ np.array((masses[0], c, k2, k1 - k2))
         return [float(r @ r)]
     f = np.empty_like(prob.delta)
     for l, (c, k1, k2, xs) in enumerate(link_params):
