@@ -14,6 +14,10 @@ and prints median times, ratios and each method's largest relative parameter err
 Goals (issue 2): two-step <= 3x the bare lstsq; polished <= 20x the bare lstsq and more
 accurate than the grid search; grid search >= 50x slower than the two-step.
 
+The floor, the two-step and the polished fit are timed in interleaved rounds (a share of each
+method's runs per round), so that a change of the machine's load during the run affects them
+alike; the medians are over all runs. The grid search is timed after them.
+
 Run: ``.venv/bin/python benchmarks/bench_identify.py [--repeat N] [--noise 0.05]``
 """
 import argparse
@@ -42,14 +46,19 @@ def paper_window(name, noise, seed):
     return desc, data
 
 
-def median_time(fn, repeat):
-    fn()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
+def median_times(fns, repeats, rounds=10):
+    """Median run time of every function of ``fns``, ``repeats[i]`` runs each, in ``rounds``
+    interleaved rounds."""
+    for fn in fns:
         fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+    times = [[] for _ in fns]
+    for r in range(rounds):
+        for fn, n, out in zip(fns, repeats, times):
+            for _ in range(n * (r + 1) // rounds - n * r // rounds):
+                t0 = time.perf_counter()
+                fn()
+                out.append(time.perf_counter() - t0)
+    return [float(np.median(t)) for t in times]
 
 
 def max_rel_error(params, truth, keys):
@@ -66,12 +75,14 @@ def bench(name, scheme, repeat, noise, seed, grid_bounds):
                     prob.u.T.reshape(-1))
     A, b = np.ascontiguousarray(Ab[:, :-1]), np.ascontiguousarray(Ab[:, -1])
 
-    t_lstsq = median_time(lambda: np.linalg.lstsq(A, b, rcond=None), repeat)
-    t_two = median_time(lambda: identify(data, desc, order=9, scheme=scheme), repeat)
-    t_pol = median_time(lambda: identify(data, desc, order=9, scheme=scheme, polish=True),
-                        max(repeat // 4, 5))
-    t_grid = median_time(lambda: grid_search_knot(data, desc, bounds=grid_bounds, n_grid=200),
-                         3)
+    t_lstsq, t_two, t_pol = median_times(
+        [lambda: np.linalg.lstsq(A, b, rcond=None),
+         lambda: identify(data, desc, order=9, scheme=scheme),
+         lambda: identify(data, desc, order=9, scheme=scheme, polish=True)],
+        [repeat, repeat, max(repeat // 4, 5)])
+    # After them: its many larger temporaries would leave the others a colder heap.
+    (t_grid,) = median_times(
+        [lambda: grid_search_knot(data, desc, bounds=grid_bounds, n_grid=200)], [5], rounds=1)
     two = identify(data, desc, order=9, scheme=scheme)
     pol = identify(data, desc, order=9, scheme=scheme, polish=True)
     grid = grid_search_knot(data, desc, bounds=grid_bounds, n_grid=200)

@@ -629,7 +629,9 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
     for l, link in enumerate(desc.links):
         beta, cov = est.link[l], est.link_cov[l]
         b = beta.tolist()
-        se = [_sqrt_clipped(v) for v in cov.diagonal().tolist()]
+        # sqrt(max(v, 0)) of every variance (NaN stays NaN)
+        se = [math.sqrt(v) if v > 0 else (0.0 if v <= 0 else math.nan)
+              for v in cov.diagonal().tolist()]
         xd_l = xd[l]
         if link.is_pwl:
             a, a_se = b[1:], se[1:]
@@ -667,8 +669,3 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
         mass_std_errors={d: math.sqrt(max(v, 0.0)) for d, v in zip(desc.dofs, mass_var)},
         links=links, mse_percent=mse_total, mse_by_dof=mse_by_dof, mse_pwl_percent=mse_pwl,
         condition_number=cond)
-
-
-def _sqrt_clipped(v: float) -> float:
-    """``sqrt(max(v, 0))`` of a variance (NaN stays NaN)."""
-    return math.sqrt(v) if v > 0 else (0.0 if v <= 0 else math.nan)

@@ -126,9 +126,10 @@ def extract_pwl_normalized(a1, a3, a5, *, se_a3=None, z=3.0, rtol=1e-6):
         ``eta_s, r1, r2`` are ``None`` unless ``status`` is ``LinkStatus.OK``.
     """
     a1, a3, a5 = float(a1), float(a3), float(a5)
-    for name, v in (('a1', a1), ('a3', a3), ('a5', a5)):
-        if not math.isfinite(v):
-            raise ValueError(f'{name} must be finite, got {v!r}')
+    if not (math.isfinite(a1) and math.isfinite(a3) and math.isfinite(a5)):
+        for name, v in (('a1', a1), ('a3', a3), ('a5', a5)):
+            if not math.isfinite(v):
+                raise ValueError(f'{name} must be finite, got {v!r}')
     t = math.inf
     if se_a3 is not None and math.isfinite(se_a3) and se_a3 > 0:
         t = abs(a3) / se_a3
