@@ -70,7 +70,7 @@ def bench(name, scheme, repeat, noise, seed, grid_bounds):
     truth = desc.truth
     keys = [k for k in truth if not k.endswith('.c')]
     prob = Problem(data, desc)
-    blocks = [_link_block(prob, l, 9) for l in range(len(desc.links))]
+    blocks = [_link_block(prob, lk, 9) for lk in range(len(desc.links))]
     Ab, _ = _design(prob, 9, list(range(desc.n_dofs)), list(range(len(desc.links))), blocks,
                     prob.u.T.reshape(-1))
     A, b = np.ascontiguousarray(Ab[:, :-1]), np.ascontiguousarray(Ab[:, -1])

@@ -73,8 +73,8 @@ class SampleData:
             try:
                 arr = np.asarray(raw, dtype=float)
             except (TypeError, ValueError):
-                raise IdentificationError(
-                    f'channel {name!r} must be a numeric array, got {type(raw).__name__}') from None
+                raise IdentificationError(f'channel {name!r} must be a numeric array, '
+                                          f'got {type(raw).__name__}') from None
             if arr.ndim == 1 and width == 1:
                 arr = arr[:, None]
             if arr.ndim == 1 and width == 0 and arr.size == 0:
@@ -98,4 +98,5 @@ class SampleData:
         if out['force'].shape[0] != n:
             out['force'] = np.zeros((n, 0))
         t = None if self.t is None else np.asarray(self.t, dtype=float)
-        return SampleData(out['acceleration'], out['velocity'], out['displacement'], out['force'], t)
+        return SampleData(out['acceleration'], out['velocity'], out['displacement'], out['force'],
+                          t)

@@ -2,7 +2,8 @@
 
 For every DOF ``i`` (Eqs. 22 and 24, with the sign convention of :mod:`pwl_identifier.system`)
 
-    m_i a_i + sum_l B[l, i] (c_l d(delta_l)/dt + sum_{k odd <= p} a_{l,k} P_k(delta_l / xd_l)) = u_i
+    m_i a_i + sum_l B[l, i] (c_l d(delta_l)/dt + sum_{k odd <= p} a_{l,k} P_k(delta_l / xd_l))
+        = u_i
 
 where ``delta = B x`` are the links' relative displacements and ``xd_l = max |delta_l|`` over the
 window (Eq. 3), so that ``|eta| <= 1``. A linear link has the single term ``k_l delta_l``. The
@@ -104,7 +105,7 @@ class Problem:
         if xd is None:
             self.xd = np.maximum.reduce(self.abs_delta, axis=0) if n else np.zeros(L)
         else:
-            self.xd = np.array([xd[l.name] for l in desc.links] if isinstance(xd, dict)
+            self.xd = np.array([xd[lk.name] for lk in desc.links] if isinstance(xd, dict)
                                else np.broadcast_to(xd, (L,)), dtype=float)
         self._check_excitation(forced)
 
@@ -141,8 +142,8 @@ class Problem:
     def var_acc(self) -> np.ndarray:
         return np.array(self._var_acc)
 
-    def eta(self, l: int) -> np.ndarray:
-        return self.delta[:, l] / self.xd[l]
+    def eta(self, lk: int) -> np.ndarray:
+        return self.delta[:, lk] / self.xd[lk]
 
 
 def _stack_channels(data: SampleData, desc: SystemDescription):
@@ -277,15 +278,15 @@ class _Columns:
         for i in dofs:
             self.slices[('m', i)] = len(self.names)
             self.names.append(f'{dof_names[i]}.m')
-        for l in unknown:
-            link = links[l]
+        for lk in unknown:
+            link = links[lk]
             start = len(self.names)
             self.names.append(f'{link.name}.c')
             if link.is_pwl:
                 self.names.extend(f'{link.name}.a{k}' for k in range(1, order + 1, 2))
             else:
                 self.names.append(f'{link.name}.k')
-            self.slices[('l', l)] = slice(start, len(self.names))
+            self.slices[('l', lk)] = slice(start, len(self.names))
 
 
 @lru_cache(maxsize=256)
@@ -294,17 +295,17 @@ def _columns(dof_names: tuple, links: tuple, order: int, dofs: tuple, unknown: t
     return _Columns(dof_names, links, order, dofs, unknown)
 
 
-def _link_block(prob: Problem, l: int, order: int, out=None) -> np.ndarray:
+def _link_block(prob: Problem, lk: int, order: int, out=None) -> np.ndarray:
     """Regressors of link ``l`` (n, ncol): ``[d(delta)/dt, P_1(eta), P_3(eta), ...]`` or
     ``[d(delta)/dt, delta]``; written into ``out`` when given."""
-    link = prob.desc.links[l]
+    link = prob.desc.links[lk]
     ncol = 1 + (order + 1) // 2 if link.is_pwl else 2
     block = np.empty((prob.n, ncol), order='F') if out is None else out
     if link.is_pwl:
-        _odd_basis(prob.delta[:, l], prob.xd[l], order, block[:, 1:])     # P_k(delta / xd)
+        _odd_basis(prob.delta[:, lk], prob.xd[lk], order, block[:, 1:])     # P_k(delta / xd)
     else:
-        block[:, 1] = prob.delta[:, l]
-    block[:, 0] = prob.ddelta[:, l]
+        block[:, 1] = prob.delta[:, lk]
+    block[:, 0] = prob.ddelta[:, lk]
     return block
 
 
@@ -321,25 +322,25 @@ def _design(prob: Problem, order: int, dofs, links, blocks, rhs):
     n, p = prob.n, len(cols.names)
     if len(dofs) == 1 and len(links) == 1 and prob.B[links[0], dofs[0]] == 1:
         # The common SDOF case: [a, block, b] side by side, no zero fill.
-        l = links[0]
+        lk = links[0]
         Ab = np.empty((n, p + 1), order='F')
         Ab[:, 0] = prob.acc[:, dofs[0]]
-        if blocks[l] is None:
-            blocks[l] = _link_block(prob, l, order, out=Ab[:, 1:p])
+        if blocks[lk] is None:
+            blocks[lk] = _link_block(prob, lk, order, out=Ab[:, 1:p])
         else:
-            Ab[:, 1:p] = blocks[l]
+            Ab[:, 1:p] = blocks[lk]
     else:
-        for l in links:
-            if blocks[l] is None:
-                blocks[l] = _link_block(prob, l, order)
+        for lk in links:
+            if blocks[lk] is None:
+                blocks[lk] = _link_block(prob, lk, order)
         Ab = np.zeros((n * len(dofs), p + 1), order='F')
         for r, i in enumerate(dofs):
             rows = slice(r * n, (r + 1) * n)
             Ab[rows, cols.slices[('m', i)]] = prob.acc[:, i]
-            for l in links:
-                sign = prob.B[l, i]
+            for lk in links:
+                sign = prob.B[lk, i]
                 if sign != 0:
-                    Ab[rows, cols.slices[('l', l)]] = sign * blocks[l]
+                    Ab[rows, cols.slices[('l', lk)]] = sign * blocks[lk]
     Ab[:, p] = rhs
     return Ab, cols
 
@@ -370,10 +371,10 @@ def _fit(prob, order, dofs, links, blocks, rhs, est, what='window', keep_blocks=
     for i in dofs:
         j = cols.slices[('m', i)]
         est.mass[i], est.mass_var[i] = float(beta[j]), float(cov_unit[j, j]) * s2
-    for l in links:
-        sl = cols.slices[('l', l)]
-        est.link[l] = beta[sl]
-        est.link_cov[l] = cov_unit[sl, sl] * s2
+    for lk in links:
+        sl = cols.slices[('l', lk)]
+        est.link[lk] = beta[sl]
+        est.link_cov[lk] = cov_unit[sl, sl] * s2
     return cond, ss
 
 
@@ -396,11 +397,11 @@ def _sequential_order(desc: SystemDescription):
         for i in range(desc.n_dofs):
             if i in done:
                 continue
-            touching = [l for l in range(len(desc.links)) if B[l, i] != 0]
-            has_known = i in forced or any(l in known_links for l in touching)
+            touching = [lk for lk in range(len(desc.links)) if B[lk, i] != 0]
+            has_known = i in forced or any(lk in known_links for lk in touching)
             if not has_known:
                 continue
-            unknown = [l for l in touching if l not in known_links]
+            unknown = [lk for lk in touching if lk not in known_links]
             plan.append((i, unknown))
             known_links.update(unknown)
             done.add(i)
@@ -425,16 +426,16 @@ def _solve_sequential(prob, order):
     known_force = {}
     for i, unknown in _sequential_order(desc):
         rhs = prob.u[:, i].copy()
-        for l, f in known_force.items():
-            if prob.B[l, i] != 0:
-                rhs -= prob.B[l, i] * f
+        for lk, f in known_force.items():
+            if prob.B[lk, i] != 0:
+                rhs -= prob.B[lk, i] * f
         cond, (ss[i],) = _fit(prob, order, [i], unknown, blocks, rhs, est,
                               f'equation of {desc.dofs[i]!r}', keep_blocks=True)
         conds.append(cond)
-        for l in unknown:
+        for lk in unknown:
             # The identified link force, N (a row-major block: the summation order of the
             # matrix-vector product, and so the rounding, is that of a standalone block).
-            known_force[l] = np.ascontiguousarray(blocks[l]) @ est.link[l]
+            known_force[lk] = np.ascontiguousarray(blocks[lk]) @ est.link[lk]
     return est, max(conds), ss
 
 
@@ -500,9 +501,9 @@ def _pwl_residual_ss(prob: Problem, masses, link_params) -> list:
             r = prob.u[:, 0] - avdc @ np.array((masses[0], c, k2, k1 - k2))
         return [float(r @ r)]
     f = np.empty_like(prob.delta)
-    for l, (c, k1, k2, xs) in enumerate(link_params):
-        spring = k2 * prob.delta[:, l] if xs is None else pwl_force(prob.delta[:, l], k1, k2, xs)
-        f[:, l] = c * prob.ddelta[:, l] + spring
+    for lk, (c, k1, k2, xs) in enumerate(link_params):
+        spring = k2 * prob.delta[:, lk] if xs is None else pwl_force(prob.delta[:, lk], k1, k2, xs)
+        f[:, lk] = c * prob.ddelta[:, lk] + spring
     r = prob.u - prob.acc * masses - f @ prob.B
     return np.einsum('ij,ij->j', r, r).tolist()
 
@@ -626,20 +627,20 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
     links = {}
     link_params = []
     xd = prob.xd.tolist()
-    for l, link in enumerate(desc.links):
-        beta, cov = est.link[l], est.link_cov[l]
+    for lk, link in enumerate(desc.links):
+        beta, cov = est.link[lk], est.link_cov[lk]
         b = beta.tolist()
         # sqrt(max(v, 0)) of every variance (NaN stays NaN)
         se = [math.sqrt(v) if v > 0 else (0.0 if v <= 0 else math.nan)
               for v in cov.diagonal().tolist()]
-        xd_l = xd[l]
+        xd_l = xd[lk]
         if link.is_pwl:
             a, a_se = b[1:], se[1:]
             n_a = len(a)
             ex = extract_pwl(a[0], a[1] if n_a > 1 else 0.0, a[2] if n_a > 2 else 0.0, xd_l,
                              se_a3=a_se[1] if n_a > 1 else None, z=z, rtol=rtol)
             if ex.ok:
-                beyond = int(np.count_nonzero(prob.abs_delta[:, l] > ex.xs))
+                beyond = int(np.count_nonzero(prob.abs_delta[:, lk] > ex.xs))
                 if beyond < max(3, min_beyond * prob.n):
                     ex = PwlExtraction(None, ex.k, ex.k, LinkStatus.KNOT_NOT_EXCITED, ex.k,
                                        t_a3=ex.t_a3)

@@ -70,10 +70,10 @@ class ExactDesign:
         self.knotted = frozenset(knotted)
         names = [f'{d}.m' for d in desc.dofs]
         link_cols = []
-        for l, link in enumerate(desc.links):
+        for lk, link in enumerate(desc.links):
             start = len(names)
             names.append(f'{link.name}.c')
-            if l in self.knotted:
+            if lk in self.knotted:
                 names.extend([f'{link.name}.k2', f'{link.name}.dk'])
             else:
                 names.append(f'{link.name}.k')
@@ -83,18 +83,18 @@ class ExactDesign:
         #: per knotted link: its clip column and the (row block, sign) of every DOF it acts on
         self._clip = []
         Ab = np.zeros((D * n, len(names) + 1), order='F')
-        for l in range(len(desc.links)):
-            cols = link_cols[l]
+        for lk in range(len(desc.links)):
+            cols = link_cols[lk]
             rows = []
             for i in range(D):
-                sign = prob.B[l, i]
+                sign = prob.B[lk, i]
                 if sign != 0:
                     r = slice(i * n, (i + 1) * n)
-                    Ab[r, cols.start] = sign * prob.ddelta[:, l]
-                    Ab[r, cols.start + 1] = sign * prob.delta[:, l]
+                    Ab[r, cols.start] = sign * prob.ddelta[:, lk]
+                    Ab[r, cols.start + 1] = sign * prob.delta[:, lk]
                     rows.append((r, sign))
-            if l in self.knotted:
-                self._clip.append((l, cols.start + 2, rows))
+            if lk in self.knotted:
+                self._clip.append((lk, cols.start + 2, rows))
         for i in range(D):
             Ab[i * n:(i + 1) * n, i] = prob.acc[:, i]
         Ab[:, -1] = prob.u.T.reshape(-1)
@@ -114,9 +114,9 @@ class ExactDesign:
         prob = self.prob
         Ab = self.buffer() if into is None else into
         clip = self._buf
-        for l, col, rows in self._clip:
-            xs = knots[l]
-            np.maximum(prob.delta[:, l], -xs, out=clip)
+        for lk, col, rows in self._clip:
+            xs = knots[lk]
+            np.maximum(prob.delta[:, lk], -xs, out=clip)
             np.minimum(clip, xs, out=clip)                        # clip(delta, -xs, xs)
             for r, sign in rows:
                 np.multiply(clip, sign, out=Ab[r, col])
@@ -129,7 +129,7 @@ class ExactDesign:
 
 def exact_fit(prob: Problem, knots: dict) -> ExactFit:
     """Fit masses, dampers and stiffnesses for the knots ``{link index: xs or None}`` (m)."""
-    design = ExactDesign(prob, [l for l, xs in knots.items() if xs is not None])
+    design = ExactDesign(prob, [lk for lk, xs in knots.items() if xs is not None])
     return design.fit(knots, into=design._template)
 
 
@@ -137,13 +137,13 @@ def exact_parameters(prob: Problem, fit: ExactFit, knots: dict):
     """Physical parameters (``to_dict`` keys) of an :class:`ExactFit`."""
     desc = prob.desc
     out = {f'{d}.m': fit.value(f'{d}.m') for d in desc.dofs}
-    for l, link in enumerate(desc.links):
+    for lk, link in enumerate(desc.links):
         out[f'{link.name}.c'] = fit.value(f'{link.name}.c')
-        if knots.get(l) is not None:
+        if knots.get(lk) is not None:
             k2 = fit.value(f'{link.name}.k2')
             out[f'{link.name}.k1'] = k2 + fit.value(f'{link.name}.dk')
             out[f'{link.name}.k2'] = k2
-            out[f'{link.name}.xs'] = float(knots[l])
+            out[f'{link.name}.xs'] = float(knots[lk])
         else:
             out[f'{link.name}.k'] = fit.value(f'{link.name}.k')
     return out

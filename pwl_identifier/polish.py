@@ -28,11 +28,11 @@ def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
     """``(dA/dxs_l) beta`` for each knotted link ``l`` in ``order``: shape (n_dofs * n, len)."""
     desc, n = prob.desc, prob.n
     G = np.empty((n, len(order))) if prob.sdof else np.zeros((desc.n_dofs * n, len(order)))
-    for j, l in enumerate(order):
-        dk = fit.value(f'{desc.links[l].name}.dk')
-        g = dk * np.sign(prob.delta[:, l]) * (prob.abs_delta[:, l] > knots[l])
+    for j, lk in enumerate(order):
+        dk = fit.value(f'{desc.links[lk].name}.dk')
+        g = dk * np.sign(prob.delta[:, lk]) * (prob.abs_delta[:, lk] > knots[lk])
         for i in range(desc.n_dofs):
-            sign = prob.B[l, i]
+            sign = prob.B[lk, i]
             if sign != 0:
                 np.multiply(g, sign, out=G[i * n:(i + 1) * n, j])
     return G
@@ -60,14 +60,14 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     """
     desc = prob.desc
     knots = {}
-    for l, link in enumerate(desc.links):
+    for lk, link in enumerate(desc.links):
         est = start.links[link.name]
         if est.extraction is not None and est.extraction.ok:
-            knots[l] = float(est.extraction.xs)
+            knots[lk] = float(est.extraction.xs)
     order = sorted(knots)
     xd = prob.xd.tolist()
-    lo = {l: 1e-9 * xd[l] for l in order}
-    hi = {l: (1 - 1e-9) * xd[l] for l in order}
+    lo = {lk: 1e-9 * xd[lk] for lk in order}
+    hi = {lk: (1 - 1e-9) * xd[lk] for lk in order}
     # The knot-independent columns are built once; two design buffers take turns: the
     # current fit's and the trials'.
     design = ExactDesign(prob, order)
@@ -98,8 +98,8 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
                 break
         accepted = False
         for _ in range(40):
-            trial = {l: min(max(knots[l] + s, lo[l]), hi[l])
-                     for l, s in zip(order, step.tolist())}
+            trial = {lk: min(max(knots[lk] + s, lo[lk]), hi[lk])
+                     for lk, s in zip(order, step.tolist())}
             trial_fit = design.fit(trial, into=bufs[1 - cur])
             if trial_fit.rss <= fit.rss:
                 accepted = True
@@ -108,7 +108,7 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
         if not accepted:
             converged = True   # no descent direction left: a (local) minimum
             break
-        moved = max(abs(trial[l] - knots[l]) / xd[l] for l in order)
+        moved = max(abs(trial[lk] - knots[lk]) / xd[lk] for lk in order)
         knots.update(trial)
         fit, cur = trial_fit, 1 - cur
         if moved < xtol:
@@ -137,8 +137,8 @@ def _std_errors(prob, fit, knots, order):
     except IdentificationError:
         cov = np.full((p, p), np.nan)
     idx = dict(fit.index)
-    for j, l in enumerate(order):
-        idx[f'{desc.links[l].name}.xs'] = fit.A.shape[1] + j
+    for j, lk in enumerate(order):
+        idx[f'{desc.links[lk].name}.xs'] = fit.A.shape[1] + j
     var = np.diag(cov)
 
     def se(name):
@@ -146,9 +146,9 @@ def _std_errors(prob, fit, knots, order):
         return float(math.sqrt(v)) if v >= 0 else math.nan
 
     out = {f'{d}.m': se(f'{d}.m') for d in desc.dofs}
-    for l, link in enumerate(desc.links):
+    for lk, link in enumerate(desc.links):
         out[f'{link.name}.c'] = se(f'{link.name}.c')
-        if l in knots:
+        if lk in knots:
             i2, idk = idx[f'{link.name}.k2'], idx[f'{link.name}.dk']
             v1 = cov[i2, i2] + cov[idk, idk] + 2 * cov[i2, idk]
             out[f'{link.name}.k1'] = float(math.sqrt(v1)) if v1 >= 0 else math.nan
