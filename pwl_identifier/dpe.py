@@ -242,7 +242,7 @@ def solve_scaled(Ab: np.ndarray, names, what='window', overwrite=False):
     R = qr[:p, :p] * _upper_mask(p)
     qtb = qr[:p, p]
     rss = float(qr[p, p] ** 2)
-    scale = np.sqrt(np.einsum('ij,ij->j', R, R))
+    scale = np.sqrt(np.add.reduce(R * R, axis=0))
     if not all(s > 0 for s in scale.tolist()):
         j = int(np.flatnonzero(~(scale > 0))[0])
         raise IdentificationError(f'{what}: the regressor of {names[j]!r} is identically zero')
@@ -381,7 +381,8 @@ def _fit(prob, order, dofs, links, blocks, rhs, est, what='window', keep_blocks=
 def _solve_joint(prob, order):
     D, L = prob.desc.n_dofs, len(prob.desc.links)
     est = _Estimates(D, L)
-    cond, ss = _fit(prob, order, range(D), range(L), [None] * L, prob.u.T.reshape(-1), est)
+    rhs = prob.u[:, 0] if D == 1 else prob.u.T.reshape(-1)
+    cond, ss = _fit(prob, order, range(D), range(L), [None] * L, rhs, est)
     return est, cond, ss
 
 
@@ -454,7 +455,8 @@ def _variance(x: np.ndarray, sums=None) -> np.ndarray:
     """Population variance of every column (``sums``: the column sums, if known)."""
     n = max(x.shape[0], 1)
     d = x - (np.add.reduce(x, axis=0) if sums is None else sums) / n
-    return np.einsum('ij,ij->j', d, d) / n
+    d *= d
+    return np.add.reduce(d, axis=0) / n
 
 
 def _mse_percent(prob: Problem, dof_resid: np.ndarray, masses):
@@ -514,7 +516,8 @@ def _extraction_std_errors(ex, a, cov):
     Analytic Jacobian of Eqs. (19)-(21) and (5): with ``q = a5 / a3``,
     ``d eta/d a5 = 7 / (33 eta a3)``, ``d eta/d a3 = -q d eta/d a5``; ``r1 = a1 - g1(eta) a3``,
     ``g1' = -(8/7) (eta^2 + 3 eta + 1) / (eta^2 (1 + eta)^3)``; ``r2 = a1 + g2(eta) a3``,
-    ``g2' = (8/7) eta (5 - eta^2) / (1 - eta^2)^3``. Scalar arithmetic (3 x 3).
+    ``g2' = (8/7) eta (5 - eta^2) / (1 - eta^2)^3``. Scalar arithmetic; ``cov`` is an array
+    (its leading 3 x 3 block is used) or a 3 x 3 nested list.
     """
     e, xd = ex.eta_s, ex.xs / ex.eta_s
     a3, a5 = float(a[1]), float(a[2])
@@ -527,8 +530,9 @@ def _extraction_std_errors(ex, a, cov):
     J = ((0.0, xd * de3, xd * de5),
          (1.0 / xd, (-g1 - a3 * g1p * de3) / xd, -a3 * g1p * de5 / xd),
          (1.0 / xd, (g2 + a3 * g2p * de3) / xd, a3 * g2p * de5 / xd))
-    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = \
-        np.asarray(cov, dtype=float)[:3, :3].tolist()
+    if not isinstance(cov, list):
+        cov = np.asarray(cov, dtype=float)[:3, :3].tolist()
+    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = cov
     out = []
     for j0, j1, j2 in J:                                   # diag(J C J^T)
         v = (j0 * (c00 * j0 + c01 * j1 + c02 * j2) + j1 * (c10 * j0 + c11 * j1 + c12 * j2)
@@ -639,20 +643,22 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
             n_a = len(a)
             ex = extract_pwl(a[0], a[1] if n_a > 1 else 0.0, a[2] if n_a > 2 else 0.0, xd_l,
                              se_a3=a_se[1] if n_a > 1 else None, z=z, rtol=rtol)
-            if ex.ok:
+            ok = ex.ok
+            if ok:
                 beyond = int(np.count_nonzero(prob.abs_delta[:, lk] > ex.xs))
                 if beyond < max(3, min_beyond * prob.n):
                     ex = PwlExtraction(None, ex.k, ex.k, LinkStatus.KNOT_NOT_EXCITED, ex.k,
                                        t_a3=ex.t_a3)
-            if ex.ok and n_a >= 3:
-                se_phys = _extraction_std_errors(ex, a, cov[1:, 1:])
+                    ok = False
+            if ok and n_a >= 3:
+                se_phys = _extraction_std_errors(ex, a, cov[1:4, 1:4].tolist())
                 fit = _series_fitness(a, ex.r1, ex.r2, ex.eta_s)
             else:
                 se_phys = (math.nan, math.nan, math.nan)
                 fit = math.nan
             links[link.name] = LinkEstimate(
                 name=link.name, spring=link.spring, c=b[0], c_se=se[0], xd=xd_l,
-                coefficients=beta[1:].copy(), coefficient_std_errors=np.array(a_se),
+                coefficients=np.array(a), coefficient_std_errors=np.array(a_se),
                 extraction=ex, xs_se=se_phys[0], k1_se=se_phys[1], k2_se=se_phys[2],
                 k_se=a_se[0] / xd_l, fitness=fit)
             link_params.append((b[0], ex.k1, ex.k2, ex.xs))
