@@ -80,7 +80,8 @@ def bench(name, scheme, repeat, noise, seed, grid_bounds):
          lambda: identify(data, desc, order=9, scheme=scheme),
          lambda: identify(data, desc, order=9, scheme=scheme, polish=True)],
         [repeat, repeat, max(repeat // 4, 5)])
-    # After them: its many larger temporaries would leave the others a colder heap.
+    # After them: interleaved with them, its 200 fits per run slowed them (the two-step by
+    # about a third, measured: colder caches).
     (t_grid,) = median_times(
         [lambda: grid_search_knot(data, desc, bounds=grid_bounds, n_grid=200)], [5], rounds=1)
     two = identify(data, desc, order=9, scheme=scheme)
