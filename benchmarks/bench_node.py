@@ -57,6 +57,8 @@ def main(argv=None) -> int:
     ap.add_argument('--order', type=int, default=9)
     ap.add_argument('--scheme', default='sequential')
     ap.add_argument('--polish', action='store_true')
+    ap.add_argument('--no-order-check', dest='order_check', action='store_false',
+                    help='identifier skips its order p + 2 check (one fit per window, not two)')
     ap.add_argument('--latest-only', action='store_true',
                     help='identifier keeps only the newest window while a fit runs')
     a = ap.parse_args(argv)
@@ -98,7 +100,8 @@ def main(argv=None) -> int:
 
         procs.start('identifier', node_command(
             'pwl_identifier.identifier_node', params=cfg, window=a.window, hop=a.hop,
-            order=a.order, scheme=a.scheme, polish=a.polish, latest_only=a.latest_only))
+            order=a.order, scheme=a.scheme, polish=a.polish, latest_only=a.latest_only,
+            order_check=a.order_check))
         ident_pid = procs.procs['identifier'].pid
         if not TestNode.wait_for(lambda: tn.node.count_publishers(
                 '/pwl_identifier_node/estimate') > 0, 20):
@@ -132,7 +135,8 @@ def main(argv=None) -> int:
 
     print(f'bench_node: 3-DOF chain (mdof3_paper), {a.rate:g} Hz, {a.spm} samples/message, '
           f'{a.duration:g} s real time; identifier window {a.window}, hop {a.hop}, p = {a.order}, '
-          f'{a.scheme}, polish {a.polish}, latest_only {a.latest_only}')
+          f'{a.scheme}, polish {a.polish}, order_check {a.order_check}, '
+          f'latest_only {a.latest_only}')
     if rc != 0:
         print(f'simulator exit code {rc}:\n{sim_out}')
     span = w1 - w0
