@@ -36,6 +36,8 @@ def test_table3_theoretical_row_matches_its_xd():
     assert np.allclose(a, [303.26, 127.12, 32.81, -32.17, -11.28, 17.67], atol=0.011)
 
 
+# quad may warn that rounding limits its own error estimate; the comparison below is the check
+@pytest.mark.filterwarnings('ignore::scipy.integrate.IntegrationWarning')
 @settings(max_examples=40, deadline=None)
 @given(k1=st.floats(0, 5e6), k2=st.floats(0, 5e6), eta_s=st.floats(0.02, 1.3),
        n=st.sampled_from([1, 3, 5, 7, 9, 11, 13]))
