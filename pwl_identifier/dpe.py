@@ -19,8 +19,9 @@ by least squares. Two schemes:
     the equations of its neighbours, and so on. Each equation is solved once, for its DOF's
     mass and the links not yet identified.
 
-Columns are scaled to unit norm before the SVD solve; the reported condition number is that of
-the scaled design matrix. Standard errors come from the least-squares covariance
+The least squares is solved by a Householder QR of the augmented design matrix ``[A, u]``
+(:func:`solve_scaled`); the reported condition number is that of the design matrix with its
+columns scaled to unit norm. Standard errors come from the least-squares covariance
 ``s^2 (A^T A)^-1``, ``s^2 = RSS / (N - n_unknowns)`` (for the sequential scheme, per equation,
 without the uncertainty propagated from earlier steps).
 """
