@@ -41,7 +41,7 @@ from .pwl import pwl_force
 from .result import IdentificationResult, LinkEstimate
 from .system import SystemDescription
 
-__all__ = ['identify', 'SCHEMES', 'Problem', 'solve_scaled']
+__all__ = ['identify', 'order_sensitivity', 'SCHEMES', 'Problem', 'solve_scaled']
 
 SCHEMES = ('joint', 'sequential')
 
@@ -601,7 +601,7 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     prob = Problem(data, desc, xd)
     result = _two_step(prob, order, scheme, z, rtol, min_beyond)
     if order_check:
-        result.order_sensitivity = _order_sensitivity(
+        result.order_sensitivity = order_sensitivity(
             result, _two_step(prob, order + 2, scheme, z, rtol, min_beyond))
     if polish:
         from .polish import polish_knots
@@ -610,8 +610,12 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     return result
 
 
-def _order_sensitivity(base, higher) -> dict:
-    """Relative change of every parameter of ``base`` in ``higher`` (inf where it vanished)."""
+def order_sensitivity(base, higher) -> dict:
+    """Relative change of every parameter of ``base`` in ``higher`` (inf where it vanished).
+
+    ``base`` and ``higher`` are :class:`IdentificationResult` of one window at orders ``p``
+    and ``p + 2`` (what ``identify(..., order_check=True)`` stores as ``order_sensitivity``).
+    """
     hp = higher.to_dict()
     out = {}
     for name, v in base.to_dict().items():

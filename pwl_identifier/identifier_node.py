@@ -42,6 +42,7 @@ from trajectory_msgs.msg import JointTrajectory
 from . import cdr
 from .diagnostics import ERROR, estimate_report, input_report
 from .stream import SampleAligner, SettingsError, WindowedIdentifier, validate_settings
+from .dpe import order_sensitivity
 from .system import DescriptionError, SystemDescription
 
 __all__ = ['PwlIdentifierNode', 'StartupError', 'main', 'NODE_NAME']
@@ -252,11 +253,17 @@ class PwlIdentifierNode(Node):
                              tolerance=s['align_tolerance'], max_pending=s['max_pending'])
 
     def _make_windowed(self, s) -> WindowedIdentifier:
+        # The order check (a second fit at p + 2) only feeds /diagnostics: it runs after the
+        # window's estimate is published, so it adds nothing to the estimate's latency.
+        check_order = s['order'] + 2
+        self._check_windowed = WindowedIdentifier(
+            self.desc, window=s['window'], hop=s['hop'], order=check_order, scheme=s['scheme'],
+            lowpass_hz=s['lowpass_hz'], sample_rate_hz=s['sample_rate_hz']) \
+            if s['order_check'] and check_order <= 49 else None
         return WindowedIdentifier(self.desc, window=s['window'], hop=s['hop'], order=s['order'],
                                   scheme=s['scheme'], polish=s['polish'],
                                   lowpass_hz=s['lowpass_hz'],
-                                  sample_rate_hz=s['sample_rate_hz'],
-                                  order_check=s['order_check'])
+                                  sample_rate_hz=s['sample_rate_hz'])
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         new = dict(self.settings)
@@ -338,7 +345,13 @@ class PwlIdentifierNode(Node):
             try:
                 est = windowed.fit(pw)
                 if windowed is self.windowed:          # not from before a settings change
+                    check = self._check_windowed
                     self._on_estimate(est, rx)
+                    if check is not None and est.ok:
+                        higher = check.fit(pw)
+                        if higher.ok:
+                            est.result.order_sensitivity = order_sensitivity(est.result,
+                                                                             higher.result)
             except Exception as exc:  # noqa: BLE001 - the worker must survive anything
                 self._extra_problems.append(('internal', f'fit: {exc!r}'))
             finally:

@@ -28,6 +28,7 @@ CASES = {
 
 @pytest.mark.parametrize('case', sorted(CASES))
 def test_replay_into_the_identifier_node_matches_offline(case):
+    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
     cfg, t_paper, tolerances = CASES[case]
@@ -43,6 +44,7 @@ def test_replay_into_the_identifier_node_matches_offline(case):
         got = tn.subscribe(JointState, '/pwl_identifier_node/estimate',
                            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
                            raw=True)
+        diags = tn.subscribe(DiagnosticArray, '/diagnostics')
         procs.start('node', node_command('pwl_identifier.identifier_node', params=SDOF))
         assert TestNode.wait_for(
             lambda: tn.node.count_publishers('/pwl_identifier_node/estimate') > 0, 30), \
@@ -51,6 +53,13 @@ def test_replay_into_the_identifier_node_matches_offline(case):
         assert procs.wait('play', 60) == 0, procs.output('play')
         assert TestNode.wait_for(lambda: len(got) >= len(windows), 20), \
             (len(got), procs.output('node'))
+        # the order check (on by default) reaches /diagnostics, after the estimates
+
+        def order_checked():
+            with tn.lock:
+                return any(kv.key == 'order_sensitivity_max' for d in diags for s in d.status
+                           for kv in s.values)
+        assert TestNode.wait_for(order_checked, 10), procs.output('node')
         with tn.lock:
             online = [cdr.decode_joint_state(bytes(m)) for m in got]
     assert len(online) == len(windows)
