@@ -34,7 +34,7 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ['CASES', 'main', 'converged', 'config_dir']
+__all__ = ['CASES', 'main', 'converged', 'config_dir', 'stop_process_group']
 
 #: case name -> (config file, title, namespace)
 CASES = {
@@ -150,6 +150,24 @@ class _Monitor:
         self.context.try_shutdown()
 
 
+def stop_process_group(proc: subprocess.Popen, timeout: float = 5.0) -> int | None:
+    """Stop a child started with ``start_new_session=True``: SIGINT, then SIGTERM, then SIGKILL
+    to its process group, waiting ``timeout``, 2 and 2 s; its return code (None if it outlived
+    even SIGKILL's wait)."""
+    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+        if proc.poll() is not None:
+            break
+        try:
+            os.killpg(proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            break
+        try:
+            proc.wait(wait)
+        except subprocess.TimeoutExpired:
+            pass
+    return proc.poll()
+
+
 class _Children:
     """Node processes of the demo, always stopped."""
 
@@ -176,18 +194,7 @@ class _Children:
 
     def stop_all(self):
         for proc in self.procs.values():
-            for sig, wait in ((signal.SIGINT, 5.0), (signal.SIGTERM, 2.0),
-                              (signal.SIGKILL, 2.0)):
-                if proc.poll() is not None:
-                    break
-                try:
-                    os.killpg(proc.pid, sig)
-                except (ProcessLookupError, PermissionError):
-                    break
-                try:
-                    proc.wait(wait)
-                except subprocess.TimeoutExpired:
-                    pass
+            stop_process_group(proc)
         self.procs.clear()
 
     def close(self):

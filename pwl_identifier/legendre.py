@@ -33,7 +33,7 @@ from numpy.polynomial import legendre as npleg
 
 from .pwl import normalize
 
-__all__ = ['legendre_odd_basis', 'legendre_values', 'theoretical_coefficients',
+__all__ = ['legendre_odd_basis', 'theoretical_coefficients',
            'theoretical_coefficients_normalized', 'pwl_normalized_energy', 'fitness_indicator',
            'series_fitness', 'odd_orders']
 
@@ -53,22 +53,6 @@ def _check_order(order) -> int:
     return order
 
 
-def legendre_values(eta, n_max: int) -> np.ndarray:
-    """``P_0 .. P_{n_max}`` at ``eta`` by Bonnet's recurrence, shape ``(n_max + 1,) + eta.shape``.
-
-    ``(n + 1) P_{n+1} = (2n + 1) eta P_n - n P_{n-1}`` (equivalent to Rodrigues' formula, Eq. 6).
-    """
-    eta = np.asarray(eta, dtype=float)
-    out = np.empty((max(n_max, 0) + 1,) + eta.shape)
-    out[0] = 1.0
-    if n_max >= 1:
-        out[1] = eta
-    for n in range(1, n_max):
-        out[n + 1] = ((2 * n + 1) * eta * out[n] - n * out[n - 1]) / (n + 1)
-    return out
-
-
-@lru_cache(maxsize=None)
 def _odd_power_to_legendre(order: int) -> np.ndarray:
     """``C`` with ``P_{2j+1}(eta) = sum_k C[k, j] eta^(2k+1)`` (exact rational constants)."""
     n = (order + 1) // 2

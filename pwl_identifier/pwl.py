@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ['pwl_force', 'pwl_stiffness', 'normalize', 'denormalize']
+__all__ = ['pwl_force', 'normalize', 'denormalize']
 
 
 def pwl_force(x, k1, k2, xs):
@@ -33,12 +33,6 @@ def pwl_force(x, k1, k2, xs):
     x = np.asarray(x, dtype=float)
     xs = np.asarray(xs, dtype=float)
     return k2 * x + (k1 - k2) * np.minimum(np.maximum(x, -xs), xs)
-
-
-def pwl_stiffness(x, k1, k2, xs):
-    """Tangent stiffness ``dy/dx`` of the PWL spring of Eq. (1), N/m (``k1`` at the knot)."""
-    x = np.asarray(x, dtype=float)
-    return np.where(np.abs(x) <= xs, k1, k2) * np.ones_like(x)
 
 
 def normalize(k1, k2, xs, xd):

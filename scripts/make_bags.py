@@ -12,11 +12,12 @@ Run from the repository root with the project's environment:
 """
 import argparse
 import os
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from pwl_identifier.demo import stop_process_group
 
 ROOT = Path(__file__).resolve().parents[1]
 BAGS = ROOT / 'bags'
@@ -38,16 +39,6 @@ def simulate(name):
                     '-o', str(BAGS / f'{name}.mcap'), *extra], check=True)
 
 
-def _stop(proc, timeout=10.0):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 def record_live():
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     env.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
@@ -55,10 +46,12 @@ def record_live():
     out = BAGS / f'{LIVE}.mcap'
     procs = []
     try:
-        rec = subprocess.Popen([str(BIN / 'pwl_bag'), 'record', str(out)], env=env)
+        rec = subprocess.Popen([str(BIN / 'pwl_bag'), 'record', str(out)], env=env,
+                               start_new_session=True)
         procs.append(rec)
         ident = subprocess.Popen([sys.executable, '-m', 'pwl_identifier.identifier_node',
-                                  '--ros-args', '--params-file', cfg], env=env)
+                                  '--ros-args', '--params-file', cfg], env=env,
+                                 start_new_session=True)
         procs.append(ident)
         time.sleep(3.0)   # let the recorder and the identifier subscribe
         sim = subprocess.run([sys.executable, '-m', 'pwl_sim.sim_node', '--ros-args',
@@ -70,7 +63,7 @@ def record_live():
         time.sleep(2.0)   # the last window's estimate and a diagnostics period
     finally:
         for proc in reversed(procs):
-            _stop(proc)
+            stop_process_group(proc, 10.0)
     if rec.returncode not in (0, None):
         raise SystemExit(f'pwl_bag record exited with {rec.returncode}')
 

@@ -20,13 +20,14 @@ import contextlib
 import fcntl
 import itertools
 import os
-import signal
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
+
+from pwl_identifier.demo import stop_process_group
 
 ROOT = Path(__file__).resolve().parent.parent
 PYTHON = sys.executable
@@ -168,17 +169,7 @@ class RosProcesses:
     def stop(self, name: str, timeout: float = 5.0) -> int:
         """SIGINT, then SIGTERM, then SIGKILL (to the child's own process group); return code."""
         proc = self.procs[name]
-        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-            if proc.poll() is not None:
-                break
-            try:
-                os.killpg(proc.pid, sig)
-            except (ProcessLookupError, PermissionError):
-                break
-            try:
-                proc.wait(wait)
-            except subprocess.TimeoutExpired:
-                pass
+        stop_process_group(proc, timeout)
         return proc.wait()
 
     def stop_all(self):
