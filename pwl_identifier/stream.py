@@ -27,9 +27,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, NamedTuple, Sequence
 
 import numpy as np
 
@@ -38,7 +37,7 @@ from .system import SystemDescription
 __all__ = [
     'CHANNELS', 'CHANNEL_FIELD', 'AlignedSamples', 'AlignerStats', 'SampleAligner',
     'PendingWindow', 'WindowEstimate', 'WindowedIdentifier', 'SettingsError', 'validate_settings',
-    'number_of_unknowns',
+    'number_of_unknowns', 'Problem', 'ProblemLog', 'short_list',
 ]
 
 #: The four sample channels (topic names), in the order the aligner anchors on.
@@ -89,7 +88,8 @@ def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: 
         sample rate is known.
     order_check : bool
         Also fit order p + 2 and report how much each estimate moves (a truncation-bias
-        indicator, see :func:`pwl_identifier.identify`).
+        indicator, see :func:`pwl_identifier.identify`); the window must then also exceed the
+        unknowns at order p + 2 (the check runs when p + 2 <= 49).
     sample_rate_hz : float
         Sample rate in Hz, 0 = estimate from the stream.
     """
@@ -107,6 +107,12 @@ def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: 
     if window <= need:
         raise SettingsError('window', f'must exceed the {need} unknowns of this system at '
                                       f'order {order}, got {window}')
+    if isinstance(order_check, (bool, np.bool_)) and order_check and order + 2 <= 49:
+        need2 = number_of_unknowns(desc, order + 2)
+        if window <= need2:
+            raise SettingsError('window', f'must exceed the {need2} unknowns of the order check '
+                                          f'at order {order + 2}, got {window} (or set '
+                                          f'order_check false)')
     if not is_int(hop) or hop < 1:
         raise SettingsError('hop', f'must be an integer >= 1, got {hop!r}')
     if scheme not in ('joint', 'sequential'):
@@ -123,6 +129,54 @@ def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: 
     if lowpass_hz > 0 and sample_rate_hz > 0 and lowpass_hz >= sample_rate_hz / 2:
         raise SettingsError('lowpass_hz', f'must be below the Nyquist frequency '
                                           f'{sample_rate_hz / 2:g} Hz, got {lowpass_hz:g}')
+
+
+# ====================================================================== problems
+def short_list(items: Sequence, limit: int = 8) -> str:
+    """``items`` as a list for a message, at most ``limit`` shown: ``['a', 'b', ...] and 19998
+    more`` (a hostile message must not blow up a log line or /diagnostics)."""
+    items = list(items)
+    if len(items) <= limit:
+        return repr(items)
+    return f'{items[:limit]!r}[:{limit}] and {len(items) - limit} more'
+
+
+class Problem(NamedTuple):
+    """Problems of one kind since the last :meth:`ProblemLog.take`.
+
+    ``message`` is the newest one, ``count`` how many there were, ``samples`` how many samples
+    they dropped in total (0 for problems that drop nothing).
+    """
+
+    kind: str
+    message: str
+    count: int = 1
+    samples: int = 0
+
+
+class ProblemLog:
+    """Problems counted per kind until taken: however many happen between two reports, each
+    kind is reported with its count and its newest message (bounded: one entry per kind)."""
+
+    MAX_MESSAGE = 400
+
+    def __init__(self):
+        self._kinds: dict = {}
+
+    def add(self, kind: str, message: str, samples: int = 0):
+        if len(message) > self.MAX_MESSAGE:
+            message = message[:self.MAX_MESSAGE - 3] + '...'
+        count, n, _ = self._kinds.get(kind, (0, 0, ''))
+        self._kinds[kind] = (count + 1, n + int(samples), message)
+
+    def take(self) -> list[Problem]:
+        """The problems since the last take, one per kind (and forget them)."""
+        out = [Problem(k, m, c, n) for k, (c, n, m) in self._kinds.items()]
+        self._kinds = {}
+        return out
+
+    def __len__(self) -> int:
+        return len(self._kinds)
 
 
 # ====================================================================== alignment
@@ -190,6 +244,9 @@ class AlignerStats:
     out_of_order: int = 0        # rows older than the newest on their channel (not a loop)
     stale_generation: int = 0    # rows of a channel still on the run before a reset
     overflow: int = 0            # rows pruned to bound memory (a channel far behind/silent)
+    outliers: int = 0            # rows of a jump forward the channel did not go on with
+    resyncs: int = 0             # a channel went on older than its newest: resynchronised
+    rate_changes: int = 0        # the stream contradicted the sample period: re-estimated
     resets: int = 0              # time went backwards: window and pending samples reset
     gaps: int = 0                # holes of more than 1.5 periods in the aligned stream
     aligned: int = 0
@@ -210,8 +267,9 @@ class AlignerStats:
 
 
 class _Channel:
-    __slots__ = ('name', 'columns', 't', 'v', 'last_t', 'hist', 'gen', 'names_cache',
-                 'first_times')
+    __slots__ = ('name', 'columns', 'column_set', 't', 'v', 'last_t', 'hist', 'gen',
+                 'names_cache', 'first_times', 'cand', 'behind_n', 'behind_last', 'raw_last',
+                 'rate_d', 'rate_med')
 
     def __init__(self, name: str, columns: tuple[str, ...], history: int):
         self.name = name
@@ -221,14 +279,27 @@ class _Channel:
         self.last_t = _NO_TIME
         self.hist = np.empty(0, np.int64)
         self.gen = 0
+        self.column_set = frozenset(columns)
         self.names_cache: dict = {}
         self.first_times: list = []
+        self.cand: list = []          # a jump forward awaiting confirmation: [(t, v, bad)]
+        self.behind_n = 0             # consecutive in-order rows older than the newest
+        self.behind_last = _NO_TIME
+        self.raw_last = _NO_TIME      # newest time seen (accepted or not), for the rate check
+        self.rate_d: list = []        # recent sample spacings, ns
+        self.rate_med = 0             # their median at the last check, ns (0 = none yet)
+
+    def cand_size(self) -> int:
+        return sum(int(c[0].shape[0]) for c in self.cand)
 
     def clear(self):
         self.t = self.t[:0]
         self.v = self.v[:0]
         self.last_t = _NO_TIME
         self.hist = self.hist[:0]
+        self.cand = []
+        self.behind_n = 0
+        self.behind_last = _NO_TIME
 
 
 class SampleAligner:
@@ -254,6 +325,22 @@ class SampleAligner:
     max_pending : int
         Most samples held per channel while waiting for the other channels (bounded memory;
         the oldest beyond it are dropped and counted as ``overflow``).
+    max_jump : float
+        A channel jumping forward by more than this many sample periods is held until
+        ``confirm`` samples go on from there (a real gap: nothing is lost); if the channel goes
+        on from before the jump instead, the jump was a stray stamp (e.g. a sample stamped an
+        hour ahead): it is dropped and counted as ``outliers``.
+    confirm : int
+        Samples that confirm a jump forward (see ``max_jump``).
+    resync : int
+        A channel delivering this many consecutive in-order samples older than its newest one
+        (e.g. after a confirmed jump that was a stray block) is resynchronised on them, as if
+        time had gone backwards (window reset), instead of dropping its samples for good.
+
+    The sample period is checked against the stream all along: when every channel's recent
+    spacing contradicts it by more than 30 % (e.g. a simulator restarted at another rate), an
+    estimated period is re-estimated and the alignment reset (``rate_changes``); a given period
+    is kept, and the contradiction reported (``rate`` problem).
 
     Notes
     -----
@@ -265,7 +352,8 @@ class SampleAligner:
     """
 
     def __init__(self, desc: SystemDescription, sample_period_ns: int | None = None,
-                 tolerance: float = 0.25, history: int = 2048, max_pending: int = 20000):
+                 tolerance: float = 0.25, history: int = 2048, max_pending: int = 20000,
+                 max_jump: float = 1000.0, confirm: int = 16, resync: int = 32):
         if not (isinstance(tolerance, (int, float)) and 0 < tolerance < 0.5):
             raise SettingsError('align_tolerance', f'must be in (0, 0.5), got {tolerance!r}')
         if sample_period_ns is not None and (sample_period_ns < 0):
@@ -274,6 +362,12 @@ class SampleAligner:
             raise SettingsError('history', f'must be >= 1, got {history!r}')
         if int(max_pending) < 1:
             raise SettingsError('max_pending', f'must be >= 1, got {max_pending!r}')
+        if not max_jump > 1 or int(confirm) < 1 or int(resync) < 1:
+            raise SettingsError('max_jump', f'need max_jump > 1, confirm >= 1, resync >= 1, got '
+                                            f'{max_jump!r}, {confirm!r}, {resync!r}')
+        self.max_jump = float(max_jump)
+        self.confirm = int(confirm)
+        self.resync = int(resync)
         self.desc = desc
         self.tolerance = float(tolerance)
         self.history = int(history)
@@ -284,8 +378,8 @@ class SampleAligner:
                 'force': desc.forced}
         self._ch = {c: _Channel(c, tuple(cols[c]), self.history) for c in self.channels}
         self.stats = AlignerStats()
-        #: Recent problems, ``(kind, message)``; :meth:`take_problems` empties it.
-        self.problems: deque = deque(maxlen=64)
+        #: Problems since the last :meth:`take_problems`, counted per kind.
+        self.problems = ProblemLog()
         self._period = self._given_period
         self._gen = 0
         self._lead_max = _NO_TIME
@@ -307,13 +401,18 @@ class SampleAligner:
         """Samples waiting per channel."""
         return {c: int(ch.t.shape[0]) for c, ch in self._ch.items()}
 
-    def take_problems(self) -> list[tuple[str, str]]:
-        out = list(self.problems)
-        self.problems.clear()
-        return out
+    def take_problems(self) -> list[Problem]:
+        """Problems since the last call, one :class:`Problem` per kind (count, samples
+        dropped, newest message)."""
+        return self.problems.take()
 
-    def _problem(self, kind: str, message: str):
-        self.problems.append((kind, message))
+    def _problem(self, kind: str, message: str, samples: int = 0):
+        self.problems.add(kind, message, samples)
+
+    @property
+    def max_jump_ns(self) -> int:
+        """Largest forward step taken at once, ns (0 while the period is unknown)."""
+        return int(self.max_jump * self._period) if self._period else 0
 
     # ------------------------------------------------------------------ input
     def push_block(self, channel: str, block: Any) -> AlignedSamples:
@@ -376,20 +475,20 @@ class SampleAligner:
         if k == 0:
             return self._empty()
         names = tuple(names)
-        cols = self._columns(ch, names)
+        cols = self._columns(ch, names, k)
         if cols is None:
             return self._empty()
         vals = np.asarray(values, dtype=float)
         if vals.ndim != 2 or vals.shape[0] != k:
             self.stats.bad_messages += 1
             self._problem('bad_message', f'{channel}: values of shape {vals.shape} for {k} '
-                                         f'sample time(s)')
+                                         f'sample time(s)', k)
             return self._empty()
         if vals.shape[1] != len(names):
             # the decoder marks wrong-length points with NaN; a foreign caller may not
             self.stats.bad_messages += 1
             self._problem('bad_message', f'{channel}: {vals.shape[1]} value columns for '
-                                         f'{len(names)} joint names')
+                                         f'{len(names)} joint names', k)
             return self._empty()
         vals = vals[:, cols]
         bad_field = np.zeros(k, bool) if missing_field is None else \
@@ -400,6 +499,10 @@ class SampleAligner:
 
     def flush(self) -> AlignedSamples:
         """Decide every pending sample (end of data): match what can be matched, drop the rest."""
+        for ch in self._ch.values():         # a jump forward nothing contradicted: keep it
+            parts, ch.cand = ch.cand, []
+            for p in parts:
+                self._ingest_checked(ch, *p)
         out = self._decide(final=True)
         return out
 
@@ -414,25 +517,27 @@ class SampleAligner:
     def _empty(self, reset: bool = False) -> AlignedSamples:
         return AlignedSamples.empty(self.desc.n_dofs, len(self.desc.forced), reset)
 
-    def _columns(self, ch: _Channel, names: tuple) -> np.ndarray | None:
+    def _columns(self, ch: _Channel, names: tuple, k: int = 0) -> np.ndarray | None:
         hit = ch.names_cache.get(names)
         if hit is None:
-            index = {}
-            dup = sorted({n for n in names if names.count(n) > 1})
+            index: dict = {}
+            dup: dict = {}                      # O(n): one pass, no names.count per name
             for i, n in enumerate(names):
-                index.setdefault(n, i)
+                if index.setdefault(n, i) != i:
+                    dup[n] = None
             missing = [c for c in ch.columns if c not in index]
-            unknown = [n for n in names if n not in ch.columns]
+            unknown = [n for n in index if n not in ch.column_set]
             if dup:
-                hit = (None, 'bad_message', f'{ch.name}: joint name(s) {dup} listed twice')
+                hit = (None, 'bad_message', f'{ch.name}: joint name(s) '
+                                            f'{short_list(sorted(dup))} listed twice')
             elif missing:
                 hit = (None, 'missing_names', f'{ch.name}: message lacks joint(s) {missing} of '
-                                              f'the description (got {list(names)})')
+                                              f'the description (got {short_list(names)})')
             else:
                 cols = np.array([index[c] for c in ch.columns], dtype=np.intp)
                 what = 'joint name(s) not forced in the description' if ch.name == 'force' \
                     else 'unknown joint name(s)'
-                msg = f'{ch.name}: ignored {what} {unknown}' if unknown else None
+                msg = f'{ch.name}: ignored {what} {short_list(unknown)}' if unknown else None
                 hit = (cols, 'unknown_names' if unknown else None, msg)
             if len(ch.names_cache) > 64:
                 ch.names_cache.clear()
@@ -440,7 +545,7 @@ class SampleAligner:
         cols, kind, msg = hit
         if cols is None:
             self.stats.bad_messages += 1
-            self._problem(kind, msg)
+            self._problem(kind, msg, k)
             return None
         if kind is not None:
             self.stats.unknown_names += 1
@@ -459,15 +564,132 @@ class SampleAligner:
                 self._period = int(np.median(d))
 
     def _ingest(self, ch: _Channel, t: np.ndarray, vals: np.ndarray, bad_field: np.ndarray):
-        """Split a block at backward steps and process each non-decreasing part."""
+        """Split a block at backward steps and at jumps forward; process each part."""
+        self._check_rate(ch, t)
         tol = self.tolerance_ns
-        steps = np.flatnonzero(np.diff(t) < -tol) + 1
+        d = np.diff(t)
+        cut = d < -tol
+        jump = self.max_jump_ns
+        if jump:
+            cut |= d > jump
+        steps = np.flatnonzero(cut) + 1
+        if not steps.size:
+            self._ingest_part(ch, t, vals, bad_field)
+            return
         start = 0
         for stop in list(steps) + [t.shape[0]]:
             self._ingest_part(ch, t[start:stop], vals[start:stop], bad_field[start:stop])
             start = stop
 
+    def _check_rate(self, ch: _Channel, t: np.ndarray):
+        """Compare the spacing of this channel's samples with the period (N4)."""
+        if not self._period or not t.shape[0]:
+            if t.shape[0]:
+                ch.raw_last = int(t[-1])
+            return
+        d = np.diff(t) if ch.raw_last == _NO_TIME else np.diff(t, prepend=ch.raw_last)
+        ch.raw_last = max(ch.raw_last, int(t[-1]))
+        d = d[(d > 0) & (d < 100 * self._period)]
+        if d.size:
+            ch.rate_d.extend(d[-64:].tolist())
+        if len(ch.rate_d) < 16:
+            return
+        # the spacing: a low quantile, so lost samples (longer steps) do not look like a
+        # slower rate, while a faster rate (steps shorter than the period) shows at once
+        med = int(np.percentile(ch.rate_d, 20))
+        ch.rate_d = []
+        ch.rate_med = med
+        if abs(med / self._period - 1) <= 0.3:
+            return
+        if self._given_period:
+            self._problem('rate', f'{ch.name}: samples {med * 1e-9:.6g} s apart contradict '
+                                  f'sample_rate_hz {1e9 / self._given_period:.6g} (period '
+                                  f'{self._given_period * 1e-9:.6g} s)')
+            return
+        meds = [c.rate_med for c in self._ch.values()]
+        if not all(meds) or max(meds) > 1.3 * min(meds) or \
+                not all(abs(m / self._period - 1) > 0.3 for m in meds):
+            self._problem('rate', f'{ch.name}: samples {med * 1e-9:.6g} s apart, the sample '
+                                  f'period is {self._period * 1e-9:.6g} s (other topics: '
+                                  f'{", ".join(f"{m * 1e-9:.3g} s" for m in meds)})')
+            return
+        # every channel agrees on another rate (a restart at another rate): re-estimate
+        new = int(np.median(meds))
+        old = self._period
+        self._period = new
+        self.stats.rate_changes += 1
+        self._problem('rate', f'the stream\'s sample period changed from {old * 1e-9:.6g} s '
+                              f'to {new * 1e-9:.6g} s: re-estimated, window reset')
+        self._gen += 1
+        for c in self._ch.values():
+            lost = int(c.t.shape[0]) + c.cand_size()
+            if lost:
+                self.stats.stale_generation += lost
+                self._problem('stale_generation', f'{c.name}: {lost} sample(s) at the old rate '
+                                                  f'dropped', lost)
+            c.clear()
+            c.gen = self._gen
+            c.rate_med = 0
+            c.rate_d = []
+        self._lead_max = _NO_TIME
+        self._jump = 0
+        self._last_aligned = _NO_TIME
+        self._reset_pending = True
+
     def _ingest_part(self, ch: _Channel, t, vals, bad_field):
+        """A jump forward waits for ``confirm`` samples going on from it (N2)."""
+        jump = self.max_jump_ns
+        if ch.cand:
+            last = int(ch.cand[-1][0][-1])
+            if ch.gen == self._gen and t[0] > last + self.tolerance_ns and \
+                    t[0] - last <= jump:
+                ch.cand.append((t, vals, bad_field))
+                if ch.cand_size() >= self.confirm:
+                    parts, ch.cand = ch.cand, []
+                    for p in parts:
+                        self._ingest_checked(ch, *p)
+                return
+            self._drop_candidate(ch)
+        if jump and ch.gen == self._gen and ch.last_t != _NO_TIME and \
+                t[0] > ch.last_t + jump and t.shape[0] < self.confirm:
+            ch.cand = [(t, vals, bad_field)]
+            return
+        self._ingest_checked(ch, t, vals, bad_field)
+
+    def _drop_candidate(self, ch: _Channel):
+        n = ch.cand_size()
+        if n:
+            ahead = int(ch.cand[0][0][0]) - ch.last_t
+            self.stats.outliers += n
+            self._problem('outliers', f'{ch.name}: {n} sample(s) stamped {ahead * 1e-9:.6g} s '
+                                      f'ahead of the stream dropped (the stream went on from '
+                                      f'before them)', n)
+        ch.cand = []
+
+    def _new_run(self, ch: _Channel, t0: int):
+        """Time went backwards on ``ch``: whatever is pending belongs to the old run."""
+        jump = int(ch.last_t - t0)
+        self._gen += 1
+        ch.gen = self._gen
+        for other in self._ch.values():   # pending samples belong to the old run
+            lost = int(other.t.shape[0])
+            if lost:
+                self.stats.stale_generation += lost
+                self._problem('stale_generation', f'{other.name}: {lost} pending sample(s) '
+                                                  f'of the old run dropped', lost)
+            other.t, other.v = other.t[:0], other.v[:0]
+            if other is not ch:
+                self._drop_candidate(other)
+        ch.clear()
+        self._jump = jump
+        self._lead_max = int(t0)
+        self._last_aligned = _NO_TIME
+        self._reset_pending = True
+        self.stats.resets += 1
+        self._problem('reset', f'{ch.name}: time went backwards by {jump * 1e-9:.6g} s '
+                               f'(bag looping?): window reset')
+
+    def _ingest_checked(self, ch: _Channel, t, vals, bad_field):
         tol = self.tolerance_ns
         st = self.stats
         if ch.gen < self._gen:
@@ -476,30 +698,22 @@ class SampleAligner:
                     (ch.hist.size == 0 or t[0] < ch.hist[0] - tol):
                 ch.clear()                      # its own backward jump: it joins the new run
                 ch.gen = self._gen
-            elif t[0] <= self._lead_max + self._jump // 2:
+            elif ch.last_t == _NO_TIME or t[0] <= self._lead_max + self._jump // 2:
                 ch.clear()                      # its times fit the new run (a glitch elsewhere)
                 ch.gen = self._gen
             else:
-                st.stale_generation += t.shape[0]
+                n = int(t.shape[0])
+                st.stale_generation += n
+                self._problem('stale_generation', f'{ch.name}: {n} sample(s) of the run before '
+                                                  f'the last reset dropped', n)
                 return
         elif ch.last_t != _NO_TIME and t[0] < ch.last_t - tol and \
                 (ch.hist.size == 0 or t[0] < ch.hist[0] - tol):
             # time went backwards beyond anything remembered: a new run (bag looping)
-            jump = int(ch.last_t - t[0])
-            self._gen += 1
-            ch.gen = self._gen
-            for other in self._ch.values():   # pending samples belong to the old run
-                other.t, other.v = other.t[:0], other.v[:0]
-            ch.clear()
-            self._jump = jump
-            self._lead_max = int(t[0])
-            self._last_aligned = _NO_TIME
-            self._reset_pending = True
-            st.resets += 1
-            self._problem('reset', f'{ch.name}: time went backwards by {jump * 1e-9:.6g} s '
-                                   f'(bag looping?): window reset')
+            self._new_run(ch, int(t[0]))
         d = np.diff(t)
         if (ch.last_t == _NO_TIME or t[0] > ch.last_t + tol) and (d.size == 0 or d.min() > tol):
+            ch.behind_n = 0
             self._accept(ch, t, vals, bad_field)      # the usual case: all new, in order
             return
         keep = np.ones(t.shape[0], bool)
@@ -511,21 +725,43 @@ class SampleAligner:
             lo = np.abs(t - ch.hist[np.maximum(j - 1, 0)])
             hi = np.abs(ch.hist[np.minimum(j, ch.hist.size - 1)] - t)
             keep &= ~(np.minimum(lo, hi) <= tol)
+        # out of order (older than the newest of this channel, inside the remembered history)
+        old = keep & (t < ch.last_t - tol) if ch.last_t != _NO_TIME else np.zeros_like(keep)
+        n_old = int(old.sum())
+        if n_old:
+            # in-order samples that keep coming older than the newest: the newest was a stray
+            # (e.g. a block stamped in the future): resynchronise on them rather than drop
+            # this channel for good (N2)
+            ot = t[old]
+            go_on = ch.behind_n and ot[0] > ch.behind_last + tol
+            ch.behind_n = ch.behind_n + n_old if go_on else n_old
+            ch.behind_last = int(ot[-1])
+            if ch.behind_n >= self.resync:
+                ahead = ch.last_t - int(ot[-1])
+                st.resyncs += 1
+                self._problem('resync', f'{ch.name}: {ch.behind_n} samples in a row up to '
+                                        f'{ahead * 1e-9:.6g} s older than its newest: '
+                                        f'resynchronised on them')
+                ch.hist = ch.hist[:0]           # forget the stray: the next step is a new run
+                i0 = int(np.argmax(old))
+                if i0:                          # repeats of remembered times before them
+                    st.duplicates += i0
+                    self._problem('duplicates', f'{ch.name}: {i0} duplicated sample(s) '
+                                                f'dropped', i0)
+                self._ingest_checked(ch, t[i0:], vals[i0:], bad_field[i0:])
+                return
         n_dup = int((~keep).sum())
         if n_dup:
             st.duplicates += n_dup
-            self._problem('duplicates', f'{ch.name}: {n_dup} duplicated sample(s) dropped')
-        # out of order (older than the newest of this channel, inside the remembered history)
-        if ch.last_t != _NO_TIME:
-            old = keep & (t < ch.last_t - tol)
-            n_old = int(old.sum())
-            if n_old:
-                st.out_of_order += n_old
-                keep &= ~old
-                self._problem('out_of_order', f'{ch.name}: {n_old} sample(s) older than the '
-                                              f'newest dropped')
+            self._problem('duplicates', f'{ch.name}: {n_dup} duplicated sample(s) dropped', n_dup)
+        if n_old:
+            st.out_of_order += n_old
+            keep &= ~old
+            self._problem('out_of_order', f'{ch.name}: {n_old} sample(s) older than the '
+                                          f'newest dropped', n_old)
         if not keep.any():
             return
+        ch.behind_n = 0
         self._accept(ch, t[keep], vals[keep], bad_field[keep])
 
     def _accept(self, ch: _Channel, t, vals, bad_field):
@@ -541,10 +777,12 @@ class SampleAligner:
         if n_field:
             st.missing_field += n_field
             self._problem('missing_field', f'{ch.name}: {n_field} point(s) lacking '
-                                           f'{CHANNEL_FIELD[ch.name]} or of the wrong length')
+                                           f'{CHANNEL_FIELD[ch.name]} or of the wrong length',
+                          n_field)
         if n_nan:
             st.nonfinite += n_nan
-            self._problem('nonfinite', f'{ch.name}: {n_nan} sample(s) with NaN/Inf dropped')
+            self._problem('nonfinite', f'{ch.name}: {n_nan} sample(s) with NaN/Inf dropped',
+                          n_nan)
         good = ~(nonfinite | bad_field)
         if good.all():
             ch.t = np.concatenate([ch.t, t])
@@ -608,7 +846,10 @@ class SampleAligner:
             parts = {a.name: a.v[:n_dec][rows]}
             for c, (jj, ok) in zip(others, idx):
                 parts[c.name] = c.v[jj[:n_dec][rows]]
-            st.anchor_unmatched += int(n_dec - rows.size)
+            n_un = int(n_dec - rows.size)
+            if n_un:
+                st.anchor_unmatched += n_un
+                self._report_unmatched(a, others, idx, ta[:n_dec], ~m, tol)
         # prune the other channels: samples no undecided or future anchor sample can match
         if n_dec < n:
             t_next = int(ta[n_dec])
@@ -630,7 +871,11 @@ class SampleAligner:
             # a sample within tolerance of a decided anchor sample can match no other one
             prune = partner | (c.t < limit)
             if prune.any():
-                st.orphans[c.name] += int((prune & ~partner).sum())
+                n_orph = int((prune & ~partner).sum())
+                if n_orph:
+                    st.orphans[c.name] += n_orph
+                    self._problem('orphans', f'{c.name}: {n_orph} sample(s) with no '
+                                             f'{a.name} sample at their time dropped', n_orph)
                 c.t, c.v = c.t[~prune], c.v[~prune]
         if n_dec:
             a.t, a.v = a.t[n_dec:], a.v[n_dec:]
@@ -651,6 +896,29 @@ class SampleAligner:
         return AlignedSamples(out_t, parts['acceleration'], parts['velocity'],
                               parts['displacement'], U, reset)
 
+    def _report_unmatched(self, a: _Channel, others, idx, ta, miss, tol):
+        """Say which channel lacked the anchor samples dropped, and whether its stamps are
+        merely offset beyond the tolerance (N3)."""
+        n = int(miss.sum())
+        lacking = []
+        for c, (jj, ok) in zip(others, idx):
+            lack = miss & ~ok[:ta.shape[0]]
+            if not lack.any():
+                continue
+            lacking.append(c.name)
+            if not c.t.shape[0] or not self._period:
+                continue
+            off = c.t[jj[:ta.shape[0]][lack]] - ta[lack]
+            near = np.abs(off) < self._period
+            if near.sum() * 2 >= off.shape[0]:
+                o = int(np.median(off[near]))
+                self._problem('offset', f'{c.name}: stamps {o * 1e-9:+.6g} s '
+                                        f'({o / self._period:+.2f} periods) off the {a.name} '
+                                        f'stamps, beyond the tolerance {tol * 1e-9:.6g} s: '
+                                        f'{int(lack.sum())} sample(s) not aligned')
+        self._problem('unmatched', f'{a.name}: {n} sample(s) with no sample at their time on '
+                                   f'{", ".join(lacking) or "another topic"} dropped', n)
+
     def _take_reset(self) -> AlignedSamples:
         self._reset_pending = False
         return self._empty(True)
@@ -662,7 +930,7 @@ class SampleAligner:
                 c.t, c.v = c.t[extra:], c.v[extra:]
                 self.stats.overflow += extra
                 self._problem('overflow', f'{c.name}: {extra} sample(s) dropped waiting for '
-                                          f'other channels')
+                                          f'other channels', extra)
 
 
 # ====================================================================== windows

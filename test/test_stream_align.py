@@ -101,7 +101,7 @@ def test_unknown_names_ignored_missing_names_rejected_and_counted():
     check_values(out)
     assert al.stats.unknown_names == 4
     assert al.stats.bad_messages == 2
-    kinds = {k for k, _ in al.take_problems()}
+    kinds = {p.kind for p in al.take_problems()}
     assert {'unknown_names', 'missing_names', 'bad_message'} <= kinds
 
 
@@ -218,7 +218,7 @@ def test_time_going_backwards_resets_once_per_loop():
     after = AlignedSamples.concatenate([p for p in parts[resets[0]:] if len(p)], 2, 1)
     np.testing.assert_array_equal(check_values(after), np.arange(50))  # the new run is whole
     assert len(before) >= 80 and before.t_ns[-1] < 5 * 10**9 + 100 * P
-    assert any(k == 'reset' for k, _ in al.take_problems())
+    assert any(p.kind == "reset" for p in al.take_problems())
 
 
 def test_a_single_stale_block_does_not_freeze_the_other_channels():
@@ -351,3 +351,160 @@ def test_a_loop_under_any_interleaving_resets_once_and_keeps_the_new_run_whole(s
     after = AlignedSamples.concatenate([o for o in outs[i:] if len(o)], 2, 1)
     np.testing.assert_array_equal(after.t_ns, 2 * 10**9 + np.arange(60) * P)
     np.testing.assert_array_equal(after.force, values('force', np.arange(60)))
+
+
+# ---------------------------------------------------------------- defects of issue 10
+def good_sequence(lo, hi, size=10, t0=5 * 10**9):
+    """Blocks of every channel for sample indices lo..hi-1, channel after channel per block."""
+    seq = []
+    for s in range(lo, hi, size):
+        for ch in CHANNELS:
+            seq.append((ch, blocks_of(ch, np.arange(s, min(hi, s + size)), [size], t0=t0)[0]))
+    return seq
+
+
+def kinds_and_samples(problems):
+    out = {}
+    for p in problems:
+        out[p.kind] = out.get(p.kind, 0) + p.samples
+    return out
+
+
+@pytest.mark.parametrize('stamp', [5 * 10**9 + 3600 * 10**9, (2**31 - 1) * 10**9])
+@pytest.mark.parametrize('channel', ['acceleration', 'velocity'])
+def test_n2_one_sample_stamped_in_the_future_is_dropped_and_the_stream_goes_on(stamp, channel):
+    """N2: one 1-point message stamped +1 h (or at int32-max seconds) used to make every later
+    sample of its topic 'out of order': 0 samples aligned after it, for good."""
+    al = SampleAligner(DESC, sample_period_ns=P)
+    seq = good_sequence(0, 100)
+    t, n, v = blocks_of(channel, [50], [1])[0]
+    seq.insert(20, (channel, (np.array([stamp]), n, v)))
+    seq += good_sequence(100, 3000)
+    out = run(al, seq)
+    np.testing.assert_array_equal(check_values(out), np.arange(3000))   # nothing else lost
+    assert al.stats.outliers == 1 and al.stats.out_of_order == 0
+    got = kinds_and_samples(al.take_problems())
+    assert got['outliers'] == 1
+
+
+def test_n2_a_whole_block_stamped_in_the_future_is_resynchronised():
+    """A future block longer than ``confirm`` is taken as a real jump; when the topic goes on
+    from before it, the aligner resynchronises (a reset) instead of dropping it for good."""
+    al = SampleAligner(DESC, sample_period_ns=P)
+    seq = good_sequence(0, 100)
+    t, n, v = blocks_of('velocity', np.arange(100, 140), [40])[0]
+    seq.append(('velocity', (t + 3600 * 10**9, n, v)))
+    seq += good_sequence(100, 3000)
+    parts = [al.push(ch, *b) for ch, b in seq] + [al.flush()]
+    assert al.stats.resyncs == 1 and al.stats.resets == 1
+    i = max(i for i, p in enumerate(parts) if p.reset)
+    after = AlignedSamples.concatenate([p for p in parts[i:] if len(p)], 2, 1)
+    idx = check_values(after)
+    # at most the resync threshold (plus the block in which it fires) is lost
+    assert idx[0] <= 100 + al.resync + 10 and idx[-1] == 2999
+    np.testing.assert_array_equal(idx, np.arange(idx[0], 3000))
+    kinds = {p.kind for p in al.take_problems()}
+    assert {'resync', 'reset', 'out_of_order'} <= kinds
+
+
+def test_n2_a_real_gap_is_kept_whole():
+    """A jump forward the stream goes on with (a pause) loses nothing."""
+    al = SampleAligner(DESC, sample_period_ns=P)
+    seq = good_sequence(0, 100) + good_sequence(5000, 5100)    # 4.9 s pause
+    out = run(al, seq)
+    np.testing.assert_array_equal(check_values(out), np.r_[0:100, 5000:5100])
+    assert al.stats.outliers == 0 and al.stats.dropped == 0
+
+
+def test_n3_an_offset_topic_and_lost_samples_are_reported_with_topic_and_offset():
+    """N3: force stamped 0.4 periods late: every sample dropped; say which topic, by how much."""
+    al = SampleAligner(DESC, sample_period_ns=P, tolerance=0.25)
+    seq = [(ch, (t + (int(0.4 * P) if ch == 'force' else 0), n, v))
+           for ch, (t, n, v) in good_sequence(0, 100)]
+    out = run(al, seq, flush=False)
+    assert len(out) == 0
+    probs = {p.kind: p for p in al.take_problems()}
+    assert 'force' in probs['offset'].message and '+0.40 periods' in probs['offset'].message
+    assert 'force' in probs['unmatched'].message
+    assert probs['unmatched'].samples == al.stats.anchor_unmatched > 90
+    assert probs['orphans'].samples == al.stats.orphans['force'] > 90
+
+
+def test_n3_samples_lost_on_one_topic_are_reported():
+    al = SampleAligner(DESC, sample_period_ns=P)
+    seq = [(ch, b) for k, (ch, b) in enumerate(good_sequence(0, 200))
+           if not (ch == 'displacement' and k // 4 in (5, 6))]    # two displacement messages
+    run(al, seq)
+    probs = {p.kind: p for p in al.take_problems()}
+    assert probs['unmatched'].samples == 20 and 'displacement' in probs['unmatched'].message
+    assert 'offset' not in probs
+
+
+@pytest.mark.parametrize('restart_t0', [5 * 10**9 + 10**9, 10**9])   # forward, backward
+def test_n4_a_restart_at_another_rate_re_estimates_the_period(restart_t0):
+    """N4: a stream restarted at 4 kHz under an aligner that saw 1 kHz used to be dropped
+    whole as 'duplicates'."""
+    al = SampleAligner(DESC)
+    seq = good_sequence(0, 500)
+    q = P // 4
+    for s in range(0, 4000, 10):
+        for ch in CHANNELS:
+            idx = np.arange(s, s + 10)
+            seq.append((ch, (restart_t0 + idx.astype(np.int64) * q, list(COLS[ch]),
+                             values(ch, idx))))
+    parts = [al.push(ch, *b) for ch, b in seq] + [al.flush()]
+    assert al.period_ns == q and al.stats.rate_changes == 1
+    i = max(i for i, p in enumerate(parts) if p.reset)
+    after = AlignedSamples.concatenate([p for p in parts[i:] if len(p)], 2, 1)
+    assert len(after) >= 4000 - 40
+    assert any(p.kind == 'rate' and 'changed' in p.message for p in al.take_problems())
+
+
+def test_n4_a_given_rate_the_stream_contradicts_is_reported():
+    al = SampleAligner(DESC, sample_period_ns=P // 2)         # sample_rate_hz 2000, stream 1 kHz
+    run(al, good_sequence(0, 100))
+    rate = [p for p in al.take_problems() if p.kind == 'rate']
+    assert rate and 'contradict sample_rate_hz 2000' in rate[0].message
+    assert al.period_ns == P // 2                          # a given period is kept
+
+
+def test_n4_lossy_or_jittered_streams_are_not_a_rate_change():
+    rng = np.random.default_rng(3)
+
+    def lossy(anchor_too):
+        seq = []
+        for ch, (t, n, v) in good_sequence(0, 2000):
+            if ch == 'acceleration' and not anchor_too:
+                seq.append((ch, (t, n, v)))
+                continue
+            keep = rng.random(t.shape[0]) > 0.4
+            jit = rng.integers(-P // 5, P // 5, t.shape[0])
+            seq.append((ch, ((t + jit)[keep], n, v[keep])))
+        return seq
+    al = SampleAligner(DESC)
+    run(al, lossy(False))
+    assert al.stats.rate_changes == 0 and al.period_ns == P
+    # a first estimate thrown off by losses (1.5 ms) is corrected once, and stays (to within
+    # the +-0.2 P jitter of the stamps: the spacing is a low quantile of the steps)
+    al = SampleAligner(DESC)
+    run(al, lossy(True))
+    assert al.stats.rate_changes <= 1 and abs(al.period_ns / P - 1) < 0.2
+
+
+def test_n5_twenty_thousand_names_are_handled_fast_and_not_echoed():
+    """N5: the joint-name check was O(n^2) (5-17 s for 20 000 names); the names were echoed
+    whole into the problem message (189 135 characters)."""
+    import time as _time
+    al = SampleAligner(DESC, sample_period_ns=P)
+    t, n, v = blocks_of('velocity', np.arange(10), [10])[0]
+    many = [f'j{i}' for i in range(20000)]
+    t0 = _time.perf_counter()
+    al.push('velocity', t, many, np.zeros((10, 20000)))                       # lacks x1, x2
+    al.push('velocity', t, many + ['j7'], np.zeros((10, 20001)))             # j7 twice
+    al.push('velocity', t, ['x1', 'x2'] + many, np.zeros((10, 20002)))       # unknown names
+    took = _time.perf_counter() - t0
+    assert took < 1.0, took
+    assert al.stats.bad_messages == 2 and al.stats.unknown_names == 1
+    probs = al.take_problems()
+    assert all(len(p.message) <= 400 for p in probs), [len(p.message) for p in probs]
+    assert any('and 19992 more' in p.message for p in probs)
