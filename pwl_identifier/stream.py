@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator, NamedTuple, Sequence
 
@@ -70,7 +71,8 @@ def number_of_unknowns(desc: SystemDescription, order: int) -> int:
 
 def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: int,
                       scheme: str, polish: bool, lowpass_hz: float,
-                      sample_rate_hz: float = 0.0, order_check: bool = False) -> None:
+                      sample_rate_hz: float = 0.0, order_check: bool = False,
+                      max_mse_ratio: float = 10.0) -> None:
     """Check the identifier settings; raise :class:`SettingsError` naming the first bad one.
 
     Parameters
@@ -92,6 +94,8 @@ def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: 
         unknowns at order p + 2 (the check runs when p + 2 <= 49).
     sample_rate_hz : float
         Sample rate in Hz, 0 = estimate from the stream.
+    max_mse_ratio : float
+        The data-quality gate (see :class:`WindowedIdentifier`): > 1, or 0 = off.
     """
     def is_int(v):
         return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
@@ -124,6 +128,9 @@ def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: 
     if not is_num(sample_rate_hz) or not math.isfinite(sample_rate_hz) or sample_rate_hz < 0:
         raise SettingsError('sample_rate_hz', f'must be >= 0 (0 = estimate), '
                                               f'got {sample_rate_hz!r}')
+    if not is_num(max_mse_ratio) or math.isnan(max_mse_ratio) or \
+            not (max_mse_ratio == 0 or max_mse_ratio > 1):
+        raise SettingsError('max_mse_ratio', f'must be > 1 (0 = off), got {max_mse_ratio!r}')
     if not is_num(lowpass_hz) or not math.isfinite(lowpass_hz) or lowpass_hz < 0:
         raise SettingsError('lowpass_hz', f'must be >= 0 (0 = off), got {lowpass_hz!r}')
     if lowpass_hz > 0 and sample_rate_hz > 0 and lowpass_hz >= sample_rate_hz / 2:
@@ -952,6 +959,12 @@ class WindowEstimate:
         Why there is no result (bad window, rank deficient, ...).
     fit_time_s : float
         Wall time of filtering plus identification, s.
+    suspect : str or None
+        Why this window is not to be trusted although it was identified (the data-quality
+        gate: a residual far above the recent windows', e.g. a sensor whose gain changed);
+        None = nothing against it.
+    mse_ratio : float
+        The window's MSE (Eq. 26) over the median of the recent windows' (NaN until known).
     """
 
     index: int
@@ -962,10 +975,17 @@ class WindowEstimate:
     error: str | None = None
     fit_time_s: float = 0.0
     filter_dropped: int = 0
+    suspect: str | None = None
+    mse_ratio: float = math.nan
 
     @property
     def ok(self) -> bool:
         return self.result is not None
+
+    @property
+    def trusted(self) -> bool:
+        """Identified, and the data-quality gate has nothing against it."""
+        return self.result is not None and self.suspect is None
 
     def parameters(self) -> dict[str, float]:
         """Best available estimates by name (polished if present), {} on error."""
@@ -1001,6 +1021,9 @@ class PendingWindow:
 class WindowedIdentifier:
     """Sliding-window identification over a stream of aligned samples.
 
+    Not thread-safe as a whole: :meth:`push` in one thread and :meth:`fit` in another (one
+    each) is fine.
+
     Windows hold the newest ``window`` samples; the first is fitted when ``window`` samples
     have arrived (since construction or the last reset), then every ``hop`` new samples. Window
     ``i`` therefore holds samples ``i * hop .. i * hop + window - 1`` of the stream; offline
@@ -1026,23 +1049,32 @@ class WindowedIdentifier:
         Sample rate for the filter and gap detection, Hz; 0 = median spacing in the window.
     order_check : bool
         Also fit order p + 2 (``IdentificationResult.order_sensitivity``).
+    max_mse_ratio : float
+        The data-quality gate: a window whose MSE (Eq. 26) exceeds this many times the median
+        of the last :attr:`MSE_HISTORY` identified windows' (at least 3) is marked
+        ``WindowEstimate.suspect``; 0 = off.
     identify : callable, optional
         ``identify(SampleData, desc, order=, scheme=, polish=)`` (and ``order_check=True``
         when asked for); default
         :func:`pwl_identifier.identify` (injectable for tests).
     """
 
+    #: Identified windows the data-quality gate compares a window's MSE with.
+    MSE_HISTORY = 8
+
     def __init__(self, desc: SystemDescription, window: int = 1000, hop: int | None = None,
                  order: int = 9, scheme: str = 'joint', polish: bool = False,
                  lowpass_hz: float = 0.0, sample_rate_hz: float = 0.0,
                  identify: Callable | None = None, sample_data: Callable | None = None,
-                 order_check: bool = False):
+                 order_check: bool = False, max_mse_ratio: float = 10.0):
         if hop is None:
             hop = max(1, int(window) // 2) if isinstance(window, int) else window
         validate_settings(desc, window=window, hop=hop, order=order, scheme=scheme,
                           polish=polish, lowpass_hz=lowpass_hz, sample_rate_hz=sample_rate_hz,
-                          order_check=order_check)
+                          order_check=order_check, max_mse_ratio=max_mse_ratio)
         self.desc = desc
+        self.max_mse_ratio = float(max_mse_ratio)
+        self._mse_recent: deque = deque(maxlen=self.MSE_HISTORY)
         self.window, self.hop, self.order = int(window), int(hop), int(order)
         self.scheme, self.polish = scheme, bool(polish)
         self.order_check = bool(order_check)
@@ -1050,6 +1082,7 @@ class WindowedIdentifier:
         self._identify = identify
         self._sample_data = sample_data
         self.skipped = 0
+        self.suspects = 0
         #: Shortest gap-free segment the low-pass filter keeps (samples).
         self.min_filter_segment = 64
         self.reset()
@@ -1182,12 +1215,29 @@ class WindowedIdentifier:
                 est.error = 'the identification returned no parameters'
             else:
                 est.result = res
+                self._gate(est)
         except ValueError as exc:               # IdentificationError is a ValueError
             est.error = str(exc) or exc.__class__.__name__
         except Exception as exc:  # noqa: BLE001 - a window must never take the caller down
             est.error = f'internal error: {exc.__class__.__name__}: {exc}'
         est.fit_time_s = time.perf_counter() - t0
         return est
+
+    def _gate(self, est: WindowEstimate):
+        """The data-quality gate (N7): a residual far above the recent windows' is suspect."""
+        mse = getattr(est.result, 'mse_percent', None)
+        if not isinstance(mse, (int, float, np.floating)) or not math.isfinite(mse):
+            return
+        recent = self._mse_recent
+        if len(recent) >= 3:
+            med = float(np.median(recent))
+            est.mse_ratio = float(mse) / med if med > 0 else math.inf
+            if self.max_mse_ratio > 0 and est.mse_ratio > self.max_mse_ratio:
+                est.suspect = (f'residual (MSE) {float(mse):.3g} % is {est.mse_ratio:.3g} x the '
+                               f'median {med:.3g} % of the last {len(recent)} windows (a sensor '
+                               f'fault, or the system changed?)')
+                self.suspects += 1
+        recent.append(float(mse))
 
     def _library(self):
         if self._identify is None or self._sample_data is None:

@@ -194,3 +194,65 @@ def test_real_library_same_code_path_as_a_direct_call():
     assert abs(p['f.k2'] / tr['f.k2'] - 1) < 0.03
     assert abs(p['x.m'] / tr['x.m'] - 1) < 0.005
     assert set(paper.std_errors()) == set(p)
+
+
+def test_n1_a_window_the_order_check_cannot_solve_is_rejected():
+    """N1: settings were checked at order p only; the order check's p + 2 fit then raised
+    (3-DOF: window 22 > 21 unknowns at p = 9 but <= 24 at p = 11) and the node died."""
+    desc = load_description(CONFIG / 'mdof3_paper.yaml')
+    good = dict(hop=10, order=9, scheme='sequential', polish=False, lowpass_hz=0.0)
+    assert number_of_unknowns(desc, 9) == 21 and number_of_unknowns(desc, 11) == 24
+    for window in (22, 24):
+        with pytest.raises(SettingsError, match="'window'.*24 unknowns of the order check"):
+            validate_settings(desc, window=window, order_check=True, **good)
+        validate_settings(desc, window=window, order_check=False, **good)  # no check: fine
+        with pytest.raises(SettingsError, match="'window'"):
+            WindowedIdentifier(desc, window=window, order_check=True, **good)
+    validate_settings(desc, window=25, order_check=True, **good)
+    # at p = 49 there is no p + 2 check: only p counts
+    validate_settings(desc, window=number_of_unknowns(desc, 49) + 1, order_check=True,
+                      **{**good, 'order': 49})
+
+
+class MseResult(FakeResult):
+    def __init__(self, data, mse):
+        super().__init__(data)
+        self.mse_percent = mse
+
+
+def test_n7_a_window_with_a_residual_far_above_the_recent_ones_is_suspect():
+    """N7: a force gain halving mid-stream gave windows 43 % off with 2000 x the normal MSE,
+    reported like any other. The gate marks them (``suspect``, not ``trusted``)."""
+    mses = iter([0.02, 0.03, 0.025, 0.02, 40.0, 0.02, 0.021, 0.15])
+
+    def ident(data, desc, order, scheme, polish):
+        return MseResult(data, next(mses))
+    w = WindowedIdentifier(DESC, window=50, hop=50, identify=ident, sample_data=SampleData)
+    out = list(w.windows(*make(400)))
+    assert [e.trusted for e in out] == [True] * 4 + [False] + [True] * 3
+    assert out[4].ok and 'residual (MSE) 40 % is 1.78e+03 x the median' in out[4].suspect
+    assert math.isnan(out[0].mse_ratio) and out[3].mse_ratio < 2 and out[7].mse_ratio < 10
+    assert w.suspects == 1
+    off = WindowedIdentifier(DESC, window=50, hop=50, identify=ident, sample_data=SampleData,
+                             max_mse_ratio=0)
+    mses = iter([0.02, 0.03, 0.025, 0.02, 40.0, 0.02, 0.021, 0.15])
+    assert all(e.trusted for e in off.windows(*make(400)))
+    with pytest.raises(SettingsError, match='max_mse_ratio'):
+        WindowedIdentifier(DESC, window=50, max_mse_ratio=0.5)
+
+
+def test_n7_force_gain_halving_mid_stream_is_flagged_on_the_real_library():
+    from pwl_sim import Excitation, simulate
+    desc = load_description(CONFIG / 'sdof_paper.yaml')
+    sim = simulate(desc, 6.0, 1000.0, {'x': Excitation('harmonic', amplitude=600.0,
+                                                       frequency=60.0)})
+    t = np.round(sim.t * 1e9).astype(np.int64)
+    U = sim.force.copy()
+    U[4200:] *= 0.5                                   # the sensor's gain halves at 4.2 s
+    out = list(WindowedIdentifier(desc, window=1000, hop=500).windows(
+        t, sim.acceleration, sim.velocity, sim.displacement, U))
+    straddle = [e for e in out if e.t_start_ns < t[4200] <= e.t_end_ns]
+    clean = [e for e in out if e.t_end_ns < t[4200]]
+    assert straddle and all(not e.trusted and e.ok for e in straddle)
+    assert all(e.trusted for e in clean)
+    assert min(e.mse_ratio for e in straddle) > 100
