@@ -36,6 +36,15 @@ _KIND_TEXT = {
     'overflow': 'samples dropped waiting for a lagging topic',
     'decode': 'undecodable message(s)',
     'internal': 'internal error',
+    'outliers': 'samples stamped far ahead of their topic dropped',
+    'resync': 'a topic went on from before its newest sample: resynchronised',
+    'rate': 'sample rate contradicts the sample period',
+    'offset': 'topic stamps offset beyond the alignment tolerance',
+    'unmatched': 'samples missing on another topic dropped',
+    'orphans': 'samples without an anchor sample dropped',
+    'stale_generation': 'samples of a run before a reset dropped',
+    'failed': 'window(s) not identified',
+    'suspect': 'window(s) not trusted',
 }
 
 
@@ -54,23 +63,47 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def input_report(stats: Mapping[str, int], problems: Iterable[tuple[str, str]],
+def _problem_reasons(problems, values: dict) -> list[str]:
+    """One reason per kind: ``text (Nx, last: message)``; the samples each kind dropped go to
+    ``values['since_report.<kind>']``. Items are ``(kind, message)`` pairs (one each) or
+    ``stream.Problem`` (kind, message, count, samples): counts since the last report."""
+    counts, samples, last = Counter(), Counter(), {}
+    for p in problems:
+        kind, msg = p[0], p[1]
+        counts[kind] += p[2] if len(p) > 2 else 1
+        samples[kind] += p[3] if len(p) > 3 else 0
+        last[kind] = msg
+    out = []
+    for k, n in counts.items():
+        out.append(f'{_KIND_TEXT.get(k, k)} ({n}x, last: {last[k]})')
+        values[f'since_report.{k}'] = str(samples[k] or n)
+    return out
+
+
+def input_report(stats: Mapping[str, int], problems: Iterable,
                  silent_for: Mapping[str, float | None], stale_timeout: float,
-                 pending: Mapping[str, int] | None = None, period_ns: int = 0) -> Report:
+                 pending: Mapping[str, int] | None = None, period_ns: int = 0,
+                 previous: Mapping[str, int] | None = None) -> Report:
     """Health of the sample streams over the last period.
+
+    Every problem since the last report is listed with its count (nothing between two reports
+    is lost), at WARN; ERROR when samples were received and dropped but none aligned.
 
     Parameters
     ----------
     stats : mapping
         Cumulative counters (``AlignerStats.as_dict()`` plus anything else to show).
-    problems : iterable of (kind, message)
+    problems : iterable of (kind, message) or of ``stream.Problem``
         Problems seen since the last report (``SampleAligner.take_problems()``).
     silent_for : mapping of channel to float or None
         Seconds since the last message per channel; None = never received.
     stale_timeout : float
         A channel silent longer than this (s) is stale.
+    previous : mapping, optional
+        ``stats`` at the last report, to tell what happened since.
     """
     reasons, level = [], OK
+    values: dict = {}
     never = [c for c, s in silent_for.items() if s is None]
     stale = {c: s for c, s in silent_for.items() if s is not None and s > stale_timeout}
     if len(never) == len(silent_for):
@@ -87,13 +120,16 @@ def input_report(stats: Mapping[str, int], problems: Iterable[tuple[str, str]],
     problems = list(problems)
     if problems:
         level = max(level, WARN)
-        counts = Counter(k for k, _ in problems)
-        last = {}
-        for k, m in problems:
-            last[k] = m
-        for k, n in counts.items():
-            reasons.append(f'{_KIND_TEXT.get(k, k)} ({n}x, last: {last[k]})')
-    values = {k: _fmt(v) for k, v in stats.items()}
+        reasons += _problem_reasons(problems, values)
+    if previous is not None:
+        def since(key):
+            return int(stats.get(key, 0)) - int(previous.get(key, 0))
+        received = sum(since(k) for k in stats if k.startswith('samples.'))
+        if received > 0 and since('aligned') == 0 and since('dropped') > 0:
+            level = ERROR
+            reasons.insert(0, f'no sample aligned since the last report ({since("dropped")} '
+                              f'dropped)')
+    values.update({k: _fmt(v) for k, v in stats.items()})
     if pending:
         values.update({f'pending.{c}': str(n) for c, n in pending.items()})
     values['sample_period_s'] = _fmt(period_ns * 1e-9) if period_ns else 'unknown'
@@ -105,7 +141,10 @@ def input_report(stats: Mapping[str, int], problems: Iterable[tuple[str, str]],
 def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
                     windows_failed: int, windows_skipped: int, max_condition: float,
                     settings: Mapping[str, object], fit_time_max_s: float = math.nan,
-                    max_order_sensitivity: float = math.inf) -> Report:
+                    max_order_sensitivity: float = math.inf, history: Iterable = (),
+                    skipped_since: int = 0, queued: int = 0, queued_before: int = 0,
+                    age_s: float = math.nan, stale_after_s: float = math.inf,
+                    warnings: Iterable[str] = ()) -> Report:
     """Health of the identification.
 
     Parameters
@@ -121,23 +160,54 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
     max_order_sensitivity : float
         With the order check on, a published two-step estimate that moves by more than this
         (relative) from order p to p + 2 is reported biased by the truncation of the series.
+    history : iterable of ``stream.Problem``
+        What happened to the windows since the last report (kinds ``failed``, ``suspect``):
+        each is reported (WARN) even when a later window was fine.
+    skipped_since, queued, queued_before : int
+        Windows skipped since the last report; windows waiting to be fitted now and at the
+        last report: a node falling behind is reported (WARN).
+    age_s, stale_after_s : float
+        Seconds since the newest window was identified; older than ``stale_after_s`` is a
+        stale estimate (WARN).
+    warnings : iterable of str
+        Further problems to report at WARN (e.g. from the ROS graph).
     """
     values = {k: _fmt(v) for k, v in settings.items()}
     values.update(samples_in_window=str(filled), windows_fitted=str(windows_fitted),
                   windows_failed=str(windows_failed), windows_skipped=str(windows_skipped))
     if not math.isnan(fit_time_max_s):
         values['fit_time_max_ms'] = f'{fit_time_max_s * 1e3:.3f}'
+    extra = list(warnings)
+    if skipped_since > 0:
+        extra.append(f'falling behind: {skipped_since} window(s) skipped since the last '
+                     f'report (the fits are slower than the hop)')
+    if queued > 2 and queued > queued_before:
+        extra.append(f'falling behind: {queued} windows waiting to be fitted (was '
+                     f'{queued_before})')
+    if last is not None and age_s > stale_after_s:
+        extra.append(f'stale estimate: window {last.index} was identified {age_s:.1f} s ago, '
+                     f'none since')
+    history = [p for p in history if last is None or p[2] > 1 or
+               not p[1].startswith(f'window {last.index}:')]      # not the newest alone
+    extra += _problem_reasons(history, values)
     if last is None:
-        return Report(WARN, f'window filling: {filled} of {window} samples', values)
+        msg = f'window filling: {filled} of {window} samples'
+        return Report(WARN, '; '.join([msg] + extra), values)
     values.update(window_index=str(last.index), window_end_s=f'{last.t_end_ns * 1e-9:.9f}',
                   window_start_s=f'{last.t_start_ns * 1e-9:.9f}',
                   samples_used=str(last.n_samples), fit_time_ms=f'{last.fit_time_s * 1e3:.3f}')
     if last.filter_dropped:
         values['samples_left_out_by_filter'] = str(last.filter_dropped)
     if last.result is None:
-        return Report(ERROR, f'window {last.index} not identified: {last.error}', values)
+        return Report(ERROR, '; '.join([f'window {last.index} not identified: {last.error}']
+                                       + extra), values)
     res = last.result
     reasons, level = [], OK
+    if not math.isnan(getattr(last, 'mse_ratio', math.nan)):
+        values['mse_ratio'] = _fmt(float(last.mse_ratio))
+    if getattr(last, 'suspect', None):
+        level = WARN
+        reasons.append(f'window {last.index} not trusted: {last.suspect}')
     for name in ('mse_percent', 'mse_pwl_percent', 'condition_number'):
         v = getattr(res, name, None)
         if v is not None:
@@ -181,6 +251,9 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
                            f'transient)')
     for k, v in last.parameters().items():
         values[k] = _fmt(float(v))
+    if extra:
+        level = max(level, WARN)
+        reasons += extra
     msg = '; '.join(reasons) if reasons else \
         f'identified window {last.index} ({last.n_samples} samples)'
     return Report(level, msg, values)

@@ -41,7 +41,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import cdr
 from .diagnostics import ERROR, estimate_report, input_report
-from .stream import SampleAligner, SettingsError, WindowedIdentifier, validate_settings
+from .stream import (ProblemLog, SampleAligner, SettingsError, WindowedIdentifier,
+                     validate_settings)
 from .dpe import order_sensitivity
 from .system import DescriptionError, SystemDescription
 
@@ -91,6 +92,10 @@ _SETTINGS = {
                               'Relative change of an estimate from p to p + 2 above which the '
                               'window is reported biased by the series truncation.',
                               FloatingPointRange(from_value=0.0, to_value=1e6), False),
+    'max_mse_ratio': (ParameterType.PARAMETER_DOUBLE, 10.0,
+                      'Data-quality gate: a window whose residual (MSE) exceeds this many times '
+                      'the median of the recent windows\' is reported not trusted (0 = off).',
+                      FloatingPointRange(from_value=0.0, to_value=1e300), False),
     'max_pending': (ParameterType.PARAMETER_INTEGER, 20000,
                     'Most samples held per topic waiting for the other topics.',
                     IntegerRange(from_value=100, to_value=100_000_000, step=1), False),
@@ -106,7 +111,7 @@ _SETTINGS = {
                     'hardware_id of the diagnostic statuses.', None, True),
 }
 _REBUILD_WINDOW = {'window', 'hop', 'order', 'scheme', 'polish', 'lowpass_hz', 'sample_rate_hz',
-                   'order_check'}
+                   'order_check', 'max_mse_ratio'}
 _REBUILD_ALIGNER = {'sample_rate_hz', 'align_tolerance', 'max_pending'}
 
 
@@ -138,7 +143,12 @@ class PwlIdentifierNode(Node):
         self._t0 = time.monotonic()
         self._last_rx = {c: None for c in self.aligner.channels}
         self._decode_errors = 0
-        self._extra_problems: deque = deque(maxlen=64)
+        self._extra_problems = ProblemLog()     # counted per kind between two reports
+        self._est_log = ProblemLog()            # windows failed / not trusted since then
+        self._last_stats = None
+        self._skipped_reported = 0
+        self._queued_reported = 0
+        self._last_estimate_at = math.nan
         self._last_estimate = None
         self._fitted = self._failed = 0
         self._fit_time_max = math.nan
@@ -242,7 +252,8 @@ class PwlIdentifierNode(Node):
     def _check(self, s):
         validate_settings(self.desc, window=s['window'], hop=s['hop'], order=s['order'],
                           scheme=s['scheme'], polish=s['polish'], lowpass_hz=s['lowpass_hz'],
-                          sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'])
+                          sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'],
+                          max_mse_ratio=s['max_mse_ratio'])
         if not 0 < s['align_tolerance'] < 0.5:
             raise SettingsError('align_tolerance', f'must be in (0, 0.5), got '
                                                    f'{s["align_tolerance"]!r}')
@@ -255,15 +266,23 @@ class PwlIdentifierNode(Node):
     def _make_windowed(self, s) -> WindowedIdentifier:
         # The order check (a second fit at p + 2) only feeds /diagnostics: it runs after the
         # window's estimate is published, so it adds nothing to the estimate's latency.
+        # (validate_settings made sure its window is large enough; should it not be, there is
+        # no order check rather than a dead node)
         check_order = s['order'] + 2
-        self._check_windowed = WindowedIdentifier(
-            self.desc, window=s['window'], hop=s['hop'], order=check_order, scheme=s['scheme'],
-            lowpass_hz=s['lowpass_hz'], sample_rate_hz=s['sample_rate_hz']) \
-            if s['order_check'] and check_order <= 49 else None
+        try:
+            self._check_windowed = WindowedIdentifier(
+                self.desc, window=s['window'], hop=s['hop'], order=check_order,
+                scheme=s['scheme'], lowpass_hz=s['lowpass_hz'],
+                sample_rate_hz=s['sample_rate_hz'], max_mse_ratio=0.0) \
+                if s['order_check'] and check_order <= 49 else None
+        except SettingsError as exc:
+            self._check_windowed = None
+            self.get_logger().warn(f'order check off: {exc}')
         return WindowedIdentifier(self.desc, window=s['window'], hop=s['hop'], order=s['order'],
                                   scheme=s['scheme'], polish=s['polish'],
                                   lowpass_hz=s['lowpass_hz'],
-                                  sample_rate_hz=s['sample_rate_hz'])
+                                  sample_rate_hz=s['sample_rate_hz'],
+                                  max_mse_ratio=s['max_mse_ratio'])
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         new = dict(self.settings)
@@ -302,7 +321,7 @@ class PwlIdentifierNode(Node):
             block = cdr.decode_joint_trajectory(raw)
         except cdr.CdrError as exc:
             self._decode_errors += 1
-            self._extra_problems.append(('decode', f'{channel}: {exc}'))
+            self._extra_problems.add('decode', f'{channel}: {exc}')
             return
         try:
             aligned = self.aligner.push_block(channel, block)
@@ -313,8 +332,7 @@ class PwlIdentifierNode(Node):
                                     aligned.displacement, aligned.force, reset=aligned.reset,
                                     fit=False)
         except Exception as exc:  # noqa: BLE001 - hostile input must never stop the node
-            self._extra_problems.append(('internal', f'{channel}: {exc.__class__.__name__}: '
-                                                     f'{exc}'))
+            self._extra_problems.add('internal', f'{channel}: {exc.__class__.__name__}: {exc}')
             self.get_logger().error(f'internal error on {channel}: {exc!r}')
             return
         if pending:
@@ -353,15 +371,19 @@ class PwlIdentifierNode(Node):
                             est.result.order_sensitivity = order_sensitivity(est.result,
                                                                              higher.result)
             except Exception as exc:  # noqa: BLE001 - the worker must survive anything
-                self._extra_problems.append(('internal', f'fit: {exc!r}'))
+                self._extra_problems.add('internal', f'fit: {exc!r}')
             finally:
                 self._busy = False
 
     def _on_estimate(self, est, rx):
         self._last_estimate = est
+        self._last_estimate_at = time.monotonic()
         self._fit_time_max = est.fit_time_s if math.isnan(self._fit_time_max) else \
             max(self._fit_time_max, est.fit_time_s)
+        if est.suspect:
+            self._est_log.add('suspect', f'window {est.index}: {est.suspect}')
         if not est.ok:
+            self._est_log.add('failed', f'window {est.index}: {est.error}')
             self._failed += 1
             self.get_logger().warn(f'window {est.index} not identified: {est.error}',
                                    throttle_duration_sec=1.0)
@@ -386,15 +408,35 @@ class PwlIdentifierNode(Node):
         return super().destroy_node()
 
     # ------------------------------------------------------------------ diagnostics
+    def _graph_warnings(self) -> list:
+        """Another node of this very name on the graph (N6): both publish ``~/estimate``."""
+        try:
+            name, ns = self.get_name(), self.get_namespace()
+            same = sum(1 for n, s in self.get_node_names_and_namespaces()
+                       if n == name and s == ns)
+            pubs = self.count_publishers(self._estimate_pub.topic_name)
+        except Exception:  # noqa: BLE001 - the graph is a courtesy, never a reason to stop
+            return []
+        if same <= 1 and pubs <= 1:
+            return []
+        return [f'{max(same, pubs)} nodes named {self.get_fully_qualified_name()} publish '
+                f'{self._estimate_pub.topic_name}: their estimates interleave (give each '
+                f'identifier its own name: --ros-args -r __node:=<name>)']
+
     def _publish_diagnostics(self):
         now = time.monotonic()
         silent = {c: (None if t is None else now - t) for c, t in self._last_rx.items()}
         stats = self.aligner.stats.as_dict()
         stats['bad_messages'] += self._decode_errors
-        problems = self.aligner.take_problems() + list(self._extra_problems)
-        self._extra_problems.clear()
+        problems = self.aligner.take_problems() + self._extra_problems.take()
         rin = input_report(stats, problems, silent, self.settings['stale_timeout'],
-                           self.aligner.pending(), self.aligner.period_ns)
+                           self.aligner.pending(), self.aligner.period_ns,
+                           previous=self._last_stats)
+        self._last_stats = stats
+        queued = len(self._queue) + (1 if self._busy else 0)
+        period_s = self.aligner.period_ns * 1e-9
+        stale_after = max(2 * self.settings['stale_timeout'],
+                          3 * self.settings['hop'] * period_s)
         settings = {k: self.settings[k] for k in ('window', 'hop', 'order', 'scheme', 'polish',
                                                   'lowpass_hz')}
         rest = estimate_report(self._last_estimate, filled=self.windowed.filled,
@@ -403,8 +445,14 @@ class PwlIdentifierNode(Node):
                                windows_skipped=self._skipped,
                                max_condition=self.settings['max_condition'],
                                settings=settings, fit_time_max_s=self._fit_time_max,
-                               max_order_sensitivity=self.settings['max_order_sensitivity'])
-        rest.values['windows_queued'] = str(len(self._queue) + (1 if self._busy else 0))
+                               max_order_sensitivity=self.settings['max_order_sensitivity'],
+                               history=self._est_log.take(),
+                               skipped_since=self._skipped - self._skipped_reported,
+                               queued=queued, queued_before=self._queued_reported,
+                               age_s=now - self._last_estimate_at, stale_after_s=stale_after,
+                               warnings=self._graph_warnings())
+        self._skipped_reported, self._queued_reported = self._skipped, queued
+        rest.values['windows_queued'] = str(queued)
         if self._latency:
             lat = sorted(self._latency)
             rest.values['node_latency_ms_p50'] = f'{lat[len(lat) // 2] * 1e3:.3f}'

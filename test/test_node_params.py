@@ -15,6 +15,9 @@ MOD = 'pwl_identifier.identifier_node'
     (dict(order=4), "'order'"),
     (dict(order=8), "'order'"),
     (dict(window=21, params='config/mdof3_paper.yaml'), "'window'"),  # not > 21 unknowns
+    # N1: > 21 unknowns at p = 9, but the order check's p + 2 = 11 fit has 24: used to crash
+    (dict(window=22, params='config/mdof3_paper.yaml'), "24 unknowns of the order check"),
+    (dict(max_mse_ratio=0.5), "'max_mse_ratio'"),
     (dict(window=5), "'window'"),            # below the descriptor's range
     (dict(hop=0), "'hop'"),
     (dict(scheme='both'), "'scheme'"),
@@ -83,6 +86,36 @@ def test_runtime_changes_are_validated():
         vals = fut.result().values
         assert vals[0].integer_value == 7 and vals[1].string_value == 'joint'
         assert vals[2].double_value == 100.0
+        assert procs.procs['id'].poll() is None
+        assert procs.stop('id') == 0
+        assert 'Traceback' not in procs.output('id')
+
+
+def test_n1_runtime_window_the_order_check_cannot_solve_is_refused_not_fatal():
+    """N1: set_parameters window:=22 on the 3-DOF node was accepted, then the node died
+    without replying (the order check's p + 2 fit needs more than 24 samples)."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    I, B = ParameterType.PARAMETER_INTEGER, ParameterType.PARAMETER_BOOL
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        procs.start('id', node_command(MOD, params='config/mdof3_paper.yaml'))
+        cli = tn.node.create_client(SetParameters, '/pwl_identifier_node/set_parameters')
+        assert cli.wait_for_service(timeout_sec=20), procs.output('id')
+
+        def call(*params):
+            fut = cli.call_async(SetParameters.Request(parameters=[
+                Parameter(name=n, value=ParameterValue(type=t, **{f: v})) for n, t, f, v in
+                params]))
+            assert tn.wait_for(fut.done, 10), procs.output('id')
+            return fut.result().results
+
+        r = call(('window', I, 'integer_value', 22))
+        assert not r[0].successful and 'order check' in r[0].reason, r[0].reason
+        r = call(('order_check', B, 'bool_value', False), ('window', I, 'integer_value', 22))
+        assert all(x.successful for x in r), [x.reason for x in r]
+        r = call(('order_check', B, 'bool_value', True))
+        assert not r[0].successful and "'window'" in r[0].reason
         assert procs.procs['id'].poll() is None
         assert procs.stop('id') == 0
         assert 'Traceback' not in procs.output('id')
