@@ -244,6 +244,7 @@ class AlignerStats:
     messages: dict = field(default_factory=lambda: {c: 0 for c in CHANNELS})
     samples: dict = field(default_factory=lambda: {c: 0 for c in CHANNELS})
     bad_messages: int = 0        # rejected whole: missing/duplicated joint names, undecodable
+    rejected: int = 0            # rows of the messages rejected whole
     unknown_names: int = 0       # messages carrying names the description does not know
     nonfinite: int = 0           # rows with NaN/Inf on a used column
     missing_field: int = 0       # rows whose field is absent or of the wrong length
@@ -488,12 +489,14 @@ class SampleAligner:
         vals = np.asarray(values, dtype=float)
         if vals.ndim != 2 or vals.shape[0] != k:
             self.stats.bad_messages += 1
+            self.stats.rejected += k
             self._problem('bad_message', f'{channel}: values of shape {vals.shape} for {k} '
                                          f'sample time(s)', k)
             return self._empty()
         if vals.shape[1] != len(names):
             # the decoder marks wrong-length points with NaN; a foreign caller may not
             self.stats.bad_messages += 1
+            self.stats.rejected += k
             self._problem('bad_message', f'{channel}: {vals.shape[1]} value columns for '
                                          f'{len(names)} joint names', k)
             return self._empty()
@@ -552,6 +555,7 @@ class SampleAligner:
         cols, kind, msg = hit
         if cols is None:
             self.stats.bad_messages += 1
+            self.stats.rejected += k
             self._problem(kind, msg, k)
             return None
         if kind is not None:

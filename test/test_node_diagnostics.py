@@ -104,3 +104,81 @@ def test_truncation_bias_of_late_3dof_windows_is_reported():
     assert flagged(r) and all(k.endswith('.c') for k in flagged(r)), r.message
     for k in flagged(r):
         assert abs(res.to_dict()[k] / desc.truth[k] - 1) > 0.05, k
+
+
+# ---------------------------------------------------------------- issue 10
+def test_n3_an_offset_topic_is_an_error_with_topic_and_offset_not_receiving():
+    """N3: force stamped 0.4 periods late lost 100 % of its samples while the input status
+    said OK 'receiving'."""
+    import numpy as np
+    from pwl_identifier.stream import CHANNELS, SampleAligner
+    from pwl_identifier.system import Link, SystemDescription
+    desc = SystemDescription(('x',), (Link('f', ('ground', 'x'), 'pwl'),), ('x',))
+    al = SampleAligner(desc, sample_period_ns=1_000_000)
+    prev = al.stats.as_dict()
+    for s in range(0, 200, 10):
+        for ch in CHANNELS:
+            t = 10**9 + np.arange(s, s + 10) * 1_000_000 + (400_000 if ch == 'force' else 0)
+            al.push(ch, t, ['x'], np.ones((10, 1)))
+    r = input_report(al.stats.as_dict(), al.take_problems(), SILENT_OK, 1.0, al.pending(),
+                     al.period_ns, previous=prev)
+    assert r.level == ERROR, r.message
+    assert r.message.startswith('no sample aligned since the last report')
+    assert 'force: stamps +0.0004 s (+0.40 periods) off the acceleration stamps' in r.message
+    assert int(r.values['since_report.unmatched']) == al.stats.anchor_unmatched > 150
+
+
+def test_history_counts_every_problem_between_two_reports():
+    """/diagnostics used to show a bounded list of the newest problems only: now every kind
+    since the last report, with its count and the samples it dropped."""
+    from pwl_identifier.stream import ProblemLog
+    log = ProblemLog()
+    for i in range(1000):
+        log.add('nonfinite', f'velocity: {i} sample(s) with NaN/Inf dropped', 1)
+    log.add('reset', 'force: time went backwards')
+    for i in range(200):
+        log.add('duplicates', 'acceleration: 2 duplicated sample(s) dropped', 2)
+    r = input_report({}, log.take(), SILENT_OK, 1.0)
+    assert r.level == WARN
+    assert 'NaN/Inf samples dropped (1000x, last: velocity: 999 sample(s)' in r.message
+    assert 'time went backwards' in r.message and 'duplicated samples dropped (200x' in r.message
+    assert r.values['since_report.nonfinite'] == '1000'
+    assert r.values['since_report.duplicates'] == '400'
+    assert log.take() == []                              # taken: the next report starts afresh
+
+
+def test_n7_a_suspect_window_warns_and_one_between_two_ticks_is_still_reported():
+    from pwl_identifier.stream import ProblemLog
+    bad = est(Res({'f': LinkStatus.OK}))
+    bad.suspect = 'residual (MSE) 40 % is 2e+03 x the median 0.02 % of the last 8 windows'
+    bad.mse_ratio = 2000.0
+    r = estimate_report(bad, **KW)
+    assert r.level == WARN and 'window 3 not trusted: residual (MSE) 40 %' in r.message
+    assert r.values['mse_ratio'] == '2000'
+    # window 3 was bad, window 4 (the newest at the tick) is fine: still WARN
+    log = ProblemLog()
+    log.add('suspect', f'window 3: {bad.suspect}')
+    good = WindowEstimate(4, 0, 999_000_000, 1000, Res({'f': LinkStatus.OK}), None, 0.002)
+    r = estimate_report(good, **KW, history=log.take())
+    assert r.level == WARN and 'window(s) not trusted (1x, last: window 3: residual' in r.message
+    log.add('failed', 'window 5: rank deficient')
+    r = estimate_report(good, **KW, history=log.take())
+    assert r.level == WARN and 'not identified (1x, last: window 5: rank deficient' in r.message
+    assert estimate_report(good, **KW, history=log.take()).level == OK
+
+
+def test_n2_a_stale_estimate_is_not_ok():
+    """N2: the estimate status stayed OK 'identified window 2' while nothing was fitted."""
+    good = est(Res({'f': LinkStatus.OK}))
+    assert estimate_report(good, **KW, age_s=0.5, stale_after_s=2.0).level == OK
+    r = estimate_report(good, **KW, age_s=30.0, stale_after_s=2.0)
+    assert r.level == WARN and 'stale estimate: window 3 was identified 30.0 s ago' in r.message
+
+
+def test_n3_a_node_falling_behind_says_so():
+    good = est(Res({'f': LinkStatus.OK}))
+    r = estimate_report(good, **KW, skipped_since=5)
+    assert r.level == WARN and 'falling behind: 5 window(s) skipped' in r.message
+    r = estimate_report(good, **KW, queued=40, queued_before=12)
+    assert r.level == WARN and '40 windows waiting to be fitted (was 12)' in r.message
+    assert estimate_report(good, **KW, queued=3, queued_before=3).level == OK

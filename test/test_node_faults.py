@@ -1,0 +1,278 @@
+"""Fault injection into the identifier's input path (issue 10).
+
+Random faults -- stamps in the future, in the past, duplicated, jittered; topics offset beyond
+the tolerance; rate changes; wrong, duplicated and huge joint-name lists; NaN/Inf; empty and
+huge messages -- are injected into a stream of good samples. The invariants:
+
+- nothing raises (the node never dies);
+- memory stays bounded;
+- identification resumes within two windows of good data after any fault;
+- every dropped sample is reported with its reason, at WARN or above.
+
+Most of it runs at the level of the node's input path without ROS (SampleAligner ->
+WindowedIdentifier, and the /diagnostics reports), with many examples; a few cases go through
+a real node on a ROS graph (marked ``ros``).
+"""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from pwl_identifier.diagnostics import WARN, input_report
+from pwl_identifier.stream import (CHANNELS, PendingWindow, SampleAligner, WindowedIdentifier)
+from pwl_identifier.system import Link, SystemDescription
+
+P = 1_000_000                     # 1 kHz
+T0 = 50 * 10**9
+W, HOP, BLOCK = 60, 30, 10        # window, hop, samples per message
+DESC = SystemDescription(('x1', 'x2'), (Link('f', ('ground', 'x1'), 'pwl'),
+                                        Link('g', ('x1', 'x2'), 'linear')), ('x2',))
+NAMES = {'acceleration': list(DESC.dofs), 'velocity': list(DESC.dofs),
+         'displacement': list(DESC.dofs), 'force': list(DESC.forced)}
+#: counters of dropped samples -> the problem kinds that report them
+DROP_COUNTERS = ('nonfinite', 'missing_field', 'duplicates', 'out_of_order', 'stale_generation',
+                 'overflow', 'outliers', 'anchor_unmatched', 'rejected')
+DROP_KINDS = ('nonfinite', 'missing_field', 'duplicates', 'out_of_order', 'stale_generation',
+              'overflow', 'outliers', 'unmatched', 'orphans', 'bad_message', 'missing_names')
+SILENT_OK = dict.fromkeys(CHANNELS, 0.01)
+
+
+def values(ch, t):
+    """A traceable value per column at time ``t`` (ns)."""
+    x = (np.asarray(t, np.int64) - T0).astype(float) * 1e-9
+    return np.stack([np.sin(7.0 * x + j + CHANNELS.index(ch)) for j in range(len(NAMES[ch]))],
+                    axis=1)
+
+
+def dropped(stats):
+    return sum(getattr(stats, k) for k in DROP_COUNTERS) + sum(stats.orphans.values())
+
+
+class Harness:
+    """The node's input path without ROS: aligner -> windowed identifier, a report per tick."""
+
+    def __init__(self, **aligner_kw):
+        self.al = SampleAligner(DESC, max_pending=2000, **aligner_kw)
+        self.wi = WindowedIdentifier(DESC, window=W, hop=HOP, order=5)
+        self.windows: list[PendingWindow] = []
+        self.reported = 0                      # dropped samples reported so far
+        self._dropped_before = 0
+        self._stats_before = self.al.stats.as_dict()
+        self.pushes = 0
+
+    def push(self, ch, t, names, vals):
+        out = self.al.push(ch, t, names, vals)
+        if len(out) or out.reset:
+            self.windows += self.wi.push(out.t_ns, out.acceleration, out.velocity,
+                                         out.displacement, out.force, reset=out.reset,
+                                         fit=False)
+        self.pushes += 1
+        self.check_memory()
+        if self.pushes % 7 == 0:
+            self.tick()
+
+    def tick(self):
+        """A /diagnostics report: every sample dropped since the last one is in it, by reason,
+        at WARN or above."""
+        problems = self.al.take_problems()
+        stats = self.al.stats.as_dict()
+        rep = input_report(stats, problems, SILENT_OK, 1.0, self.al.pending(),
+                           self.al.period_ns, previous=self._stats_before)
+        now = dropped(self.al.stats)
+        lost = now - self._dropped_before
+        said = sum(p.samples for p in problems if p.kind in DROP_KINDS)
+        assert said == lost, (lost, problems)
+        if lost:
+            assert rep.level >= WARN, rep
+            for p in problems:
+                if p.samples:
+                    assert f'since_report.{p.kind}' in rep.values
+        self.reported += said
+        self._dropped_before = now
+        self._stats_before = stats
+
+    def check_memory(self):
+        al = self.al
+        for c in al._ch.values():
+            assert c.t.shape[0] <= al.max_pending
+            assert c.hist.shape[0] <= al.history
+            assert c.cand_size() < al.confirm
+            assert len(c.names_cache) <= 65 and len(c.rate_d) < 16 + 64
+        assert len(al.problems) <= 32
+        assert self.wi.filled <= W
+        for v in al.problems._kinds.values():
+            assert len(v[2]) <= al.problems.MAX_MESSAGE
+
+
+class Stream:
+    """Good samples: a cursor in time at a period, blocks of BLOCK samples on every topic."""
+
+    def __init__(self, h: Harness, t=T0, period=P):
+        self.h, self.t, self.period = h, t, period
+
+    def block_times(self, n=BLOCK):
+        t = self.t + np.arange(n, dtype=np.int64) * self.period
+        self.t = int(t[-1]) + self.period
+        return t
+
+    def good(self, n_blocks, order=None):
+        for _ in range(n_blocks):
+            t = self.block_times()
+            for ch in (order or CHANNELS):
+                self.h.push(ch, t, NAMES[ch], values(ch, t))
+
+
+@st.composite
+def faults(draw):
+    kinds = st.sampled_from(['future', 'past', 'duplicate', 'jitter', 'offset', 'rate', 'names',
+                             'huge_names', 'nan', 'empty', 'huge', 'loop', 'stuck', 'silence'])
+    out = []
+    for _ in range(draw(st.integers(1, 4))):
+        kind = draw(kinds)
+        ch = draw(st.sampled_from(CHANNELS))
+        out.append((kind, ch, draw(st.integers(0, 2**31 - 1)), draw(st.integers(0, 12))))
+    return out
+
+
+def inject(stream: Stream, kind, ch, seed, before):
+    """One fault on topic ``ch``; ``before`` good blocks precede it."""
+    rng = np.random.default_rng(seed)
+    h = stream.h
+    stream.good(before)
+    names = NAMES[ch]
+    if kind == 'future':
+        k = int(rng.choice([1, 3, 40]))
+        ahead = int(rng.choice([3600 * 10**9, 10**6 * P, 1001 * P]))
+        base = int(rng.choice([stream.t + ahead, (2**31 - 1) * 10**9]))
+        t = base + np.arange(k, dtype=np.int64) * stream.period
+        h.push(ch, t, names, values(ch, t))
+    elif kind == 'past':
+        k = int(rng.choice([1, 5, 40]))
+        back = int(rng.choice([3600 * 10**9, 5 * P, 3000 * P, stream.t + 2**31 * 10**9]))
+        t = stream.t - back + np.arange(k, dtype=np.int64) * stream.period
+        h.push(ch, t, names, values(ch, t))
+    elif kind == 'duplicate':
+        t = stream.t - BLOCK * stream.period + np.arange(BLOCK, dtype=np.int64) * stream.period
+        h.push(ch, t, names, values(ch, t))
+    elif kind == 'jitter':
+        for _ in range(3):
+            t = stream.block_times()
+            for c in CHANNELS:
+                j = rng.integers(-stream.period // 5, stream.period // 5, BLOCK) \
+                    if c == ch else 0
+                h.push(c, t + j, NAMES[c], values(c, t))
+    elif kind == 'offset':
+        off = int(rng.uniform(0.3, 0.49) * stream.period) * int(rng.choice([-1, 1]))
+        for _ in range(int(rng.integers(1, 8))):
+            t = stream.block_times()
+            for c in CHANNELS:
+                h.push(c, t + (off if c == ch else 0), NAMES[c], values(c, t))
+    elif kind == 'rate':
+        stream.period = int(rng.choice([P // 4, P // 2, 2 * P, P]))
+        stream.t += int(rng.choice([0, 10**9]))
+    elif kind == 'loop':
+        stream.t = T0 - int(rng.integers(0, 10)) * 10**9
+    elif kind == 'names':
+        t = stream.block_times()
+        bad = [names[:-1] or ['nobody'], names + names[:1], [], names[::-1] + ['x9']]
+        nm = bad[int(rng.integers(len(bad)))]
+        for c in CHANNELS:          # the other topics are fine; this one's message is wrong
+            if c == ch:
+                h.push(c, t, nm, np.ones((BLOCK, len(nm))))
+            else:
+                h.push(c, t, NAMES[c], values(c, t))
+    elif kind == 'huge_names':
+        t = stream.block_times()
+        many = [f'j{i}' for i in range(20000)]
+        nm = many + (names if rng.integers(2) else [])
+        for c in CHANNELS:
+            if c == ch:
+                h.push(c, t, nm, np.zeros((BLOCK, len(nm))))
+            else:
+                h.push(c, t, NAMES[c], values(c, t))
+    elif kind == 'nan':
+        t = stream.block_times()
+        for c in CHANNELS:
+            v = values(c, t)
+            if c == ch:
+                v[rng.integers(0, BLOCK, 3), 0] = [np.nan, np.inf, -np.inf]
+            h.push(c, t, NAMES[c], v)
+    elif kind == 'empty':
+        h.push(ch, np.empty(0, np.int64), names, np.empty((0, len(names))))
+    elif kind == 'huge':
+        k = 5000
+        t = np.full(k, stream.t - stream.period, np.int64)       # one stamp, 5000 times
+        h.push(ch, t, names, np.zeros((k, len(names))))
+    elif kind == 'stuck':                 # a topic whose stamps stop advancing
+        for _ in range(3):
+            t = stream.block_times()
+            for c in CHANNELS:
+                h.push(c, np.full(BLOCK, t[0]) if c == ch else t, NAMES[c], values(c, t))
+    elif kind == 'silence':               # a topic silent for a while
+        for _ in range(int(rng.integers(1, 30))):
+            t = stream.block_times()
+            for c in CHANNELS:
+                if c != ch:
+                    h.push(c, t, NAMES[c], values(c, t))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(faults(), st.booleans())
+def test_any_faults_are_survived_reported_and_estimation_resumes(fault_list, given_rate):
+    h = Harness(sample_period_ns=P if given_rate else None)
+    s = Stream(h)
+    s.good(12)                                     # a period and two windows first
+    assert len(h.windows) >= 2
+    for kind, ch, seed, before in fault_list:
+        if given_rate and kind == 'rate':
+            continue                               # a given rate is not re-estimated
+        inject(s, kind, ch, seed, before)
+    h.tick()
+    # identification resumes within two windows of good data
+    n_before = len(h.windows)
+    t_good = s.t
+    s.good(2 * W // BLOCK)
+    fresh = [w for w in h.windows[n_before:] if w.t_ns[0] >= t_good]
+    assert fresh, (fault_list, h.al.stats, h.al.period_ns)
+    # the fresh windows hold good data only: consecutive samples of the good stream
+    w = fresh[-1]
+    assert np.all(np.diff(w.t_ns) == s.period)
+    np.testing.assert_array_equal(w.acceleration, values('acceleration', w.t_ns))
+    np.testing.assert_array_equal(w.force, values('force', w.t_ns))
+    h.tick()
+
+
+@pytest.mark.parametrize('kind', ['future', 'past', 'duplicate', 'offset', 'rate', 'names',
+                                  'huge_names', 'nan', 'huge', 'loop', 'stuck', 'silence'])
+@pytest.mark.parametrize('ch', CHANNELS)
+def test_each_fault_alone(kind, ch):
+    """Every fault on every topic, deterministically (the hypothesis test mixes them)."""
+    for seed in range(4):
+        h = Harness()
+        s = Stream(h)
+        s.good(12)
+        inject(s, kind, ch, seed, 2)
+        h.tick()
+        n_before, t_good = len(h.windows), s.t
+        s.good(2 * W // BLOCK)
+        assert [w for w in h.windows[n_before:] if w.t_ns[0] >= t_good], (seed, h.al.stats)
+        h.tick()
+
+
+def test_faults_keep_memory_bounded_over_a_long_run():
+    """A thousand random faults in a row: memory stays bounded (checked after every push), and
+    the stream still resumes."""
+    rng = np.random.default_rng(1)
+    h = Harness()
+    s = Stream(h)
+    s.good(12)
+    kinds = ['future', 'past', 'duplicate', 'jitter', 'offset', 'names', 'nan', 'empty',
+             'huge', 'stuck', 'silence', 'huge_names']
+    for i in range(1000):
+        inject(s, kinds[i % len(kinds)], CHANNELS[int(rng.integers(4))],
+               int(rng.integers(2**31)), int(rng.integers(0, 3)))
+    h.tick()
+    n_before, t_good = len(h.windows), s.t
+    s.good(2 * W // BLOCK)
+    assert [w for w in h.windows[n_before:] if w.t_ns[0] >= t_good]
+    assert h.reported > 0 and h.reported == dropped(h.al.stats)
