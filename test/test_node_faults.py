@@ -276,3 +276,172 @@ def test_faults_keep_memory_bounded_over_a_long_run():
     s.good(2 * W // BLOCK)
     assert [w for w in h.windows[n_before:] if w.t_ns[0] >= t_good]
     assert h.reported > 0 and h.reported == dropped(h.al.stats)
+
+
+# ---------------------------------------------------------------- through a real node
+def _statuses(tn, diag, suffix):
+    with tn.lock:
+        return [s for d in diag for s in d.status if s.name.endswith(suffix)]
+
+
+@pytest.mark.ros
+def test_node_stray_stamps_huge_names_rate_restart_and_stale_estimate():
+    """N2, N4, N5 on a real graph: a sample stamped +1 h, one at int32-max seconds and a
+    20 000-name message change nothing (every window is that of the good data offline); a
+    restart at 4 kHz is re-estimated and identification resumes; when the input stops, the
+    estimate is reported stale, not OK."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    from pwl_identifier import cdr, load_description
+    from pwl_sim import Excitation, simulate
+    from ros_helpers import RosProcesses, TestNode, free_domain_id, node_command, \
+        publish_samples
+
+    desc = load_description('config/sdof_paper.yaml')
+    exc = {'x': Excitation('harmonic', amplitude=600.0, frequency=60.0)}
+    s1 = simulate(desc, 1.5, 1000.0, exc)
+    s2 = simulate(desc, 1.0, 4000.0, exc)
+    t1 = 100 * 10**9 + np.round(s1.t * 1e9).astype(np.int64)
+    t2 = int(t1[-1]) + 10**9 + np.round(s2.t * 1e9).astype(np.int64)
+    many = [f'j{i}' for i in range(20000)]
+
+    def hostile(ch, k, stamp, names, off, vals):
+        good = (stamp, names, off, vals)
+        if ch == 'acceleration' and k == 20:
+            return [(stamp + 3600 * 10**9, names, off[:1], vals[:1]), good]
+        if ch == 'force' and k == 40:
+            return [((2**31 - 1) * 10**9, names, off[:1], vals[:1]), good]
+        if ch == 'velocity' and k == 60:
+            return [(stamp, many, off, np.zeros((len(off), len(many)))), good]
+        return [good]
+
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        est = tn.subscribe(JointState, '/pwl_identifier_node/estimate', raw=True)
+        diag = tn.subscribe(DiagnosticArray, '/diagnostics')
+        procs.start('id', node_command('pwl_identifier.identifier_node',
+                                       params='config/sdof_paper.yaml', window=300, hop=150,
+                                       stale_timeout=0.5, diagnostics_period=0.25))
+        assert tn.wait_matched('/pwl_identifier_node/estimate', 20), procs.output('id')
+        assert tn.wait_matched('/diagnostics', 20)
+        publish_samples(tn, desc, t1, s1.acceleration, s1.velocity, s1.displacement, s1.force,
+                        mutate=hostile)
+        n1 = (1500 - 300) // 150 + 1
+        assert tn.wait_for(lambda: len(est) >= n1, 20), (len(est), procs.output('id'))
+        publish_samples(tn, desc, t2, s2.acceleration, s2.velocity, s2.displacement, s2.force)
+        tn.wait_for(lambda: len(est) >= n1 + 20, 20)
+        n_est = len(est)
+        # then nothing: the estimate goes stale
+        stale = tn.wait_for(lambda: any('stale estimate' in s.message for s in
+                                        _statuses(tn, diag, ': estimate')), 10)
+        alive = procs.procs['id'].poll() is None
+        code = procs.stop('id')
+        out = procs.output('id')
+        with tn.lock:
+            ests = [cdr.decode_joint_state(r) for r in est]
+    assert alive and code == 0 and 'Traceback' not in out, out
+    from pwl_identifier.stream import WindowedIdentifier
+    ref = list(WindowedIdentifier(desc, window=300, hop=150).windows(
+        t1, s1.acceleration, s1.velocity, s1.displacement, s1.force))
+    got1 = [e for e in ests if e.stamp_ns <= t1[-1]]
+    assert [e.stamp_ns for e in got1] == [w.t_end_ns for w in ref if w.ok]   # nothing lost
+    got2 = [e for e in ests if e.stamp_ns > t1[-1]]
+    assert n_est - len(got1) >= 20 and len(got2) >= 20       # resumed at 4 kHz
+    inputs = _statuses(tn, diag, ': input')
+    said = ' | '.join(s.message for s in inputs if s.level >= b'\x01')
+    for phrase in ('samples stamped far ahead of their topic dropped',
+                   'lacking joints of the description', 'and 19992 more',
+                   'sample period changed from 0.001 s to 0.00025 s'):
+        assert phrase in said, (phrase, said[:3000])
+    assert max(len(s.message) for s in inputs) < 4000
+    assert max(sum(len(kv.value) for kv in s.values) for s in inputs) < 4000
+    assert stale
+    assert inputs[-1].values and {kv.key: kv.value for kv in inputs[-1].values}[
+        'sample_period_s'] == '0.00025'
+
+
+@pytest.mark.ros
+def test_node_offset_topic_duplicate_names_and_falling_behind():
+    """N3, N6 on a real graph: a force topic 0.4 periods late is an ERROR naming it and the
+    offset; two identifiers of one name warn about it; one that cannot keep up says so."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from pwl_identifier import load_description
+    from pwl_sim import Excitation, simulate
+    from ros_helpers import RosProcesses, TestNode, free_domain_id, node_command, \
+        publish_samples
+
+    desc = load_description('config/sdof_paper.yaml')
+    sim = simulate(desc, 3.0, 1000.0, {'x': Excitation('harmonic', amplitude=600.0,
+                                                       frequency=60.0)})
+    t = 100 * 10**9 + np.round(sim.t * 1e9).astype(np.int64)
+
+    def late_force(ch, k, stamp, names, off, vals):
+        return [(stamp + 400_000 if ch == 'force' else stamp, names, off, vals)]
+
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        diag = tn.subscribe(DiagnosticArray, '/diagnostics')
+        common = dict(params='config/sdof_paper.yaml', diagnostics_period=0.25)
+        procs.start('a', node_command('pwl_identifier.identifier_node', **common))
+        procs.start('b', node_command('pwl_identifier.identifier_node', window=100, hop=1,
+                                      latest_only=True, **common))
+        assert tn.wait_for(lambda: tn.node.count_publishers(
+            '/pwl_identifier_node/estimate') >= 2, 20), procs.output('a') + procs.output('b')
+        publish_samples(tn, desc, t[:1500], sim.acceleration[:1500], sim.velocity[:1500],
+                        sim.displacement[:1500], sim.force[:1500], mutate=late_force)
+
+        def offset_error():
+            return any(s.level == b'\x02' and 'force: stamps +0.0004 s (+0.40 periods)' in
+                       s.message for s in _statuses(tn, diag, ': input'))
+        assert tn.wait_for(offset_error, 10), [s.message for s in _statuses(tn, diag, 'input')]
+        # good data: node b (hop 1) cannot keep up
+        publish_samples(tn, desc, t[1500:], sim.acceleration[1500:], sim.velocity[1500:],
+                        sim.displacement[1500:], sim.force[1500:])
+
+        def said(phrase):
+            return any(s.level >= b'\x01' and phrase in s.message
+                       for s in _statuses(tn, diag, ': estimate'))
+        assert tn.wait_for(lambda: said('2 nodes named /pwl_identifier_node'), 10)
+        assert tn.wait_for(lambda: said('falling behind'), 10), \
+            [s.message for s in _statuses(tn, diag, ': estimate')][-5:]
+        alive = [procs.procs[n].poll() is None for n in 'ab']
+        codes = [procs.stop(n) for n in 'ab']
+        outs = procs.output('a') + procs.output('b')
+    assert all(alive) and codes == [0, 0] and 'Traceback' not in outs, outs
+
+
+@pytest.mark.ros
+def test_node_force_gain_halving_is_flagged_even_between_two_ticks():
+    """N7 on a real graph: a force-sensor gain that halves mid-stream; /diagnostics ticks only
+    every 3 s, yet the windows straddling the change are reported not trusted."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    from pwl_identifier import load_description
+    from pwl_sim import Excitation, simulate
+    from ros_helpers import RosProcesses, TestNode, free_domain_id, node_command, \
+        publish_samples
+
+    desc = load_description('config/sdof_paper.yaml')
+    sim = simulate(desc, 7.0, 1000.0, {'x': Excitation('harmonic', amplitude=600.0,
+                                                       frequency=60.0)})
+    t = 100 * 10**9 + np.round(sim.t * 1e9).astype(np.int64)
+    U = sim.force.copy()
+    U[4200:] *= 0.5
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        est = tn.subscribe(JointState, '/pwl_identifier_node/estimate', raw=True)
+        diag = tn.subscribe(DiagnosticArray, '/diagnostics')
+        procs.start('id', node_command('pwl_identifier.identifier_node',
+                                       params='config/sdof_paper.yaml', diagnostics_period=3.0))
+        assert tn.wait_matched('/pwl_identifier_node/estimate', 20), procs.output('id')
+        publish_samples(tn, desc, t, sim.acceleration, sim.velocity, sim.displacement, U)
+        assert tn.wait_for(lambda: len(est) >= 13, 20), len(est)
+
+        def flagged():
+            return [s for s in _statuses(tn, diag, ': estimate')
+                    if s.level == b'\x01' and 'not trusted' in s.message]
+        assert tn.wait_for(flagged, 8), [s.message for s in _statuses(tn, diag, 'estimate')]
+        code = procs.stop('id')
+    assert code == 0
+    msg = flagged()[0].message
+    assert 'residual (MSE)' in msg and 'x the median' in msg
