@@ -33,4 +33,5 @@
     stale_timeout: 1.0         # s without a message before a topic is reported stale
     order_check: true          # also fit p + 2: warn when estimates move (truncation bias)
     max_order_sensitivity: 0.1   # relative move from p to p + 2 that is reported
+    max_mse_ratio: 10.0        # a window's residual this far above the recent ones' is not trusted
     latest_only: false         # true: while a fit runs, keep only the newest window

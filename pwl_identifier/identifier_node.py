@@ -41,8 +41,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import cdr
 from .diagnostics import ERROR, estimate_report, input_report
-from .stream import (ProblemLog, SampleAligner, SettingsError, WindowedIdentifier,
-                     validate_settings)
+from .stream import (DEFAULT_MAX_MSE_RATIO, ProblemLog, SampleAligner, SettingsError,
+                     WindowedIdentifier, validate_settings)
 from .dpe import order_sensitivity
 from .system import DescriptionError, SystemDescription
 
@@ -92,7 +92,7 @@ _SETTINGS = {
                               'Relative change of an estimate from p to p + 2 above which the '
                               'window is reported biased by the series truncation.',
                               FloatingPointRange(from_value=0.0, to_value=1e6), False),
-    'max_mse_ratio': (ParameterType.PARAMETER_DOUBLE, 10.0,
+    'max_mse_ratio': (ParameterType.PARAMETER_DOUBLE, DEFAULT_MAX_MSE_RATIO,
                       'Data-quality gate: a window whose residual (MSE) exceeds this many times '
                       'the median of the recent windows\' is reported not trusted (0 = off).',
                       FloatingPointRange(from_value=0.0, to_value=1e300), False),

@@ -38,7 +38,7 @@ from .system import SystemDescription
 __all__ = [
     'CHANNELS', 'CHANNEL_FIELD', 'AlignedSamples', 'AlignerStats', 'SampleAligner',
     'PendingWindow', 'WindowEstimate', 'WindowedIdentifier', 'SettingsError', 'validate_settings',
-    'number_of_unknowns', 'Problem', 'ProblemLog', 'short_list',
+    'number_of_unknowns', 'Problem', 'ProblemLog', 'short_list', 'DEFAULT_MAX_MSE_RATIO',
 ]
 
 #: The four sample channels (topic names), in the order the aligner anchors on.
@@ -51,6 +51,8 @@ CHANNEL_FIELD = {'acceleration': 'accelerations', 'velocity': 'velocities',
 _FIELD_COLUMN = {'positions': 0, 'velocities': 1, 'accelerations': 2, 'effort': 3}
 
 _NO_TIME = np.iinfo(np.int64).min
+#: The data-quality gate's default: a window's MSE over the median of the recent windows'.
+DEFAULT_MAX_MSE_RATIO = 10.0
 
 
 class SettingsError(ValueError):
@@ -72,7 +74,7 @@ def number_of_unknowns(desc: SystemDescription, order: int) -> int:
 def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: int,
                       scheme: str, polish: bool, lowpass_hz: float,
                       sample_rate_hz: float = 0.0, order_check: bool = False,
-                      max_mse_ratio: float = 10.0) -> None:
+                      max_mse_ratio: float = DEFAULT_MAX_MSE_RATIO) -> None:
     """Check the identifier settings; raise :class:`SettingsError` naming the first bad one.
 
     Parameters
@@ -1070,7 +1072,7 @@ class WindowedIdentifier:
                  order: int = 9, scheme: str = 'joint', polish: bool = False,
                  lowpass_hz: float = 0.0, sample_rate_hz: float = 0.0,
                  identify: Callable | None = None, sample_data: Callable | None = None,
-                 order_check: bool = False, max_mse_ratio: float = 10.0):
+                 order_check: bool = False, max_mse_ratio: float = DEFAULT_MAX_MSE_RATIO):
         if hop is None:
             hop = max(1, int(window) // 2) if isinstance(window, int) else window
         validate_settings(desc, window=window, hop=hop, order=order, scheme=scheme,
