@@ -296,7 +296,7 @@ class _Channel:
         self.behind_n = 0             # consecutive in-order rows older than the newest
         self.behind_last = _NO_TIME
         self.raw_last = _NO_TIME      # newest time seen (accepted or not), for the rate check
-        self.rate_d: list = []        # recent sample spacings, ns
+        self.rate_d: list = []        # steps since the last rate check (see _check_rate)
         self.rate_med = 0             # their median at the last check, ns (0 = none yet)
 
     def cand_size(self) -> int:
@@ -578,42 +578,69 @@ class SampleAligner:
 
     def _ingest(self, ch: _Channel, t: np.ndarray, vals: np.ndarray, bad_field: np.ndarray):
         """Split a block at backward steps and at jumps forward; process each part."""
-        self._check_rate(ch, t)
-        tol = self.tolerance_ns
         d = np.diff(t)
-        cut = d < -tol
+        dmin, dmax = (int(d.min()), int(d.max())) if d.size else (0, 0)
+        self._check_rate(ch, t, d, dmin, dmax)
+        tol = self.tolerance_ns
         jump = self.max_jump_ns
+        if dmin >= -tol and (not jump or dmax <= jump):          # the usual case: one part
+            self._ingest_part(ch, t, vals, bad_field, dmin if d.size else None)
+            return
+        cut = d < -tol
         if jump:
             cut |= d > jump
-        steps = np.flatnonzero(cut) + 1
-        if not steps.size:
-            self._ingest_part(ch, t, vals, bad_field)
-            return
         start = 0
-        for stop in list(steps) + [t.shape[0]]:
+        for stop in list(np.flatnonzero(cut) + 1) + [t.shape[0]]:
             self._ingest_part(ch, t[start:stop], vals[start:stop], bad_field[start:stop])
             start = stop
 
-    def _check_rate(self, ch: _Channel, t: np.ndarray):
-        """Compare the spacing of this channel's samples with the period (N4)."""
-        if not self._period or not t.shape[0]:
-            if t.shape[0]:
-                ch.raw_last = int(t[-1])
+    def _check_rate(self, ch: _Channel, t: np.ndarray, d: np.ndarray, dmin: int, dmax: int):
+        """Compare the spacing of this channel's samples with the period (N4).
+
+        Steps between 0.7 and 1.3 periods agree with it; longer ones are lost samples unless
+        more than 80 % are longer; more than 20 % shorter is a faster rate (the 20 % quantile of
+        the steps is outside [0.7, 1.3] periods). Counted per block, cheaply when all agree.
+        """
+        p = self._period
+        last, ch.raw_last = ch.raw_last, max(ch.raw_last, int(t[-1]))
+        if not p:
             return
-        d = np.diff(t) if ch.raw_last == _NO_TIME else np.diff(t, prepend=ch.raw_last)
-        ch.raw_last = max(ch.raw_last, int(t[-1]))
-        d = d[(d > 0) & (d < 100 * self._period)]
-        if d.size:
-            ch.rate_d.extend(d[-64:].tolist())
-        if len(ch.rate_d) < 16:
+        lo, hi = 0.7 * p, 1.3 * p
+        d0 = int(t[0]) - last if last != _NO_TIME else 0
+        head_ok = last == _NO_TIME or lo <= d0 <= hi
+        cnt = ch.rate_d                       # [steps, short, agreeing, odd steps (list)]
+        if not cnt:
+            cnt.extend([0, 0, 0, []])
+        if head_ok and (not d.size or (dmin >= lo and dmax <= hi)):
+            n = d.size + (last != _NO_TIME)
+            cnt[0] += n
+            cnt[2] += n
+        else:
+            dd = d if last == _NO_TIME else np.concatenate([[d0], d])
+            dd = dd[(dd > 0) & (dd < 100 * p)]
+            short = dd < lo
+            agree = (dd >= lo) & (dd <= hi)
+            cnt[0] += int(dd.size)
+            cnt[1] += int(short.sum())
+            cnt[2] += int(agree.sum())
+            odd = dd[~agree]
+            if odd.size:
+                cnt[3].append(odd[-64:])
+                if len(cnt[3]) > 8:
+                    del cnt[3][0]
+        if cnt[0] < 16:
             return
-        # the spacing: a low quantile, so lost samples (longer steps) do not look like a
-        # slower rate, while a faster rate (steps shorter than the period) shows at once
-        med = int(np.percentile(ch.rate_d, 20))
+        steps, n_short, n_agree, odd = cnt
         ch.rate_d = []
-        ch.rate_med = med
-        if abs(med / self._period - 1) <= 0.3:
+        odd = np.concatenate(odd) if odd else np.empty(0, np.int64)
+        if n_short > 0.2 * steps and odd.size:
+            med = int(np.median(odd[odd < lo]))           # a faster rate
+        elif n_short + n_agree < 0.2 * steps and odd.size:
+            med = int(np.percentile(odd, 20))              # a slower rate
+        else:
+            ch.rate_med = p
             return
+        ch.rate_med = med
         if self._given_period:
             self._problem('rate', f'{ch.name}: samples {med * 1e-9:.6g} s apart contradict '
                                   f'sample_rate_hz {1e9 / self._given_period:.6g} (period '
@@ -621,7 +648,7 @@ class SampleAligner:
             return
         meds = [c.rate_med for c in self._ch.values()]
         if not all(meds) or max(meds) > 1.3 * min(meds) or \
-                not all(abs(m / self._period - 1) > 0.3 for m in meds):
+                not all(abs(m / p - 1) > 0.3 for m in meds):
             self._problem('rate', f'{ch.name}: samples {med * 1e-9:.6g} s apart, the sample '
                                   f'period is {self._period * 1e-9:.6g} s (other topics: '
                                   f'{", ".join(f"{m * 1e-9:.3g} s" for m in meds)})')
@@ -649,7 +676,7 @@ class SampleAligner:
         self._last_aligned = _NO_TIME
         self._reset_pending = True
 
-    def _ingest_part(self, ch: _Channel, t, vals, bad_field):
+    def _ingest_part(self, ch: _Channel, t, vals, bad_field, dmin=None):
         """A jump forward waits for ``confirm`` samples going on from it (N2)."""
         jump = self.max_jump_ns
         if ch.cand:
@@ -667,7 +694,7 @@ class SampleAligner:
                 t[0] > ch.last_t + jump and t.shape[0] < self.confirm:
             ch.cand = [(t, vals, bad_field)]
             return
-        self._ingest_checked(ch, t, vals, bad_field)
+        self._ingest_checked(ch, t, vals, bad_field, dmin)
 
     def _drop_candidate(self, ch: _Channel):
         n = ch.cand_size()
@@ -702,7 +729,8 @@ class SampleAligner:
         self._problem('reset', f'{ch.name}: time went backwards by {jump * 1e-9:.6g} s '
                                f'(bag looping?): window reset')
 
-    def _ingest_checked(self, ch: _Channel, t, vals, bad_field):
+    def _ingest_checked(self, ch: _Channel, t, vals, bad_field, dmin=None):
+        """Samples of one non-decreasing part; ``dmin``: their smallest step, if known."""
         tol = self.tolerance_ns
         st = self.stats
         if ch.gen < self._gen:
@@ -724,8 +752,9 @@ class SampleAligner:
                 (ch.hist.size == 0 or t[0] < ch.hist[0] - tol):
             # time went backwards beyond anything remembered: a new run (bag looping)
             self._new_run(ch, int(t[0]))
-        d = np.diff(t)
-        if (ch.last_t == _NO_TIME or t[0] > ch.last_t + tol) and (d.size == 0 or d.min() > tol):
+        if dmin is None and t.shape[0] > 1:
+            dmin = int(np.diff(t).min())
+        if (ch.last_t == _NO_TIME or t[0] > ch.last_t + tol) and (dmin is None or dmin > tol):
             ch.behind_n = 0
             self._accept(ch, t, vals, bad_field)      # the usual case: all new, in order
             return
@@ -741,27 +770,22 @@ class SampleAligner:
         # out of order (older than the newest of this channel, inside the remembered history)
         old = keep & (t < ch.last_t - tol) if ch.last_t != _NO_TIME else np.zeros_like(keep)
         n_old = int(old.sum())
-        if n_old:
-            # in-order samples that keep coming older than the newest: the newest was a stray
-            # (e.g. a block stamped in the future): resynchronise on them rather than drop
-            # this channel for good (N2)
-            ot = t[old]
-            go_on = ch.behind_n and ot[0] > ch.behind_last + tol
-            ch.behind_n = ch.behind_n + n_old if go_on else n_old
-            ch.behind_last = int(ot[-1])
+        if ch.last_t != _NO_TIME and not (keep & ~old).any():
+            # nothing new: in-order samples that keep coming older than (or repeating) the
+            # newest mean the newest was a stray (e.g. a block stamped in the future) or the
+            # topic started again (a bag replayed): resynchronise on them rather than drop
+            # this topic for good (N2)
+            distinct = 1 + int((np.diff(t) > tol).sum())
+            go_on = ch.behind_n and t[0] > ch.behind_last + tol
+            ch.behind_n = ch.behind_n + distinct if go_on else distinct
+            ch.behind_last = int(t[-1])
             if ch.behind_n >= self.resync:
-                ahead = ch.last_t - int(ot[-1])
                 st.resyncs += 1
                 self._problem('resync', f'{ch.name}: {ch.behind_n} samples in a row up to '
-                                        f'{ahead * 1e-9:.6g} s older than its newest: '
-                                        f'resynchronised on them')
-                ch.hist = ch.hist[:0]           # forget the stray: the next step is a new run
-                i0 = int(np.argmax(old))
-                if i0:                          # repeats of remembered times before them
-                    st.duplicates += i0
-                    self._problem('duplicates', f'{ch.name}: {i0} duplicated sample(s) '
-                                                f'dropped', i0)
-                self._ingest_checked(ch, t[i0:], vals[i0:], bad_field[i0:])
+                                        f'{(ch.last_t - int(t[0])) * 1e-9:.6g} s older than '
+                                        f'its newest: resynchronised on them')
+                self._new_run(ch, int(t[0]))
+                self._ingest_checked(ch, t, vals, bad_field)
                 return
         n_dup = int((~keep).sum())
         if n_dup:

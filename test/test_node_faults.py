@@ -97,7 +97,8 @@ class Harness:
             assert c.t.shape[0] <= al.max_pending
             assert c.hist.shape[0] <= al.history
             assert c.cand_size() < al.confirm
-            assert len(c.names_cache) <= 65 and len(c.rate_d) < 16 + 64
+            assert len(c.names_cache) <= 65
+            assert not c.rate_d or (c.rate_d[0] < 16 + 5000 and len(c.rate_d[3]) <= 8)
         assert len(al.problems) <= 32
         assert self.wi.filled <= W
         for v in al.problems._kinds.values():

@@ -508,3 +508,19 @@ def test_n5_twenty_thousand_names_are_handled_fast_and_not_echoed():
     probs = al.take_problems()
     assert all(len(p.message) <= 400 for p in probs), [len(p.message) for p in probs]
     assert any('and 19992 more' in p.message for p in probs)
+
+
+def test_n2_a_bag_shorter_than_the_history_replayed_is_resynchronised():
+    """A replay of the same 150 samples (shorter than the 2048 remembered times) used to be
+    dropped whole as duplicates, for good; a duplicated message alone still is one."""
+    al = SampleAligner(DESC, sample_period_ns=P)
+    seq = good_sequence(0, 150)
+    seq += seq[:4]                                   # one round of messages resent: duplicates
+    seq += good_sequence(0, 150)                     # the bag played again
+    parts = [al.push(ch, *b) for ch, b in seq] + [al.flush()]
+    assert al.stats.resets == 1 and al.stats.resyncs == 1
+    i = max(i for i, p in enumerate(parts) if p.reset)
+    after = AlignedSamples.concatenate([p for p in parts[i:] if len(p)], 2, 1)
+    idx = check_values(after)              # from the message in which the resync fired
+    assert idx[0] <= al.resync
+    np.testing.assert_array_equal(idx, np.arange(idx[0], 150))
