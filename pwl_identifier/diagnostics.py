@@ -4,11 +4,16 @@ Two reports per period:
 
 ``input``
     The four sample streams: stale or silent topics, rejected messages, NaN/Inf, points
-    lacking their field, duplicates, time going backwards (window reset), gaps, dropped samples.
+    lacking their field, duplicates, samples stamped far ahead (dropped) or a topic gone on
+    from before its newest (resynchronised), time going backwards (window reset), a sample
+    rate contradicting the period, a topic offset beyond the tolerance, samples lost on one
+    topic, gaps. Every problem since the last report is listed with its count and the samples
+    it dropped (``since_report.<kind>``), so nothing between two reports is lost.
 ``estimate``
-    The identification: window filling, the last fit failed (why), a link whose knot was not
-    excited (and why), ill-conditioning; key values MSE (Eq. 26), FI (Eq. 15), condition
-    number, samples used, fit time.
+    The identification: window filling, the last fit failed (why), a window not trusted (the
+    data-quality gate), a link whose knot was not excited (and why), ill-conditioning, the
+    windows failed or not trusted since the last report, falling behind, a stale estimate;
+    key values MSE (Eq. 26), FI (Eq. 15), condition number, samples used, fit time.
 
 Levels follow diagnostic_msgs: OK = 0, WARN = 1, ERROR = 2, STALE = 3.
 """
