@@ -173,22 +173,16 @@ def inject(stream: Stream, kind, ch, seed, before):
         stream.t += int(rng.choice([0, 10**9]))
     elif kind == 'loop':
         stream.t = T0 - int(rng.integers(0, 10)) * 10**9
-    elif kind == 'names':
+    elif kind in ('names', 'huge_names'):
         t = stream.block_times()
-        bad = [names[:-1] or ['nobody'], names + names[:1], [], names[::-1] + ['x9']]
-        nm = bad[int(rng.integers(len(bad)))]
+        if kind == 'names':
+            bad = [names[:-1] or ['nobody'], names + names[:1], [], names[::-1] + ['x9']]
+            nm = bad[int(rng.integers(len(bad)))]
+        else:
+            nm = [f'j{i}' for i in range(20000)] + (names if rng.integers(2) else [])
         for c in CHANNELS:          # the other topics are fine; this one's message is wrong
             if c == ch:
                 h.push(c, t, nm, np.ones((BLOCK, len(nm))))
-            else:
-                h.push(c, t, NAMES[c], values(c, t))
-    elif kind == 'huge_names':
-        t = stream.block_times()
-        many = [f'j{i}' for i in range(20000)]
-        nm = many + (names if rng.integers(2) else [])
-        for c in CHANNELS:
-            if c == ch:
-                h.push(c, t, nm, np.zeros((BLOCK, len(nm))))
             else:
                 h.push(c, t, NAMES[c], values(c, t))
     elif kind == 'nan':
