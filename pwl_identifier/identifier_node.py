@@ -382,6 +382,8 @@ class PwlIdentifierNode(Node):
             max(self._fit_time_max, est.fit_time_s)
         if est.suspect:
             self._est_log.add('suspect', f'window {est.index}: {est.suspect}')
+            self.get_logger().warn(f'window {est.index} not trusted: {est.suspect}',
+                                   throttle_duration_sec=1.0)
         if not est.ok:
             self._est_log.add('failed', f'window {est.index}: {est.error}')
             self._failed += 1

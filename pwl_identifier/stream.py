@@ -10,8 +10,11 @@ windows and the same code path as the live graph.
     system description *by name*, gives every sample its time ``header.stamp +
     time_from_start`` (int64 ns), and aligns the channels by time with a tolerance of a fraction
     of the sample period. It drops and counts samples missing on any channel, NaN/Inf values,
-    points lacking the channel's field, duplicated samples; it detects time going backwards
-    (a bag looping) and resets; its memory is bounded.
+    points lacking the channel's field, duplicated samples, samples stamped far ahead of their
+    topic; it detects time going backwards (a bag looping) and resets, resynchronises a topic
+    that goes on from before its newest sample, re-estimates a sample period the stream
+    contradicts; it says which topic lost what, and why (:meth:`SampleAligner.take_problems`);
+    its memory is bounded.
 
 :class:`WindowedIdentifier`
     A sliding window of aligned samples (every sample is an independent row of the least-squares
@@ -26,6 +29,7 @@ Units: time in ns (int64), displacement m, velocity m/s, acceleration m/s^2, for
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -165,24 +169,27 @@ class Problem(NamedTuple):
 
 class ProblemLog:
     """Problems counted per kind until taken: however many happen between two reports, each
-    kind is reported with its count and its newest message (bounded: one entry per kind)."""
+    kind is reported with its count and its newest message (bounded: one entry per kind).
+    Thread-safe (a node adds from its fitting thread and takes from its timer)."""
 
     MAX_MESSAGE = 400
 
     def __init__(self):
         self._kinds: dict = {}
+        self._lock = threading.Lock()
 
     def add(self, kind: str, message: str, samples: int = 0):
         if len(message) > self.MAX_MESSAGE:
             message = message[:self.MAX_MESSAGE - 3] + '...'
-        count, n, _ = self._kinds.get(kind, (0, 0, ''))
-        self._kinds[kind] = (count + 1, n + int(samples), message)
+        with self._lock:
+            count, n, _ = self._kinds.get(kind, (0, 0, ''))
+            self._kinds[kind] = (count + 1, n + int(samples), message)
 
     def take(self) -> list[Problem]:
         """The problems since the last take, one per kind (and forget them)."""
-        out = [Problem(k, m, c, n) for k, (c, n, m) in self._kinds.items()]
-        self._kinds = {}
-        return out
+        with self._lock:
+            kinds, self._kinds = self._kinds, {}
+        return [Problem(k, m, c, n) for k, (c, n, m) in kinds.items()]
 
     def __len__(self) -> int:
         return len(self._kinds)
