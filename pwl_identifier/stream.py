@@ -944,7 +944,7 @@ class SampleAligner:
         """Say which channel lacked the anchor samples dropped, and whether its stamps are
         merely offset beyond the tolerance (N3)."""
         n = int(miss.sum())
-        lacking = []
+        lacking, offsets = [], {}
         for c, (jj, ok) in zip(others, idx):
             lack = miss & ~ok[:ta.shape[0]]
             if not lack.any():
@@ -955,11 +955,19 @@ class SampleAligner:
             off = c.t[jj[:ta.shape[0]][lack]] - ta[lack]
             near = np.abs(off) < self._period
             if near.sum() * 2 >= off.shape[0]:
-                o = int(np.median(off[near]))
-                self._problem('offset', f'{c.name}: stamps {o * 1e-9:+.6g} s '
-                                        f'({o / self._period:+.2f} periods) off the {a.name} '
-                                        f'stamps, beyond the tolerance {tol * 1e-9:.6g} s: '
-                                        f'{int(lack.sum())} sample(s) not aligned')
+                offsets[c.name] = (int(np.median(off[near])), int(lack.sum()))
+        if len(offsets) == len(others) > 1 and \
+                max(o for o, _ in offsets.values()) - min(o for o, _ in offsets.values()) <= tol:
+            # every other topic is off by the same amount: it is the anchor that is offset
+            o = -int(np.median([o for o, _ in offsets.values()]))
+            offsets = {a.name: (o, n)}
+            ref = 'other topics\''
+        else:
+            ref = f'{a.name}'
+        for name, (o, k) in offsets.items():
+            self._problem('offset', f'{name}: stamps {o * 1e-9:+.6g} s ({o / self._period:+.2f} '
+                                    f'periods) off the {ref} stamps, beyond the tolerance '
+                                    f'{tol * 1e-9:.6g} s: {k} sample(s) not aligned')
         self._problem('unmatched', f'{a.name}: {n} sample(s) with no sample at their time on '
                                    f'{", ".join(lacking) or "another topic"} dropped', n)
 

@@ -416,18 +416,21 @@ def test_n2_a_real_gap_is_kept_whole():
     assert al.stats.outliers == 0 and al.stats.dropped == 0
 
 
-def test_n3_an_offset_topic_and_lost_samples_are_reported_with_topic_and_offset():
-    """N3: force stamped 0.4 periods late: every sample dropped; say which topic, by how much."""
+@pytest.mark.parametrize('late', ['force', 'acceleration'])     # the anchor too
+def test_n3_an_offset_topic_and_lost_samples_are_reported_with_topic_and_offset(late):
+    """N3: a topic stamped 0.4 periods late: every sample dropped; say which, by how much."""
     al = SampleAligner(DESC, sample_period_ns=P, tolerance=0.25)
-    seq = [(ch, (t + (int(0.4 * P) if ch == 'force' else 0), n, v))
+    seq = [(ch, (t + (int(0.4 * P) if ch == late else 0), n, v))
            for ch, (t, n, v) in good_sequence(0, 100)]
     out = run(al, seq, flush=False)
     assert len(out) == 0
     probs = {p.kind: p for p in al.take_problems()}
-    assert 'force' in probs['offset'].message and '+0.40 periods' in probs['offset'].message
-    assert 'force' in probs['unmatched'].message
+    assert probs['offset'].message.startswith(f'{late}: stamps +0.0004 s (+0.40 periods)')
+    assert probs['offset'].count >= 1
     assert probs['unmatched'].samples == al.stats.anchor_unmatched > 90
-    assert probs['orphans'].samples == al.stats.orphans['force'] > 90
+    other = 'force' if late == 'acceleration' else late
+    assert other in probs['unmatched'].message
+    assert probs['orphans'].samples == sum(al.stats.orphans.values()) > 90
 
 
 def test_n3_samples_lost_on_one_topic_are_reported():
