@@ -151,7 +151,7 @@ def short_list(items: Sequence, limit: int = 8) -> str:
     items = list(items)
     if len(items) <= limit:
         return repr(items)
-    return f'{items[:limit]!r}[:{limit}] and {len(items) - limit} more'
+    return f'{repr(items[:limit])[:-1]}, ...] and {len(items) - limit} more'
 
 
 class Problem(NamedTuple):
@@ -302,9 +302,9 @@ class _Channel:
         self.cand: list = []          # a jump forward awaiting confirmation: [(t, v, bad)]
         self.behind_n = 0             # consecutive in-order rows older than the newest
         self.behind_last = _NO_TIME
-        self.raw_last = _NO_TIME      # newest time seen (accepted or not), for the rate check
+        self.raw_last = _NO_TIME      # last time seen (accepted or not), for the rate check
         self.rate_d: list = []        # steps since the last rate check (see _check_rate)
-        self.rate_med = 0             # their median at the last check, ns (0 = none yet)
+        self.rate_med = 0             # the spacing at the last check, ns (0 = none yet)
 
     def cand_size(self) -> int:
         return sum(int(c[0].shape[0]) for c in self.cand)
@@ -609,7 +609,7 @@ class SampleAligner:
         the steps is outside [0.7, 1.3] periods). Counted per block, cheaply when all agree.
         """
         p = self._period
-        last, ch.raw_last = ch.raw_last, max(ch.raw_last, int(t[-1]))
+        last, ch.raw_last = ch.raw_last, int(t[-1])
         if not p:
             return
         lo, hi = 0.7 * p, 1.3 * p
