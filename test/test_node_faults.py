@@ -254,6 +254,21 @@ def test_each_fault_alone(kind, ch):
         h.tick()
 
 
+@pytest.mark.parametrize('ahead', [3600 * 10**9, -3600 * 10**9])
+@pytest.mark.parametrize('ch', CHANNELS)
+def test_a_stray_stamp_before_the_period_is_known(ch, ahead):
+    """The very first message of a topic stamped an hour off (no period to judge it by yet)."""
+    h = Harness()
+    s = Stream(h)
+    t = np.array([T0 + ahead])
+    h.push(ch, t, NAMES[ch], values(ch, t))
+    s.good(2 * W // BLOCK)
+    h.tick()
+    assert h.windows and h.al.period_ns == P
+    w = h.windows[-1]
+    np.testing.assert_array_equal(w.acceleration, values('acceleration', w.t_ns))
+
+
 def test_faults_keep_memory_bounded_over_a_long_run():
     """A thousand random faults in a row: memory stays bounded (checked after every push), and
     the stream still resumes."""
