@@ -53,8 +53,13 @@ def _check_order(order) -> int:
     return order
 
 
+@lru_cache(maxsize=None)
 def _odd_power_to_legendre(order: int) -> np.ndarray:
-    """``C`` with ``P_{2j+1}(eta) = sum_k C[k, j] eta^(2k+1)`` (exact rational constants)."""
+    """``C`` with ``P_{2j+1}(eta) = sum_k C[k, j] eta^(2k+1)`` (exact rational constants).
+
+    Cached (a pure function of ``order``, asked for on every design-matrix build: without the
+    cache one window's identification takes 4-5x longer); the array is read-only, so no caller
+    can change the cached constants."""
     n = (order + 1) // 2
     C = np.zeros((n, n))
     for j in range(n):

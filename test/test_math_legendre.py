@@ -107,3 +107,25 @@ def test_fitness_indicator_increases_to_one_fig3():
 def test_invalid_order(order):
     with pytest.raises((ValueError, TypeError)):
         theoretical_coefficients(1.0, 2.0, 0.5, 1.0, order)
+
+
+def test_odd_power_to_legendre_is_cached_and_read_only(monkeypatch):
+    # Issue 10 P1: without the cache every design-matrix build re-derived the constants with
+    # numpy's leg2poly (one SDOF window 4-5x slower). Count the derivations over many builds.
+    from pwl_identifier import legendre as leg
+    calls = []
+    real = leg.npleg.leg2poly
+    monkeypatch.setattr(leg.npleg, 'leg2poly', lambda c: calls.append(1) or real(c))
+    leg._odd_power_to_legendre.cache_clear()
+    eta = np.linspace(-1, 1, 50)
+    first = legendre_odd_basis(eta, 9)
+    n_first = len(calls)
+    for _ in range(20):
+        np.testing.assert_array_equal(legendre_odd_basis(eta, 9), first)
+    assert len(calls) == n_first == 5
+    C = leg._odd_power_to_legendre(9)
+    assert C is leg._odd_power_to_legendre(9)
+    assert not C.flags.writeable
+    with pytest.raises(ValueError):
+        C[0, 0] = 2.0
+    np.testing.assert_array_equal(legendre_odd_basis(eta, 9), first)
