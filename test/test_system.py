@@ -97,3 +97,83 @@ def test_bad_parameters_files(tmp_path, text, match):
 def test_missing_file(tmp_path):
     with pytest.raises(DescriptionError, match='cannot read'):
         load_description(tmp_path / 'nope.yaml')
+
+
+# ---- issue 10 T3: one loader, read as rcl reads the nodes' --params-file -------------------
+
+def _params_file(tmp_path, body):
+    f = tmp_path / 'p.yaml'
+    f.write_text('/**:\n  ros__parameters:\n' + ''.join(f'    {line}\n' for line in body))
+    return f
+
+
+def test_parameters_file_refuses_recursive_alias(tmp_path):
+    f = tmp_path / 'p.yaml'
+    f.write_text('/**:\n  ros__parameters: &r\n    dofs: [x]\n    self: *r\n')
+    with pytest.raises(DescriptionError, match=r'line 4: alias \*r refused'):
+        load_description(f)
+
+
+def test_parameters_file_refuses_alias_bomb_without_expanding_it(tmp_path):
+    import subprocess
+    import sys
+    rows = ['a0: &a0 [x, x, x, x, x, x, x, x, x]']
+    rows += [f'a{i}: &a{i} [' + ', '.join([f'*a{i - 1}'] * 9) + ']' for i in range(1, 9)]
+    rows += ['dofs: *a8', 'links: [f]']
+    f = _params_file(tmp_path, rows)
+    # in a child process, so that a loader that expands the bomb fails the test instead of
+    # hanging it
+    code = ('import sys; from pwl_identifier import load_description, DescriptionError\n'
+            'try:\n    load_description(sys.argv[1])\n'
+            'except DescriptionError as e:\n    print(e); sys.exit(3)\n')
+    r = subprocess.run([sys.executable, '-c', code, str(f)], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 3, r.stderr[-2000:]
+    assert 'line 4: alias *a0 refused' in r.stdout
+
+
+@pytest.mark.parametrize('dofs,line', [('[x, y]', 'a list mixes str and bool'),
+                                       ('[y]', "must be a list of names, got [True]"),
+                                       ('[on, off]', "must be a list of names")])
+def test_dof_named_y_is_refused_with_a_quoting_hint(tmp_path, dofs, line):
+    f = _params_file(tmp_path, [f'dofs: {dofs}', 'links: [f]',
+                                'f: {between: [ground, x]}'])
+    with pytest.raises(DescriptionError, match='quote') as e:
+        load_description(f)
+    assert line in str(e.value)
+    # quoted, the same names are fine
+    names = [n.strip() for n in dofs.strip('[]').split(',')]
+    g = _params_file(tmp_path, [f"dofs: [{', '.join(repr(n) for n in names)}]",
+                                f"links: [{', '.join(f'f{i}' for i in range(len(names)))}]"]
+                     + [f"f{i}: {{between: [ground, '{n}']}}" for i, n in enumerate(names)])
+    assert load_description(g).dofs == tuple(names)
+
+
+SCALARS = ['y', 'Yes', 'on', 'OFF', 'n', 'true', 'False', '"y"', "'on'", '1', '-7', '0x1A',
+           '010', '08', '1e3', '1.5', '-2.5e-3', '.5', '5.', '.inf', '-.Inf', 'abc', 'null',
+           '~', '1_000', '"12"', '9223372036854775808', '0x1p3']
+
+
+def test_parameters_file_types_match_rcl(tmp_path):
+    """Every scalar gets the type and value that rcl gives the nodes (a real rcl parse)."""
+    import math
+    import rclpy
+    from rclpy.node import Node
+    f = _params_file(tmp_path, [f'k{i}: {s}' for i, s in enumerate(SCALARS)]
+                     + [f'l{i}: [{s}, {s}]' for i, s in enumerate(SCALARS)])
+    ours = load_parameters_file(f)
+    ctx = rclpy.Context()
+    rclpy.init(args=['--ros-args', '--params-file', str(f)], context=ctx)
+    try:
+        node = Node('t3_probe', context=ctx,
+                    automatically_declare_parameters_from_overrides=True)
+        theirs = {p.name: p.value for p in node._parameters.values() if p.name[0] in 'kl'}
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    assert sorted(theirs) == sorted(ours)
+    for name, value in theirs.items():
+        mine = ours[name]
+        for a, b in zip(value if name[0] == 'l' else [value], mine if name[0] == 'l' else [mine]):
+            assert type(a) is type(b), (name, SCALARS[int(name[1:])], a, b)
+            assert a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b)), name
