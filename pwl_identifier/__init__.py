@@ -14,17 +14,39 @@ extract_pwl(a1, a3, a5, xd)                       Step 2 (Eqs. 19-21, 5) with a 
 identify(data, description, order, scheme, polish) Steps 1 and 2 on one window
 grid_search_knot(data, description, ...)          the paper's baseline (Kerschen et al.)
 """
-from .baseline import GridSearchResult, grid_search_knot
-from .data import CHANNELS, IdentificationError, SampleData
-from .dpe import SCHEMES, identify
-from .extraction import LinkStatus, PwlExtraction, extract_pwl
-from .filtering import lowpass
-from .legendre import (fitness_indicator, legendre_odd_basis, series_fitness,
-                       theoretical_coefficients)
-from .pwl import denormalize, normalize, pwl_force
-from .result import IdentificationResult, LinkEstimate, PolishResult
-from .system import (GROUND, DescriptionError, Link, SystemDescription, load_description,
-                     load_parameters_file)
+import importlib
+
+# Exported names and their modules, imported on first use (PEP 562): the command-line tools
+# import a subpackage (``pwl_identifier.bag``) without paying for scipy first, so that they
+# are up, and handle SIGINT, within a fraction of a second of being started.
+_EXPORTS = {
+    'GridSearchResult': 'baseline', 'grid_search_knot': 'baseline',
+    'CHANNELS': 'data', 'IdentificationError': 'data', 'SampleData': 'data',
+    'SCHEMES': 'dpe', 'identify': 'dpe',
+    'LinkStatus': 'extraction', 'PwlExtraction': 'extraction', 'extract_pwl': 'extraction',
+    'lowpass': 'filtering',
+    'fitness_indicator': 'legendre', 'legendre_odd_basis': 'legendre',
+    'series_fitness': 'legendre', 'theoretical_coefficients': 'legendre',
+    'denormalize': 'pwl', 'normalize': 'pwl', 'pwl_force': 'pwl',
+    'IdentificationResult': 'result', 'LinkEstimate': 'result', 'PolishResult': 'result',
+    'GROUND': 'system', 'DescriptionError': 'system', 'Link': 'system',
+    'SystemDescription': 'system', 'load_description': 'system',
+    'load_parameters_file': 'system',
+}
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    value = getattr(importlib.import_module(f'.{module}', __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))
+
 
 __all__ = [
     'CHANNELS', 'GROUND', 'SCHEMES', 'DescriptionError', 'GridSearchResult',

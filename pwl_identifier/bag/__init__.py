@@ -6,12 +6,30 @@ bag written here plays with ``ros2 bag play`` and opens in Foxglove, and a bag r
 ``recover``, ``info``) import no ROS; ``record`` and ``play`` are the ROS 2 nodes; ``cli`` is the
 ``pwl_bag`` console script.
 """
-from .format import (DEFAULT_QOS, DIAGNOSTIC_ARRAY_TYPE, JOINT_STATE_TYPE, SAMPLE_QOS,
-                     SAMPLE_TOPICS, TRAJECTORY_TYPE, TRUTH_QOS, BagError, QosProfile,
-                     message_definition)
-from .reader import (BagReader, BagSamples, TopicSamples, iter_messages, read_samples,
-                     read_truth)
-from .writer import BagWriter
+import importlib
+
+# Exported names and their modules, imported on first use (PEP 562), so that ``pwl_bag`` is up
+# (and handles SIGINT) before numpy and the readers are imported.
+_EXPORTS = {name: 'format' for name in (
+    'DEFAULT_QOS', 'DIAGNOSTIC_ARRAY_TYPE', 'JOINT_STATE_TYPE', 'SAMPLE_QOS', 'SAMPLE_TOPICS',
+    'TRAJECTORY_TYPE', 'TRUTH_QOS', 'BagError', 'QosProfile', 'message_definition')}
+_EXPORTS.update({name: 'reader' for name in (
+    'BagReader', 'BagSamples', 'TopicSamples', 'iter_messages', 'read_samples', 'read_truth')})
+_EXPORTS['BagWriter'] = 'writer'
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    value = getattr(importlib.import_module(f'.{module}', __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))
+
 
 __all__ = [
     'BagError', 'BagWriter', 'BagReader', 'BagSamples', 'TopicSamples', 'QosProfile',

@@ -17,8 +17,6 @@ import argparse
 import json
 import sys
 
-from .format import BagError
-
 __all__ = ['main', 'build_parser']
 
 
@@ -89,6 +87,20 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Console script ``pwl_bag``."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    stop = None
+    if argv[:1] == ['record']:     # before the slow imports: a signal now is a clean stop
+        from .stop import StopRequest
+        stop = StopRequest().install()
+    try:
+        return _main(argv, stop)
+    finally:
+        if stop is not None:
+            stop.restore()
+
+
+def _main(argv: list, stop) -> int:
+    from .format import BagError
+
     ros_args: list[str] = []
     if '--ros-args' in argv:
         k = argv.index('--ros-args')
@@ -115,7 +127,7 @@ def main(argv=None) -> int:
                 raise BagError('--chunk-size must be >= 1024')
             return record_main(['pwl_bag'] + ros_args, output=args.output, topics=args.topics,
                                chunk_size=args.chunk_size, compression=args.compression,
-                               flush_period=args.flush_period)
+                               flush_period=args.flush_period, stop=stop)
         if args.command == 'play':
             from .play import main as play_main
             if args.rate is not None and not args.rate > 0:

@@ -31,6 +31,7 @@ import yaml
 __all__ = [
     'BagError', 'PROFILE', 'SCHEMA_ENCODING', 'MESSAGE_ENCODING', 'METADATA_VERSION',
     'TRAJECTORY_TYPE', 'JOINT_STATE_TYPE', 'DIAGNOSTIC_ARRAY_TYPE', 'SAMPLE_TOPICS',
+    'TOPIC_TYPES', 'expected_type',
     'QosProfile', 'SAMPLE_QOS', 'TRUTH_QOS', 'DEFAULT_QOS', 'message_definition',
     'type_hash', 'offered_qos_yaml', 'parse_offered_qos', 'bag_metadata_yaml', 'share_directory',
 ]
@@ -46,6 +47,19 @@ JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 DIAGNOSTIC_ARRAY_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
 #: The four sample topics (relative names), see the sample topics contract.
 SAMPLE_TOPICS = ('acceleration', 'velocity', 'displacement', 'force')
+#: The type of each of the project's topics (the README's topic table), by the end of its name.
+TOPIC_TYPES = {**{t: TRAJECTORY_TYPE for t in SAMPLE_TOPICS},
+               'pwl_identifier_node/estimate': JOINT_STATE_TYPE,
+               'pwl_sim_node/truth': JOINT_STATE_TYPE, 'diagnostics': DIAGNOSTIC_ARRAY_TYPE}
+
+
+def expected_type(topic: str) -> str | None:
+    """The type :data:`TOPIC_TYPES` gives ``topic`` (e.g. ``/rig1/force``), or None."""
+    name = '/' + topic.strip('/')
+    for suffix, type_name in TOPIC_TYPES.items():
+        if name.endswith('/' + suffix):
+            return type_name
+    return None
 
 
 class BagError(ValueError):

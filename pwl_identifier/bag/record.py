@@ -4,31 +4,40 @@ Run: ``pwl_bag record OUT.mcap [topics...]`` (or ``ros2 run pwl_identifier pwl_b
 
 - Topics are resolved against the node's namespace (relative names by default: the four sample
   topics, ``pwl_identifier_node/estimate``, ``pwl_sim_node/truth`` and ``/diagnostics``).
-- A topic is subscribed once a publisher of it appears, with its type from the graph and a QoS
+- A topic is subscribed once a publisher of it appears, with its type (for the project's topics
+  the type of the topic table, :data:`.format.TOPIC_TYPES`: publishers of another type are
+  reported as a type mismatch at ERROR and in the final line, never recorded instead) and a QoS
   matching the publishers' offers (reliable if all publishers are, transient local if all are,
   as rosbag2 does), raw: the bytes are written as received, never deserialised. The offered
   profiles are stored in the channel's ``offered_qos_profiles``.
 - Log time = the node's clock at reception (``use_sim_time`` honoured), publish time = the
   middleware's source timestamp.
 - Every ``flush_period`` seconds the chunk in progress is written to the file, so a hard kill
-  loses at most that long; ``pwl_bag recover`` salvages such a file. On SIGINT/SIGTERM the file
-  is finished (summary, Statistics, ``rosbag2`` metadata).
+  loses at most that long; ``pwl_bag recover`` salvages such a file. On SIGINT/SIGTERM (at any
+  moment, start-up included) the messages still queued are written and the file is finished
+  (summary, Statistics, ``rosbag2`` metadata); exit status 0. The final line
+  ``wrote N messages ...; lost L ..., left in the backlog B`` says what the middleware reported
+  lost and what was still queued and not written (0 and 0 when nothing was lost).
 """
 from __future__ import annotations
 
 import importlib
 import os
 import sys
+import time
 
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType)
-from rclpy.executors import ExternalShutdownException
+from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from rclpy.signals import SignalHandlerOptions
 
-from .format import BagError, QosProfile
+from .format import BagError, QosProfile, expected_type
+from .stop import StopRequest
 from .writer import BagWriter
 
 __all__ = ['BagRecorderNode', 'DEFAULT_TOPICS', 'NODE_NAME', 'main', 'message_class']
@@ -90,6 +99,16 @@ class BagRecorderNode(Node):
         self.output = out
         self._subs = {}
         self.counts: dict[str, int] = {}
+        #: messages lost before the recorder took them, per topic: gaps in the publication
+        #: sequence numbers of a topic's only publisher, plus the middleware's message-lost
+        #: events (where the rmw reports them)
+        self.lost: dict[str, int] = {}
+        self._last_seq: dict[str, int] = {}
+        self._single_publisher: set = set()
+        #: messages still queued when the recording stopped and not written (see drain)
+        self.backlog = 0
+        #: topic -> types seen on it that are not recorded (type mismatch)
+        self.mismatched: dict[str, list] = {}
         self._since_flush = 0
         self._discover()
         self._discovery_timer = self.create_timer(p['discovery_period'], self._discover)
@@ -132,6 +151,8 @@ class BagRecorderNode(Node):
 
     # ------------------------------------------------------------------ discovery
     def _discover(self):
+        self._single_publisher = {t for t, sub in self._subs.items()
+                                  if sub is not None and sub.get_publisher_count() == 1}
         missing = [t for t in self._wanted if t not in self._subs]
         if not missing:
             return
@@ -142,14 +163,18 @@ class BagRecorderNode(Node):
             pubs = self.get_publishers_info_by_topic(topic)
             if not pubs:
                 continue
-            type_name = types[topic][0]
+            type_name = self._choose_type(topic, types[topic], pubs)
+            if type_name is None:
+                continue
             try:
                 cls = message_class(type_name)
             except BagError as e:
                 self.get_logger().error(f'{topic}: {e}; not recorded')
                 self._subs[topic] = None
                 continue
-            offers = [p.qos_profile for p in pubs]
+            # QoS from the publishers of the recorded type only
+            offers = [p.qos_profile for p in pubs if p.topic_type == type_name] \
+                or [p.qos_profile for p in pubs]
             reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offers)
             latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offers)
             qos = QoSProfile(
@@ -168,20 +193,84 @@ class BagRecorderNode(Node):
             def cb(data, info, topic=topic):
                 self._on_message(topic, data, info)
 
-            self._subs[topic] = self.create_subscription(cls, topic, cb, qos, raw=True)
+            def on_lost(status, topic=topic):
+                self.lost[topic] = self.lost.get(topic, 0) + int(status.total_count_change)
+
+            try:
+                events = SubscriptionEventCallbacks(message_lost=on_lost)
+                self._subs[topic] = self.create_subscription(
+                    cls, topic, cb, qos, raw=True, event_callbacks=events)
+            except UnsupportedEventTypeError:    # an rmw without the message-lost event
+                self._subs[topic] = self.create_subscription(cls, topic, cb, qos, raw=True)
             self.get_logger().info(
                 f'subscribed to {topic} [{type_name}] '
                 f"({'reliable' if reliable else 'best effort'}, "
                 f"{'transient local' if latched else 'volatile'})")
+
+    def _choose_type(self, topic: str, offered: list, pubs) -> str | None:
+        """The type to record ``topic`` as, or None (not yet: only wrong-typed publishers).
+
+        A topic of the project's topic table (:data:`.format.TOPIC_TYPES`) is recorded as its
+        type only: publishers of another type are reported once, at ERROR, and never recorded
+        in its place. Another topic offered with several types is recorded as the first one,
+        with a warning naming the others.
+        """
+        want = expected_type(topic)
+        if want is None:
+            if len(offered) > 1:
+                self._report_mismatch(topic, offered[1:], f'recording it as {offered[0]}')
+            return offered[0]
+        others = [t for t in offered if t != want]
+        if others:
+            n = sum(p.topic_type in others for p in pubs)
+            self._report_mismatch(
+                topic, others, f'{n} publisher(s) of the wrong type; the topic table gives '
+                f'{want}, which is what is recorded')
+        return want if want in offered else None
+
+    def _report_mismatch(self, topic: str, types: list, what: str) -> None:
+        new = [t for t in types if t not in self.mismatched.setdefault(topic, [])]
+        if new:
+            self.mismatched[topic].extend(new)
+            self.get_logger().error(
+                f"type mismatch on {topic}: published as {', '.join(new)} ({what}); "
+                'those messages are not recorded')
 
     def _on_message(self, topic, data, info):
         now = self.get_clock().now().nanoseconds
         pub = 0
         if isinstance(info, dict):
             pub = int(info.get('source_timestamp', 0) or 0)
+            seq = info.get('publication_sequence_number')
+            if seq and topic in self._single_publisher:
+                # one publisher: its sequence numbers are consecutive; a jump is a loss
+                last = self._last_seq.get(topic)
+                if last is not None and seq > last + 1:
+                    self.lost[topic] = self.lost.get(topic, 0) + (seq - last - 1)
+                self._last_seq[topic] = seq
         self._writer.write(topic, data, max(0, now), pub if pub > 0 else max(0, now))
         self.counts[topic] += 1
         self._since_flush += 1
+
+    def take_pending(self, limit: int = 1000) -> int:
+        """Take and write up to ``limit`` queued messages per topic straight from the
+        subscriptions (no executor round trip per message: what keeps the recorder ahead of
+        thousands of messages per second); returns how many were taken."""
+        taken = 0
+        for topic, sub in self._subs.items():
+            if sub is None:
+                continue
+            for _ in range(limit):
+                try:
+                    with sub.handle:
+                        got = sub.handle.take_message(sub.msg_type, sub.raw)
+                except Exception:  # noqa: BLE001 - InvalidHandle: destroyed meanwhile
+                    break
+                if got is None:
+                    break
+                self._on_message(topic, *got)
+                taken += 1
+        return taken
 
     def _flush(self):
         if self._since_flush:
@@ -193,25 +282,83 @@ class BagRecorderNode(Node):
         """Topics subscribed so far."""
         return sorted(t for t, s in self._subs.items() if s is not None)
 
+    def drain(self, timeout: float = 5.0) -> None:
+        """Write what the subscriptions still hold (after a stop), for up to ``timeout`` s;
+        what is still queued after it is taken, counted in :attr:`backlog`, not written."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and self.take_pending():
+            pass
+        for sub in self._subs.values():
+            while sub is not None and self.backlog < 1_000_000:
+                try:
+                    with sub.handle:
+                        if sub.handle.take_message(sub.msg_type, sub.raw) is None:
+                            break
+                except Exception:  # noqa: BLE001 - InvalidHandle: destroyed meanwhile
+                    break
+                self.backlog += 1
+
+    def summary(self) -> str:
+        """The final ``wrote N messages ...`` line, with what was lost or not written."""
+        w = self._writer_closed
+        lost = sum(self.lost.values())
+        per = ', '.join(f'{t}: {n}' for t, n in sorted(self.counts.items()))
+        text = (f'wrote {w.message_count} messages to {self.output} ({per}); lost {lost}, '
+                f'left in the backlog {self.backlog}')
+        if lost:
+            text += ' [' + ', '.join(f'{t}: {n}' for t, n in sorted(self.lost.items()) if n) \
+                + ']'
+        if self.mismatched:
+            text += '; not recorded (type mismatch): ' + ', '.join(
+                f"{t} [{', '.join(ts)}]" for t, ts in sorted(self.mismatched.items()))
+        return text
+
     def destroy_node(self):
         w = getattr(self, '_writer', None)
         if w is not None:
             self._writer = None
             w.close()
-            text = (f'wrote {w.message_count} messages to {self.output} ('
-                    + ', '.join(f'{t}: {n}' for t, n in sorted(self.counts.items())) + ')')
+            self._writer_closed = w
+            text = self.summary()
             if self.context.ok():
                 self.get_logger().info(text)
-            else:   # after SIGINT/SIGTERM the context (and /rosout) is gone
+            else:   # the context (and /rosout) is gone
                 print(f'[{NODE_NAME}] {text}', file=sys.stderr)
         return super().destroy_node()
 
 
-def main(args=None, output: str | None = None, topics=None, **params) -> int:
+def main(args=None, output: str | None = None, topics=None, stop: StopRequest | None = None,
+         **params) -> int:
     """Run the recorder until SIGINT/SIGTERM; ``output``/``topics``/``params`` override
-    parameters (as ``pwl_bag record`` passes them)."""
-    rclpy.init(args=args)
+    parameters (as ``pwl_bag record`` passes them).
+
+    SIGINT and SIGTERM only set a flag (``stop``, installed here unless the caller installed
+    it earlier): the loop then stops between two callbacks, takes what the subscriptions
+    still hold, and finishes the file; exit status 0. rclpy's own signal handlers are not
+    installed, so no signal shuts the context down under a running executor.
+    """
+    own = stop is None
+    if own:
+        stop = StopRequest().install()
+    try:
+        return _run(args, output, topics, stop, params)
+    finally:
+        if own:
+            stop.restore()
+
+
+def _run(args, output, topics, stop: StopRequest, params) -> int:
+    if stop:
+        print(f'pwl_bag record: stopped before recording started (signal {stop.signal})',
+              file=sys.stderr)
+        return 0
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - e.g. a malformed --ros-args rule: bad input
+        print(f'pwl_bag record: cannot start: {exc}', file=sys.stderr)
+        return 2
     node = None
+    executor = None
     code = 0
     overrides = []
     if output is not None:
@@ -223,13 +370,20 @@ def main(args=None, output: str | None = None, topics=None, **params) -> int:
             overrides.append(Parameter(k, value=v))
     try:
         node = BagRecorderNode(parameter_overrides=overrides)
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+            node.take_pending()
+        node.drain()
     except StartupError as exc:
         print(f'pwl_bag record: {exc}', file=sys.stderr)
         code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
     finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
