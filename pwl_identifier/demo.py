@@ -356,6 +356,9 @@ def main(argv=None) -> int:
         argv = remove_ros_args(['pwl_demo', *argv])[1:]
     except ImportError:
         pass
+    except Exception as exc:  # noqa: BLE001 - rcl's parser: a malformed --ros-args rule
+        print(f'pwl_demo: invalid ROS arguments: {exc}', file=sys.stderr)
+        return 2
     args = _parser().parse_args(argv)
     if args.tolerance is None:
         args.tolerance = 0.01 if args.polish else 0.05

@@ -407,7 +407,23 @@ def run(argv=None) -> int:
     if args.timing:
         print(f'{PROG}: ' + ', '.join(f'{k} {v:.3f}' if isinstance(v, float) else f'{k} {v}'
                                       for k, v in timing.items()), file=sys.stderr)
+    if not any(e.ok for e in estimates):
+        raise CliError(_nothing_identified(estimates, timing.get('aligned_samples', 0),
+                                           args.count if args.start is not None
+                                           else s['window']))
     return 0
+
+
+def _nothing_identified(estimates, n_aligned: int, window: int) -> str:
+    """The one-line reason why no window was identified (exit status 2)."""
+    if not estimates:
+        return (f'no window identified: {n_aligned} aligned samples, fewer than one window '
+                f'of {window}')
+    errors: dict = {}
+    for e in estimates:
+        errors[e.error] = errors.get(e.error, 0) + 1
+    reason = max(errors, key=errors.get)
+    return f'no window identified ({len(estimates)} failed): {reason}'
 
 
 def main(argv=None) -> int:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import mmap
 import os
+import stat
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -213,6 +214,19 @@ def iter_records(mv, pos: int, end: int) -> Iterator[tuple[int, int, int]]:
             return
 
 
+def _require_regular_file(path: str) -> None:
+    """Refuse a FIFO, a device or a socket before opening it (opening a FIFO blocks)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return      # open() names the problem
+    if stat.S_ISDIR(st.st_mode):
+        raise BagError(f'{path} is a directory, not an MCAP file')
+    if not stat.S_ISREG(st.st_mode):
+        kind = 'a FIFO (named pipe)' if stat.S_ISFIFO(st.st_mode) else 'not a regular file'
+        raise BagError(f'{path} is {kind}: a bag must be a regular file')
+
+
 class McapFile:
     """A memory-mapped MCAP file with its summary (or what a scan found).
 
@@ -224,6 +238,7 @@ class McapFile:
 
     def __init__(self, path, *, allow_truncated: bool = False):
         self.path = os.fspath(path)
+        _require_regular_file(self.path)
         try:
             f = open(self.path, 'rb')
         except FileNotFoundError:
@@ -337,7 +352,9 @@ class McapFile:
             elif op == OP_METADATA:
                 c.metadata.append(_parse_metadata(mv, s, e))
             elif op in (OP_DATA_END, OP_FOOTER):
-                c.complete = True
+                # finished only if the file ends as an MCAP file does (a footer and the magic):
+                # a file cut inside its summary has a DataEnd record but no end
+                c.complete = op == OP_FOOTER or bytes(mv[self.size - len(MAGIC):]) == MAGIC
                 pos = e
                 break
             pos = e

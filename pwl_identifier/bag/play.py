@@ -276,7 +276,11 @@ def main(args=None, **params) -> int:
 
 
 def _main(args=None, **params) -> int:
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # noqa: BLE001 - e.g. a malformed --ros-args rule: bad input
+        print(f'pwl_bag play: cannot start: {exc}', file=sys.stderr)
+        return 2
     node = None
     code = 0
     overrides = []

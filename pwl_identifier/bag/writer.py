@@ -44,6 +44,9 @@ class BagWriter:
         if int(chunk_size) <= 0:
             raise BagError(f'chunk_size must be > 0, got {chunk_size}')
         self.path = os.fspath(path)
+        if os.path.exists(self.path) and not os.path.isfile(self.path):
+            raise BagError(f'cannot create {self.path}: it exists and is not a regular file '
+                           '(a directory, FIFO or device)')
         try:
             # unbuffered: every finished chunk goes straight to the OS (survives a hard kill)
             self._file = open(self.path, 'wb', buffering=0)
