@@ -145,8 +145,6 @@ def test_record_sigterm_under_load_finishes_the_bag_and_reports_loss(tmp_path):
             seqs.setdefault(ch.topic, []).append(stamp)
     for topic, s in seqs.items():
         gaps += (s[-1] - s[0] + 1) - len(s)
-    import shutil
-    shutil.copy(out, '/tmp/speed-tools/load.mcap')
     # nothing lost silently: what is missing from each topic's sequence is what it reports
     assert gaps == lost, (gaps, line)
 
