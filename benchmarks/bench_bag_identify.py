@@ -52,26 +52,43 @@ def rclpy_decode(path, minutes):
     return n, time.perf_counter() - t0
 
 
+def settings_and_description():
+    """The description and identifier settings of the benchmark (window 1000, hop 1000)."""
+    flat = load_parameters_file(PARAMS, 'pwl_identifier_node')
+    desc = SystemDescription.from_parameters(flat)
+    settings = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
+    settings.update(window=1000, hop=1000)
+    return desc, settings
+
+
+def make_bag(path, minutes):
+    """Simulate ``minutes`` of the 3-DOF case at 1 kHz into the bag ``path``."""
+    assert simulate(['--params', str(PARAMS), '-o', str(path), '--rate', '1000',
+                     '--duration', str(minutes * 60)]) == 0
+
+
+def identify_seconds(bag, desc, settings, timing=None):
+    """Wall time (s) of ``pwl_identify``'s path (read, align, identify) on ``bag``, and its
+    result. Used by ``benchmarks/check.py``."""
+    t0 = time.perf_counter()
+    out = identify_bag(str(bag), desc, settings, timing=timing)
+    return time.perf_counter() - t0, out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--minutes', type=float, default=60.0)
     ap.add_argument('--compare-minutes', type=float, default=1.0)
     args = ap.parse_args()
-    flat = load_parameters_file(PARAMS, 'pwl_identifier_node')
-    desc = SystemDescription.from_parameters(flat)
-    settings = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
-    settings.update(window=1000, hop=1000)
+    desc, settings = settings_and_description()
     with tempfile.TemporaryDirectory() as d:
         bag = os.path.join(d, 'hour.mcap')
         t0 = time.perf_counter()
-        assert simulate(['--params', str(PARAMS), '-o', bag, '--rate', '1000',
-                         '--duration', str(args.minutes * 60)]) == 0
+        make_bag(bag, args.minutes)
         print(f'simulated and wrote the bag in {time.perf_counter() - t0:.1f} s '
               f'({os.path.getsize(bag) / 1e6:.0f} MB)')
         tm = {}
-        t1 = time.perf_counter()
-        est, samples, runs = identify_bag(bag, desc, settings, timing=tm)
-        total = time.perf_counter() - t1
+        total, (est, samples, runs) = identify_seconds(bag, desc, settings, timing=tm)
         ok = sum(e.ok for e in est)
         print(f'pwl_identify path: {total:.2f} s for {tm["aligned_samples"]} aligned samples, '
               f'{tm["windows"]} windows ({ok} identified), scheme {settings["scheme"]}')

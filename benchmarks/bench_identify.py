@@ -65,10 +65,12 @@ def max_rel_error(params, truth, keys):
     return max(abs(params[k] - truth[k]) / abs(truth[k]) for k in keys)
 
 
-def bench(name, scheme, repeat, noise, seed, grid_bounds):
+def measure(name, scheme, repeat, noise=0.0, seed=1, grid_bounds=None, rounds=10,
+            grid_runs=5):
+    """Median times (s) of the floor, the two-step, the polished fit and the grid search on
+    the paper window ``name``; returns ``(times, desc, data, A)`` with ``times`` a dict with
+    keys ``lstsq``, ``two_step``, ``polish``, ``grid``. Used by ``benchmarks/check.py``."""
     desc, data = paper_window(name, noise, seed)
-    truth = desc.truth
-    keys = [k for k in truth if not k.endswith('.c')]
     prob = Problem(data, desc)
     blocks = [_link_block(prob, lk, 9) for lk in range(len(desc.links))]
     Ab, _ = _design(prob, 9, list(range(desc.n_dofs)), list(range(len(desc.links))), blocks,
@@ -79,11 +81,20 @@ def bench(name, scheme, repeat, noise, seed, grid_bounds):
         [lambda: np.linalg.lstsq(A, b, rcond=None),
          lambda: identify(data, desc, order=9, scheme=scheme),
          lambda: identify(data, desc, order=9, scheme=scheme, polish=True)],
-        [repeat, repeat, max(repeat // 4, 5)])
+        [repeat, repeat, max(repeat // 4, 5)], rounds=rounds)
     # After them: interleaved with them, its 200 fits per run slowed them (the two-step by
     # about a third, measured: colder caches).
     (t_grid,) = median_times(
-        [lambda: grid_search_knot(data, desc, bounds=grid_bounds, n_grid=200)], [5], rounds=1)
+        [lambda: grid_search_knot(data, desc, bounds=grid_bounds, n_grid=200)], [grid_runs],
+        rounds=1)
+    return {'lstsq': t_lstsq, 'two_step': t_two, 'polish': t_pol, 'grid': t_grid}, desc, data, A
+
+
+def bench(name, scheme, repeat, noise, seed, grid_bounds):
+    times, desc, data, A = measure(name, scheme, repeat, noise, seed, grid_bounds)
+    t_lstsq, t_two, t_pol, t_grid = (times[k] for k in ('lstsq', 'two_step', 'polish', 'grid'))
+    truth = desc.truth
+    keys = [k for k in truth if not k.endswith('.c')]
     two = identify(data, desc, order=9, scheme=scheme)
     pol = identify(data, desc, order=9, scheme=scheme, polish=True)
     grid = grid_search_knot(data, desc, bounds=grid_bounds, n_grid=200)

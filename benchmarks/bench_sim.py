@@ -50,6 +50,16 @@ def timed(fn, repeat):
     return float(np.median(times)), min(times), out
 
 
+def realtime_factor(name, repeat=3, locate=True):
+    """Simulated seconds per wall-clock second of case ``name`` (the median of ``repeat``
+    runs, default settings): the x-real-time figure. Used by ``benchmarks/check.py``."""
+    flat, desc, exc = load(name)
+    duration, rate = flat['duration'], flat['rate_hz']
+    el, _best, _sim = timed(lambda: simulate(desc, duration, rate, exc, locate_knots=locate),
+                            repeat)
+    return duration / el
+
+
 def scipy_rival(desc, exc, duration, rate):
     """solve_ivp RK45 on the same EOM; returns (displacement at samples, seconds)."""
     from scipy.integrate import solve_ivp
