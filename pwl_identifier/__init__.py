@@ -14,7 +14,7 @@ extract_pwl(a1, a3, a5, xd)                       Step 2 (Eqs. 19-21, 5) with a 
 identify(data, description, order, scheme, polish) Steps 1 and 2 on one window
 grid_search_knot(data, description, ...)          the paper's baseline (Kerschen et al.)
 """
-import importlib
+from ._lazy import lazy_exports
 
 # Exported names and their modules, imported on first use (PEP 562): the command-line tools
 # import a subpackage (``pwl_identifier.bag``) without paying for scipy first, so that they
@@ -35,18 +35,7 @@ _EXPORTS = {
 }
 
 
-def __getattr__(name):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
-    value = getattr(importlib.import_module(f'.{module}', __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_EXPORTS))
-
+__getattr__, __dir__ = lazy_exports(globals(), _EXPORTS)
 
 __all__ = [
     'CHANNELS', 'GROUND', 'SCHEMES', 'DescriptionError', 'GridSearchResult',

@@ -165,3 +165,28 @@ def test_record_stop_request_installs_before_the_slow_imports():
     r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60,
                        cwd=ROOT)
     assert r.returncode == 0 and r.stdout.strip() == 'ok', r.stderr
+
+
+def test_record_counts_publication_sequence_gaps_as_lost():
+    """T2: a jump in the publication sequence numbers of a topic's only publisher is counted
+    as lost and said in the final line (no ROS graph: the recorder's bookkeeping alone)."""
+    from types import SimpleNamespace
+
+    from pwl_identifier.bag.record import BagRecorderNode
+
+    written = []
+    fake = SimpleNamespace(
+        get_clock=lambda: SimpleNamespace(now=lambda: SimpleNamespace(nanoseconds=5)),
+        _writer=SimpleNamespace(write=lambda *a: written.append(a)),
+        counts={'/force': 0, '/velocity': 0}, _since_flush=0, lost={}, _last_seq={},
+        _single_publisher={'/force'}, backlog=0, mismatched={}, output='out.mcap')
+    for seq in (1, 2, 3, 7, 8, 10):            # 4, 5, 6 and 9 never arrived
+        info = {'source_timestamp': 3, 'publication_sequence_number': seq}
+        BagRecorderNode._on_message(fake, '/force', b'x', info)
+    for seq in (1, 5):                         # two publishers: no sequence to check
+        BagRecorderNode._on_message(fake, '/velocity', b'x', {'publication_sequence_number': seq})
+    assert fake.lost == {'/force': 4} and len(written) == 8
+    fake._writer_closed = SimpleNamespace(message_count=8)
+    line = BagRecorderNode.summary(fake)
+    assert line.startswith('wrote 8 messages to out.mcap (/force: 6, /velocity: 2); lost 4, '
+                           'left in the backlog 0 [/force: 4]'), line

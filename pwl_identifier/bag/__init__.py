@@ -6,7 +6,7 @@ bag written here plays with ``ros2 bag play`` and opens in Foxglove, and a bag r
 ``recover``, ``info``) import no ROS; ``record`` and ``play`` are the ROS 2 nodes; ``cli`` is the
 ``pwl_bag`` console script.
 """
-import importlib
+from .._lazy import lazy_exports
 
 # Exported names and their modules, imported on first use (PEP 562), so that ``pwl_bag`` is up
 # (and handles SIGINT) before numpy and the readers are imported.
@@ -18,18 +18,7 @@ _EXPORTS.update({name: 'reader' for name in (
 _EXPORTS['BagWriter'] = 'writer'
 
 
-def __getattr__(name):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
-    value = getattr(importlib.import_module(f'.{module}', __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_EXPORTS))
-
+__getattr__, __dir__ = lazy_exports(globals(), _EXPORTS)
 
 __all__ = [
     'BagError', 'BagWriter', 'BagReader', 'BagSamples', 'TopicSamples', 'QosProfile',
