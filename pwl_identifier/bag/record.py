@@ -16,15 +16,16 @@ Run: ``pwl_bag record OUT.mcap [topics...]`` (or ``ros2 run pwl_identifier pwl_b
   loses at most that long; ``pwl_bag recover`` salvages such a file. On SIGINT/SIGTERM (at any
   moment, start-up included) the messages still queued are written and the file is finished
   (summary, Statistics, ``rosbag2`` metadata); exit status 0. The final line
-  ``wrote N messages ...; lost L ..., left in the backlog B`` says what the middleware reported
-  lost and what was still queued and not written (0 and 0 when nothing was lost).
+  ``wrote N messages ...; lost L, left in the backlog B`` says how many messages never reached
+  the recorder (gaps in the publication sequence numbers of a topic's only publisher, and the
+  middleware's message-lost events) and how many were still queued at the end and not written
+  (0 and 0 when none).
 """
 from __future__ import annotations
 
 import importlib
 import os
 import sys
-import time
 
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -43,6 +44,8 @@ from .writer import BagWriter
 __all__ = ['BagRecorderNode', 'DEFAULT_TOPICS', 'NODE_NAME', 'main', 'message_class']
 
 NODE_NAME = 'pwl_bag_recorder'
+#: Depth of each subscription's queue (KEEP_LAST).
+QUEUE_DEPTH = 1000
 #: What ``pwl_bag record`` records by default (relative names resolve in the node's namespace).
 DEFAULT_TOPICS = ('acceleration', 'velocity', 'displacement', 'force',
                   'pwl_identifier_node/estimate', 'pwl_sim_node/truth', '/diagnostics')
@@ -105,7 +108,7 @@ class BagRecorderNode(Node):
         self.lost: dict[str, int] = {}
         self._last_seq: dict[str, int] = {}
         self._single_publisher: set = set()
-        #: messages still queued when the recording stopped and not written (see drain)
+        #: messages still queued at the end and not written (see :meth:`drain`)
         self.backlog = 0
         #: topic -> types seen on it that are not recorded (type mismatch)
         self.mismatched: dict[str, list] = {}
@@ -178,7 +181,7 @@ class BagRecorderNode(Node):
             reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offers)
             latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offers)
             qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=1000,
+                history=HistoryPolicy.KEEP_LAST, depth=QUEUE_DEPTH,
                 reliability=ReliabilityPolicy.RELIABLE if reliable
                 else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
@@ -252,7 +255,7 @@ class BagRecorderNode(Node):
         self.counts[topic] += 1
         self._since_flush += 1
 
-    def take_pending(self, limit: int = 1000) -> int:
+    def take_pending(self, limit: int = QUEUE_DEPTH) -> int:
         """Take and write up to ``limit`` queued messages per topic straight from the
         subscriptions (no executor round trip per message: what keeps the recorder ahead of
         thousands of messages per second); returns how many were taken."""
@@ -282,14 +285,13 @@ class BagRecorderNode(Node):
         """Topics subscribed so far."""
         return sorted(t for t, s in self._subs.items() if s is not None)
 
-    def drain(self, timeout: float = 5.0) -> None:
-        """Write what the subscriptions still hold (after a stop), for up to ``timeout`` s;
-        what is still queued after it is taken, counted in :attr:`backlog`, not written."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and self.take_pending():
-            pass
+    def drain(self) -> None:
+        """After a stop: write what the subscriptions hold (at most their depth each, all that
+        can have been queued at the stop), then count in :attr:`backlog`, without writing,
+        what is still queued (arrived meanwhile, from publishers still running)."""
+        self.take_pending(QUEUE_DEPTH)
         for sub in self._subs.values():
-            while sub is not None and self.backlog < 1_000_000:
+            for _ in range(QUEUE_DEPTH if sub is not None else 0):
                 try:
                     with sub.handle:
                         if sub.handle.take_message(sub.msg_type, sub.raw) is None:
