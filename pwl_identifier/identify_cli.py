@@ -25,7 +25,9 @@ restoring force of every link against its displacement with the exact (true), po
 tracks over the windows.
 
 Errors (missing/truncated bag, missing topics, wrong types, DOF names not matching the
-description, bad settings) print one line and exit with status 2.
+description, bad settings) print one line and exit with status 2; so does a run in which no
+window could be identified (a bag shorter than one window, ``--lowpass`` at or above the
+Nyquist frequency, no forced DOF...), after the output, with the most frequent reason.
 """
 from __future__ import annotations
 
