@@ -34,10 +34,15 @@ def bag_info(path) -> dict:
     Raises
     ------
     BagError
-        Missing, truncated or non-MCAP file.
+        Missing, truncated (also only inside its summary: unfinished) or non-MCAP file.
     """
     with BagReader(path) as r:
         c = r.contents
+        if not c.finished:
+            raise BagError(
+                f'{r.path} is unfinished: truncated inside its summary (its data section is '
+                f'complete and readable; `pwl_bag recover {r.path} OUT.mcap` writes a '
+                'finished copy)')
         st = c.statistics
         counts = r.message_counts()
         sample_topics = [ch.topic for cid, ch in r.channels.items()

@@ -92,6 +92,7 @@ class McapContents:
     metadata: list = field(default_factory=list)     # (name, dict)
     has_summary: bool = False
     complete: bool = True          # False: truncated (no footer / incomplete record)
+    finished: bool = True          # False: no footer and magic at the end (cut in the summary)
     problems: list = field(default_factory=list)     # what a scan had to skip
     loose_messages: list = field(default_factory=list)   # file offsets of un-chunked messages
     data_end: int = 0              # end of the data section that was read
@@ -352,9 +353,9 @@ class McapFile:
             elif op == OP_METADATA:
                 c.metadata.append(_parse_metadata(mv, s, e))
             elif op in (OP_DATA_END, OP_FOOTER):
-                # finished only if the file ends as an MCAP file does (a footer and the magic):
-                # a file cut inside its summary has a DataEnd record but no end
-                c.complete = op == OP_FOOTER or bytes(mv[self.size - len(MAGIC):]) == MAGIC
+                c.complete = True
+                # a file cut inside its summary has its whole data section but no end
+                c.finished = op == OP_FOOTER or bytes(mv[self.size - len(MAGIC):]) == MAGIC
                 pos = e
                 break
             pos = e
