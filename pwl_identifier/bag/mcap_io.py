@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import mmap
 import os
+import stat
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -91,6 +92,7 @@ class McapContents:
     metadata: list = field(default_factory=list)     # (name, dict)
     has_summary: bool = False
     complete: bool = True          # False: truncated (no footer / incomplete record)
+    finished: bool = True          # False: no footer and magic at the end (cut in the summary)
     problems: list = field(default_factory=list)     # what a scan had to skip
     loose_messages: list = field(default_factory=list)   # file offsets of un-chunked messages
     data_end: int = 0              # end of the data section that was read
@@ -213,6 +215,19 @@ def iter_records(mv, pos: int, end: int) -> Iterator[tuple[int, int, int]]:
             return
 
 
+def _require_regular_file(path: str) -> None:
+    """Refuse a FIFO, a device or a socket before opening it (opening a FIFO blocks)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return      # open() names the problem
+    if stat.S_ISDIR(st.st_mode):
+        raise BagError(f'{path} is a directory, not an MCAP file')
+    if not stat.S_ISREG(st.st_mode):
+        kind = 'a FIFO (named pipe)' if stat.S_ISFIFO(st.st_mode) else 'not a regular file'
+        raise BagError(f'{path} is {kind}: a bag must be a regular file')
+
+
 class McapFile:
     """A memory-mapped MCAP file with its summary (or what a scan found).
 
@@ -224,6 +239,7 @@ class McapFile:
 
     def __init__(self, path, *, allow_truncated: bool = False):
         self.path = os.fspath(path)
+        _require_regular_file(self.path)
         try:
             f = open(self.path, 'rb')
         except FileNotFoundError:
@@ -338,6 +354,8 @@ class McapFile:
                 c.metadata.append(_parse_metadata(mv, s, e))
             elif op in (OP_DATA_END, OP_FOOTER):
                 c.complete = True
+                # a file cut inside its summary has its whole data section but no end
+                c.finished = op == OP_FOOTER or bytes(mv[self.size - len(MAGIC):]) == MAGIC
                 pos = e
                 break
             pos = e
