@@ -581,7 +581,10 @@ class SampleAligner:
             d = np.diff(np.asarray(ch.first_times, np.int64))
             d = d[d > 0]
             if d.size >= 4:
-                self._period = int(np.median(d))
+                # lost samples only lengthen steps: the median of the steps near the lower
+                # quartile, not of all steps (a gappy first topic would give 1.5 periods)
+                q = np.percentile(d, 25)
+                self._period = int(np.median(d[d <= 1.5 * q]))
 
     def _ingest(self, ch: _Channel, t: np.ndarray, vals: np.ndarray, bad_field: np.ndarray):
         """Split a block at backward steps and at jumps forward; process each part."""

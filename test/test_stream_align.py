@@ -527,3 +527,13 @@ def test_n2_a_bag_shorter_than_the_history_replayed_is_resynchronised():
     idx = check_values(after)              # from the message in which the resync fired
     assert idx[0] <= al.resync
     np.testing.assert_array_equal(idx, np.arange(idx[0], 150))
+
+
+def test_period_estimate_is_not_lengthened_by_a_gappy_first_topic():
+    """Found by the interleaving property: a first topic with a gap and every other sample
+    missing made the median step 1.5 periods; the rate check then 'corrected' it to the true
+    period and reset the window, dropping every sample before."""
+    idx = np.r_[0:10, 28:45:2]
+    al = SampleAligner(DESC)
+    al.push('displacement', *blocks_of('displacement', idx, [idx.size])[0])
+    assert al.period_ns == P
