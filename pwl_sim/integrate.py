@@ -56,8 +56,8 @@ __all__ = ['RK4Integrator', 'rk4_reference', 'GRAZE_MARGIN']
 #: Relative distance to a knot within which an RK4 stage point counts as "near" (see _build).
 GRAZE_MARGIN = 1e-3
 #: Sample intervals per batch (speed only, not results): after a crossing, _MIN_BATCH or two more
-#: than the batch's intervals before it, doubled while no interval leaves its region, up to
-#: _MAX_BATCH.
+#: than the batch's intervals before it, doubled while no interval leaves its region, never more
+#: than _MAX_BATCH (the size of the work buffers).
 _MIN_BATCH = 8
 _MAX_BATCH = 256
 #: Relative band about a region bound within which the batch check's verdict is re-taken with
@@ -573,7 +573,9 @@ class RK4Integrator:
             k += 1
             maps = self._region_maps(self._region_key(y[:self.n]) if key is None else key)
             Zb[0, 1:1 + n2] = y
-            K = max(_MIN_BATCH, good + 2)
+            # the buffers hold _MAX_BATCH intervals: a crossing in the last interval of a full
+            # batch (good = _MAX_BATCH - 1) must not ask for more
+            K = min(max(_MIN_BATCH, good + 2), _MAX_BATCH)
         return out
 
 

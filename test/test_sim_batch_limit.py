@@ -1,0 +1,92 @@
+"""Regression tests for issue 10, T5: the integrator's batch of sample intervals must never
+outgrow its work buffers (``_MAX_BATCH``), whatever the sample rate and the step size.
+
+Before the fix, a knot crossing in the last interval of a full batch asked for
+``_MAX_BATCH + 1`` intervals and ``advance`` raised IndexError: ``pwl_simulate`` of the SDOF
+paper case at 50 and 100 kHz, and ``pwl_sim_node`` at high rates whenever one ``step()`` asked
+for 257 samples or more.
+"""
+from pathlib import Path
+from unittest import mock
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from pwl_identifier.system import SystemDescription, load_description, load_parameters_file
+from pwl_sim import Excitation, Simulator, excitation_from_parameters, simulate
+from pwl_sim import integrate
+
+ROOT = Path(__file__).resolve().parent.parent
+SDOF = ROOT / 'config' / 'sdof_paper.yaml'
+MDOF3 = ROOT / 'config' / 'mdof3_paper.yaml'
+
+
+def paper(path):
+    flat = load_parameters_file(path)
+    desc = load_description(flat)
+    return desc, excitation_from_parameters(flat, desc)
+
+
+def chain(n_dofs):
+    """A chain ground - x1 - ... - xn of PWL links, forced at its free end."""
+    dofs = [f'x{i + 1}' for i in range(n_dofs)]
+    params = {'dofs': dofs, 'links': [], 'forced': [dofs[-1]]}
+    ends = [['ground', dofs[0]]] + [[dofs[i], dofs[i + 1]] for i in range(n_dofs - 1)]
+    for i, e in enumerate(ends):
+        name = f'l{i}'
+        params['links'].append(name)
+        params.update({f'{name}.between': e, f'{name}.c': 2.0, f'{name}.k1': 2000.0 + 100 * i,
+                       f'{name}.k2': 5000.0, f'{name}.xs': 0.002})
+    for d in dofs:
+        params[f'{d}.m'] = 1.0
+    desc = SystemDescription.from_parameters(params)
+    return desc, {dofs[-1]: Excitation('harmonic', amplitude=40.0, frequency=5.0)}
+
+
+CASES = {'sdof': lambda: paper(SDOF), 'mdof3': lambda: paper(MDOF3), 'chain10': lambda: chain(10)}
+
+
+#: the 3DOF case starts moving (1 m/s at x3) so that its knots are crossed within 0.1 s
+KICK = {'mdof3': {'v0': {'x3': 1.0}}}
+
+
+@pytest.mark.parametrize('case,rate,n_samples,chunk', [
+    ('sdof', 50000.0, 10000, 10000),       # pwl_simulate's one-go run: IndexError before the fix
+    ('sdof', 100000.0, 20000, 1000),       # the node's steps of 1000: IndexError at 13 000
+    ('mdof3', 30000.0, 6000, 3000),
+    ('mdof3', 40000.0, 8000, 400),
+    ('mdof3', 200000.0, 40000, 5000),
+    ('chain10', 50000.0, 5000, 1000),
+], ids=['sdof-50kHz', 'sdof-100kHz', 'mdof3-30kHz', 'mdof3-40kHz', 'mdof3-200kHz',
+        'chain10-50kHz'])
+def test_high_rate_simulation_does_not_overrun_the_batch(case, rate, n_samples, chunk):
+    """High rates make batches grow to _MAX_BATCH between crossings: simulate in one go and in
+    the node's steps of ``chunk`` samples; both run and agree to the bit."""
+    desc, exc = CASES[case]()
+    kick = KICK.get(case, {})
+    one_go = simulate(desc, n_samples / rate, rate, exc, **kick)
+    sim = Simulator(desc, rate, exc, duration=0.0, **kick)
+    parts = [sim.step(chunk).displacement for _ in range(n_samples // chunk)]
+    np.testing.assert_array_equal(np.concatenate(parts), one_go.displacement)
+    # the knots are crossed (otherwise the batch never restarts after a crossing)
+    assert sim._integ.regions_built >= 2
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.sampled_from(['sdof', 'mdof3']), st.integers(integrate._MIN_BATCH + 1, 40),
+       st.sampled_from([1000.0, 2000.0, 5000.0]), st.integers(1, 700))
+def test_any_batch_limit_gives_the_same_samples(case, max_batch, rate, chunk):
+    """Property: the batch limit is speed only. With any limit (small ones hit the full-batch
+    crossing often), any rate and any step size, the samples are those of the default
+    integrator, bit for bit, and nothing is raised."""
+    desc, exc = CASES[case]()
+    n = 1500
+    ref = simulate(desc, n / rate, rate, exc).displacement
+    with mock.patch.object(integrate, '_MAX_BATCH', max_batch):
+        sim = Simulator(desc, rate, exc, duration=0.0)
+        parts, left = [], n
+        while left:
+            parts.append(sim.step(min(chunk, left)).displacement)
+            left -= parts[-1].shape[0]
+    np.testing.assert_array_equal(np.concatenate(parts), ref)
