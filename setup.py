@@ -24,6 +24,7 @@ setup(
         'PyYAML',
         'mcap>=1.1',
         'mcap-ros2-support>=0.5',
+        'threadpoolctl',
     ],
     extras_require={
         'plot': ['matplotlib'],

@@ -45,6 +45,7 @@ from .stream import (DEFAULT_MAX_MSE_RATIO, ProblemLog, SampleAligner, SettingsE
                      WindowedIdentifier, validate_settings)
 from .dpe import order_sensitivity
 from .system import DescriptionError, SystemDescription
+from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
 
 __all__ = ['PwlIdentifierNode', 'StartupError', 'main', 'NODE_NAME']
 
@@ -109,6 +110,9 @@ _SETTINGS = {
                   IntegerRange(from_value=1, to_value=1_000_000, step=1), True),
     'hardware_id': (ParameterType.PARAMETER_STRING, '',
                     'hardware_id of the diagnostic statuses.', None, True),
+    'blas_threads': (ParameterType.PARAMETER_INTEGER, DEFAULT_BLAS_THREADS,
+                     BLAS_THREADS_HELP[0].upper() + BLAS_THREADS_HELP[1:] + '.',
+                     IntegerRange(from_value=0, to_value=1024, step=1), True),
 }
 _REBUILD_WINDOW = {'window', 'hop', 'order', 'scheme', 'polish', 'lowpass_hz', 'sample_rate_hz',
                    'order_check', 'max_mse_ratio'}
@@ -137,6 +141,7 @@ class PwlIdentifierNode(Node):
             self._check(self.settings)
         except SettingsError as exc:
             raise StartupError(f'invalid parameter {exc}') from None
+        limit_blas_threads(self.settings['blas_threads'])
         self.aligner = self._make_aligner(self.settings)
         self.windowed = self._make_windowed(self.settings)
         self.windowed._library()        # import the library now, not in the first window

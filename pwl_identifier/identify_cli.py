@@ -42,6 +42,7 @@ import numpy as np
 from .bag import BagError, read_samples
 from .stream import CHANNELS, SampleAligner, SettingsError, WindowedIdentifier, validate_settings
 from .system import DescriptionError, SystemDescription, load_parameters_file
+from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
 
 __all__ = ['main', 'run', 'build_parser', 'CliError', 'identify_bag']
 
@@ -88,6 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
                    'parameter tracks into this image')
     p.add_argument('--timing', action='store_true',
                    help='print where the time went (stderr)')
+    p.add_argument('--blas-threads', type=int, default=DEFAULT_BLAS_THREADS, metavar='N',
+                   help=BLAS_THREADS_HELP)
     return p
 
 
@@ -367,6 +370,9 @@ def run(argv=None) -> int:
         raise CliError('use either --start/--count or --window/--hop')
     if args.start is not None and (args.start < 0 or args.count < 1):
         raise CliError('--start must be >= 0 and --count >= 1')
+    if args.blas_threads < 0:
+        raise CliError(f'--blas-threads must be >= 0, got {args.blas_threads}')
+    limit_blas_threads(args.blas_threads)
     try:
         flat = load_parameters_file(args.params, NODE_NAME)
         desc = SystemDescription.from_parameters(flat)

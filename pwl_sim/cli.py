@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from pwl_identifier.system import DescriptionError, load_description, load_parameters_file
+from pwl_identifier.threads import BLAS_THREADS_HELP, limit_blas_threads
 
 from .excitation import ExcitationError
 from .messages import (JOINT_STATE_TYPE, SAMPLE_TOPICS, TRAJECTORY_TYPE, encode_messages,
@@ -67,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--plain-rk4', action='store_true',
                    help="plain RK4 through the PWL kinks instead of stepping to every knot "
                         "crossing ('locate_knots: false'; about as fast, about second order)")
+    p.add_argument('--blas-threads', type=int, metavar='N',
+                   help=f"{BLAS_THREADS_HELP} ('blas_threads')")
     p.add_argument('--node-name', default=NODE_NAME, metavar='NAME',
                    help=f'YAML section applied after /** and the truth topic prefix '
                         f'(default {NODE_NAME})')
@@ -83,7 +86,8 @@ def run(argv=None) -> int:
         settings = settings_from_parameters(
             flat, duration=args.duration, rate_hz=args.rate, noise=args.noise, seed=args.seed,
             samples_per_message=args.samples_per_message, substeps=args.substeps,
-            locate_knots=False if args.plain_rk4 else None)
+            locate_knots=False if args.plain_rk4 else None, blas_threads=args.blas_threads)
+        limit_blas_threads(settings.blas_threads)
         if settings.duration <= 0:
             raise CliError("'duration' must be > 0 for a file (0 means run until stopped)")
         sim = simulator_from_parameters(flat, desc, settings)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from pwl_identifier.system import SystemDescription, flatten_parameters
+from pwl_identifier.threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS
 
 from .excitation import excitation_from_parameters
 from .simulation import SimulationError, Simulator
@@ -61,6 +62,7 @@ SETTINGS = (
             'exit (code 0) once the duration is published'),
     Setting('start_time', float, 0.0, 0.0, 2.0**31 - 1,
             'header.stamp of sample 0, s (the simulation time base)'),
+    Setting('blas_threads', int, DEFAULT_BLAS_THREADS, 0, 1024, BLAS_THREADS_HELP),
 )
 _BY_NAME = {s.name: s for s in SETTINGS}
 
@@ -107,6 +109,7 @@ class SimSettings:
     wait_for_subscribers: int = -1
     exit_when_done: bool = True
     start_time: float = 0.0
+    blas_threads: int = DEFAULT_BLAS_THREADS
 
     @property
     def subscribers_needed(self) -> int:

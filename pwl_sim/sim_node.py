@@ -12,7 +12,8 @@ node with a message naming it and exit code 2): the system description and its t
 conditions ``initial.<dof>.x`` / ``initial.<dof>.v``, and the settings of
 :data:`pwl_sim.params.SETTINGS` (``rate_hz``, ``duration``, ``substeps``, ``noise``,
 ``noise_window``, ``seed``, ``samples_per_message``, ``realtime``, ``wait_for_subscribers``,
-``exit_when_done``, ``start_time``, ``locate_knots``). Parameters cannot change at run time.
+``exit_when_done``, ``start_time``, ``locate_knots``, ``blas_threads``). Parameters cannot
+change at run time.
 
 ``realtime: false`` publishes without loss for subscribers whose history holds a burst: the node
 sends ``depth`` messages (one second's worth), waits until every subscriber acknowledged them,
@@ -45,6 +46,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from pwl_identifier.system import DescriptionError, SystemDescription
+from pwl_identifier.threads import limit_blas_threads
 
 from .excitation import KINDS, ExcitationError
 from .messages import SAMPLE_TOPICS, encode_messages, truth_layout
@@ -90,6 +92,7 @@ class SimNode(Node):
         flat, desc, settings = self._read_parameters()
         self.desc = desc
         self.settings = settings
+        limit_blas_threads(settings.blas_threads)
         try:
             self.sim = simulator_from_parameters(flat, desc, settings)
         except (DescriptionError, ExcitationError, SimulationError) as exc:
