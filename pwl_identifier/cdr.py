@@ -34,7 +34,7 @@ __all__ = [
     'FIELDS', 'TOPIC_FIELD', 'CdrError', 'TrajectoryBlock', 'JointStateData',
     'encode_joint_trajectory', 'decode_joint_trajectory', 'encode_joint_state',
     'decode_joint_state', 'ns_to_time', 'time_to_ns', 'TrajectoryBatch',
-    'decode_joint_trajectory_batch',
+    'decode_joint_trajectory_batch', 'header_stamp_ns',
 ]
 
 FIELDS = ('positions', 'velocities', 'accelerations', 'effort')
@@ -76,6 +76,15 @@ def ns_to_time(t_ns: int, what: str = 'time') -> tuple[int, int]:
 def time_to_ns(sec: int, nanosec: int) -> int:
     """Integer nanoseconds of a ``builtin_interfaces`` time ``(sec, nanosec)``."""
     return int(sec) * _NS + int(nanosec)
+
+
+def header_stamp_ns(buf) -> int | None:
+    """``header.stamp`` (ns) of a serialised message that starts with a ``std_msgs/Header``
+    (XCDR1 little endian), without decoding the rest; None for any other buffer."""
+    if len(buf) < 12 or bytes(buf[:2]) != ENCAPSULATION[:2]:
+        return None
+    sec, nsec = _TIME.unpack_from(buf, 4)
+    return sec * _NS + nsec
 
 
 # --------------------------------------------------------------------------------------------

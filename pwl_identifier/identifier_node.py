@@ -44,6 +44,7 @@ from .diagnostics import ERROR, estimate_report, input_report
 from .stream import (DEFAULT_MAX_MSE_RATIO, ProblemLog, SampleAligner, SettingsError,
                      WindowedIdentifier, validate_settings)
 from .dpe import order_sensitivity
+from .flow import PROGRESS_PERIOD_S, PROGRESS_TOPIC, ProgressReport
 from .system import DescriptionError, SystemDescription
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
 
@@ -172,6 +173,15 @@ class PwlIdentifierNode(Node):
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+        # flow control for fast writers (pwl_identifier.flow): what the callbacks took; made
+        # before the subscriptions, so that a writer sees it no later than them
+        self._progress = ProgressReport(self.aligner.channels, depth)
+        self._progress_pub = self.create_publisher(
+            JointState, PROGRESS_TOPIC,
+            QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE))
+        self._progress_sent = 0.0
+        self._progress_timer = self.create_timer(PROGRESS_PERIOD_S, self._publish_progress)
         self._subs = [self.create_subscription(JointTrajectory, ch, partial(self._on_samples, ch),
                                                qos, raw=True)
                       for ch in self.aligner.channels]
@@ -328,6 +338,7 @@ class PwlIdentifierNode(Node):
             self._decode_errors += 1
             self._extra_problems.add('decode', f'{channel}: {exc}')
             return
+        self._progress.took(channel, block.stamp_ns)
         try:
             aligned = self.aligner.push_block(channel, block)
             if len(aligned) == 0 and not aligned.reset:
@@ -342,6 +353,23 @@ class PwlIdentifierNode(Node):
             return
         if pending:
             self._hand_over(windowed, pending, rx)
+
+    def _publish_progress(self):
+        """``input_progress`` (see :mod:`pwl_identifier.flow`): on a change, else every 0.5 s."""
+        now = time.monotonic()
+        if not self._progress.pop_changed() and now - self._progress_sent < 0.5:
+            return
+        self._progress_sent = now
+        pr = self._progress
+        msg = JointState()
+        msg.header.frame_id = self.get_fully_qualified_name()
+        stamp = pr.stamp_ns()
+        if stamp is not None:
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+            msg.name = pr.topics
+            msg.position = [float(pr.taken[t]) for t in pr.topics]
+        msg.effort = [float(pr.depth)] * len(pr.topics)
+        self._progress_pub.publish(msg)
 
     # ------------------------------------------------------------------ fitting (worker)
     def _hand_over(self, windowed, pending, rx):

@@ -45,6 +45,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from pwl_identifier.flow import PROGRESS_TOPIC, FlowControl
 from pwl_identifier.system import DescriptionError, SystemDescription
 from pwl_identifier.threads import limit_blas_threads
 
@@ -57,6 +58,7 @@ from .simulation import SimulationError
 NODE_NAME = 'pwl_sim_node'
 _ACK_TIMEOUT = Duration(seconds=0.2)
 _FINAL_ACK_TIMEOUT_S = 10.0
+_PROGRESS_GRACE_S = 1.0      # fast mode: wait this long for the readers' progress publishers
 _BATCH_SECONDS = 0.05        # simulate this much at a time (then split into messages)
 _LIST_KEYS = {'frequencies', 'phases'}
 
@@ -126,6 +128,17 @@ class SimNode(Node):
         # come in milliseconds instead of at the next periodic heartbeat (3 s).
         self._ack_every = depth
         self._waiting_ack = False
+        # fast mode, lossless: paced by what the readers report as taken (pwl_identifier.flow)
+        self._flow = FlowControl(depth)
+        self._flow_mode: bool | None = None       # None: not decided yet
+        self._readers_checked = -1.0
+        self._drain_deadline: float | None = None
+        self._not_delivered = 0
+        if not settings.realtime:
+            self._progress_sub = self.create_subscription(
+                JointState, PROGRESS_TOPIC, self._on_progress,
+                QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                           reliability=ReliabilityPolicy.RELIABLE))
         self._t_wall0: float | None = None
         self._finished = False
         self._need = settings.subscribers_needed
@@ -299,12 +312,37 @@ class SimNode(Node):
             self._generated += n
             self._queue.extend(encode_messages(chunk, self._spm, self._start_ns))
 
-    def _publish_one(self) -> None:
+    def _publish_one(self) -> int:
         stamp, msgs = self._queue.popleft()
         for topic, data in msgs.items():
             self._pubs[topic].publish(data)
         self._published_msgs += 1
         self._since_ack += 1
+        return stamp
+
+    def _on_progress(self, msg: JointState) -> None:
+        stamp = (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                 if msg.name else None)
+        depth = int(min(msg.effort)) if len(msg.effort) else None
+        self._flow.on_progress(msg.header.frame_id, stamp, depth, time.monotonic())
+
+    def _progress_readers(self) -> bool:
+        """Refresh (every 0.1 s) which readers publish their progress; True if any."""
+        now = time.monotonic()
+        if now - self._readers_checked >= 0.1:
+            self._readers_checked = now
+            topic = self.resolve_topic_name(PROGRESS_TOPIC)
+            self._flow.set_reader_count(self.count_publishers(topic))
+            flow = self._flow.n_readers > 0
+            if flow != self._flow_mode and (
+                    flow or time.monotonic() - self._t_wall0 >= _PROGRESS_GRACE_S):
+                self._flow_mode = flow
+                self.get_logger().info(
+                    f'paced by the progress of {self._flow.n_readers} reader(s) on {topic}'
+                    if flow else
+                    f'no reader publishes {topic}: paced by DDS acknowledgements (lossless '
+                    'only for keep-all subscribers or ones deep enough for the run)')
+        return self._flow.n_readers > 0
 
     def _all_acked(self, timeout: Duration) -> bool:
         if not self.context.ok():            # shutting down (SIGINT/SIGTERM): stop waiting
@@ -353,6 +391,13 @@ class SimNode(Node):
             self._finish()
 
     def _tick_fast(self) -> None:
+        readers = self._progress_readers()
+        if not readers and self._published_msgs == 0 \
+                and time.monotonic() - self._t_wall0 < _PROGRESS_GRACE_S:
+            return          # a reader's progress publisher may be discovered after its subs
+        if readers and not self._waiting_ack:
+            self._tick_flow()
+            return
         if self._waiting_ack:
             if not self._all_acked(_ACK_TIMEOUT):
                 return
@@ -366,13 +411,38 @@ class SimNode(Node):
         if self._done_generating():
             self._finish()
 
+    def _tick_flow(self) -> None:
+        """Fast mode with readers reporting progress: at most their credit in flight; at the
+        end, wait (spinning) for them to take everything, then count what they did not."""
+        flow = self._flow
+        if self._drain_deadline is None:
+            self._fill(flow.credit)
+            while self._queue and flow.may_send():
+                flow.on_sent(self._publish_one())
+            if not self._done_generating():
+                return
+            self._drain_deadline = time.monotonic() + _FINAL_ACK_TIMEOUT_S
+        if flow.in_flight() and time.monotonic() < self._drain_deadline:
+            return
+        lost = flow.in_flight()
+        self._not_delivered = flow.not_delivered + lost
+        if lost:
+            self.get_logger().warn(
+                f'{lost} of {self._published_msgs} messages not delivered: not taken by '
+                f'{flow.n_readers} reader(s) ({", ".join(flow.readers) or "none heard from"}) '
+                f'within {_FINAL_ACK_TIMEOUT_S:g} s')
+        self._finish()
+
     def _finish(self) -> None:
         self._finished = True
         deadline = time.monotonic() + _FINAL_ACK_TIMEOUT_S
         while time.monotonic() < deadline and not self._all_acked(_ACK_TIMEOUT):
             pass
+        lost = max(self._not_delivered, self._flow.not_delivered)
         self.get_logger().info(f'published {self._published_msgs} messages '
-                               f'({self._n_total} samples, {self.settings.duration:g} s)')
+                               f'({self._n_total} samples, {self.settings.duration:g} s)'
+                               + (f', {lost} not delivered (their reader left)'
+                                  if lost else ''))
         if self.settings.exit_when_done:
             raise SimulationDone()
         self._timer.cancel()

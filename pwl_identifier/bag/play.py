@@ -35,6 +35,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from .. import cdr
+from ..flow import PROGRESS_TOPIC, FlowControl
 from .format import SAMPLE_TOPICS, BagError
 from .reader import BagReader, match_topic
 from .record import message_class
@@ -199,11 +201,77 @@ class BagPlayerNode(Node):
                 return False
         return True
 
+    # ------------------------------------------------------------------ flow control
+    def _setup_flow(self) -> None:
+        """Fast mode: pace by the readers' progress (:mod:`pwl_identifier.flow`) when they
+        publish it on ``input_progress`` next to the sample topics."""
+        from sensor_msgs.msg import JointState
+        self._flow_topics = {t for t in self._pubs
+                             if any(match_topic(t, s) for s in SAMPLE_TOPICS)}
+        self._flow = None
+        if not self._flow_topics:
+            return
+        ns = sorted(self._flow_topics)[0].rsplit('/', 1)[0]
+        self._progress_topic = f'{ns}/{PROGRESS_TOPIC}'
+        self._flow = FlowControl(self.settings['depth'], per_stamp=len(self._flow_topics))
+        self._progress_sub = self.create_subscription(
+            JointState, self._progress_topic, self._on_progress,
+            QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE))
+        deadline = time.monotonic() + 1.0       # readers' progress publishers may come later
+        while self.context.ok() and time.monotonic() < deadline and not self._flow_readers():
+            rclpy.spin_once(self, timeout_sec=0.02)
+        self.get_logger().info(
+            f'paced by the progress of {self._flow.n_readers} reader(s) on '
+            f'{self._progress_topic}' if self._flow.n_readers else
+            f'no reader publishes {self._progress_topic}: paced by DDS acknowledgements '
+            '(lossless only for keep-all subscribers or ones deep enough for the run)')
+
+    def _on_progress(self, msg) -> None:
+        stamp = cdr.time_to_ns(msg.header.stamp.sec, msg.header.stamp.nanosec) \
+            if msg.name else None
+        depth = int(min(msg.effort)) if len(msg.effort) else None
+        self._flow.on_progress(msg.header.frame_id, stamp, depth, time.monotonic())
+
+    def _flow_readers(self) -> int:
+        self._flow.set_reader_count(self.count_publishers(self._progress_topic))
+        return self._flow.n_readers
+
+    def _wait_credit(self) -> bool:
+        """Spin until one more sample message may go out; False when stopped."""
+        checked = time.monotonic()
+        while not self._flow.may_send():
+            if not self.context.ok():
+                return False
+            rclpy.spin_once(self, timeout_sec=0.005)
+            if time.monotonic() - checked > 0.1:
+                checked = time.monotonic()
+                if not self._flow_readers():
+                    break
+        return self.context.ok()
+
+    def _drain(self, timeout_s: float = 10.0) -> None:
+        """Wait for the readers to take what is in flight; report what they did not."""
+        deadline = time.monotonic() + timeout_s
+        while self.context.ok() and self._flow.in_flight() and time.monotonic() < deadline:
+            rclpy.spin_once(self, timeout_sec=0.01)
+            self._flow_readers()
+        lost = self._flow.restart()
+        self.not_delivered += lost
+        if lost:
+            self.get_logger().warning(
+                f'{lost} of {self._flow.sent} sample messages not delivered: not taken by '
+                f'{self._flow.n_readers} reader(s) within {timeout_s:g} s')
+
     def play(self) -> int:
         """Publish the bag (once, or until stopped with ``loop``); messages published."""
         fast, rate = self.settings['fast'], self.settings['rate']
+        self.not_delivered = 0
         if (fast or self.settings['wait_for']) and not self._wait_subscribers():
             return self.published
+        if fast:
+            self._setup_flow()
+        flow = self._flow if fast else None
         t0 = self._t0
         gap = 1.0 / self.settings['max_rate']
         topics = list(self._pubs)
@@ -211,11 +279,16 @@ class BagPlayerNode(Node):
             start = time.monotonic()
             since_ack = 0
             for i, (topic, _type, lt, data) in enumerate(self._reader.iter_messages(topics)):
-                if fast:
+                paced = flow is not None and flow.n_readers and topic in self._flow_topics
+                if paced:
+                    if not self._wait_credit():
+                        return self.published
+                if fast and not paced:
                     if since_ack >= self.settings['burst']:
                         if not self._all_acked():
                             return self.published
                         since_ack = 0
+                if fast:
                     due = start + i * gap
                     if due - time.monotonic() > 0.002 and not self._sleep_until(due):
                         return self.published
@@ -226,6 +299,12 @@ class BagPlayerNode(Node):
                 self._pubs[topic].publish(data)
                 self.published += 1
                 since_ack += 1
+                if paced:
+                    stamp = cdr.header_stamp_ns(data)
+                    if stamp is not None:
+                        flow.on_sent(stamp)
+            if flow is not None and flow.n_readers:
+                self._drain()
             self._all_acked()
             if not self.settings['loop']:
                 break
@@ -294,7 +373,9 @@ def _main(args=None, **params) -> int:
     try:
         node = BagPlayerNode(parameter_overrides=overrides)
         node.play()
-        node.get_logger().info(f'published {node.published} messages')
+        lost = getattr(node, 'not_delivered', 0)
+        node.get_logger().info(f'published {node.published} messages'
+                               + (f', {lost} not delivered' if lost else ''))
     except StartupError as exc:
         print(f'pwl_bag play: {exc}', file=sys.stderr)
         code = 2
