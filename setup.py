@@ -29,6 +29,7 @@ setup(
     extras_require={
         'plot': ['matplotlib'],
         'test': ['pytest', 'hypothesis'],
+        'dask': ['dask[distributed]'],
     },
     zip_safe=True,
     maintainer='pwl_identifier maintainers',
@@ -43,6 +44,7 @@ setup(
             'pwl_sim_node = pwl_sim.sim_node:main',
             'pwl_simulate = pwl_sim.cli:main',
             'pwl_identify = pwl_identifier.identify_cli:main',
+            'pwl_fleet = pwl_identifier.fleet_cli:main',
             'pwl_bag = pwl_identifier.bag.cli:main',
             'pwl_demo = pwl_identifier.demo:main',
         ],
