@@ -11,7 +11,8 @@ the kinks, ``locate_knots=False``). The rival is ``scipy.integrate.solve_ivp`` (
 atol 1e-15, no event location) on the same equations and force, evaluated at the sample times.
 The node's
 streaming path (3DOF at 10 kHz, 100 samples per message: simulate + CDR-encode four messages) is
-timed too.
+timed too, and the DOF scaling on a PWL chain (1 to 20 DOFs at 1 kHz; issue 14's goal: >= 20x
+real time at 20 DOFs). BLAS is limited to one thread, as in the node.
 """
 from __future__ import annotations
 
@@ -120,6 +121,45 @@ def streaming(repeat):
           f'real time ({el / n_msgs * 1e3:.2f} ms per message of 4 topics)')
 
 
+def chain_case(n_dofs):
+    """A chain ground - x1 - ... - xn of PWL links (1 kg masses, k1 2000 + 100 i N/m, k2
+    5000 N/m, knots 2 mm), forced at its free end (40 N at 5 Hz): every link crosses its knots,
+    asynchronously, so the motion visits many branch regions."""
+    from pwl_identifier.system import SystemDescription
+    from pwl_sim import Excitation
+    dofs = [f'x{i + 1}' for i in range(n_dofs)]
+    params = {'dofs': dofs, 'links': [], 'forced': [dofs[-1]]}
+    ends = [['ground', dofs[0]]] + [[dofs[i], dofs[i + 1]] for i in range(n_dofs - 1)]
+    for i, e in enumerate(ends):
+        name = f'l{i}'
+        params['links'].append(name)
+        params.update({f'{name}.between': e, f'{name}.c': 2.0, f'{name}.k1': 2000.0 + 100 * i,
+                       f'{name}.k2': 5000.0, f'{name}.xs': 0.002})
+    for d in dofs:
+        params[f'{d}.m'] = 1.0
+    return (SystemDescription.from_parameters(params),
+            {dofs[-1]: Excitation('harmonic', amplitude=40.0, frequency=5.0)})
+
+
+def dof_scaling(repeat, dofs=(1, 3, 10, 20), duration=2.0, rate=1000.0):
+    """x real time of the located simulator against the number of DOFs (chain_case)."""
+    print(f'DOF scaling: PWL chain, {duration:g} s at {rate:g} Hz, knots located (goal at 20 '
+          'DOFs: >= 20x real time)')
+    for n in dofs:
+        desc, exc = chain_case(n)
+        holder = {}
+
+        def run():
+            s = Simulator(desc, rate, exc, duration=0.0)
+            s.step(int(duration * rate))
+            holder['s'] = s
+        el, best, _ = timed(run, repeat)
+        integ = holder['s']._integ
+        print(f'  {n:3d} DOFs: {duration / el:7.1f}x real time (median {el:.3f} s, best '
+              f'{best:.3f} s), {integ.regions_built} region maps built '
+              f'({integ.regions_built / duration:.0f} per simulated s)')
+
+
 def convergence():
     print('RK4 substeps study: max|R(S) - R(2S)| / max|R(2S)| per channel')
     for name, duration in (('mdof3', 10.0), ('sdof', 0.3), ('sdof', 4.0)):
@@ -147,8 +187,11 @@ def main(argv=None):
     if args.convergence:
         convergence()
         return
+    from pwl_identifier.threads import limit_blas_threads
+    limit_blas_threads(1)           # as the node and the tools do
     speed(args.repeat)
     streaming(max(1, args.repeat // 2))
+    dof_scaling(max(1, args.repeat // 3))
 
 
 if __name__ == '__main__':

@@ -69,6 +69,8 @@ _RECHECK_BAND = 1e-8
 _START_BAND = 1e-6
 #: Powers of the step and of the start time in the polynomial form of an RK4 step.
 _P_TAU, _P_T = 6, 3
+#: Memory the kept regions' maps may hold together (see RK4Integrator, max_cache_bytes).
+_MAX_CACHE_BYTES = 64 * 2**20
 
 
 class _RegionMaps:
@@ -77,19 +79,18 @@ class _RegionMaps:
     Attributes
     ----------
     Wst : (2n, nz) the interval's end state from ``z``;  Ys : (S + 1, 2n, nz) the state after
-    ``j`` substeps;  Ypair : (S, 4n + 4 Lp, nz) the states after ``j`` and ``j + 1`` substeps
-    and their PWL links' deltas and rates (``P2 @ y``, Lp PWL links);
+    ``j`` substeps;
     C, Ct : (rows, nz) and its transpose, the stage points' bound values; b : their limits;
     b_lo, b_hi : the re-check band's edges (b_hi a list);  cut, row_sub, row_first : lists
     over rows;  sign, bnd, tol, band : lists per bound (``sign * delta <= bnd``, m);
     F3 : (18 (2n + 2 Lp), 1 + 2n + 3 nf) the polynomial RK4 step (state and ``P2 @ state``);
     flip_link, flip_to : lists;  region : tuple of the links' branches;  nr : number of bounds;
-    A, g : the region's field ``y' = A y + g + G u``.
+    A, g : the region's field ``y' = A y + g + G u``;  nbytes : memory held (the cache's budget).
     """
 
-    __slots__ = ('Wst', 'Ys', 'Ypair', 'C', 'Ct', 'b', 'b_lo', 'b_hi', 'cut', 'row_sub',
+    __slots__ = ('Wst', 'Ys', 'C', 'Ct', 'b', 'b_lo', 'b_hi', 'cut', 'row_sub',
                  'row_first', 'sign', 'bnd', 'tol', 'band', 'F3', 'flip_link', 'flip_to',
-                 'region', 'nr', 'A', 'g')
+                 'region', 'nr', 'A', 'g', 'nbytes')
 
     def __init__(self, **kw):
         for k, v in kw.items():
@@ -108,13 +109,17 @@ class RK4Integrator:
     substeps : int
         RK4 steps per sample interval (``h = 1 / (rate_hz * substeps)``).
     max_regions : int, optional
-        How many branch regions' composite maps to keep (least recently used are dropped).
+        How many branch regions' composite maps to keep at most (least recently used are
+        dropped first).
     locate_knots : bool, optional
         Step to every knot crossing (default) or plain RK4 through the kinks.
+    max_cache_bytes : int, optional
+        Memory the kept maps may hold together (default 64 MiB; a region's maps grow as
+        ``n^2``: about 1.3 MB at 20 DOFs, so this bound, not ``max_regions``, then decides).
     """
 
     def __init__(self, model: Model, rate_hz: float, substeps: int, max_regions: int = 256,
-                 locate_knots: bool = True):
+                 locate_knots: bool = True, max_cache_bytes: int | None = None):
         self.model = model
         self.locate_knots = bool(locate_knots)
         self._max_crossings = 8
@@ -125,6 +130,8 @@ class RK4Integrator:
         self.n_state = n2 = 2 * n
         self.nz = nz = 1 + 2 * n + (2 * self.S + 1) * nf
         self._max_regions = int(max_regions)
+        self._max_bytes = _MAX_CACHE_BYTES if max_cache_bytes is None else int(max_cache_bytes)
+        self._cache_bytes = 0
         self._maps: OrderedDict[tuple, _RegionMaps] = OrderedDict()
         self._pwl_idx = np.flatnonzero(model.pwl)
         self._Bp = model.B[self._pwl_idx]
@@ -183,9 +190,11 @@ class RK4Integrator:
             return maps
         maps = self._build(key)
         self._maps[key] = maps
+        self._cache_bytes += maps.nbytes
         self.regions_built += 1
-        if len(self._maps) > self._max_regions:
-            self._maps.popitem(last=False)
+        while len(self._maps) > 1 and (len(self._maps) > self._max_regions
+                                       or self._cache_bytes > self._max_bytes):
+            self._cache_bytes -= self._maps.popitem(last=False)[1].nbytes
         return maps
 
     def _build(self, key: tuple) -> _RegionMaps:
@@ -279,15 +288,21 @@ class RK4Integrator:
             Y[:, 0] += c1
             Y[:, 1 + N + 2 * j * nf:1 + N + (2 * j + 3) * nf] += Gam
             Y += Ys[j]
-        # every substep's stage points (x rows only; the x rows of A P are P's v rows)
+        # every substep's stage points (x rows only: the x rows of A P are P's v rows, and the
+        # force and g act on the v rows only)
         Y0 = Ys[:S]
-        K1 = A @ Y0 + self._Gpat[0]
-        K1[:, :, 0] += g
-        Y2 = Y0 + (0.5 * h) * K1
-        K2 = A @ Y2 + self._Gpat[1]
-        K2[:, :, 0] += g
-        Y3 = Y0 + (0.5 * h) * K2
-        X = np.stack([Y0[:, :n], Y2[:, :n], Y3[:, :n], Y0[:, :n] + h * Y3[:, n:]], axis=1)
+        Av, gv = A[n:], g[n:, None]
+        X = np.empty((S, 4, n, nz))
+        X[:, 0] = Y0[:, :n]
+        K1v = Av @ Y0 + self._Gpat[0, :, n:]
+        K1v[:, :, :1] += gv
+        Y2 = np.concatenate([Y0[:, :n] + (0.5 * h) * Y0[:, n:], Y0[:, n:] + (0.5 * h) * K1v],
+                            axis=1)
+        X[:, 1] = Y2[:, :n]
+        K2v = Av @ Y2 + self._Gpat[1, :, n:]
+        K2v[:, :, :1] += gv
+        X[:, 2] = Y0[:, :n] + (0.5 * h) * Y2[:, n:]
+        X[:, 3] = Y0[:, :n] + h * (Y0[:, n:] + (0.5 * h) * K2v)
         # rows per substep: stage 1 (the substep's start) first, so that a prefix of rows covers
         # whole substeps; then the end state (on success the next interval keeps the region)
         C = np.concatenate([(R @ X).reshape(4 * S * nr, nz), R @ Ys[S, :n]])
@@ -304,18 +319,18 @@ class RK4Integrator:
         margin = GRAZE_MARGIN * np.abs(bnd) if self.locate_knots else 0.0
         b = np.broadcast_to(bnd - margin, (4 * S + 1, nr)).ravel()
         band = np.broadcast_to(_RECHECK_BAND * np.abs(bnd), (4 * S + 1, nr)).ravel()
-        P2 = self._P2
-        Fa = np.concatenate([F, P2 @ F], axis=2)
-        Ypair = np.concatenate([Ys[:-1], Ys[1:], P2 @ Ys[:-1], P2 @ Ys[1:]], axis=1)
-        return _RegionMaps(Wst=np.ascontiguousarray(Ys[S]), Ys=Ys, Ypair=Ypair,
+        Fa = np.concatenate([F, self._P2 @ F], axis=2)
+        F3 = Fa.reshape(-1, M)
+        return _RegionMaps(Wst=np.ascontiguousarray(Ys[S]), Ys=Ys,
                            C=C, Ct=np.ascontiguousarray(C.T), b=b, b_lo=b - band,
                            b_hi=(b + band).tolist(), cut=cut,
                            row_sub=row_sub, row_first=row_first, sign=sel_sign, bnd=bounds,
                            # slack of each bound: crossings by less than this are none (m)
                            tol=[1e-10 * max(abs(x), 1e-300) for x in bounds],
                            band=[_START_BAND * abs(x) for x in bounds],
-                           F3=Fa.reshape(-1, M), flip_link=sel_rows,
-                           flip_to=flip_to, region=tuple(key), nr=nr, A=A, g=g)
+                           F3=F3, flip_link=sel_rows,
+                           flip_to=flip_to, region=tuple(key), nr=nr, A=A, g=g,
+                           nbytes=Ys.nbytes + 2 * C.nbytes + F3.nbytes + 3 * b.nbytes)
 
     # ------------------------------------------------------------------ explicit step
     def _accel(self, x, v, u):
@@ -385,13 +400,13 @@ class RK4Integrator:
             if js >= m:
                 return dot(maps.Ys[m], zc), None
             # the states at the start and (in this region) the end of substep js
-            pair = dot(maps.Ypair[js], zc)
+            y0 = dot(maps.Ys[js], zc)
             base = 1 + n2 + 2 * js * nf
             u = zc[base:base + 3 * nf]             # u0, uh, u1 of the substep
             if locate:
-                y, key = self._located_step(pair, maps, u)
+                y, key = self._located_step(y0, dot(maps.Ys[js + 1], zc), maps, u)
             else:
-                y, key = self._kinked_step(pair[:n2], u), None
+                y, key = self._kinked_step(y0, u), None
             j0 += js + 1
             m -= js + 1
             if m == 0:
@@ -426,22 +441,20 @@ class RK4Integrator:
                 p4, p4 * t, p4 * t2, p5, p5 * t, p5 * t2]      # tau^p t^q, p < 6, q < 3
         return np.dot(coef, np.dot(maps.F3, w).reshape(_P_TAU * _P_T, -1))
 
-    def _located_step(self, pair, maps, u):
+    def _located_step(self, y, y1, maps, u):
         """One substep across knots: RK4 on the smooth field of the current branch region up to
         the first knot crossing (located on the cubic Hermite interpolant of the step), then on
         to the next region; returns the state and the region it ends in.
 
-        ``pair`` holds the states at the substep's start and (RK4 on this region's field) end,
-        then both states' PWL link deltas and rates (``Ypair @ z``); ``u`` the substep's forces
-        at its start, middle and end. The crossing time needs little precision: both regions'
-        fields agree on the knot, so an error e in it costs O(e^2) in the state.
+        ``y`` and ``y1`` are the states at the substep's start and (RK4 on this region's
+        field) end; ``u`` the substep's forces at its start, middle and end. The crossing time
+        needs little precision: both regions' fields agree on the knot, so an error e in it
+        costs O(e^2) in the state.
         """
         h, N = self.h, self.n_state
         self._w[1 + N:] = u
-        y, y1 = pair[:N], pair[N:2 * N]
-        dl = pair[2 * N:].tolist()
-        half = len(dl) // 2
-        dl0, dl1 = dl[:half], dl[half:]
+        P2 = self._P2
+        dl0, dl1 = np.dot(P2, y).tolist(), np.dot(P2, y1).tolist()
         t = 0.0
         for it in range(self._max_crossings):
             rem = h - t
