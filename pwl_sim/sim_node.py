@@ -15,11 +15,14 @@ conditions ``initial.<dof>.x`` / ``initial.<dof>.v``, and the settings of
 ``exit_when_done``, ``start_time``, ``locate_knots``, ``blas_threads``). Parameters cannot
 change at run time.
 
-``realtime: false`` publishes without loss for subscribers whose history holds a burst: the node
-sends ``depth`` messages (one second's worth), waits until every subscriber acknowledged them,
-then sends the next ``depth``; a subscriber should keep at least that depth (or keep-all) and
-take its messages as they come. ``wait_for_subscribers`` counts subscribers on *every* sample
-topic.
+``realtime: false`` publishes as fast as the readers take the messages, without loss: when a
+reader publishes its progress on ``input_progress`` (``pwl_identifier_node`` does; see
+:mod:`pwl_identifier.flow`), at most half its keep-last depth (and at most ``depth``, one
+second's worth) of messages are in flight, and what it never took is counted ("not
+delivered"); with no such reader, the node sends ``depth`` messages, waits until every
+subscriber acknowledged them, then sends the next ``depth`` (lossless only for a subscriber
+that keeps all, or enough, of its history). ``wait_for_subscribers`` counts subscribers on
+*every* sample topic.
 
 Topics: ``acceleration``, ``velocity``, ``displacement``, ``force``
 (``trajectory_msgs/msg/JointTrajectory``, reliable, keep-last with a depth of one second of

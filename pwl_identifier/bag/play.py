@@ -7,15 +7,18 @@ Run: ``pwl_bag play BAG [--rate R | --fast] [--loop] [--topics ...]``.
   publishing the recorded CDR bytes as they are (no deserialisation).
 - Timing: message ``i`` goes out at ``start + (log_time_i - log_time_0) / rate`` (wall clock).
 - ``--fast``: waits until every sample topic of the bag (or ``--wait-for``) has a subscriber,
-  then publishes as fast as the subscribers acknowledge, capped at ``max_rate`` messages per
-  second: reliable QoS, and after every ``burst`` messages it waits until all of them are
-  acknowledged (``wait_for_all_acked``). DDS acknowledges a sample once it is in the reader's
+  then publishes as fast as the readers take the messages, capped at ``max_rate`` messages per
+  second, reliable QoS. When a reader publishes its progress on ``input_progress`` next to the
+  sample topics (``pwl_identifier_node`` does; :mod:`pwl_identifier.flow`), at most half its
+  keep-last depth (and at most ``depth``) of messages per sample topic are in flight, and at the
+  end what it did not take is counted ("not delivered"): lossless into a slower reader.
+  Without such a reader, after every ``burst`` messages it waits until all of them are
+  acknowledged (``wait_for_all_acked``); DDS acknowledges a sample once it is in the reader's
   queue, not once the application took it, so a keep-last subscriber that falls behind by more
-  than its depth would still lose messages: the cap (default 2000 messages/s, i.e. 5x real time
-  for 1 kHz samples, 10 per message, on 4 topics) bounds that; with a subscriber depth of 1000 it
-  tolerates a stall of 0.5 s. With Fast DDS the player's writers use a 5 ms heartbeat period
-  (a profile of its own, unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` is set), otherwise an
-  acknowledgement can take up to the default 3 s heartbeat.
+  than its depth would still lose messages (the cap bounds that). With Fast DDS the player's
+  writers use a 5 ms heartbeat period (a profile of its own, unless
+  ``FASTRTPS_DEFAULT_PROFILES_FILE`` is set), otherwise an acknowledgement can take up to the
+  default 3 s heartbeat.
 - ``--wait-for TOPIC...``: wait for subscribers on these topics first (in any mode).
 - ``--loop`` replays until stopped (sample times then jump back; the identifier resets).
 - SIGINT/SIGTERM stop it cleanly.
