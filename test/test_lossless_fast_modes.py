@@ -44,7 +44,6 @@ def run_into_slow_identifier(writer_cmd, writer_timeout):
         procs.start('writer', writer_cmd)
         code = procs.wait('writer', writer_timeout)
         out = procs.output('writer')
-        print(out)
         assert code == 0, out[-3000:]
         procs.stop('ident')
         return out, taken(procs.output('ident'))
@@ -70,3 +69,22 @@ def test_fast_bag_play_loses_nothing_into_a_slow_identifier(tmp_path):
     assert got == {c: N_SAMPLES for c in CHANNELS}, out[-2000:]
     assert 'paced by the progress of 1 reader(s)' in out
     assert 'not delivered' not in out
+
+
+def test_what_a_reader_that_left_did_not_take_is_counted():
+    """The identifier stops mid-run: the simulator says how many messages it had in flight
+    that were never taken ("not delivered"), and carries on (paced by acknowledgements)."""
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        from sensor_msgs.msg import JointState
+        progress = tn.subscribe(JointState, '/input_progress')
+        procs.start('ident', slow_identifier())
+        assert tn.wait_for(lambda: len(progress) > 0, 30), procs.output('ident')
+        procs.start('writer', node_command('pwl_sim.sim_node', params=SDOF, realtime=False,
+                                           duration=60.0, samples_per_message=SPM))
+        assert tn.wait_for(lambda: any(len(m.position) and min(m.position) >= 50
+                                       for m in list(progress)), 60), procs.output('writer')
+        procs.stop('ident')
+        assert procs.wait('writer', 120) == 0, procs.output('writer')[-3000:]
+        out = procs.output('writer')
+    lost = re.search(r'published 600 messages \(60000 samples, 60 s\), (\d+) not delivered', out)
+    assert lost and 0 < int(lost.group(1)) <= 10, out[-2000:]
