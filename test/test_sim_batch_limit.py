@@ -6,6 +6,7 @@ Before the fix, a knot crossing in the last interval of a full batch asked for
 paper case at 50 and 100 kHz, and ``pwl_sim_node`` at high rates whenever one ``step()`` asked
 for 257 samples or more.
 """
+import sys
 from pathlib import Path
 from unittest import mock
 
@@ -13,38 +14,15 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from pwl_identifier.system import SystemDescription, load_description, load_parameters_file
-from pwl_sim import Excitation, Simulator, excitation_from_parameters, simulate
+from pwl_sim import Simulator, simulate
 from pwl_sim import integrate
 
-ROOT = Path(__file__).resolve().parent.parent
-SDOF = ROOT / 'config' / 'sdof_paper.yaml'
-MDOF3 = ROOT / 'config' / 'mdof3_paper.yaml'
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'benchmarks'))
+from bench_sim import chain_case as chain  # noqa: E402 - the benchmark's DOF-scaling chain
+from test_sim_physics import MDOF3, SDOF, paper  # noqa: E402
 
-
-def paper(path):
-    flat = load_parameters_file(path)
-    desc = load_description(flat)
-    return desc, excitation_from_parameters(flat, desc)
-
-
-def chain(n_dofs):
-    """A chain ground - x1 - ... - xn of PWL links, forced at its free end."""
-    dofs = [f'x{i + 1}' for i in range(n_dofs)]
-    params = {'dofs': dofs, 'links': [], 'forced': [dofs[-1]]}
-    ends = [['ground', dofs[0]]] + [[dofs[i], dofs[i + 1]] for i in range(n_dofs - 1)]
-    for i, e in enumerate(ends):
-        name = f'l{i}'
-        params['links'].append(name)
-        params.update({f'{name}.between': e, f'{name}.c': 2.0, f'{name}.k1': 2000.0 + 100 * i,
-                       f'{name}.k2': 5000.0, f'{name}.xs': 0.002})
-    for d in dofs:
-        params[f'{d}.m'] = 1.0
-    desc = SystemDescription.from_parameters(params)
-    return desc, {dofs[-1]: Excitation('harmonic', amplitude=40.0, frequency=5.0)}
-
-
-CASES = {'sdof': lambda: paper(SDOF), 'mdof3': lambda: paper(MDOF3), 'chain10': lambda: chain(10)}
+CASES = {'sdof': lambda: paper(SDOF)[1:], 'mdof3': lambda: paper(MDOF3)[1:],
+         'chain10': lambda: chain(10)}
 
 
 #: the 3DOF case starts moving (1 m/s at x3) so that its knots are crossed within 0.1 s
