@@ -35,6 +35,12 @@ Bezier control values rejecting most bounds and, otherwise, the exact first exce
 cubic's monotone pieces, safeguarded Newton), so that a brief excursion past a knot between any
 two points of the step is seen.
 
+Many DOFs: every link crosses its knots on its own, so the motion enters a new branch region
+hundreds of times per simulated second (about 350 at 20 DOFs), and building a region's maps,
+not stepping, dominates. From ``_DIRECT_STEP_DOFS`` DOFs on, the steps across a knot take RK4's
+four stages directly (the same step, to rounding, without a polynomial form to build), and the
+maps kept are bounded by memory (``max_cache_bytes``), not only by their number.
+
 Measured (``benchmarks/bench_sim.py``, medians of 7 runs on this 2-core machine while other jobs
 ran): the paper's SDOF case (4 s at 1 kHz, about 400 knot crossings) in 17-29 ms, 140-230x real
 time (the previous scheme, about 0.1 ms per crossing: 40-63x; 3.6-3.9x slower side by side); the
@@ -69,6 +75,8 @@ _RECHECK_BAND = 1e-8
 _START_BAND = 1e-6
 #: Powers of the step and of the start time in the polynomial form of an RK4 step.
 _P_TAU, _P_T = 6, 3
+#: From this many DOFs on, knot-located steps use RK4's stages instead of a polynomial form.
+_DIRECT_STEP_DOFS = 6
 #: Memory the kept regions' maps may hold together (see RK4Integrator, max_cache_bytes).
 _MAX_CACHE_BYTES = 64 * 2**20
 
@@ -83,7 +91,8 @@ class _RegionMaps:
     C, Ct : (rows, nz) and its transpose, the stage points' bound values; b : their limits;
     b_lo, b_hi : the re-check band's edges (b_hi a list);  cut, row_sub, row_first : lists
     over rows;  sign, bnd, tol, band : lists per bound (``sign * delta <= bnd``, m);
-    F3 : (18 (2n + 2 Lp), 1 + 2n + 3 nf) the polynomial RK4 step (state and ``P2 @ state``);
+    F3 : (18 (2n + 2 Lp), 1 + 2n + 3 nf) the polynomial RK4 step (state and ``P2 @ state``),
+    None from _DIRECT_STEP_DOFS on;
     flip_link, flip_to : lists;  region : tuple of the links' branches;  nr : number of bounds;
     A, g : the region's field ``y' = A y + g + G u``;  nbytes : memory held (the cache's budget).
     """
@@ -133,6 +142,9 @@ class RK4Integrator:
         self._max_bytes = _MAX_CACHE_BYTES if max_cache_bytes is None else int(max_cache_bytes)
         self._cache_bytes = 0
         self._maps: OrderedDict[tuple, _RegionMaps] = OrderedDict()
+        # many DOFs: a located step's RK4 stages are computed directly rather than from a
+        # per-region polynomial form, whose build then dominates (regions change too often)
+        self._direct = n >= _DIRECT_STEP_DOFS
         self._pwl_idx = np.flatnonzero(model.pwl)
         self._Bp = model.B[self._pwl_idx]
         self._xs_p = model.xs[self._pwl_idx]
@@ -236,35 +248,39 @@ class RK4Integrator:
         bnd = np.asarray(bounds, float)
         nr = R.shape[0]
 
-        # one RK4 step of size tau on y' = A y + d0 + d1 s + d2 s^2 (s from the step's start),
-        # y1 = sum_p tau^p (Qy_p y + Q0_p d0 + Q1_p d1 + Q2_p d2), from the stages
-        # k1 = A y + d0, k2,3 = A (y + tau/2 k1,2) + d(tau/2), k4 = A (y + tau k3) + d(tau)
-        eye = np.eye(N)
-        A2 = A @ A
-        A3 = A2 @ A
-        Qy, Q0, Q1, Q2 = np.zeros((4, _P_TAU, N, N))
-        for P, terms in ((Qy, ((0, eye), (1, A), (2, A2 / 2.0), (3, A3 / 6.0),
-                               (4, (A3 @ A) / 24.0))),
-                         (Q0, ((1, eye), (2, A / 2.0), (3, A2 / 6.0), (4, A3 / 24.0))),
-                         (Q1, ((2, eye / 2.0), (3, A / 6.0), (4, A2 / 24.0))),
-                         (Q2, ((3, eye / 3.0), (4, A / 12.0), (5, A2 / 48.0)))):
-            for p, T in terms:
-                P[p] = T
-        # in a substep with the force u(s) = u0 + q1 s + q2 s^2 through (u0, uh, u1) at
-        # s = 0, h/2, h, a step from local time t has d0 = g + G u(t), d1 = G u'(t), d2 = G q2:
-        # coefficient (p, q) of tau^p t^q acting on w = [1, y, u0, uh, u1]
-        Gm = self._G
-        Zf = np.zeros_like(Gm)
-        Gu0 = np.hstack([Gm, Zf, Zf])
-        Gq1 = np.hstack([-3.0 * Gm, 4.0 * Gm, -Gm]) / h
-        Gq2 = np.hstack([2.0 * Gm, -4.0 * Gm, 2.0 * Gm]) / (h * h)
         M = 1 + N + 3 * nf
-        F = np.zeros((_P_TAU, _P_T, N, M))
-        F[:, 0, :, 0] = Q0 @ g
-        F[:, 0, :, 1:1 + N] = Qy
-        F[:, 0, :, 1 + N:] = Q0 @ Gu0 + Q1 @ Gq1 + Q2 @ Gq2
-        F[:, 1, :, 1 + N:] = Q0 @ Gq1 + 2.0 * (Q1 @ Gq2)
-        F[:, 2, :, 1 + N:] = Q0 @ Gq2
+        eye = np.eye(N)
+        Gm = self._G
+        F3 = None
+        if not self._direct:
+            # one RK4 step of size tau on y' = A y + d0 + d1 s + d2 s^2 (s from the step's start),
+            # y1 = sum_p tau^p (Qy_p y + Q0_p d0 + Q1_p d1 + Q2_p d2), from the stages
+            # k1 = A y + d0, k2,3 = A (y + tau/2 k1,2) + d(tau/2), k4 = A (y + tau k3) + d(tau)
+            A2 = A @ A
+            A3 = A2 @ A
+            Qy, Q0, Q1, Q2 = np.zeros((4, _P_TAU, N, N))
+            for P, terms in ((Qy, ((0, eye), (1, A), (2, A2 / 2.0), (3, A3 / 6.0),
+                                   (4, (A3 @ A) / 24.0))),
+                             (Q0, ((1, eye), (2, A / 2.0), (3, A2 / 6.0), (4, A3 / 24.0))),
+                             (Q1, ((2, eye / 2.0), (3, A / 6.0), (4, A2 / 24.0))),
+                             (Q2, ((3, eye / 3.0), (4, A / 12.0), (5, A2 / 48.0)))):
+                for p, T in terms:
+                    P[p] = T
+            # in a substep with the force u(s) = u0 + q1 s + q2 s^2 through (u0, uh, u1) at
+            # s = 0, h/2, h, a step from local time t has d0 = g + G u(t), d1 = G u'(t), d2 = G q2:
+            # coefficient (p, q) of tau^p t^q acting on w = [1, y, u0, uh, u1]
+            Zf = np.zeros_like(Gm)
+            Gu0 = np.hstack([Gm, Zf, Zf])
+            Gq1 = np.hstack([-3.0 * Gm, 4.0 * Gm, -Gm]) / h
+            Gq2 = np.hstack([2.0 * Gm, -4.0 * Gm, 2.0 * Gm]) / (h * h)
+            F = np.zeros((_P_TAU, _P_T, N, M))
+            F[:, 0, :, 0] = Q0 @ g
+            F[:, 0, :, 1:1 + N] = Qy
+            F[:, 0, :, 1 + N:] = Q0 @ Gu0 + Q1 @ Gq1 + Q2 @ Gq2
+            F[:, 1, :, 1 + N:] = Q0 @ Gq1 + 2.0 * (Q1 @ Gq2)
+            F[:, 2, :, 1 + N:] = Q0 @ Gq2
+            Fa = np.concatenate([F, self._P2 @ F], axis=2)
+            F3 = Fa.reshape(-1, M)
 
         # composite maps: Ys[j] takes z = [1, y, U] to the state after j substeps
         # (from one substep's increment y1 - y on w = [1, y, u0, uh, u1], by RK4's stages)
@@ -319,8 +335,6 @@ class RK4Integrator:
         margin = GRAZE_MARGIN * np.abs(bnd) if self.locate_knots else 0.0
         b = np.broadcast_to(bnd - margin, (4 * S + 1, nr)).ravel()
         band = np.broadcast_to(_RECHECK_BAND * np.abs(bnd), (4 * S + 1, nr)).ravel()
-        Fa = np.concatenate([F, self._P2 @ F], axis=2)
-        F3 = Fa.reshape(-1, M)
         return _RegionMaps(Wst=np.ascontiguousarray(Ys[S]), Ys=Ys,
                            C=C, Ct=np.ascontiguousarray(C.T), b=b, b_lo=b - band,
                            b_hi=(b + band).tolist(), cut=cut,
@@ -330,7 +344,8 @@ class RK4Integrator:
                            band=[_START_BAND * abs(x) for x in bounds],
                            F3=F3, flip_link=sel_rows,
                            flip_to=flip_to, region=tuple(key), nr=nr, A=A, g=g,
-                           nbytes=Ys.nbytes + 2 * C.nbytes + F3.nbytes + 3 * b.nbytes)
+                           nbytes=Ys.nbytes + 2 * C.nbytes + 3 * b.nbytes
+                           + (0 if F3 is None else F3.nbytes))
 
     # ------------------------------------------------------------------ explicit step
     def _accel(self, x, v, u):
@@ -429,7 +444,10 @@ class RK4Integrator:
     def _poly_step(self, maps, y, t, tau):
         """RK4 step of size ``tau`` from local time ``t`` of the substep on the region's field
         (the force in ``self._w``), from the polynomial form (see _build); returns the state
-        and its PWL links' deltas and rates."""
+        and its PWL links' deltas and rates. At many DOFs (no polynomial form built), from
+        RK4's four stages directly."""
+        if maps.F3 is None:
+            return self._stage_step(maps, y, t, tau)
         w = self._w
         w[1:1 + self.n_state] = y
         t2 = t * t
@@ -440,6 +458,28 @@ class RK4Integrator:
         coef = [1.0, t, t2, tau, tau * t, tau * t2, p2, p2 * t, p2 * t2, p3, p3 * t, p3 * t2,
                 p4, p4 * t, p4 * t2, p5, p5 * t, p5 * t2]      # tau^p t^q, p < 6, q < 3
         return np.dot(coef, np.dot(maps.F3, w).reshape(_P_TAU * _P_T, -1))
+
+    def _stage_step(self, maps, y, t, tau):
+        """:meth:`_poly_step` from the stages ``k1 = A y + d(0)``, ``k2,3 = A (y + tau/2
+        k1,2) + d(tau/2)``, ``k4 = A (y + tau k3) + d(tau)``, ``d(s) = g + G u(t + s)`` with the
+        substep's quadratic force ``u``: the same RK4 step, O(n^2) per call and nothing to
+        build per region."""
+        N, nf, h = self.n_state, self.nf, self.h
+        A = maps.A
+        if nf:
+            u0, uh, u1 = self._w[1 + N:].reshape(3, nf)
+            q1 = (-3.0 * u0 + 4.0 * uh - u1) / h
+            q2 = (2.0 * u0 - 4.0 * uh + 2.0 * u1) / (h * h)
+            s = np.array([t, t + 0.5 * tau, t + tau])[:, None]
+            d = np.dot(u0 + s * (q1 + s * q2), self._G.T) + maps.g
+        else:
+            d = np.broadcast_to(maps.g, (3, N))
+        k1 = np.dot(A, y) + d[0]
+        k2 = np.dot(A, y + (0.5 * tau) * k1) + d[1]
+        k3 = np.dot(A, y + (0.5 * tau) * k2) + d[1]
+        k4 = np.dot(A, y + tau * k3) + d[2]
+        y1 = y + (tau / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        return np.concatenate([y1, np.dot(self._P2, y1)])
 
     def _located_step(self, y, y1, maps, u):
         """One substep across knots: RK4 on the smooth field of the current branch region up to
