@@ -308,6 +308,9 @@ class BagPlayerNode(Node):
                         flow.on_sent(stamp)
             if flow is not None and flow.n_readers:
                 self._drain()
+            if flow is not None:            # in flight when the last reader left
+                self.not_delivered += flow.not_delivered
+                flow.not_delivered = 0
             self._all_acked()
             if not self.settings['loop']:
                 break
