@@ -544,7 +544,8 @@ def _extraction_std_errors(ex, a, cov):
 
 def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: str = 'joint',
              polish: bool = False, *, order_check: bool = False, xd=None, z: float = 3.0,
-             rtol: float = 1e-6, min_beyond: float = 0.01):
+             rtol: float = 1e-6, min_beyond: float = 0.01, noise: str = 'auto',
+             sample_rate_hz: float | None = None):
     """Identify masses, dampers and PWL springs of ``desc`` from one window of samples.
 
     Step 1 is the direct parameter estimation of Eq. (24) (see the module docstring); Step 2
@@ -578,6 +579,17 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     min_beyond : float
         A knot counts as excited only if at least this fraction of the samples (and at least
         3 samples) lie beyond it (``|delta| > xs``).
+    noise : {'auto', 'off'}
+        ``'auto'``: estimate every channel's noise level from the data and, when the data are
+        noisy (above 0.1 % of a channel's RMS), replace the best estimate
+        (``result.parameters()``) by the noise-aware one of :mod:`pwl_identifier.denoise`
+        (fused kinematic channels, instrumental-variable fit on the exact basis, standard
+        errors that include the regressor noise, knots tested at the noise level); the levels
+        are in ``result.extra['noise']``. Needs the sample times (``data.t``) or
+        ``sample_rate_hz``; without either, ``'auto'`` does nothing. ``'off'``: the plain
+        estimate.
+    sample_rate_hz : float, optional
+        Sample rate for the noise estimate, Hz (default: from ``data.t``).
 
     Returns
     -------
@@ -596,6 +608,8 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
         raise IdentificationError(str(exc)) from None
     if scheme not in SCHEMES:
         raise IdentificationError(f'scheme must be one of {SCHEMES}, got {scheme!r}')
+    if noise not in ('auto', 'off'):
+        raise IdentificationError(f"noise must be 'auto' or 'off', got {noise!r}")
     if not isinstance(data, SampleData):
         raise IdentificationError(f'data must be a SampleData, got {type(data).__name__}')
     prob = Problem(data, desc, xd)
@@ -606,8 +620,22 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     if polish:
         from .polish import polish_knots
         result.polish = polish_knots(prob, result)
+    if noise != 'off':
+        result = _noise_aware(result, data, desc, noise, order, scheme, z, rtol, min_beyond,
+                              sample_rate_hz)
     result.fit_time = time.perf_counter() - t0
     return result
+
+
+def _noise_aware(result, data, desc, noise, order, scheme, z, rtol, min_beyond,
+                 sample_rate_hz):
+    """The hook of :mod:`pwl_identifier.denoise` (``identify(..., noise='auto')``)."""
+    from .denoise import noise_aware_estimate, sample_interval
+    if not sample_rate_hz and (data.t is None or np.size(data.t) < 2):
+        return result
+    dt = sample_interval(data, sample_rate_hz)
+    return noise_aware_estimate(result, data, desc, identify=identify, dt=dt, order=order,
+                                scheme=scheme, z=z, rtol=rtol, noise='off')
 
 
 def order_sensitivity(base, higher) -> dict:

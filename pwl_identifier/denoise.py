@@ -1,0 +1,131 @@
+"""The noise-aware estimate of one window (issue 9): estimate, fuse, fit without EIV bias.
+
+1. The noise level of every channel is estimated from the data
+   (:func:`pwl_identifier.noise.estimate_noise`). Below :data:`NOISE_THRESHOLD` (relative to
+   each channel's RMS) the data count as noise-free and nothing here runs: the exact answers
+   of the two-step method and the polish stay as they are.
+2. Displacement, velocity and acceleration of every DOF are fused by the steady-state
+   kinematic smoother (:mod:`pwl_identifier.fusion`); the force stays the measured target.
+3. The two-step method and the knot polish run on the fused channels: the link statuses and
+   the starting knots.
+4. Masses, dampers, stiffnesses and knots come from the instrumental-variable fit on the exact
+   basis (:mod:`pwl_identifier.eiv`): measured regressors, leave-one-out instruments; its
+   sandwich standard errors include the regressor noise.
+5. No false knots: a knot whose stiffness change ``k1 - k2`` is within ``z`` standard errors
+   of zero, or with fewer than ``min_beyond`` of the samples beyond it, is dropped (status
+   ``a3_insignificant`` / ``knot_not_excited``) and the link refitted with one stiffness.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .data import IdentificationError, SampleData
+from .dpe import Problem
+from .eiv import iv_exact_fit
+from .extraction import LinkStatus, PwlExtraction
+from .fusion import fuse_kinematics
+from .noise import estimate_noise
+from .result import IdentificationResult, PolishResult
+
+__all__ = ['NOISE_MODES', 'NOISE_THRESHOLD', 'noise_aware_estimate', 'sample_interval']
+
+NOISE_MODES = ('auto', 'off')
+#: Largest relative noise level of the kinematic channels treated as noise-free (0.1 %).
+NOISE_THRESHOLD = 1e-3
+#: Knots with fewer than this fraction of the samples beyond them are dropped under noise.
+MIN_BEYOND_NOISY = 0.03
+
+
+def sample_interval(data: SampleData, sample_rate_hz=None) -> float:
+    """Sample interval, s, from ``sample_rate_hz`` or the median spacing of ``data.t``."""
+    if sample_rate_hz:
+        return 1.0 / float(sample_rate_hz)
+    if data.t is None or np.size(data.t) < 2:
+        raise IdentificationError('the noise estimate needs the sample times (data.t) or '
+                                  'sample_rate_hz')
+    dt = float(np.median(np.diff(np.asarray(data.t, dtype=float))))
+    if not (math.isfinite(dt) and dt > 0):
+        raise IdentificationError(f'sample times are not increasing (median step {dt!r} s)')
+    return dt
+
+
+def noise_aware_estimate(result: IdentificationResult, data: SampleData, desc, *, identify,
+                         dt: float, order: int, scheme: str, z: float = 3.0,
+                         min_beyond: float = MIN_BEYOND_NOISY, **kw):
+    """Replace ``result``'s best estimate by the noise-aware one when the data are noisy.
+
+    ``result`` is the plain identification of ``data``; ``identify`` the function that made it
+    (called again on the fused channels with ``polish=True``). Returns ``result`` itself
+    (noise-free data: only ``result.extra['noise']`` is added) or a new result whose
+    :attr:`polish` holds the IV estimate and whose link statuses are those of the fused data
+    after the knot tests.
+    """
+    prob = Problem(data, desc)
+    nl = estimate_noise(prob.disp, prob.vel, prob.acc, np.asarray(data.force, dtype=float)
+                        .reshape(prob.n, -1), dt)
+    info = nl.to_dict()
+    info['applied'] = False
+    result.extra['noise'] = info
+    if nl.max_relative() < NOISE_THRESHOLD:
+        return result
+    fr = fuse_kinematics(prob.disp, prob.vel, prob.acc, dt, nl.displacement, nl.velocity,
+                         nl.acceleration, leave_one_out=True)
+    fused = SampleData(fr.acceleration, fr.velocity, fr.displacement, data.force, data.t)
+    loo = SampleData(fr.loo_acceleration, fr.loo_velocity, fr.loo_displacement, data.force,
+                     data.t)
+    res = identify(fused, desc, order=order, scheme=scheme, polish=True, z=z, **kw)
+    inst = Problem(loo, desc, xd=prob.xd)
+    knots = {}
+    for lk, link in enumerate(desc.links):
+        if link.is_pwl and res.links[link.name].extraction.ok:
+            name = f'{link.name}.xs'
+            start = res.polish.parameters.get(name) if res.polish is not None else None
+            knots[lk] = start if start is not None else res.links[link.name].extraction.xs
+    fit = iv_exact_fit(prob, inst, knots, nl.displacement)
+    fused_prob = Problem(fused, desc)
+    for _ in range(len(knots)):
+        drop = {}
+        for lk in sorted(fit.knots):
+            name = desc.links[lk].name
+            t = fit.t_value(f'{name}.dk')
+            beyond = np.count_nonzero(fused_prob.abs_delta[:, lk] > fit.knots[lk]) / prob.n
+            if beyond < min_beyond:
+                drop[lk] = LinkStatus.KNOT_NOT_EXCITED
+            elif not t > z:
+                drop[lk] = LinkStatus.A3_INSIGNIFICANT
+        if not drop:
+            break
+        for lk, status in drop.items():
+            link = res.links[desc.links[lk].name]
+            k = link.k
+            link.extraction = PwlExtraction(None, k, k, status, k,
+                                            t_a3=link.extraction.t_a3)
+            link.xs_se = link.k1_se = link.k2_se = math.nan
+            knots.pop(lk)
+        fit = iv_exact_fit(prob, inst, knots, nl.displacement)
+    info['applied'] = True
+    info['estimator'] = 'iv'
+    res.extra['noise'] = info
+    res.polish = PolishResult(dict(fit.parameters), dict(fit.std_errors), fit.iterations, True,
+                              _mse(prob, fit))
+    return res
+
+
+def _mse(prob, fit):
+    from .dpe import _mse_from_ss, _pwl_residual_ss
+    params = fit.parameters
+    desc = prob.desc
+    masses = [params[f'{d}.m'] for d in desc.dofs]
+    link_params = []
+    for lk, link in enumerate(desc.links):
+        nm = link.name
+        if f'{nm}.xs' in params:
+            link_params.append((params[f'{nm}.c'], params[f'{nm}.k1'], params[f'{nm}.k2'],
+                                params[f'{nm}.xs']))
+        else:
+            k = params[f'{nm}.k']
+            link_params.append((params[f'{nm}.c'], k, k, None))
+    return _mse_from_ss(prob, _pwl_residual_ss(prob, masses, link_params), masses,
+                        by_dof=False)[0]

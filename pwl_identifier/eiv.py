@@ -1,0 +1,229 @@
+"""Errors in variables: an instrumental-variable fit on the exact PWL basis (beyond the paper).
+
+Every regressor of Eq. (22) is measured, so least squares on the measured (or on smoothed)
+channels is biased towards a smaller scale. Here the regressors are the *measured* channels
+``X`` and the instruments ``Z`` are the same columns built from leave-one-out estimates of the
+kinematic channels (:meth:`pwl_identifier.fusion.KinematicSmoother.leave_one_out`), which do
+not depend on the noise of the sample itself. With white measurement noise the just-identified
+IV estimate ``theta = (Z^T X)^-1 Z^T u`` is then consistent whatever the smoother's model.
+
+The clip column of a knotted link is nonlinear in the noise: ``E clip(delta + e) !=
+clip(delta)`` near the knot. The measured clip column is corrected by the expected blur,
+``E[clip(d + e, -xs, xs)] - clip(d, -xs, xs)`` at the leave-one-out ``d`` with ``e ~ N(0,
+s_delta^2)`` (closed form below), ``s_delta`` from the estimated displacement noise.
+
+The knots are refined by Gauss-Newton steps of the same IV system: the knot columns
+``(dX/dxs) theta`` join the regressors, their leave-one-out counterparts the instruments.
+
+Covariance: the sandwich ``(Z^T X)^-1 (sum_k g_k g_k^T) (X^T Z)^-1`` with ``g_k`` the sum over
+the DOF equations of sample ``k`` of ``z r`` (residuals of one sample are correlated across
+equations: a displacement's noise enters the equations of both DOFs of a link). The residual
+``u - X theta`` holds the noise of every measured regressor, so the standard errors include it.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.special import ndtr
+
+from .dpe import Problem
+from .exact import ExactDesign
+
+__all__ = ['expected_clip', 'iv_exact_fit', 'IVFit']
+
+_SQRT2PI = math.sqrt(2.0 * math.pi)
+
+
+def expected_clip(d, xs, s):
+    """``E[clip(d + e, -xs, xs)]`` for ``e ~ N(0, s^2)``, elementwise (m).
+
+    With ``alpha = (-xs - d)/s``, ``beta = (xs - d)/s``:
+    ``xs (1 - Phi(beta)) - xs Phi(alpha) + d (Phi(beta) - Phi(alpha))
+    + s (phi(alpha) - phi(beta))``.
+    """
+    d = np.asarray(d, dtype=float)
+    if not s > 0:
+        return np.clip(d, -xs, xs)
+    al, be = (-xs - d) / s, (xs - d) / s
+    Pa, Pb = ndtr(al), ndtr(be)
+    pa, pb = np.exp(-0.5 * al * al) / _SQRT2PI, np.exp(-0.5 * be * be) / _SQRT2PI
+    return xs * (1.0 - Pb) - xs * Pa + d * (Pb - Pa) + s * (pa - pb)
+
+
+class IVFit:
+    """Result of :func:`iv_exact_fit`.
+
+    Attributes
+    ----------
+    parameters, std_errors : dict
+        Keys as :meth:`IdentificationResult.to_dict` (``<link>.k1/.k2/.xs`` of knotted links,
+        ``<link>.k`` of the others).
+    covariance : ndarray
+        Sandwich covariance of ``names``.
+    names : list of str
+        ``<dof>.m``, ``<link>.c``, ``<link>.k2``, ``<link>.dk`` or ``<link>.k``, then
+        ``<link>.xs`` of the knotted links.
+    knots : dict
+        Link index to knot, m.
+    iterations : int
+        Gauss-Newton knot steps taken.
+    """
+
+    def __init__(self, parameters, std_errors, covariance, names, knots, iterations):
+        self.parameters = parameters
+        self.std_errors = std_errors
+        self.covariance = covariance
+        self.names = names
+        self.knots = knots
+        self.iterations = iterations
+
+    def t_value(self, name):
+        i = self.names.index(name)
+        v = self.covariance[i, i]
+        return abs(self._theta[i]) / math.sqrt(v) if v > 0 else math.inf
+
+
+def _designs(raw: Problem, inst: Problem, knots: dict, s_delta):
+    order = sorted(knots)
+    dA, dZ = ExactDesign(raw, order), ExactDesign(inst, order)
+    Ab, Zb = dA.buffer(), dZ.buffer()
+    for prob, design, buf, corr in ((raw, dA, Ab, True), (inst, dZ, Zb, False)):
+        for lk, col, rows in design._clip:
+            xs = knots[lk]
+            c = np.clip(prob.delta[:, lk], -xs, xs)
+            if corr:
+                d = inst.delta[:, lk]
+                c = c - (expected_clip(d, xs, s_delta[lk]) - np.clip(d, -xs, xs))
+            for r, sign in rows:
+                buf[r, col] = sign * c
+    return dA, Ab, Zb
+
+
+def _knot_columns(prob: Problem, theta, index, names, knots, order):
+    """``(dX/dxs_l) theta`` per knotted link: ``dk sign(delta) [|delta| > xs]``."""
+    desc, n = prob.desc, prob.n
+    G = np.zeros((desc.n_dofs * n, len(order)))
+    for j, lk in enumerate(order):
+        dk = theta[index[f'{desc.links[lk].name}.dk']]
+        g = dk * np.sign(prob.delta[:, lk]) * (prob.abs_delta[:, lk] > knots[lk])
+        for i in range(desc.n_dofs):
+            sign = prob.B[lk, i]
+            if sign != 0:
+                G[i * n:(i + 1) * n, j] = sign * g
+    return G
+
+
+def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter: int = 8,
+                 xtol: float = 1e-6) -> IVFit:
+    """Instrumental-variable fit of the exact PWL model (module docstring).
+
+    Parameters
+    ----------
+    raw : Problem
+        The measured window (regressors and force).
+    inst : Problem
+        The same window with leave-one-out kinematic channels (instruments), built with the
+        ``xd`` of ``raw``.
+    knots : dict
+        Starting knots ``{link index: xs}`` (m) of the knotted links (e.g. the polish's).
+    noise_disp : array_like, shape (n_dofs,)
+        Displacement noise standard deviations, m (the clip correction).
+    max_iter : int
+        Gauss-Newton knot steps at most.
+    xtol : float
+        Stop when every knot moves by less than ``xtol * xd``.
+
+    Returns
+    -------
+    IVFit
+    """
+    desc = raw.desc
+    B = raw.B
+    s_delta = np.sqrt((B * B) @ (np.asarray(noise_disp, dtype=float) ** 2))
+    knots = dict(knots)
+    order = sorted(knots)
+    xd = raw.xd
+    it = 0
+    while True:
+        dA, Ab, Zb = _designs(raw, inst, knots, s_delta)
+        X, u, Z = Ab[:, :-1], Ab[:, -1], Zb[:, :-1]
+        theta = np.linalg.solve(Z.T @ X, Z.T @ u)
+        if not order or it >= max_iter:
+            break
+        it += 1
+        G = _knot_columns(raw, theta, dA.index, dA.names, knots, order)
+        GZ = _knot_columns(inst, theta, dA.index, dA.names, knots, order)
+        Xf, Zf = np.hstack([X, G]), np.hstack([Z, GZ])
+        r = u - X @ theta
+        try:
+            step = np.linalg.solve(Zf.T @ Xf, Zf.T @ r)[X.shape[1]:]
+        except np.linalg.LinAlgError:
+            break
+        # r = u - X(xs) theta: d r / d xs = -G, so the IV Gauss-Newton step is +step
+        moved = 0.0
+        for j, lk in enumerate(order):
+            new = min(max(knots[lk] + float(step[j]), 1e-3 * xd[lk]), (1 - 1e-3) * xd[lk])
+            moved = max(moved, abs(new - knots[lk]) / xd[lk])
+            knots[lk] = new
+        if moved < xtol:
+            dA, Ab, Zb = _designs(raw, inst, knots, s_delta)
+            X, u, Z = Ab[:, :-1], Ab[:, -1], Zb[:, :-1]
+            theta = np.linalg.solve(Z.T @ X, Z.T @ u)
+            break
+    names = list(dA.names)
+    if order:
+        G = _knot_columns(raw, theta, dA.index, names, knots, order)
+        GZ = _knot_columns(inst, theta, dA.index, names, knots, order)
+        Xf, Zf = np.hstack([X, G]), np.hstack([Z, GZ])
+    else:
+        Xf, Zf = X, Z
+    names += [f'{desc.links[lk].name}.xs' for lk in order]
+    r = u - X @ theta
+    cov = _sandwich(Xf, Zf, r, desc.n_dofs, raw.n)
+    index = {nm: j for j, nm in enumerate(names)}
+    full = np.concatenate([theta, [knots[lk] for lk in order]])
+    params, se = _physical(desc, full, cov, index, knots)
+    fit = IVFit(params, se, cov, names, knots, it)
+    fit._theta = full
+    return fit
+
+
+def _sandwich(X, Z, r, D, n):
+    """Cluster-robust (per sample) IV covariance."""
+    try:
+        bread = np.linalg.inv(Z.T @ X)
+    except np.linalg.LinAlgError:
+        p = X.shape[1]
+        return np.full((p, p), np.nan)
+    zr = (Z * r[:, None]).reshape(D, n, -1).sum(axis=0)     # (n, p): per sample over DOFs
+    meat = zr.T @ zr
+    p = X.shape[1]
+    dof = max(D * n - p, 1) / (D * n)
+    return bread @ meat @ bread.T / dof
+
+
+def _physical(desc, theta, cov, index, knots):
+    def se(v):
+        return math.sqrt(v) if v >= 0 else math.nan
+
+    params, std = {}, {}
+    for d in desc.dofs:
+        j = index[f'{d}.m']
+        params[f'{d}.m'], std[f'{d}.m'] = float(theta[j]), se(cov[j, j])
+    for lk, link in enumerate(desc.links):
+        nm = link.name
+        j = index[f'{nm}.c']
+        params[f'{nm}.c'], std[f'{nm}.c'] = float(theta[j]), se(cov[j, j])
+        if lk in knots:
+            i2, idk, ix = index[f'{nm}.k2'], index[f'{nm}.dk'], index[f'{nm}.xs']
+            params[f'{nm}.k1'] = float(theta[i2] + theta[idk])
+            params[f'{nm}.k2'] = float(theta[i2])
+            params[f'{nm}.xs'] = float(theta[ix])
+            std[f'{nm}.k1'] = se(cov[i2, i2] + cov[idk, idk] + 2 * cov[i2, idk])
+            std[f'{nm}.k2'] = se(cov[i2, i2])
+            std[f'{nm}.xs'] = se(cov[ix, ix])
+        else:
+            j = index[f'{nm}.k']
+            params[f'{nm}.k'], std[f'{nm}.k'] = float(theta[j]), se(cov[j, j])
+    return params, std
