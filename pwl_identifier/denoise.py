@@ -6,8 +6,7 @@
    of the two-step method and the polish stay as they are.
 2. Displacement, velocity and acceleration of every DOF are fused by the steady-state
    kinematic smoother (:mod:`pwl_identifier.fusion`); the force stays the measured target.
-3. The two-step method and the knot polish run on the fused channels: the link statuses and
-   the starting knots.
+3. The two-step method runs on the fused channels: the link statuses and the starting knots.
 4. Masses, dampers, stiffnesses and knots come from the instrumental-variable fit on the exact
    basis (:mod:`pwl_identifier.eiv`): measured regressors, leave-one-out instruments; its
    sandwich standard errors include the regressor noise.
@@ -26,56 +25,66 @@ from .dpe import Problem
 from .eiv import iv_exact_fit
 from .extraction import LinkStatus, PwlExtraction
 from .fusion import fuse_kinematics
-from .noise import estimate_noise
-from .result import IdentificationResult, PolishResult
+from .noise import DIFF_ORDER, NoiseLevels, estimate_noise
+from .result import PolishResult
 
-__all__ = ['NOISE_MODES', 'NOISE_THRESHOLD', 'noise_aware_estimate', 'sample_interval']
+__all__ = ['NOISE_MODES', 'NOISE_THRESHOLD', 'is_noisy', 'noise_aware_estimate',
+           'sample_interval', 'window_noise']
 
 NOISE_MODES = ('auto', 'off')
-#: Largest relative noise level of the kinematic channels treated as noise-free (0.1 %).
-NOISE_THRESHOLD = 1e-3
+#: Largest relative noise level of the kinematic channels treated as noise-free (0.5 %; the
+#: estimate of noise-free windows with knot impacts reaches 0.3 %, from their harmonics).
+NOISE_THRESHOLD = 5e-3
 #: Knots with fewer than this fraction of the samples beyond them are dropped under noise.
 MIN_BEYOND_NOISY = 0.03
 
 
-def sample_interval(data: SampleData, sample_rate_hz=None) -> float:
-    """Sample interval, s, from ``sample_rate_hz`` or the median spacing of ``data.t``."""
+def sample_interval(data: SampleData, sample_rate_hz=None) -> float | None:
+    """Sample interval, s, from ``sample_rate_hz`` or the median spacing of ``data.t``; None
+    without either."""
     if sample_rate_hz:
         return 1.0 / float(sample_rate_hz)
     if data.t is None or np.size(data.t) < 2:
-        raise IdentificationError('the noise estimate needs the sample times (data.t) or '
-                                  'sample_rate_hz')
+        return None
     dt = float(np.median(np.diff(np.asarray(data.t, dtype=float))))
     if not (math.isfinite(dt) and dt > 0):
         raise IdentificationError(f'sample times are not increasing (median step {dt!r} s)')
     return dt
 
 
-def noise_aware_estimate(result: IdentificationResult, data: SampleData, desc, *, identify,
-                         dt: float, order: int, scheme: str, z: float = 3.0,
-                         min_beyond: float = MIN_BEYOND_NOISY, **kw):
-    """Replace ``result``'s best estimate by the noise-aware one when the data are noisy.
+def window_noise(prob: Problem, data: SampleData, sample_rate_hz=None) -> NoiseLevels | None:
+    """Noise levels of a validated window, or None when its sample interval is unknown."""
+    dt = sample_interval(data, sample_rate_hz)
+    if dt is None or prob.n < 2 * DIFF_ORDER + 8:
+        return None
+    force = np.asarray(data.force, dtype=float).reshape(prob.n, -1)
+    return estimate_noise(prob.disp, prob.vel, prob.acc, force, dt)
 
-    ``result`` is the plain identification of ``data``; ``identify`` the function that made it
-    (called again on the fused channels with ``polish=True``). Returns ``result`` itself
-    (noise-free data: only ``result.extra['noise']`` is added) or a new result whose
-    :attr:`polish` holds the IV estimate and whose link statuses are those of the fused data
-    after the knot tests.
+
+def is_noisy(levels: NoiseLevels) -> bool:
+    """True when a kinematic channel's relative noise reaches :data:`NOISE_THRESHOLD`."""
+    return levels.max_relative() >= NOISE_THRESHOLD
+
+
+def noise_aware_estimate(prob: Problem, data: SampleData, desc, levels: NoiseLevels, *,
+                         identify, order: int, scheme: str, z: float = 3.0,
+                         min_beyond: float = MIN_BEYOND_NOISY, polish: bool = False, **kw):
+    """The noise-aware identification of a noisy window (module docstring).
+
+    ``identify`` is called on the fused channels (``**kw`` passed on); with ``polish``, the
+    knot polish there gives the IV fit's starting knots, else the closed-form knots do (the
+    IV Gauss-Newton steps reach the same knots; the polish costs more). The result's
+    :attr:`polish` holds the IV estimate; its link statuses are those of the fused data after
+    the knot tests; ``extra['noise']`` the levels.
     """
-    prob = Problem(data, desc)
-    nl = estimate_noise(prob.disp, prob.vel, prob.acc, np.asarray(data.force, dtype=float)
-                        .reshape(prob.n, -1), dt)
-    info = nl.to_dict()
-    info['applied'] = False
-    result.extra['noise'] = info
-    if nl.max_relative() < NOISE_THRESHOLD:
-        return result
+    nl, dt = levels, levels.dt
+    info = dict(nl.to_dict(), applied=True, estimator='iv')
     fr = fuse_kinematics(prob.disp, prob.vel, prob.acc, dt, nl.displacement, nl.velocity,
                          nl.acceleration, leave_one_out=True)
     fused = SampleData(fr.acceleration, fr.velocity, fr.displacement, data.force, data.t)
     loo = SampleData(fr.loo_acceleration, fr.loo_velocity, fr.loo_displacement, data.force,
                      data.t)
-    res = identify(fused, desc, order=order, scheme=scheme, polish=True, z=z, **kw)
+    res = identify(fused, desc, order=order, scheme=scheme, polish=polish, z=z, **kw)
     inst = Problem(loo, desc, xd=prob.xd)
     knots = {}
     for lk, link in enumerate(desc.links):
@@ -84,13 +93,13 @@ def noise_aware_estimate(result: IdentificationResult, data: SampleData, desc, *
             start = res.polish.parameters.get(name) if res.polish is not None else None
             knots[lk] = start if start is not None else res.links[link.name].extraction.xs
     fit = iv_exact_fit(prob, inst, knots, nl.displacement)
-    fused_prob = Problem(fused, desc)
+    abs_fused = np.abs(fr.displacement @ prob.B.T)
     for _ in range(len(knots)):
         drop = {}
         for lk in sorted(fit.knots):
             name = desc.links[lk].name
             t = fit.t_value(f'{name}.dk')
-            beyond = np.count_nonzero(fused_prob.abs_delta[:, lk] > fit.knots[lk]) / prob.n
+            beyond = np.count_nonzero(abs_fused[:, lk] > fit.knots[lk]) / prob.n
             if beyond < min_beyond:
                 drop[lk] = LinkStatus.KNOT_NOT_EXCITED
             elif not t > z:
@@ -105,8 +114,6 @@ def noise_aware_estimate(result: IdentificationResult, data: SampleData, desc, *
             link.xs_se = link.k1_se = link.k2_se = math.nan
             knots.pop(lk)
         fit = iv_exact_fit(prob, inst, knots, nl.displacement)
-    info['applied'] = True
-    info['estimator'] = 'iv'
     res.extra['noise'] = info
     res.polish = PolishResult(dict(fit.parameters), dict(fit.std_errors), fit.iterations, True,
                               _mse(prob, fit))

@@ -581,7 +581,7 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
         3 samples) lie beyond it (``|delta| > xs``).
     noise : {'auto', 'off'}
         ``'auto'``: estimate every channel's noise level from the data and, when the data are
-        noisy (above 0.1 % of a channel's RMS), replace the best estimate
+        noisy (above 0.5 % of a channel's RMS), replace the best estimate
         (``result.parameters()``) by the noise-aware one of :mod:`pwl_identifier.denoise`
         (fused kinematic channels, instrumental-variable fit on the exact basis, standard
         errors that include the regressor noise, knots tested at the noise level); the levels
@@ -613,6 +613,16 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     if not isinstance(data, SampleData):
         raise IdentificationError(f'data must be a SampleData, got {type(data).__name__}')
     prob = Problem(data, desc, xd)
+    levels = None
+    if noise == 'auto':
+        from . import denoise
+        levels = denoise.window_noise(prob, data, sample_rate_hz)
+        if levels is not None and denoise.is_noisy(levels):
+            result = denoise.noise_aware_estimate(
+                prob, data, desc, levels, identify=identify, order=order, scheme=scheme, z=z,
+                rtol=rtol, order_check=order_check, noise='off')
+            result.fit_time = time.perf_counter() - t0
+            return result
     result = _two_step(prob, order, scheme, z, rtol, min_beyond)
     if order_check:
         result.order_sensitivity = order_sensitivity(
@@ -620,22 +630,10 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     if polish:
         from .polish import polish_knots
         result.polish = polish_knots(prob, result)
-    if noise != 'off':
-        result = _noise_aware(result, data, desc, noise, order, scheme, z, rtol, min_beyond,
-                              sample_rate_hz)
+    if levels is not None:
+        result.extra['noise'] = dict(levels.to_dict(), applied=False)
     result.fit_time = time.perf_counter() - t0
     return result
-
-
-def _noise_aware(result, data, desc, noise, order, scheme, z, rtol, min_beyond,
-                 sample_rate_hz):
-    """The hook of :mod:`pwl_identifier.denoise` (``identify(..., noise='auto')``)."""
-    from .denoise import noise_aware_estimate, sample_interval
-    if not sample_rate_hz and (data.t is None or np.size(data.t) < 2):
-        return result
-    dt = sample_interval(data, sample_rate_hz)
-    return noise_aware_estimate(result, data, desc, identify=identify, dt=dt, order=order,
-                                scheme=scheme, z=z, rtol=rtol, noise='off')
 
 
 def order_sensitivity(base, higher) -> dict:

@@ -84,20 +84,28 @@ class IVFit:
         return abs(self._theta[i]) / math.sqrt(v) if v > 0 else math.inf
 
 
-def _designs(raw: Problem, inst: Problem, knots: dict, s_delta):
-    order = sorted(knots)
-    dA, dZ = ExactDesign(raw, order), ExactDesign(inst, order)
-    Ab, Zb = dA.buffer(), dZ.buffer()
-    for prob, design, buf, corr in ((raw, dA, Ab, True), (inst, dZ, Zb, False)):
-        for lk, col, rows in design._clip:
+class _Designs:
+    """Regressor and instrument designs of one window; the knot-independent columns are
+    built once, :meth:`fill` writes the (corrected) clip columns for given knots."""
+
+    def __init__(self, raw: Problem, inst: Problem, order, s_delta):
+        self.raw, self.inst, self.s_delta = raw, inst, s_delta
+        self.dA, self.dZ = ExactDesign(raw, order), ExactDesign(inst, order)
+        self.Ab, self.Zb = self.dA.buffer(), self.dZ.buffer()
+
+    def fill(self, knots):
+        raw, inst = self.raw, self.inst
+        for (lk, col, rows), (_, zcol, zrows) in zip(self.dA._clip, self.dZ._clip):
             xs = knots[lk]
-            c = np.clip(prob.delta[:, lk], -xs, xs)
-            if corr:
-                d = inst.delta[:, lk]
-                c = c - (expected_clip(d, xs, s_delta[lk]) - np.clip(d, -xs, xs))
+            d = inst.delta[:, lk]
+            cz = np.clip(d, -xs, xs)
+            c = np.clip(raw.delta[:, lk], -xs, xs) - (expected_clip(d, xs, self.s_delta[lk])
+                                                      - cz)
             for r, sign in rows:
-                buf[r, col] = sign * c
-    return dA, Ab, Zb
+                self.Ab[r, col] = sign * c
+            for r, sign in zrows:
+                self.Zb[r, zcol] = sign * cz
+        return self.Ab[:, :-1], self.Ab[:, -1], self.Zb[:, :-1]
 
 
 def _knot_columns(prob: Problem, theta, index, names, knots, order):
@@ -115,7 +123,7 @@ def _knot_columns(prob: Problem, theta, index, names, knots, order):
 
 
 def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter: int = 8,
-                 xtol: float = 1e-6) -> IVFit:
+                 xtol: float = 1e-5) -> IVFit:
     """Instrumental-variable fit of the exact PWL model (module docstring).
 
     Parameters
@@ -145,9 +153,10 @@ def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter:
     order = sorted(knots)
     xd = raw.xd
     it = 0
+    designs = _Designs(raw, inst, order, s_delta)
+    dA = designs.dA
     while True:
-        dA, Ab, Zb = _designs(raw, inst, knots, s_delta)
-        X, u, Z = Ab[:, :-1], Ab[:, -1], Zb[:, :-1]
+        X, u, Z = designs.fill(knots)
         theta = np.linalg.solve(Z.T @ X, Z.T @ u)
         if not order or it >= max_iter:
             break
@@ -167,8 +176,7 @@ def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter:
             moved = max(moved, abs(new - knots[lk]) / xd[lk])
             knots[lk] = new
         if moved < xtol:
-            dA, Ab, Zb = _designs(raw, inst, knots, s_delta)
-            X, u, Z = Ab[:, :-1], Ab[:, -1], Zb[:, :-1]
+            X, u, Z = designs.fill(knots)
             theta = np.linalg.solve(Z.T @ X, Z.T @ u)
             break
     names = list(dA.names)

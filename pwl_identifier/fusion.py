@@ -148,18 +148,24 @@ def solve_dare(F, H, Q, R, tol=1e-13, max_iter=60):
 
 
 def _modes(M):
+    """Eigen-decomposition of ``M`` keeping one mode of every complex-conjugate pair (its
+    contribution counted twice: the states are real)."""
     lam, V = np.linalg.eig(M)
-    return lam, V, np.linalg.inv(V)
+    Vinv = np.linalg.inv(V)
+    keep = np.flatnonzero(lam.imag >= 0)
+    weight = np.where(lam.imag[keep] > 0, 2.0, 1.0)
+    return lam[keep], V[:, keep] * weight, Vinv[keep]
 
 
 def _recursion(modes, inp, s0):
-    """``s[0] = s0``, ``s[k] = M s[k-1] + inp[k]`` for ``k >= 1``, with ``M = V diag(lam) V^-1``."""
+    """``s[0] = s0``, ``s[k] = M s[k-1] + inp[k]`` for ``k >= 1``, in the eigenbasis of ``M``:
+    one first-order recursion per mode."""
     lam, V, Vinv = modes
     z_in = inp[1:] @ Vinv.T
     z0 = Vinv @ s0
-    Z = np.empty((inp.shape[0], 4), dtype=complex)
+    Z = np.empty((inp.shape[0], lam.size), dtype=complex)
     Z[0] = z0
-    for i in range(4):
+    for i in range(lam.size):
         Z[1:, i], _ = lfilter([1.0], [1.0, -lam[i]], z_in[:, i], zi=[lam[i] * z0[i]])
     return (Z @ V.T).real
 

@@ -46,6 +46,8 @@ class NoiseLevels:
         N.
     relative : dict
         The same divided by each channel column's RMS (a fraction: 0.05 is 5 %).
+    dt : float
+        Sample interval the levels were estimated with, s.
     """
 
     displacement: np.ndarray
@@ -53,12 +55,12 @@ class NoiseLevels:
     acceleration: np.ndarray
     force: np.ndarray
     relative: dict
+    dt: float = math.nan
 
     def max_relative(self) -> float:
         """Largest relative level over the kinematic channels."""
-        vals = [float(np.max(self.relative[c])) for c in ('displacement', 'velocity',
-                                                           'acceleration')]
-        return max(vals) if vals else 0.0
+        return max(float(np.max(self.relative[c]))
+                   for c in ('displacement', 'velocity', 'acceleration'))
 
     def to_dict(self) -> dict:
         """JSON-ready: per channel the absolute and relative levels as lists."""
@@ -66,6 +68,7 @@ class NoiseLevels:
         for c in ('displacement', 'velocity', 'acceleration', 'force'):
             out[c] = np.asarray(getattr(self, c)).tolist()
             out[f'{c}_relative'] = np.asarray(self.relative[c]).tolist()
+        out['dt'] = self.dt
         return out
 
 
@@ -128,4 +131,4 @@ def estimate_noise(x, v, a, force, dt: float) -> NoiseLevels:
     for c, s in levels.items():
         rms = np.sqrt(np.mean(chans[c] ** 2, axis=0)) if n else np.zeros_like(s)
         rel[c] = np.divide(s, rms, out=np.zeros_like(s), where=rms > 0)
-    return NoiseLevels(relative=rel, **levels)
+    return NoiseLevels(relative=rel, dt=float(dt), **levels)
