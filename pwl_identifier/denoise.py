@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from .data import IdentificationError, SampleData
+from .data import SampleData
 from .dpe import Problem
 from .eiv import iv_exact_fit
 from .extraction import LinkStatus, PwlExtraction
@@ -40,15 +40,17 @@ MIN_BEYOND_NOISY = 0.03
 
 
 def sample_interval(data: SampleData, sample_rate_hz=None) -> float | None:
-    """Sample interval, s, from ``sample_rate_hz`` or the median spacing of ``data.t``; None
-    without either."""
+    """Sample interval, s: ``1 / sample_rate_hz``, else the spacing of ``data.t`` when the
+    samples are consecutive and uniformly spaced (every step within 1 % of the median); None
+    otherwise (rows need not be a time series: then there is no noise estimate)."""
     if sample_rate_hz:
         return 1.0 / float(sample_rate_hz)
-    if data.t is None or np.size(data.t) < 2:
+    if data.t is None or np.size(data.t) < 3:
         return None
-    dt = float(np.median(np.diff(np.asarray(data.t, dtype=float))))
-    if not (math.isfinite(dt) and dt > 0):
-        raise IdentificationError(f'sample times are not increasing (median step {dt!r} s)')
+    d = np.diff(np.asarray(data.t, dtype=float).ravel())
+    dt = float(np.median(d))
+    if not (math.isfinite(dt) and dt > 0) or not np.all(np.abs(d - dt) <= 0.01 * dt):
+        return None
     return dt
 
 

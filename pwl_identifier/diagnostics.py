@@ -236,6 +236,14 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
         if not polish.converged:
             level = WARN
             reasons.append('knot polish did not converge (reporting the closed form)')
+    noise = (getattr(res, 'extra', None) or {}).get('noise')
+    if noise:
+        values['noise_aware'] = str(bool(noise.get('applied')))
+        desc = getattr(res, 'description', None)
+        for ch in ('displacement', 'velocity', 'acceleration', 'force'):
+            names = (desc.forced if ch == 'force' else desc.dofs) if desc is not None else ()
+            for name, rel in zip(names, noise.get(f'{ch}_relative', ())):
+                values[f'noise.{ch}.{name}'] = _fmt(float(rel))    # fraction of the RMS
     sens = getattr(res, 'order_sensitivity', None)
     if sens:
         name, worst = max(sens.items(), key=lambda kv: kv[1])

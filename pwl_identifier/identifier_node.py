@@ -71,6 +71,10 @@ _SETTINGS = {
     'lowpass_hz': (ParameterType.PARAMETER_DOUBLE, 0.0,
                    'Zero-phase low-pass cut-off applied inside each window, Hz (0 = off).',
                    FloatingPointRange(from_value=0.0, to_value=1e7), False),
+    'denoise': (ParameterType.PARAMETER_STRING, 'auto',
+                "Noisy windows: 'auto' estimates each channel's noise, fuses the kinematic "
+                "channels and fits without the errors-in-variables bias; 'off' does not.",
+                None, False),
     'sample_rate_hz': (ParameterType.PARAMETER_DOUBLE, 0.0,
                        'Sample rate of the input, Hz (0 = estimate from the stream).',
                        FloatingPointRange(from_value=0.0, to_value=1e9), False),
@@ -116,7 +120,7 @@ _SETTINGS = {
                      IntegerRange(from_value=0, to_value=1024, step=1), True),
 }
 _REBUILD_WINDOW = {'window', 'hop', 'order', 'scheme', 'polish', 'lowpass_hz', 'sample_rate_hz',
-                   'order_check', 'max_mse_ratio'}
+                   'order_check', 'max_mse_ratio', 'denoise'}
 _REBUILD_ALIGNER = {'sample_rate_hz', 'align_tolerance', 'max_pending'}
 
 
@@ -268,7 +272,7 @@ class PwlIdentifierNode(Node):
         validate_settings(self.desc, window=s['window'], hop=s['hop'], order=s['order'],
                           scheme=s['scheme'], polish=s['polish'], lowpass_hz=s['lowpass_hz'],
                           sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'],
-                          max_mse_ratio=s['max_mse_ratio'])
+                          max_mse_ratio=s['max_mse_ratio'], denoise=s['denoise'])
         if not 0 < s['align_tolerance'] < 0.5:
             raise SettingsError('align_tolerance', f'must be in (0, 0.5), got '
                                                    f'{s["align_tolerance"]!r}')
@@ -288,7 +292,7 @@ class PwlIdentifierNode(Node):
             self._check_windowed = WindowedIdentifier(
                 self.desc, window=s['window'], hop=s['hop'], order=check_order,
                 scheme=s['scheme'], lowpass_hz=s['lowpass_hz'],
-                sample_rate_hz=s['sample_rate_hz'], max_mse_ratio=0.0) \
+                sample_rate_hz=s['sample_rate_hz'], max_mse_ratio=0.0, denoise=s['denoise']) \
                 if s['order_check'] and check_order <= 49 else None
         except SettingsError as exc:
             self._check_windowed = None
@@ -297,7 +301,7 @@ class PwlIdentifierNode(Node):
                                   scheme=s['scheme'], polish=s['polish'],
                                   lowpass_hz=s['lowpass_hz'],
                                   sample_rate_hz=s['sample_rate_hz'],
-                                  max_mse_ratio=s['max_mse_ratio'])
+                                  max_mse_ratio=s['max_mse_ratio'], denoise=s['denoise'])
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         new = dict(self.settings)

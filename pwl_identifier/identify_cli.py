@@ -4,7 +4,7 @@
 
     pwl_identify BAG --params DESCRIPTION.yaml [--start N --count M | --window W --hop H]
                  [--order p] [--scheme joint|sequential] [--lowpass HZ] [--polish]
-                 [--json] [--plot OUT.png]
+                 [--noise auto|off] [--json] [--plot OUT.png]
 
 The bag's four sample topics are read with :func:`pwl_identifier.bag.read_samples`, aligned by
 :class:`pwl_identifier.stream.SampleAligner` and identified window by window by
@@ -50,7 +50,7 @@ PROG = 'pwl_identify'
 NODE_NAME = 'pwl_identifier_node'
 _DEFAULTS = {'window': 1000, 'hop': 500, 'order': 9, 'scheme': 'joint', 'polish': False,
              'lowpass_hz': 0.0, 'sample_rate_hz': 0.0, 'align_tolerance': 0.25,
-             'order_check': True}
+             'order_check': True, 'denoise': 'auto'}
 
 
 class CliError(Exception):
@@ -83,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--no-order-check', dest='order_check', action='store_false', default=None,
                    help='skip the order p + 2 fit that reports how much each estimate moves '
                         '(the truncation-bias check, on by default as in the node)')
+    p.add_argument('--noise', dest='denoise', choices=('auto', 'off'),
+                   help="noisy windows: estimate the noise, fuse the kinematic channels and fit "
+                        "without the errors-in-variables bias ('auto', default) or not ('off')")
     p.add_argument('--namespace', metavar='NS', help='read the topics of this namespace')
     p.add_argument('--json', action='store_true', help='print JSON instead of a table')
     p.add_argument('--plot', metavar='OUT.png', help='draw force-displacement curves and '
@@ -99,7 +102,8 @@ def _settings(flat: dict, args) -> dict:
     s = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
     for key, opt in (('window', args.window), ('hop', args.hop), ('order', args.order),
                      ('scheme', args.scheme), ('lowpass_hz', args.lowpass),
-                     ('polish', args.polish), ('order_check', args.order_check)):
+                     ('polish', args.polish), ('order_check', args.order_check),
+                     ('denoise', args.denoise)):
         if opt is not None:
             s[key] = opt
     if args.window is not None and args.hop is None and 'hop' not in flat:
@@ -171,7 +175,7 @@ def identify_bag(bag: str, desc: SystemDescription, settings: dict, *, start=Non
     t2 = time.perf_counter()
     kw = dict(order=settings['order'], scheme=settings['scheme'], polish=settings['polish'],
               lowpass_hz=settings['lowpass_hz'], sample_rate_hz=rate,
-              order_check=settings['order_check'])
+              order_check=settings['order_check'], denoise=settings['denoise'])
     estimates = []
     if start is not None:
         cat = [r for r in runs if len(r)]
@@ -218,6 +222,8 @@ def windows_json(estimates) -> list:
             w['polished'] = r.polish is not None and r.polish.converged
             if r.order_sensitivity is not None:
                 w['order_sensitivity'] = {k: _num(v) for k, v in r.order_sensitivity.items()}
+            if 'noise' in r.extra:
+                w['noise'] = r.extra['noise']
         else:
             w.update(parameters={}, std_errors={}, status={}, mse_percent=None, error=e.error)
         out.append(w)
@@ -385,7 +391,8 @@ def run(argv=None) -> int:
                           hop=args.count if one else s['hop'], order=s['order'],
                           scheme=s['scheme'],
                           polish=s['polish'], lowpass_hz=s['lowpass_hz'],
-                          sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'])
+                          sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'],
+                          denoise=s['denoise'])
         if not 0 < s['align_tolerance'] < 0.5:
             raise SettingsError('align_tolerance', f"must be in (0, 0.5), got "
                                                    f"{s['align_tolerance']!r}")
@@ -398,7 +405,7 @@ def run(argv=None) -> int:
                                             timing=timing)
     truth = samples.truth or (dict(desc.truth) if desc.truth else None)
     if args.json:
-        keys = ('window', 'hop', 'order', 'scheme', 'polish', 'lowpass_hz')
+        keys = ('window', 'hop', 'order', 'scheme', 'polish', 'lowpass_hz', 'denoise')
         doc = {'bag': args.bag, 'settings': {k: s[k] for k in keys},
                'truth': {k: _num(v) for k, v in truth.items()} if truth else None,
                'windows': windows_json(estimates)}

@@ -78,7 +78,8 @@ def number_of_unknowns(desc: SystemDescription, order: int) -> int:
 def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: int,
                       scheme: str, polish: bool, lowpass_hz: float,
                       sample_rate_hz: float = 0.0, order_check: bool = False,
-                      max_mse_ratio: float = DEFAULT_MAX_MSE_RATIO) -> None:
+                      max_mse_ratio: float = DEFAULT_MAX_MSE_RATIO,
+                      denoise: str = 'auto') -> None:
     """Check the identifier settings; raise :class:`SettingsError` naming the first bad one.
 
     Parameters
@@ -102,6 +103,8 @@ def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: 
         Sample rate in Hz, 0 = estimate from the stream.
     max_mse_ratio : float
         The data-quality gate (see :class:`WindowedIdentifier`): > 1, or 0 = off.
+    denoise : {'auto', 'off'}
+        The noise-aware estimate when the data are noisy (``identify(..., noise=)``).
     """
     def is_int(v):
         return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
@@ -139,6 +142,8 @@ def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: 
         raise SettingsError('max_mse_ratio', f'must be > 1 (0 = off), got {max_mse_ratio!r}')
     if not is_num(lowpass_hz) or not math.isfinite(lowpass_hz) or lowpass_hz < 0:
         raise SettingsError('lowpass_hz', f'must be >= 0 (0 = off), got {lowpass_hz!r}')
+    if denoise not in ('auto', 'off'):
+        raise SettingsError('denoise', f"must be 'auto' or 'off', got {denoise!r}")
     if lowpass_hz > 0 and sample_rate_hz > 0 and lowpass_hz >= sample_rate_hz / 2:
         raise SettingsError('lowpass_hz', f'must be below the Nyquist frequency '
                                           f'{sample_rate_hz / 2:g} Hz, got {lowpass_hz:g}')
@@ -1101,6 +1106,9 @@ class WindowedIdentifier:
         The data-quality gate: a window whose MSE (Eq. 26) exceeds this many times the median
         of the last :attr:`MSE_HISTORY` identified windows' (at least 3) is marked
         ``WindowEstimate.suspect``; 0 = off.
+    denoise : {'auto', 'off'}
+        ``identify``'s noise-aware estimate on noisy windows (``'auto'``, the default) or not
+        (``identify(..., noise=denoise)``).
     identify : callable, optional
         ``identify(SampleData, desc, order=, scheme=, polish=)`` (and ``order_check=True``
         when asked for); default
@@ -1114,13 +1122,16 @@ class WindowedIdentifier:
                  order: int = 9, scheme: str = 'joint', polish: bool = False,
                  lowpass_hz: float = 0.0, sample_rate_hz: float = 0.0,
                  identify: Callable | None = None, sample_data: Callable | None = None,
-                 order_check: bool = False, max_mse_ratio: float = DEFAULT_MAX_MSE_RATIO):
+                 order_check: bool = False, max_mse_ratio: float = DEFAULT_MAX_MSE_RATIO,
+                 denoise: str = 'auto'):
         if hop is None:
             hop = max(1, int(window) // 2) if isinstance(window, int) else window
         validate_settings(desc, window=window, hop=hop, order=order, scheme=scheme,
                           polish=polish, lowpass_hz=lowpass_hz, sample_rate_hz=sample_rate_hz,
-                          order_check=order_check, max_mse_ratio=max_mse_ratio)
+                          order_check=order_check, max_mse_ratio=max_mse_ratio,
+                          denoise=denoise)
         self.desc = desc
+        self.denoise = denoise
         self.max_mse_ratio = float(max_mse_ratio)
         self._mse_recent: deque = deque(maxlen=self.MSE_HISTORY)
         self.window, self.hop, self.order = int(window), int(hop), int(order)
@@ -1252,6 +1263,8 @@ class WindowedIdentifier:
             data = SampleData(acceleration=A, velocity=V, displacement=X, force=U,
                               t=t * 1e-9)
             extra = {'order_check': True} if self.order_check else {}
+            if self.denoise != 'auto':                 # identify's default is 'auto'
+                extra['noise'] = self.denoise
             res = identify(data, self.desc, order=self.order, scheme=self.scheme,
                            polish=self.polish, **extra)
             params = dict(res.parameters())

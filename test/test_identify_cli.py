@@ -84,7 +84,7 @@ def test_mdof_bag_and_settings_from_the_params_file(tmp_path, capsys):
     out = run_json(capsys, [str(bag), '--params', str(MDOF)])
     # window 1000, hop 500 and the sequential scheme come from config/mdof3_paper.yaml (500 Hz)
     assert out['settings'] == {'window': 1000, 'hop': 500, 'order': 9, 'scheme': 'sequential',
-                               'polish': False, 'lowpass_hz': 0.0}
+                               'polish': False, 'lowpass_hz': 0.0, 'denoise': 'auto'}
     assert len(out['windows']) == (2000 - 1000) // 500 + 1
     assert set(out['windows'][0]['status']) == {'f', 'g', 'h'}
 

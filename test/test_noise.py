@@ -177,3 +177,36 @@ def test_auto_without_sample_times_is_the_plain_estimate():
     r2 = identify(bare, desc, sample_rate_hz=1000.0)
     assert r2.extra['noise']['applied'] is True
     assert math.isclose(r2.extra['noise']['dt'], 1e-3)
+
+
+def test_auto_needs_uniform_consecutive_samples():
+    desc, clean = paper_case('sdof')
+    data, _ = noisy(clean, 0.05, 0)
+    perm = np.random.default_rng(0).permutation(data.n_samples)
+    r = identify(data.select(perm), desc)
+    assert 'noise' not in r.extra
+    assert r.to_dict() == identify(data.select(perm), desc, noise='off').to_dict()
+
+
+def test_cli_noise_option_and_json(tmp_path, capsys):
+    """``pwl_identify --noise auto|off`` on a noisy bag: the levels are in the JSON."""
+    import json
+    from pathlib import Path
+
+    from pwl_identifier.identify_cli import main
+    from pwl_sim.cli import main as simulate
+    params = Path(__file__).resolve().parents[1] / 'config' / 'sdof_paper.yaml'
+    bag = tmp_path / 'n.mcap'
+    assert simulate(['--params', str(params), '-o', str(bag), '--noise', '0.05']) == 0
+    capsys.readouterr()
+    docs = {}
+    for mode in ('auto', 'off'):
+        assert main([str(bag), '--params', str(params), '--start', '2000', '--count', '1000',
+                     '--noise', mode, '--json']) == 0
+        docs[mode] = json.loads(capsys.readouterr().out)
+    w_auto, w_off = docs['auto']['windows'][0], docs['off']['windows'][0]
+    assert docs['auto']['settings']['denoise'] == 'auto'
+    assert w_auto['noise']['applied'] is True
+    assert 0.04 < w_auto['noise']['displacement_relative'][0] < 0.06
+    assert 'noise' not in w_off
+    assert w_auto['parameters'] != w_off['parameters']
