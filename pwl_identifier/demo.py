@@ -222,7 +222,7 @@ def _watch(case, mon, args, children=None, out=print):
     pending = []
     started = time.monotonic()
     deadline = started + args.timeout
-    skip_damping = not args.polish
+    skip_damping = not args.polish or args.noise > 0     # damping: no target under noise
     sim_done_at = None
     last_at = time.monotonic()
     while time.monotonic() < deadline:
@@ -298,8 +298,9 @@ def _run_case(case, args, env, out=print):
              str(path), '-r', f'__ns:={ns}', '-p', f'polish:={"true" if args.polish else "false"}']
     sim = [py, '-m', 'pwl_sim.sim_node', '--ros-args', '--params-file', str(path),
            '-r', f'__ns:={ns}', '-p', 'realtime:=true', '-p', 'wait_for_subscribers:=1',
-           '-p', 'exit_when_done:=true']
-    out(f'\n=== {title}: {path.name}, polish {"on" if args.polish else "off"} ===')
+           '-p', 'exit_when_done:=true', '-p', f'noise:={float(args.noise)!r}']
+    noise = f', noise {100 * args.noise:g} %' if args.noise > 0 else ''
+    out(f'\n=== {title}: {path.name}, polish {"on" if args.polish else "off"}{noise} ===')
     children = _Children(env)
     mon = None
     try:
@@ -329,9 +330,13 @@ def _parser():
     p.add_argument('--case', choices=['sdof', 'mdof3', 'all'], default='all')
     p.add_argument('--no-polish', dest='polish', action='store_false',
                    help="the paper's closed form only (default: knot polish on)")
+    p.add_argument('--noise', type=float, default=0.0, metavar='FRACTION',
+                   help="measurement noise of the simulator on all four channels, a fraction "
+                        "of each channel's RMS (e.g. 0.05; the identifier's noise-aware path "
+                        "handles it; default 0)")
     p.add_argument('--tolerance', type=float, default=None,
                    help='relative error that counts as converged (default 0.01, 0.05 with '
-                        '--no-polish)')
+                        '--no-polish or --noise)')
     p.add_argument('--settle', type=int, default=3,
                    help='number of newest windows that must all be within the tolerance')
     p.add_argument('--timeout', type=float, default=60.0, help='seconds per case')
@@ -361,7 +366,10 @@ def main(argv=None) -> int:
         return 2
     args = _parser().parse_args(argv)
     if args.tolerance is None:
-        args.tolerance = 0.01 if args.polish else 0.05
+        args.tolerance = 0.01 if args.polish and not args.noise > 0 else 0.05
+    if not 0 <= args.noise < 1:
+        print(f'pwl_demo: --noise must be in [0, 1), got {args.noise}', file=sys.stderr)
+        return 2
     if args.domain_id is None:
         env_id = os.environ.get('ROS_DOMAIN_ID', '')
         if env_id.isdigit():
