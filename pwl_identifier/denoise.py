@@ -82,7 +82,7 @@ def noise_aware_estimate(prob: Problem, data: SampleData, desc, levels: NoiseLev
     nl, dt = levels, levels.dt
     info = dict(nl.to_dict(), applied=True, estimator='iv')
     fr = fuse_kinematics(prob.disp, prob.vel, prob.acc, dt, nl.displacement, nl.velocity,
-                         nl.acceleration, leave_one_out=True)
+                         nl.acceleration, leave_one_out=True, covariance=False)
     fused = SampleData(fr.acceleration, fr.velocity, fr.displacement, data.force, data.t)
     loo = SampleData(fr.loo_acceleration, fr.loo_velocity, fr.loo_displacement, data.force,
                      data.t)

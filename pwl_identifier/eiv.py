@@ -123,7 +123,7 @@ def _knot_columns(prob: Problem, theta, index, names, knots, order):
 
 
 def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter: int = 8,
-                 xtol: float = 1e-5) -> IVFit:
+                 xtol: float = 1e-3) -> IVFit:
     """Instrumental-variable fit of the exact PWL model (module docstring).
 
     Parameters
@@ -140,7 +140,9 @@ def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter:
     max_iter : int
         Gauss-Newton knot steps at most.
     xtol : float
-        Stop when every knot moves by less than ``xtol * xd``.
+        Stop when every knot moves by less than ``xtol * xd`` (the default, 0.1 % of ``xd``, is
+        well below the knots' standard errors at noise levels that call for this fit; the IV
+        steps are no descent method and hover at that scale).
 
     Returns
     -------

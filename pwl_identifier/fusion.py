@@ -79,10 +79,19 @@ class KinematicSmoother:
         self.K, self.S, self.P, self.Pf, self.G = K, S, P, Pf, G
         self.M = (np.eye(4) - K @ _H) @ F                       # s_f[k] = M s_f[k-1] + K y[k]
         self.N = np.eye(4) - G @ F                              # s[k] = N s_f[k] + G s[k+1]
-        Ps = solve_discrete_lyapunov(G, Pf - G @ P @ G.T)
-        self.Ps = 0.5 * (Ps + Ps.T)                             # smoothed covariance
+        self._Ps = None
         self._modes_M = _modes(self.M)
         self._modes_G = _modes(G)
+
+    @property
+    def Ps(self):
+        """Steady-state covariance of the smoothed states (a discrete Lyapunov equation,
+        ``Ps = Pf + G (Ps - P) G^T``; solved when first asked for)."""
+        if self._Ps is None:
+            G = self.G
+            Ps = solve_discrete_lyapunov(G, self.Pf - G @ self.P @ G.T)
+            self._Ps = 0.5 * (Ps + Ps.T)
+        return self._Ps
 
     def filter(self, Y, s0):
         """Filtered states ``s_f[k]`` (n, 4) for measurements ``Y`` (n, 3) from ``s_f[0] = s0``."""
@@ -177,8 +186,9 @@ class FusionResult:
     Attributes
     ----------
     displacement, velocity, acceleration : ndarray, shape (n, n_dofs)
-    covariance : ndarray, shape (n_dofs, 3, 3)
-        Steady-state covariance of the fused ``(x, v, a)`` errors per DOF (SI units).
+    covariance : ndarray, shape (n_dofs, 3, 3), or None
+        Steady-state covariance of the fused ``(x, v, a)`` errors per DOF (SI units), under
+        the smoother's model.
     snap_intensity : ndarray, shape (n_dofs,)
         The chosen ``q`` per DOF, m^2/s^7.
     loo_displacement, loo_velocity, loo_acceleration : ndarray or None
@@ -216,7 +226,7 @@ def _fuse_one(Y, r, q=None):
 
 
 def fuse_kinematics(x, v, a, dt: float, noise_x, noise_v, noise_a,
-                    leave_one_out: bool = False) -> FusionResult:
+                    leave_one_out: bool = False, covariance: bool = True) -> FusionResult:
     """Fuse measured displacement, velocity and acceleration into consistent smoothed ones.
 
     Parameters
@@ -230,6 +240,8 @@ def fuse_kinematics(x, v, a, dt: float, noise_x, noise_v, noise_a,
         A zero level is replaced by a tiny one (the measurement is then followed).
     leave_one_out : bool
         Also return the leave-one-out estimates (instruments, one more filter pass).
+    covariance : bool
+        Also return the smoothed covariance (a Lyapunov equation per DOF); else it is None.
 
     Returns
     -------
@@ -238,7 +250,7 @@ def fuse_kinematics(x, v, a, dt: float, noise_x, noise_v, noise_a,
     x, v, a = (np.asarray(c, dtype=float).reshape(np.shape(c)[0], -1) for c in (x, v, a))
     n, D = x.shape
     out = [np.empty((n, D)) for _ in range(6 if leave_one_out else 3)]
-    cov = np.empty((D, 3, 3))
+    cov = np.empty((D, 3, 3)) if covariance else None
     qs = np.empty(D)
     for d in range(D):
         sx, sv, sa = (float(np.ravel(s)[d]) for s in (noise_x, noise_v, noise_a))
@@ -254,6 +266,7 @@ def fuse_kinematics(x, v, a, dt: float, noise_x, noise_v, noise_a,
             L = ks.leave_one_out(Y, Sf)
             for c in range(3):
                 out[3 + c][:, d] = L[:, c] * scale[c]
-        cov[d] = ks.Ps[:3, :3] * np.outer(scale, scale)
+        if covariance:
+            cov[d] = ks.Ps[:3, :3] * np.outer(scale, scale)
         qs[d] = q * unit ** 2 / dt ** 7
     return FusionResult(out[0], out[1], out[2], cov, qs, *out[3:])
