@@ -1,7 +1,8 @@
 """Cases of the noise benchmark (issue 9): independent reference data, cached.
 
-Every case is integrated with scipy's DOP853 (tight tolerances, steps no longer than a quarter
-sample; not pwl_sim), the acceleration is computed from the equation of motion at each sample.
+Every case is integrated by the tests' independent reference, ``test/reference_sim.py`` (scipy's
+DOP853, tight tolerances; not pwl_sim); the acceleration is computed from the equation of motion
+at each sample.
 The paper's cases use their harmonic forces and windows (Sec. 5.1 and 5.2); the other cases are
 forced by band-limited random noise (a multisine: every multiple of ``1 / duration`` from
 2 Hz to ``f_max`` with equal amplitude and a random phase, smooth so that the integrator's
@@ -12,15 +13,18 @@ Simulations are cached as ``.npz`` files under ``$PWL_NOISE_CACHE`` (default ``/
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
-from pwl_identifier import Link, SampleData, SystemDescription, load_description, pwl_force
+from pwl_identifier import Link, SampleData, SystemDescription, load_description
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'test'))
+from reference_sim import simulate_reference  # noqa: E402
+
 CACHE = Path(os.environ.get('PWL_NOISE_CACHE', '/tmp/noise'))
 
 __all__ = ['CASES', 'Case', 'windows', 'add_noise']
@@ -106,41 +110,13 @@ def simulate_case(case: Case, seed: int = 0):
     if path.exists():
         z = np.load(path)
         return z['t'], z['X'], z['V'], z['A'], z['U']
-    desc = case.desc
-    tr = desc.require_truth()
-    B = desc.incidence()
-    D = desc.n_dofs
-    m = np.array([tr[f'{d}.m'] for d in desc.dofs])
-    c = np.array([tr[f'{lk.name}.c'] for lk in desc.links])
-    k1 = np.array([tr[f'{lk.name}.k1'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
-    k2 = np.array([tr[f'{lk.name}.k2'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
-    xs = np.array([tr[f'{lk.name}.xs'] if lk.is_pwl else np.inf for lk in desc.links])
-    fi = desc.dof_index(desc.forced[0])
-    if case.force == 'harmonic':
-        def force(t):
-            return case.amplitude * np.sin(2 * np.pi * case.frequency * t)
-    else:
-        force = _random_force(case, seed)
-
-    def acc(t, x, v):
-        f = c[:, None] * (B @ v) + pwl_force(B @ x, k1[:, None], k2[:, None], xs[:, None])
-        u = np.zeros_like(x)
-        u[fi] = force(t)
-        return (u - B.T @ f) / m[:, None]
-
-    def rhs(t, y):
-        y = y.reshape(2 * D, -1)
-        return np.concatenate([y[D:], acc(t, y[:D], y[D:])]).ravel()
-
-    t = np.arange(int(round(case.duration * case.rate_hz))) / case.rate_hz
-    sol = solve_ivp(rhs, (0.0, t[-1]), np.zeros(2 * D), t_eval=t, method='DOP853', rtol=1e-10,
-                    atol=1e-13, max_step=(0.25 if case.force == 'harmonic' else 1.0)
-                    / case.rate_hz)
-    X, V = sol.y[:D], sol.y[D:]
-    A = acc(t, X, V)
-    U = np.atleast_1d(force(t))[:, None] * np.ones((1, 1))
-    np.savez(path, t=t, X=X.T, V=V.T, A=A.T, U=U)
-    return t, X.T.copy(), V.T.copy(), A.T.copy(), U
+    force = None if case.force == 'harmonic' else _random_force(case, seed)
+    t, X, V, A, U = simulate_reference(
+        case.desc, case.duration, case.rate_hz, case.amplitude, case.frequency, rtol=1e-10,
+        atol=1e-13, max_step=(0.25 if case.force == 'harmonic' else 1.0) / case.rate_hz,
+        force=force)
+    np.savez(path, t=t, X=X, V=V, A=A, U=U)
+    return t, X, V, A, U
 
 
 def windows(case: Case, seed: int = 0):

@@ -16,8 +16,10 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
 def simulate_reference(desc: SystemDescription, duration, rate_hz, amplitude, frequency,
-                       rtol=1e-11):
-    """Harmonic force ``amplitude sin(2 pi frequency t)`` at the first forced DOF, from rest."""
+                       rtol=1e-11, atol=1e-14, max_step=None, force=None):
+    """Harmonic force ``amplitude sin(2 pi frequency t)`` at the first forced DOF, from rest
+    (or ``force(t)``, N, when given); steps of at most ``max_step`` (default a quarter
+    sample)."""
     tr = desc.require_truth()
     B = desc.incidence()
     D = desc.n_dofs
@@ -27,9 +29,9 @@ def simulate_reference(desc: SystemDescription, duration, rate_hz, amplitude, fr
     k2 = np.array([tr[f'{lk.name}.k2'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
     xs = np.array([tr[f'{lk.name}.xs'] if lk.is_pwl else np.inf for lk in desc.links])
     fi = desc.dof_index(desc.forced[0])
-
-    def force(t):
-        return amplitude * np.sin(2 * np.pi * frequency * t)
+    if force is None:
+        def force(t):
+            return amplitude * np.sin(2 * np.pi * frequency * t)
 
     def acc(t, x, v):
         f = c[:, None] * (B @ v) + pwl_force(B @ x, k1[:, None], k2[:, None], xs[:, None])
@@ -43,7 +45,7 @@ def simulate_reference(desc: SystemDescription, duration, rate_hz, amplitude, fr
 
     t = np.arange(int(round(duration * rate_hz))) / rate_hz
     sol = solve_ivp(rhs, (0.0, t[-1]), np.zeros(2 * D), t_eval=t, method='DOP853', rtol=rtol,
-                    atol=1e-14, max_step=0.25 / rate_hz)
+                    atol=atol, max_step=0.25 / rate_hz if max_step is None else max_step)
     X, V = sol.y[:D], sol.y[D:]
     A = acc(t, X, V)
     return t, X.T.copy(), V.T.copy(), A.T.copy(), force(t)[:, None]
