@@ -33,6 +33,7 @@
     scheme: sequential         # joint | sequential (the paper's, a chain forced at one end)
     polish: false              # true: polish the knots on the exact PWL basis
     lowpass_hz: 0.0            # zero-phase low-pass inside each window, Hz; 0 = off
+    denoise: auto              # noisy windows: noise levels, fused channels, IV fit; off = not
     sample_rate_hz: 0.0        # 0 = estimate from the stream
     align_tolerance: 0.25      # channels within this fraction of a period are one sample
     stale_timeout: 1.0         # s without a message before a topic is reported stale
