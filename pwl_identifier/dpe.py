@@ -620,7 +620,7 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
         if levels is not None and denoise.is_noisy(levels):
             result = denoise.noise_aware_estimate(
                 prob, data, desc, levels, identify=identify, order=order, scheme=scheme, z=z,
-                rtol=rtol, order_check=order_check, noise='off')
+                rtol=rtol, order_check=order_check, xd=xd, noise='off')
             result.fit_time = time.perf_counter() - t0
             return result
     result = _two_step(prob, order, scheme, z, rtol, min_beyond)
