@@ -14,8 +14,12 @@ and ``new`` (``identify(noise='auto')``): median and p90 |error| in % per parame
 reported ``ok`` (of a linear spring: false knots), coverage (share of the ``ok`` parameters
 within 3 standard errors) and the cost per window relative to ``base`` (interleaved).
 
+``--estimate``: instead, the noise-level estimate against the truth (range of the ratio per
+channel over every window and 5 seeds).
+
 Run: ``.venv/bin/python benchmarks/bench_noise.py [--levels 0.01,0.02,0.05] [--seeds 20]
-[--cases sdof_paper,...]`` (simulations are cached under $PWL_NOISE_CACHE, default /tmp/noise).
+[--cases sdof_paper,...] [--estimate]`` (simulations are cached under $PWL_NOISE_CACHE, default
+/tmp/noise).
 """
 import argparse
 import sys
@@ -28,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from noise_cases import CASES, add_noise, windows  # noqa: E402
 
 from pwl_identifier import identify  # noqa: E402
+from pwl_identifier.noise import estimate_noise  # noqa: E402
 
 FAMILIES = ('m', 'k1', 'k2', 'xs')
 
@@ -124,13 +129,36 @@ def fmt(o):
     return '  '.join(parts) + f'  cover {cov:5.1f} %  {knots}'
 
 
+def noise_estimate_ranges(case, level, seeds=5):
+    """Per channel: (min, max) of estimated / true noise level."""
+    rat = {c: [] for c in ('displacement', 'velocity', 'acceleration', 'force')}
+    for w in windows(case):
+        for seed in range(seeds):
+            data, std = add_noise(w, level, seed)
+            est = estimate_noise(data.displacement, data.velocity, data.acceleration,
+                                 data.force, 1.0 / case.rate_hz)
+            for c in rat:
+                rat[c].extend(np.asarray(getattr(est, c)) / std[c])
+    return {c: (min(v), max(v)) for c, v in rat.items()}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--levels', default='0.01,0.02,0.05')
     p.add_argument('--seeds', type=int, default=20)
     p.add_argument('--cases', default=','.join(CASES))
+    p.add_argument('--estimate', action='store_true',
+                   help='the noise-level estimate against the truth instead')
     args = p.parse_args(argv)
     levels = [float(x) for x in args.levels.split(',')]
+    if args.estimate:
+        print('estimated / true noise level: min-max over windows and 5 seeds')
+        for name in args.cases.split(','):
+            for level in levels:
+                r = noise_estimate_ranges(CASES[name], level)
+                print(f'{name:14s} {100 * level:3.0f} %  ' + '  '.join(
+                    f'{c} {lo:.2f}-{hi:.2f}' for c, (lo, hi) in r.items()))
+        return
     print('median/p90 |error| in % per family; cover: share of ok parameters within 3 s.e.;'
           ' cost: new / base per window')
     for name in args.cases.split(','):
