@@ -9,6 +9,11 @@
 
 Run from the repository root with the project's environment:
 ``. scripts/ros_env.sh && .venv/bin/python scripts/make_bags.py [--only NAME]``.
+
+``--rewrite-metadata`` instead re-muxes the committed bags as they are: every message (topic,
+log and publish time, bytes) is copied unchanged into a new file written by the current
+``BagWriter`` (so its schemas, channel metadata and ``rosbag2`` record are the current ones),
+checked message by message against the original, then put in its place.
 """
 import argparse
 import os
@@ -68,11 +73,40 @@ def record_live():
         raise SystemExit(f'pwl_bag record exited with {rec.returncode}')
 
 
+def _messages(path):
+    from mcap.reader import make_reader
+    with open(path, 'rb') as f:
+        return [(c.topic, m.log_time, m.publish_time, bytes(m.data))
+                for _s, c, m in make_reader(f).iter_messages(log_time_order=True)]
+
+
+def rewrite_metadata(path):
+    """Re-mux ``path`` (same messages, current metadata); raise if any message differs."""
+    from pwl_identifier.bag.recover import recover
+    tmp = path.with_suffix('.remux.tmp')
+    try:
+        recover(path, tmp)
+        if _messages(tmp) != _messages(path):
+            raise SystemExit(f'{path.name}: the re-muxed messages differ, left unchanged')
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--only', choices=[*SIMULATED, LIVE], default=None)
+    ap.add_argument('--rewrite-metadata', action='store_true',
+                    help='re-mux the existing bags (messages unchanged, metadata current)')
     args = ap.parse_args()
     BAGS.mkdir(exist_ok=True)
+    if args.rewrite_metadata:
+        for name in [*SIMULATED, LIVE]:
+            if args.only in (None, name):
+                rewrite_metadata(BAGS / f'{name}.mcap')
+                print(f'{name}.mcap: metadata rewritten, messages unchanged')
+        return
     for name in SIMULATED:
         if args.only in (None, name):
             simulate(name)

@@ -10,8 +10,9 @@ A bag written here follows what rosbag2's MCAP storage plugin (``rosbag2_storage
   as strings, durations as ``{sec, nsec}``: the metadata version 9 format of Jazzy) and
   ``topic_type_hash`` (``RIHS01_...``, from the type's ``.json`` description when installed);
 * a metadata record ``rosbag2`` with key ``serialized_metadata`` (the bag's ``BagMetadata`` as
-  YAML, version 9) and ``ROS_DISTRO``: rosbag2 reads the metadata version from it and parses the
-  QoS strings accordingly;
+  YAML, version 9: each topic's ``offered_qos_profiles`` there is a YAML *sequence* of QoS maps,
+  not the string of versions 4-8) and ``ROS_DISTRO``: rosbag2 reads the metadata version from it
+  and parses the channels' QoS strings accordingly;
 * chunked, indexed, with a summary that includes the Statistics record.
 
 The ``.msg`` files are found through the ament index (``ament_index_python``), falling back to
@@ -33,7 +34,8 @@ __all__ = [
     'TRAJECTORY_TYPE', 'JOINT_STATE_TYPE', 'DIAGNOSTIC_ARRAY_TYPE', 'SAMPLE_TOPICS',
     'TOPIC_TYPES', 'expected_type',
     'QosProfile', 'SAMPLE_QOS', 'TRUTH_QOS', 'DEFAULT_QOS', 'message_definition',
-    'type_hash', 'offered_qos_yaml', 'parse_offered_qos', 'bag_metadata_yaml', 'share_directory',
+    'type_hash', 'offered_qos_yaml', 'parse_offered_qos', 'bag_metadata', 'bag_metadata_yaml',
+    'share_directory',
 ]
 
 PROFILE = 'ros2'
@@ -333,43 +335,80 @@ def parse_offered_qos(text: str) -> list[QosProfile]:
 # --------------------------------------------------------------------------------------------
 # the rosbag2 metadata record
 
+def _qos_sequence(qos) -> list:
+    """``offered_qos_profiles`` (YAML text, profiles or mappings) as version 9's list of maps."""
+    if isinstance(qos, str):
+        try:
+            qos = parse_offered_qos(qos)
+        except BagError:      # an unreadable copy from another bag: offer nothing
+            qos = []
+    elif isinstance(qos, (QosProfile, Mapping)):
+        qos = [qos]
+    return [QosProfile.from_any(q).as_yaml_dict() for q in qos]
+
+
+def bag_metadata(files: list[dict], topics: list[dict]) -> dict:
+    """rosbag2's ``BagMetadata`` (version 9) of a bag made of ``files``, as a dict.
+
+    Parameters
+    ----------
+    files : list of dict
+        Per file, in recording order: ``path`` (relative to the bag directory), ``start_ns``,
+        ``end_ns`` (first and last log time, ns; None when the file has no message) and
+        ``message_count``.
+    topics : list of dict
+        Per topic: ``name``, ``type``, ``offered_qos_profiles`` (the channel's YAML string, or
+        profiles; written as the sequence of QoS maps that version 9 decodes),
+        ``type_description_hash``, ``message_count`` (over all files).
+    """
+    def span(fs):
+        starts = [int(f['start_ns']) for f in fs if f.get('start_ns') is not None]
+        ends = [int(f['end_ns']) for f in fs if f.get('end_ns') is not None]
+        if not starts:
+            return 0, 0
+        return max(0, min(starts)), max(0, max(ends) - min(starts))
+
+    start, duration = span(files)
+    return {
+        'version': METADATA_VERSION,
+        'storage_identifier': 'mcap',
+        'duration': {'nanoseconds': duration},
+        'starting_time': {'nanoseconds_since_epoch': start},
+        'message_count': sum(int(f['message_count']) for f in files),
+        'topics_with_message_count': [
+            {'topic_metadata': {'name': t['name'], 'type': t['type'],
+                                'serialization_format': MESSAGE_ENCODING,
+                                'offered_qos_profiles': _qos_sequence(
+                                    t['offered_qos_profiles']),
+                                'type_description_hash': t.get('type_description_hash', '')},
+             'message_count': int(t['message_count'])} for t in topics],
+        'compression_format': '',
+        'compression_mode': '',
+        'relative_file_paths': [f['path'] for f in files],
+        'files': [{'path': f['path'],
+                   'starting_time': {'nanoseconds_since_epoch': span([f])[0]},
+                   'duration': {'nanoseconds': span([f])[1]},
+                   'message_count': int(f['message_count'])} for f in files],
+        'custom_data': {},
+        'ros_distro': ROS_DISTRO,
+    }
+
+
 def bag_metadata_yaml(file_name: str, topics: list[dict], start_ns: int, end_ns: int,
                       message_count: int) -> str:
-    """``serialized_metadata`` of the ``rosbag2`` metadata record (BagMetadata, version 9).
+    """``serialized_metadata`` of the ``rosbag2`` metadata record of one file (version 9).
 
     Parameters
     ----------
     file_name : str
         The bag file's base name.
     topics : list of dict
-        Per channel: ``name``, ``type``, ``offered_qos_profiles`` (YAML string),
-        ``type_description_hash``, ``message_count``.
+        See :func:`bag_metadata`.
     start_ns, end_ns : int
         First and last log time (ns).
     message_count : int
         Number of messages.
     """
-    duration = max(0, int(end_ns) - int(start_ns))
-    start = max(0, int(start_ns))
-    meta = {
-        'version': METADATA_VERSION,
-        'storage_identifier': 'mcap',
-        'duration': {'nanoseconds': duration},
-        'starting_time': {'nanoseconds_since_epoch': start},
-        'message_count': int(message_count),
-        'topics_with_message_count': [
-            {'topic_metadata': {'name': t['name'], 'type': t['type'],
-                                'serialization_format': MESSAGE_ENCODING,
-                                'offered_qos_profiles': t['offered_qos_profiles'],
-                                'type_description_hash': t.get('type_description_hash', '')},
-             'message_count': int(t['message_count'])} for t in topics],
-        'compression_format': '',
-        'compression_mode': '',
-        'relative_file_paths': [file_name],
-        'files': [{'path': file_name, 'starting_time': {'nanoseconds_since_epoch': start},
-                   'duration': {'nanoseconds': duration},
-                   'message_count': int(message_count)}],
-        'custom_data': {},
-        'ros_distro': ROS_DISTRO,
-    }
+    meta = bag_metadata([{'path': file_name, 'start_ns': start_ns, 'end_ns': end_ns,
+                          'message_count': message_count}], topics)
     return yaml.safe_dump(meta, sort_keys=False, default_flow_style=False)
