@@ -65,7 +65,8 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description='Identify a PWL system from a recorded MCAP bag, window '
                 'by window, as the pwl_identifier_node would (no ROS graph needed).')
-    p.add_argument('bag', metavar='BAG', help='the .mcap bag (the four sample topics)')
+    p.add_argument('bag', metavar='BAG', help='the bag: an .mcap file or a rosbag2 directory '
+                   '(metadata.yaml + *.mcap, split files read in order); the four sample topics')
     p.add_argument('--params', required=True, metavar='DESCRIPTION.yaml',
                    help='ROS 2 parameters file with the system description (and optionally '
                    'the identifier settings)')

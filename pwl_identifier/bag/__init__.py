@@ -14,14 +14,16 @@ _EXPORTS = {name: 'format' for name in (
     'DEFAULT_QOS', 'DIAGNOSTIC_ARRAY_TYPE', 'JOINT_STATE_TYPE', 'SAMPLE_QOS', 'SAMPLE_TOPICS',
     'TRAJECTORY_TYPE', 'TRUTH_QOS', 'BagError', 'QosProfile', 'message_definition')}
 _EXPORTS.update({name: 'reader' for name in (
-    'BagReader', 'BagSamples', 'TopicSamples', 'iter_messages', 'read_samples', 'read_truth')})
-_EXPORTS['BagWriter'] = 'writer'
+    'BagReader', 'BagDirectoryReader', 'open_bag', 'BagSamples', 'TopicSamples',
+    'iter_messages', 'read_samples', 'read_truth')})
+_EXPORTS.update({name: 'writer' for name in ('BagWriter', 'BagDirectoryWriter')})
 
 
 __getattr__, __dir__ = lazy_exports(globals(), _EXPORTS)
 
 __all__ = [
-    'BagError', 'BagWriter', 'BagReader', 'BagSamples', 'TopicSamples', 'QosProfile',
+    'BagError', 'BagWriter', 'BagDirectoryWriter', 'BagReader', 'BagDirectoryReader',
+    'open_bag', 'BagSamples', 'TopicSamples', 'QosProfile',
     'iter_messages', 'read_samples', 'read_truth', 'message_definition',
     'SAMPLE_TOPICS', 'TRAJECTORY_TYPE', 'JOINT_STATE_TYPE', 'DIAGNOSTIC_ARRAY_TYPE',
     'SAMPLE_QOS', 'TRUTH_QOS', 'DEFAULT_QOS',

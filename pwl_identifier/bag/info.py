@@ -7,7 +7,7 @@ import numpy as np
 
 from .. import cdr
 from .format import JOINT_STATE_TYPE, TRAJECTORY_TYPE, BagError
-from .reader import BagReader
+from .reader import BagReader, open_bag
 
 __all__ = ['bag_info', 'format_info']
 
@@ -23,10 +23,11 @@ def _rate_hz(times_ns: np.ndarray) -> float | None:
 
 
 def bag_info(path) -> dict:
-    """A summary of the bag at ``path`` as a dict (JSON-friendly).
+    """A summary of the bag at ``path`` (an ``.mcap`` file or a rosbag2 directory) as a dict.
 
     Keys: ``path``, ``size_bytes``, ``profile``, ``library``, ``message_count``, ``start_ns``,
-    ``end_ns``, ``duration_s``, ``chunks``, ``compression``, ``topics`` (a list of dicts with
+    ``end_ns``, ``duration_s``, ``chunks``, ``compression``, ``files`` (the MCAP files, in
+    order), ``topics`` (a list of dicts with
     ``topic``, ``type``, ``count``, ``qos``; sample topics also ``names``, ``samples``,
     ``sample_rate_hz``, ``first_sample_ns``, ``last_sample_ns``, ``nan_rows``; JointState topics
     ``names``), ``truth`` (or None). The duration is that of the log times (as rosbag2's).
@@ -36,14 +37,17 @@ def bag_info(path) -> dict:
     BagError
         Missing, truncated (also only inside its summary: unfinished) or non-MCAP file.
     """
-    with BagReader(path) as r:
-        c = r.contents
-        if not c.finished:
-            raise BagError(
-                f'{r.path} is unfinished: truncated inside its summary (its data section is '
-                f'complete and readable; `pwl_bag recover {r.path} OUT.mcap` writes a '
-                'finished copy)')
-        st = c.statistics
+    with open_bag(path) as r:
+        parts = r.parts
+        for p in parts:
+            if not p.contents.finished:
+                raise BagError(
+                    f'{p.path} is unfinished: truncated inside its summary (its data section '
+                    f'is complete and readable; `pwl_bag recover {r.path} OUT.mcap` writes a '
+                    'finished copy)')
+        c = parts[0].contents
+        stats = [p.contents.statistics for p in parts]
+        st = None if None in stats else stats
         counts = r.message_counts()
         sample_topics = [ch.topic for cid, ch in r.channels.items()
                          if r.type_of(cid) == TRAJECTORY_TYPE and counts.get(ch.topic, 0)
@@ -79,15 +83,20 @@ def bag_info(path) -> dict:
             truth = r.read_truth()
         except BagError:
             truth = None
-        comps = sorted({_chunk_compression(r, ch) for ch in c.chunks}) if c.chunks else []
-        start = st.message_start_time if st else None
-        end = st.message_end_time if st else None
-        total = int(st.message_count) if st else sum(counts.values())
+        comps = sorted({_chunk_compression(p, ch) for p in parts for ch in p.contents.chunks})
+        full = [s for s in st if s.message_count] if st else []
+        start = min(s.message_start_time for s in full) if full else None
+        end = max(s.message_end_time for s in full) if full else None
+        total = sum(int(s.message_count) for s in st) if st else sum(counts.values())
+        if st and not full:
+            start = end = st[0].message_start_time
         return {
-            'path': r.path, 'size_bytes': os.path.getsize(r.path), 'profile': c.profile,
-            'library': c.library, 'message_count': total, 'start_ns': start, 'end_ns': end,
+            'path': r.path, 'size_bytes': sum(os.path.getsize(p.path) for p in parts),
+            'profile': c.profile, 'library': c.library, 'message_count': total,
+            'start_ns': start, 'end_ns': end,
             'duration_s': (end - start) * 1e-9 if st and total else 0.0,
-            'chunks': len(c.chunks), 'compression': comps, 'topics': topics, 'truth': truth,
+            'chunks': sum(len(p.contents.chunks) for p in parts), 'compression': comps,
+            'files': [p.path for p in parts], 'topics': topics, 'truth': truth,
         }
 
 
@@ -101,7 +110,7 @@ def _chunk_compression(r: BagReader, ch) -> str:
 def format_info(info: dict) -> str:
     """A readable multi-line rendering of :func:`bag_info`."""
     lines = [
-        f"Files:        {info['path']}",
+        f"Files:        {', '.join(info.get('files') or [info['path']])}",
         f"Bag size:     {info['size_bytes'] / 1e6:.3f} MB",
         f"Profile:      {info['profile']} (written by {info['library'] or 'unknown'})",
         f"Duration:     {info['duration_s']:.6f} s",

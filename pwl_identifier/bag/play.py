@@ -41,7 +41,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from .. import cdr
 from ..flow import PROGRESS_TOPIC, FlowControl
 from .format import SAMPLE_TOPICS, BagError
-from .reader import BagReader, match_topic
+from .reader import BagReader, match_topic, open_bag
 from .record import message_class
 
 __all__ = ['BagPlayerNode', 'NODE_NAME', 'main']
@@ -63,7 +63,7 @@ class BagPlayerNode(Node):
             raise StartupError("parameter 'bag' (the .mcap file to play) is required")
         self.settings = p
         try:
-            reader = BagReader(p['bag'])
+            reader = open_bag(p['bag'])
         except BagError as e:
             raise StartupError(str(e)) from None
         try:
@@ -116,7 +116,8 @@ class BagPlayerNode(Node):
         def desc(text, **kw):
             return ParameterDescriptor(description=text, read_only=True, **kw)
 
-        self.declare_parameter('bag', '', desc('The .mcap bag to play.'))
+        self.declare_parameter('bag', '', desc(
+            'The bag to play: an .mcap file or a rosbag2 directory.'))
         self.declare_parameter('rate', 1.0, desc(
             'Playback speed factor (2 = twice as fast as recorded).',
             floating_point_range=[FloatingPointRange(from_value=1e-3, to_value=1e6)]))

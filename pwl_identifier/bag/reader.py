@@ -7,8 +7,11 @@ message is a few array operations, not a Python loop.
 """
 from __future__ import annotations
 
+import heapq
+import os
+import re
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Iterable, Iterator, Sequence
 
 import numpy as np
@@ -19,8 +22,8 @@ from .format import (JOINT_STATE_TYPE, SAMPLE_TOPICS, TRAJECTORY_TYPE, BagError,
 from .mcap_io import (Channel, McapFile, Schema, locate_messages, read_loose_message,
                       scan_chunk_messages)
 
-__all__ = ['BagReader', 'TopicSamples', 'BagSamples', 'iter_messages', 'read_samples',
-           'read_truth', 'match_topic']
+__all__ = ['BagReader', 'BagDirectoryReader', 'open_bag', 'bag_files', 'TopicSamples',
+           'BagSamples', 'iter_messages', 'read_samples', 'read_truth', 'match_topic']
 
 
 def match_topic(topic: str, name: str, namespace: str | None = None) -> bool:
@@ -112,6 +115,11 @@ class BagReader:
     @property
     def contents(self):
         return self.file.contents
+
+    @property
+    def parts(self) -> list:
+        """The files of the bag (this one): see :class:`BagDirectoryReader`."""
+        return [self]
 
     def type_of(self, channel_id: int) -> str:
         ch = self.channels[channel_id]
@@ -257,8 +265,12 @@ class BagReader:
     # ------------------------------------------------------------------ samples
     def read_samples(self, topics: Sequence[str] = SAMPLE_TOPICS, *,
                      namespace: str | None = None, required: Sequence[str] | None = None,
-                     truth: bool = True) -> BagSamples:
-        """The samples of the sample topics as arrays (see :func:`read_samples`)."""
+                     truth: bool = True, allow_empty: bool = False) -> BagSamples:
+        """The samples of the sample topics as arrays (see :func:`read_samples`).
+
+        ``allow_empty``: a topic without messages gives empty arrays instead of raising (a
+        part of a split recording may hold none).
+        """
         t0 = time.perf_counter()
         required = list(topics) if required is None else list(required)
         chans, fields = {}, {}
@@ -300,13 +312,14 @@ class BagReader:
         out = BagSamples(self.path)
         for cid, name in chans.items():
             topic = self.channels[cid].topic
-            if not parts[cid].count:
+            if not parts[cid].count and not allow_empty:
                 raise BagError(f'topic {topic} in {self.path} has no messages')
-            times, values = parts[cid].result(len(names[cid]))
+            times, values = parts[cid].result(len(names.get(cid, ())))
             if times.size > 1 and (times[1:] < times[:-1]).any():
                 order = np.argsort(times, kind='stable')
                 times, values = times[order], values[order]
-            out.topics[name] = TopicSamples(topic, list(names[cid]), times, values, counts[cid])
+            out.topics[name] = TopicSamples(topic, list(names.get(cid, ())), times, values,
+                                            counts[cid])
         t_sort = time.perf_counter() - tc
         if truth:
             out.truth = self.read_truth(namespace=namespace)
@@ -407,16 +420,205 @@ class _Samples:
         return self.t[:self.count], self.v[:self.count]
 
 
+_SPLIT_RE = re.compile(r'_(\d+)\.mcap$')
+
+
+def bag_files(path) -> list[str]:
+    """The MCAP files of a bag, in recording order.
+
+    ``path`` is an ``.mcap`` file (itself), or a rosbag2 directory: the files its
+    ``metadata.yaml`` lists (``relative_file_paths``), else its ``*.mcap`` files ordered by the
+    split index rosbag2 appends (``name_0.mcap``, ``name_1.mcap``, ...).
+
+    Raises
+    ------
+    BagError
+        No such path, an unreadable ``metadata.yaml``, a listed file missing, no MCAP file.
+    """
+    path = os.fspath(path)
+    if not os.path.isdir(path):
+        return [path]
+    meta = os.path.join(path, 'metadata.yaml')
+    if os.path.exists(meta):
+        import yaml
+        try:
+            with open(meta, encoding='utf-8') as f:
+                info = yaml.safe_load(f)['rosbag2_bagfile_information']
+            rel = [str(r) for r in info['relative_file_paths']]
+            storage = str(info.get('storage_identifier', 'mcap'))
+        except (OSError, yaml.YAMLError, TypeError, KeyError) as e:
+            raise BagError(f'{meta} is not a rosbag2 metadata file ({e.__class__.__name__}: '
+                           f'{e})') from None
+        if storage != 'mcap':
+            raise BagError(f"{path} is a rosbag2 bag with storage '{storage}'; only mcap is "
+                           'read here (convert it with `ros2 bag convert`)')
+        files = []
+        for r in rel:
+            f = r if os.path.isabs(r) else os.path.join(path, r)
+            if not os.path.exists(f) and os.path.exists(os.path.join(path, os.path.basename(r))):
+                f = os.path.join(path, os.path.basename(r))    # a moved bag: paths of its day
+            if not os.path.exists(f):
+                raise BagError(f'{path}: file {r} listed in metadata.yaml is missing')
+            files.append(f)
+        if files:
+            return files
+    names = [n for n in os.listdir(path) if n.endswith('.mcap')]
+
+    def key(n):
+        m = _SPLIT_RE.search(n)
+        return (int(m.group(1)) if m else -1, n)
+
+    if not names:
+        raise BagError(f'{path} is a directory without a rosbag2 bag (no metadata.yaml listing '
+                       'files, no .mcap file)')
+    return [os.path.join(path, n) for n in sorted(names, key=key)]
+
+
+class BagDirectoryReader:
+    """A rosbag2 directory bag (``metadata.yaml`` + ``name_0.mcap`` ...) read as one recording.
+
+    The files are read in recording order (:func:`bag_files`); the methods are those of
+    :class:`BagReader` and give what one file holding all the messages would: samples
+    concatenated per topic (sorted by time), messages merged in log-time order, counts summed.
+    Channel ids are this reader's own (one per topic), ``parts`` the per-file readers.
+    """
+
+    def __init__(self, path, *, allow_truncated: bool = False):
+        self.path = os.fspath(path)
+        self.parts: list[BagReader] = []
+        try:
+            for f in bag_files(self.path):
+                self.parts.append(BagReader(f, allow_truncated=allow_truncated))
+        except BagError:
+            self.close()
+            raise
+        self.channels: dict[int, Channel] = {}
+        self._types: dict[int, str] = {}
+        seen: dict[str, int] = {}
+        for part in self.parts:
+            for cid, ch in sorted(part.channels.items()):
+                t = part.type_of(cid)
+                if ch.topic in seen:
+                    if self._types[seen[ch.topic]] != t:
+                        raise BagError(f'{self.path}: topic {ch.topic} changes type between '
+                                       f'files ({self._types[seen[ch.topic]]}, {t})')
+                    continue
+                new = len(seen) + 1
+                seen[ch.topic] = new
+                self.channels[new] = replace(ch, id=new)
+                self._types[new] = t
+
+    def close(self):
+        for part in self.parts:
+            part.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def type_of(self, channel_id: int) -> str:
+        return self._types.get(channel_id, '')
+
+    def topics(self) -> dict[str, str]:
+        """``{topic: type_name}``."""
+        return {ch.topic: self._types[cid] for cid, ch in self.channels.items()}
+
+    def qos(self, topic: str):
+        """The offered QoS profiles recorded for ``topic`` (first file that has it)."""
+        for part in self.parts:
+            if topic in part.topics():
+                return part.qos(topic)
+        raise BagError(f"{self.path} has no topic '{topic}'")
+
+    def message_counts(self) -> dict[str, int]:
+        """``{topic: count}`` over all files."""
+        out = {t: 0 for t in self.topics()}
+        for part in self.parts:
+            for t, n in part.message_counts().items():
+                out[t] += n
+        return out
+
+    def iter_messages(self, topics: Iterable[str] | None = None
+                      ) -> Iterator[tuple[str, str, int, bytes]]:
+        """``(topic, type_name, log_time_ns, data)`` in log-time order over all files."""
+        its = [p.iter_messages(None if topics is None else list(topics)) for p in self.parts]
+        yield from heapq.merge(*its, key=lambda r: r[2])
+
+    def read_samples(self, topics: Sequence[str] = SAMPLE_TOPICS, *,
+                     namespace: str | None = None, required: Sequence[str] | None = None,
+                     truth: bool = True, allow_empty: bool = False) -> BagSamples:
+        """The samples of the sample topics as arrays (see :func:`read_samples`)."""
+        t0 = time.perf_counter()
+        required = list(topics) if required is None else list(required)
+        got = [p.read_samples(topics, namespace=namespace, required=[], truth=False,
+                              allow_empty=True) for p in self.parts]
+        out = BagSamples(self.path)
+        for name in topics:
+            have = [g[name] for g in got if name in g]
+            if not have:
+                if name in required:        # the one-file error, naming the directory
+                    raise BagError(f"{self.path} has no '{name}' topic (topics in the bag: "
+                                   f"{', '.join(sorted(self.topics())) or 'none'})")
+                continue
+            if len({h.topic for h in have}) > 1:
+                raise BagError(f"{self.path} has several '{name}' topics "
+                               f"({', '.join(sorted({h.topic for h in have}))}): choose a "
+                               'namespace')
+            full = [h for h in have if h.message_count]
+            if not full and not allow_empty:
+                raise BagError(f'topic {have[0].topic} in {self.path} has no messages')
+            names = full[0].names if full else []
+            for h in full[1:]:
+                if h.names != names:
+                    raise BagError(f'joint_names on {h.topic} in {self.path} change from '
+                                   f'{names} to {h.names}')
+            if full:
+                times = np.concatenate([h.times_ns for h in full])
+                values = np.concatenate([h.values for h in full])
+            else:
+                times, values = np.empty(0, np.int64), np.empty((0, 0))
+            if times.size > 1 and (times[1:] < times[:-1]).any():
+                order = np.argsort(times, kind='stable')
+                times, values = times[order], values[order]
+            out.topics[name] = TopicSamples(have[0].topic, list(names), times, values,
+                                            sum(h.message_count for h in have))
+        if truth:
+            out.truth = self.read_truth(namespace=namespace)
+        out.timing = {k: sum(g.timing.get(k, 0.0) for g in got)
+                      for k in ('read_decompress_s', 'decode_s', 'concat_sort_s')}
+        out.timing['total_s'] = time.perf_counter() - t0
+        return out
+
+    def read_truth(self, name: str = 'truth', namespace: str | None = None) -> dict | None:
+        """The simulator's ``~/truth`` (the last message over all files), or None."""
+        for part in reversed(self.parts):
+            t = part.read_truth(name, namespace)
+            if t is not None:
+                return t
+        return None
+
+
+def open_bag(path, *, allow_truncated: bool = False):
+    """Open a bag: a :class:`BagReader` for an ``.mcap`` file, a :class:`BagDirectoryReader`
+    for a rosbag2 directory (``metadata.yaml`` + ``*.mcap``, split files read in order)."""
+    if os.path.isdir(os.fspath(path)):
+        return BagDirectoryReader(path, allow_truncated=allow_truncated)
+    return BagReader(path, allow_truncated=allow_truncated)
+
+
 def iter_messages(path, topics: Iterable[str] | None = None
                   ) -> Iterator[tuple[str, str, int, bytes]]:
-    """``(topic, type_name, log_time_ns, data)`` of every message of ``path``, log-time order.
+    """``(topic, type_name, log_time_ns, data)`` of every message of ``path`` (an ``.mcap`` file
+    or a rosbag2 directory), log-time order.
 
     Raises
     ------
     BagError
         Missing, truncated or non-MCAP file.
     """
-    with BagReader(path) as r:
+    with open_bag(path) as r:
         yield from r.iter_messages(topics)
 
 
@@ -427,6 +629,7 @@ def read_samples(path, topics: Sequence[str] = SAMPLE_TOPICS, *, namespace: str 
     Parameters
     ----------
     path : str or os.PathLike
+        An ``.mcap`` file or a rosbag2 directory (its files read in order, as one recording).
     topics : sequence of str, optional
         Relative topic names (default the four sample topics); each must be a
         ``trajectory_msgs/msg/JointTrajectory`` topic.
@@ -447,11 +650,11 @@ def read_samples(path, topics: Sequence[str] = SAMPLE_TOPICS, *, namespace: str 
     BagError
         Missing/truncated/non-MCAP file, missing topic, wrong type, malformed message.
     """
-    with BagReader(path) as r:
+    with open_bag(path) as r:
         return r.read_samples(topics, namespace=namespace, required=required, truth=truth)
 
 
 def read_truth(path, namespace: str | None = None) -> dict | None:
     """``{parameter: true value}`` from the bag's ``~/truth`` topic, or None without one."""
-    with BagReader(path) as r:
+    with open_bag(path) as r:
         return r.read_truth(namespace=namespace)

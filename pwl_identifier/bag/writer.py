@@ -6,10 +6,15 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from .format import (MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, BagError, bag_metadata_yaml,
-                     message_definition, offered_qos_yaml, type_hash)
+import yaml
 
-__all__ = ['BagWriter']
+from .format import (MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, BagError, bag_metadata,
+                     bag_metadata_yaml, message_definition, offered_qos_yaml, type_hash)
+
+__all__ = ['BagWriter', 'BagDirectoryWriter', 'METADATA_FILE']
+
+#: The metadata file of a rosbag2 directory bag.
+METADATA_FILE = 'metadata.yaml'
 
 _COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE, None: CompressionType.NONE, '': CompressionType.NONE}
@@ -196,6 +201,154 @@ class BagWriter:
 
     def __del__(self):
         # never leave a half-written summary behind silently: finish what we have
+        try:
+            if not self._closed:
+                self.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+class BagDirectoryWriter:
+    """A rosbag2 directory bag: ``PATH/metadata.yaml`` and ``PATH/NAME_0.mcap``, ``NAME_1.mcap``...
+
+    What ``ros2 bag record -s mcap`` makes (``NAME`` is the directory's name); each file is a
+    complete :class:`BagWriter` bag with every channel registered so far, and ``metadata.yaml``
+    (rosbag2's ``BagMetadata``, version 9, under ``rosbag2_bagfile_information``) lists the
+    files in order with their counts and times. It is rewritten at every split and on
+    :meth:`close`. Same methods as :class:`BagWriter`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The directory to create; an existing one must be empty (as rosbag2 refuses to overwrite).
+    max_bag_size : int, optional
+        Start a new file when the current one has reached this many bytes on disk (0: never;
+        as ``ros2 bag record --max-bag-size``; checked when a chunk has been written).
+    max_bag_duration : float, optional
+        Start a new file before a message logged this many seconds or more after the first one
+        of the current file (0: never; ``--max-bag-duration``).
+    chunk_size, compression, library
+        As :class:`BagWriter`.
+    """
+
+    def __init__(self, path, *, max_bag_size: int = 0, max_bag_duration: float = 0.0,
+                 chunk_size: int = 1024 * 1024, compression: str = 'zstd',
+                 library: str = 'pwl_identifier.bag'):
+        self.path = os.path.abspath(os.fspath(path)).rstrip(os.sep) or os.sep
+        if int(max_bag_size) < 0 or not float(max_bag_duration) >= 0:
+            raise BagError('max_bag_size and max_bag_duration must be >= 0')
+        if os.path.exists(self.path) and (not os.path.isdir(self.path)
+                                          or os.listdir(self.path)):
+            raise BagError(f'{self.path} exists and is not an empty directory (a directory '
+                           'bag is not overwritten)')
+        try:
+            os.makedirs(self.path, exist_ok=True)
+        except OSError as e:
+            raise BagError(f'cannot create {self.path}: {e.strerror}') from None
+        self.name = os.path.basename(self.path)
+        self._max_size = int(max_bag_size)
+        self._max_ns = int(round(float(max_bag_duration) * 1e9))
+        self._opts = {'chunk_size': chunk_size, 'compression': compression, 'library': library}
+        self._channels: dict[str, tuple] = {}      # topic -> (type, qos, definition)
+        self._topics: dict[str, dict[str, Any]] = {}
+        self._files: list[dict] = []
+        self._writer: BagWriter | None = None
+        self._closed = False
+        self._open_next()
+
+    # ------------------------------------------------------------------ API
+    def add_channel(self, topic: str, type_name: str, qos: Any = None, *,
+                    definition: str | bytes | None = None) -> int:
+        """Register ``topic`` (see :meth:`BagWriter.add_channel`)."""
+        self._check_open()
+        cid = self._writer.add_channel(topic, type_name, qos, definition=definition)
+        if topic not in self._channels:
+            info = self._writer._topics[topic]
+            self._channels[topic] = (type_name, info['offered_qos_profiles'], definition)
+            self._topics[topic] = dict(info, message_count=0)
+        return cid
+
+    def write(self, topic: str, data: bytes, log_time_ns: int,
+              publish_time_ns: int | None = None) -> None:
+        """Append one message (see :meth:`BagWriter.write`), starting a new file when due."""
+        self._check_open()
+        if topic not in self._channels:
+            raise BagError(f"topic '{topic}' was not added with add_channel()")
+        f = self._files[-1]
+        t = int(log_time_ns)
+        if f['message_count'] and (
+                (self._max_size and self._writer._stream.tell() >= self._max_size)
+                or (self._max_ns and t - f['start_ns'] >= self._max_ns)):
+            self._open_next()
+            f = self._files[-1]
+        self._writer.write(topic, data, log_time_ns, publish_time_ns)
+        f['message_count'] += 1
+        f['start_ns'] = t if f['start_ns'] is None else min(f['start_ns'], t)
+        f['end_ns'] = t if f['end_ns'] is None else max(f['end_ns'], t)
+        self._topics[topic]['message_count'] += 1
+
+    def flush(self) -> None:
+        """Write the chunk in progress to the file now."""
+        self._check_open()
+        self._writer.flush()
+
+    def close(self) -> None:
+        """Finish the current file and write ``metadata.yaml``."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._writer.close()
+        finally:
+            self._write_metadata()
+
+    @property
+    def files(self) -> list[str]:
+        """The files written so far (paths), in order."""
+        return [os.path.join(self.path, f['path']) for f in self._files]
+
+    @property
+    def message_count(self) -> int:
+        return sum(f['message_count'] for f in self._files)
+
+    @property
+    def topics(self) -> dict[str, str]:
+        return {k: v[0] for k, v in self._channels.items()}
+
+    def metadata(self) -> dict:
+        """The bag's ``BagMetadata`` (version 9) as written to ``metadata.yaml``."""
+        return bag_metadata(self._files, list(self._topics.values()))
+
+    # ------------------------------------------------------------------ internals
+    def _open_next(self):
+        if self._writer is not None:
+            self._writer.close()
+            self._write_metadata()
+        name = f'{self.name}_{len(self._files)}.mcap'
+        self._writer = BagWriter(os.path.join(self.path, name), **self._opts)
+        self._files.append({'path': name, 'start_ns': None, 'end_ns': None, 'message_count': 0})
+        for topic, (type_name, qos, definition) in self._channels.items():
+            self._writer.add_channel(topic, type_name, qos, definition=definition)
+
+    def _write_metadata(self):
+        text = yaml.safe_dump({'rosbag2_bagfile_information': self.metadata()},
+                              sort_keys=False, default_flow_style=False)
+        tmp = os.path.join(self.path, METADATA_FILE + '.tmp')
+        with open(tmp, 'w', encoding='utf-8') as f:
+            f.write(text)
+        os.replace(tmp, os.path.join(self.path, METADATA_FILE))
+
+    def _check_open(self):
+        if self._closed:
+            raise BagError(f'{self.path} is already closed')
+
+    def __enter__(self) -> 'BagDirectoryWriter':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
         try:
             if not self._closed:
                 self.close()
