@@ -43,6 +43,9 @@ def test_help(sub, capsys):
     (['play', 'good.mcap', '--rate', '0'], '--rate must be > 0'),
     (['play', 'good.mcap', '--rate', '2', '--fast'], 'not allowed with argument'),
     (['record', 'x.mcap', '--flush-period', '-1'], '--flush-period must be > 0'),
+    (['record', 'x', '--max-bag-size', '1000'], 'need --storage-layout dir'),
+    (['record', 'x', '--storage-layout', 'dir', '--max-bag-duration', '-1'], 'must be >= 0'),
+    (['info', 'empty_dir'], 'without a rosbag2 bag'),
     (['frobnicate'], "invalid choice: 'frobnicate'"),
     ([], 'the following arguments are required'),
 ])
@@ -51,6 +54,7 @@ def test_errors_are_one_line(tmp_path, monkeypatch, capsys, args, message):
     (tmp_path / 'text.mcap').write_text('hello')
     raw = (tmp_path / 'good.mcap').read_bytes()
     (tmp_path / 'cut.mcap').write_bytes(raw[:len(raw) // 2])
+    (tmp_path / 'empty_dir').mkdir()
     monkeypatch.chdir(tmp_path)
     try:
         code = main(args)

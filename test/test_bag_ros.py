@@ -20,10 +20,12 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from pwl_identifier import cdr
-from pwl_identifier.bag import SAMPLE_TOPICS, iter_messages
+from pwl_identifier.bag import SAMPLE_TOPICS, iter_messages, read_samples
 from pwl_identifier.bag.recover import recover
 from ros_helpers import PYTHON, RosProcesses, TestNode, free_domain_id
+from rosbag2_schema import check_metadata_file
 from test_bag_format import write_bag
+from test_bag_rosbag2 import record_problems
 
 pytestmark = pytest.mark.ros
 
@@ -117,6 +119,38 @@ def test_record_live_graph_round_trip(tmp_path, sig):
     qos = {c.topic: c.metadata['offered_qos_profiles'] for c in summary.channels.values()}
     assert 'durability: transient_local' in qos['/pwl_sim_node/truth']
     assert 'durability: volatile' in qos['/velocity']
+    assert record_problems(out) == []              # rosbag2 Jazzy's v9 metadata schema
+
+
+def test_record_a_split_rosbag2_directory(tmp_path):
+    out = tmp_path / 'run'
+    msgs = sample_messages(30, dofs=('x1',), forced=('x1',))
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        pubs = sample_publishers(tn)
+        proc = procs.start('rec', PWL_BAG + ['record', str(out), *SAMPLE_TOPICS,
+                                             '--storage-layout', 'dir',
+                                             '--max-bag-duration', '0.4',
+                                             '--flush-period', '0.1'])
+        wait_matched(list(pubs.values()))
+        for j, (topic, data, _t, _v) in enumerate(msgs):
+            pubs[topic].publish(data)
+            if j % 4 == 3:
+                time.sleep(0.03)         # ~1 s of recording: at least 2 files
+        for p in pubs.values():
+            assert p.wait_for_all_acked()
+        time.sleep(0.3)
+        os.killpg(proc.pid, signal.SIGINT)
+        assert procs.wait('rec', 15) == 0, procs.output('rec')
+    files = sorted(p.name for p in out.glob('*.mcap'))
+    assert len(files) >= 2 and files[0] == 'run_0.mcap', files
+    assert check_metadata_file(out / 'metadata.yaml') == []
+    for f in files:
+        assert record_problems(out / f) == []
+    s = read_samples(out, truth=False)
+    for topic in SAMPLE_TOPICS:
+        expect = [m for m in msgs if m[0] == topic]
+        assert np.array_equal(s[topic].times_ns, np.concatenate([m[2] for m in expect]))
+        assert np.array_equal(s[topic].values, np.concatenate([m[3] for m in expect]))
 
 
 def test_hard_killed_recording_is_recovered(tmp_path):

@@ -3,8 +3,12 @@
 Subcommands::
 
     pwl_bag record OUT.mcap [TOPIC ...] [--chunk-size B] [--compression C] [--flush-period S]
+                            [--storage-layout {file,dir}] [--max-bag-size B] [--max-bag-duration S]
     pwl_bag play BAG [--rate R | --fast] [--loop] [--topics T ...]
     pwl_bag info BAG [--json]
+
+BAG is an ``.mcap`` file or a rosbag2 directory (``metadata.yaml`` + ``*.mcap``, split files
+read in order as one recording).
     pwl_bag recover IN.mcap OUT.mcap
 
 ``record`` and ``play`` are ROS 2 nodes: anything after ``--ros-args`` goes to ROS (remappings,
@@ -36,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser('record', help='record topics into a bag (a ROS 2 node)',
                        description='Record topics, raw, into OUT.mcap until SIGINT/SIGTERM. '
                        'Each topic is subscribed when a publisher appears, with matching QoS.')
-    r.add_argument('output', metavar='OUT.mcap', help='the bag to write (overwritten)')
+    r.add_argument('output', metavar='OUT.mcap', help='the bag to write (overwritten); with '
+                   '--storage-layout dir the directory to create')
     r.add_argument('topics', nargs='*', metavar='TOPIC',
                    help='topics to record (relative names resolve in the node namespace); '
                    'default: ' + ' '.join(DEFAULT_TOPICS))
@@ -47,11 +52,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument('--flush-period', type=float, default=None, metavar='S',
                    help='seconds between writing the chunk in progress to disk (default 1); '
                    'a hard kill loses at most that much')
+    r.add_argument('--storage-layout', choices=('file', 'dir'), default=None,
+                   help='file: one .mcap file (default); dir: a rosbag2 directory (metadata.yaml '
+                   '+ OUT_0.mcap ...), as `ros2 bag record` makes')
+    r.add_argument('--max-bag-size', type=int, default=None, metavar='BYTES',
+                   help='with --storage-layout dir: split when a file reaches this size')
+    r.add_argument('--max-bag-duration', type=float, default=None, metavar='S',
+                   help='with --storage-layout dir: split after this many seconds per file')
 
     pl = sub.add_parser('play', help='publish a bag with its recorded timing (a ROS 2 node)',
                         description='Publish the recorded bytes of BAG with the recorded '
                         'timing, scaled by --rate, or as fast as subscribers take them (--fast).')
-    pl.add_argument('bag', metavar='BAG')
+    pl.add_argument('bag', metavar='BAG', help='an .mcap file or a rosbag2 directory')
     g = pl.add_mutually_exclusive_group()
     g.add_argument('--rate', type=float, default=None, metavar='R',
                    help='speed factor (default 1: as recorded)')
@@ -73,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser('info', help='topics, types, counts, duration, sample rate, DOF names',
                        description='Summarise a bag.')
-    i.add_argument('bag', metavar='BAG')
+    i.add_argument('bag', metavar='BAG', help='an .mcap file or a rosbag2 directory')
     i.add_argument('--json', action='store_true', help='print JSON instead of text')
 
     rc = sub.add_parser('recover', help='salvage an unfinished (hard-killed) recording',
@@ -125,9 +137,16 @@ def _main(argv: list, stop) -> int:
                 raise BagError('--flush-period must be > 0')
             if args.chunk_size is not None and args.chunk_size < 1024:
                 raise BagError('--chunk-size must be >= 1024')
+            if (args.max_bag_size or args.max_bag_duration) and args.storage_layout != 'dir':
+                raise BagError('--max-bag-size/--max-bag-duration need --storage-layout dir')
+            if (args.max_bag_size or 0) < 0 or (args.max_bag_duration or 0) < 0:
+                raise BagError('--max-bag-size and --max-bag-duration must be >= 0')
             return record_main(['pwl_bag'] + ros_args, output=args.output, topics=args.topics,
                                chunk_size=args.chunk_size, compression=args.compression,
-                               flush_period=args.flush_period, stop=stop)
+                               flush_period=args.flush_period, stop=stop,
+                               storage_layout=args.storage_layout,
+                               max_bag_size=args.max_bag_size,
+                               max_bag_duration=args.max_bag_duration)
         if args.command == 'play':
             from .play import main as play_main
             if args.rate is not None and not args.rate > 0:

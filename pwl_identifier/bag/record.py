@@ -39,7 +39,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from .format import BagError, QosProfile, expected_type
 from .stop import StopRequest
-from .writer import BagWriter
+from .writer import BagDirectoryWriter, BagWriter
 
 __all__ = ['BagRecorderNode', 'DEFAULT_TOPICS', 'NODE_NAME', 'main', 'message_class']
 
@@ -92,11 +92,19 @@ class BagRecorderNode(Node):
                 raise StartupError(f"parameter 'topics': invalid topic name '{t}' ({e})") \
                     from None
         out = os.path.abspath(os.path.expanduser(p['output']))
-        if out.endswith(os.sep) or os.path.isdir(out):
+        if p['storage_layout'] not in ('file', 'dir'):
+            raise StartupError("parameter 'storage_layout' must be file or dir, "
+                               f"got '{p['storage_layout']}'")
+        if p['storage_layout'] == 'file' and (out.endswith(os.sep) or os.path.isdir(out)):
             raise StartupError(f"parameter 'output': {out} is a directory")
         try:
-            self._writer = BagWriter(out, chunk_size=p['chunk_size'],
-                                     compression=p['compression'])
+            if p['storage_layout'] == 'dir':
+                self._writer = BagDirectoryWriter(
+                    out, chunk_size=p['chunk_size'], compression=p['compression'],
+                    max_bag_size=p['max_bag_size'], max_bag_duration=p['max_bag_duration'])
+            else:
+                self._writer = BagWriter(out, chunk_size=p['chunk_size'],
+                                         compression=p['compression'])
         except BagError as e:
             raise StartupError(f"parameter 'output': {e}") from None
         self.output = out
@@ -122,8 +130,19 @@ class BagRecorderNode(Node):
         def desc(text, **rng):
             return ParameterDescriptor(description=text, **rng)
 
-        self.declare_parameter('output', '', desc('The .mcap file to write (overwritten).',
-                                                  read_only=True))
+        self.declare_parameter('output', '', desc(
+            'The .mcap file to write (overwritten), or with storage_layout dir the rosbag2 '
+            'directory to create.', read_only=True))
+        self.declare_parameter('storage_layout', 'file', desc(
+            "file: one .mcap file; dir: a rosbag2 directory (metadata.yaml + NAME_0.mcap ..., "
+            "what `ros2 bag record` makes).", read_only=True))
+        self.declare_parameter('max_bag_size', 0, desc(
+            'With storage_layout dir: bytes per file before a new one is started (0: no split).',
+            read_only=True, integer_range=[IntegerRange(from_value=0, to_value=1 << 62, step=1)]))
+        self.declare_parameter('max_bag_duration', 0.0, desc(
+            'With storage_layout dir: seconds per file before a new one is started (0: no '
+            'split).', read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e9)]))
         self.declare_parameter(
             'topics', Parameter.Type.STRING_ARRAY,
             desc('Topics to record (relative names resolve in the node namespace); empty: '
@@ -146,6 +165,9 @@ class BagRecorderNode(Node):
         except Exception:  # noqa: BLE001 - an unset STRING_ARRAY
             topics = None
         return {'output': self.get_parameter('output').value,
+                'storage_layout': self.get_parameter('storage_layout').value,
+                'max_bag_size': self.get_parameter('max_bag_size').value,
+                'max_bag_duration': self.get_parameter('max_bag_duration').value,
                 'topics': list(topics or []),
                 'chunk_size': self.get_parameter('chunk_size').value,
                 'compression': self.get_parameter('compression').value,
