@@ -26,8 +26,14 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-threadpoolctl</exec_depend>
-  <!-- MCAP I/O uses the PyPI packages mcap and mcap-ros2-support (no rosdep key): see README. -->
+  <!-- threadpoolctl (optional: limits BLAS threads, pwl_identifier/threads.py) has no rosdep
+       key, so it is not an exec_depend (rosdep install would fail): apt install
+       python3-threadpoolctl, see README. -->
+  <exec_depend>std_srvs</exec_depend>
+  <!-- The bag writer imports mcap, the reader zstandard and lz4 (compressed chunks). rosdep has
+       no key for these three; its pip key mcap-ros2-support installs all of them (it requires
+       mcap, which requires zstandard and lz4), and the tests use it as the independent reader. -->
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>

@@ -22,13 +22,15 @@ setup(
         'numpy',
         'scipy',
         'PyYAML',
-        'mcap>=1.1',
-        'mcap-ros2-support>=0.5',
+        'mcap>=1.1',          # the bag writer; the reader is this package's own
+        'zstandard',          # zstd chunks (the default compression)
+        'lz4',                # lz4 chunks
         'threadpoolctl',
     ],
     extras_require={
         'plot': ['matplotlib'],
-        'test': ['pytest', 'hypothesis'],
+        # mcap-ros2-support: the independent reader the tests check the bags with
+        'test': ['pytest', 'hypothesis', 'mcap-ros2-support>=0.5'],
         'dask': ['dask[distributed]'],
     },
     zip_safe=True,
@@ -37,7 +39,6 @@ setup(
     description='Two-step identification of piecewise-linear mechanical systems, online and '
                 'offline.',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'pwl_identifier_node = pwl_identifier.identifier_node:main',

@@ -3,9 +3,10 @@
 Two reports per period:
 
 ``input``
-    The four sample streams: stale or silent topics, rejected messages, NaN/Inf, points
-    lacking their field, duplicates, samples stamped far ahead (dropped) or a topic gone on
-    from before its newest (resynchronised), time going backwards (window reset), a sample
+    The four sample streams: stale (level STALE) or silent topics, publishers with an
+    incompatible QoS, rejected messages, NaN/Inf, points lacking their field, duplicates,
+    samples stamped far ahead (dropped) or a topic gone on from before its newest
+    (resynchronised), time going backwards (window reset), a sample
     rate contradicting the period, a topic offset beyond the tolerance, samples lost on one
     topic, gaps. Every problem since the last report is listed with its count and the samples
     it dropped (``since_report.<kind>``), so nothing between two reports is lost.
@@ -50,6 +51,7 @@ _KIND_TEXT = {
     'stale_generation': 'samples of a run before a reset dropped',
     'failed': 'window(s) not identified',
     'suspect': 'window(s) not trusted',
+    'qos': 'incompatible QoS: no data from that publisher',
 }
 
 
@@ -103,7 +105,8 @@ def input_report(stats: Mapping[str, int], problems: Iterable,
     silent_for : mapping of channel to float or None
         Seconds since the last message per channel; None = never received.
     stale_timeout : float
-        A channel silent longer than this (s) is stale.
+        A channel silent longer than this (s) is stale: level STALE (diagnostic_msgs' level for
+        data that stopped coming).
     previous : mapping, optional
         ``stats`` at the last report, to tell what happened since.
     """
@@ -119,7 +122,7 @@ def input_report(stats: Mapping[str, int], problems: Iterable,
             level = WARN
             reasons.append('no message yet on ' + ', '.join(never))
         if stale:
-            level = WARN
+            level = STALE
             listed = ', '.join(f'{c} silent for {s:.1f} s' for c, s in stale.items())
             reasons.append('stale input: ' + listed)
     problems = list(problems)

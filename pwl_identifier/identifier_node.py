@@ -9,7 +9,16 @@ A thin adapter around :mod:`pwl_identifier.stream`:
   sliding window every ``hop`` samples (:class:`~pwl_identifier.stream.WindowedIdentifier`);
 - publishes ``~/estimate`` (``sensor_msgs/msg/JointState``: stamp = newest sample of the window,
   name = parameter names, position = estimates in SI units, velocity = standard errors, NaN
-  where none) and ``/diagnostics`` (``diagnostic_msgs/msg/DiagnosticArray``, about 1 Hz).
+  where none) and ``/diagnostics`` (``diagnostic_msgs/msg/DiagnosticArray``, about 1 Hz);
+- serves ``~/reset`` (``std_srvs/srv/Trigger``): drop the window and the pending samples and
+  start again (as a change of the window settings does).
+
+QoS of the sample subscriptions: keep-last ``qos_depth``, volatile, reliability from the
+``reliability`` parameter (``reliable`` by default, for lossless lab use; ``best_effort``
+matches a sensor-style BEST_EFFORT publisher, ``qos_profile_sensor_data``); per topic the
+standard ``qos_overrides.<topic>.subscription.{history,depth,reliability}`` parameters (rclpy's
+``QoSOverridingOptions``) override them. A publisher whose QoS cannot match (the
+incompatible-QoS event) is reported on ``/diagnostics``, not only in the log.
 
 Run: ``ros2 run pwl_identifier pwl_identifier_node --ros-args --params-file
 config/sdof_paper.yaml`` (or the console script ``pwl_identifier_node``). The system
@@ -30,13 +39,17 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType, SetParametersResult)
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException, ParameterUninitializedException)
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSPolicyKind, QoSProfile,
+                       ReliabilityPolicy)
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from . import cdr
@@ -45,6 +58,7 @@ from .stream import (DEFAULT_MAX_MSE_RATIO, ProblemLog, SampleAligner, SettingsE
                      WindowedIdentifier, validate_settings)
 from .dpe import order_sensitivity
 from .flow import PROGRESS_PERIOD_S, PROGRESS_TOPIC, ProgressReport
+from .node_help import REQUIRED, Text, parameters_help, wants_help
 from .system import DescriptionError, SystemDescription
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
 
@@ -109,6 +123,12 @@ _SETTINGS = {
     'qos_depth': (ParameterType.PARAMETER_INTEGER, 1000,
                   'Keep-last depth of the sample subscriptions (hold >= 1 s of messages).',
                   IntegerRange(from_value=1, to_value=1_000_000, step=1), True),
+    'reliability': (ParameterType.PARAMETER_STRING, 'reliable',
+                    "QoS reliability of the sample subscriptions: 'reliable' (lossless lab use; "
+                    "a BEST_EFFORT publisher does not match, /diagnostics says so) or "
+                    "'best_effort' (matches sensor-style publishers, qos_profile_sensor_data; "
+                    'messages may be lost). qos_overrides.<topic>.subscription.reliability '
+                    'overrides it per topic.', None, True),
     'hardware_id': (ParameterType.PARAMETER_STRING, '',
                     'hardware_id of the diagnostic statuses.', None, True),
     'blas_threads': (ParameterType.PARAMETER_INTEGER, DEFAULT_BLAS_THREADS,
@@ -170,9 +190,6 @@ class PwlIdentifierNode(Node):
         self._worker.start()
 
         depth = self.settings['qos_depth']
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
         # flow control for fast writers (pwl_identifier.flow): what the callbacks took; made
         # before the subscriptions, so that a writer sees it no later than them
         self._progress = ProgressReport(self.aligner.channels, depth)
@@ -182,9 +199,15 @@ class PwlIdentifierNode(Node):
                        reliability=ReliabilityPolicy.RELIABLE))
         self._progress_sent = 0.0
         self._progress_timer = self.create_timer(PROGRESS_PERIOD_S, self._publish_progress)
-        self._subs = [self.create_subscription(JointTrajectory, ch, partial(self._on_samples, ch),
-                                               qos, raw=True)
-                      for ch in self.aligner.channels]
+        self._qos_incompatible: dict = {}     # channel -> (events, policy, last rx at the event)
+        # one profile per subscription: rclpy applies a topic's qos_overrides to it in place
+        self._subs = [self.create_subscription(
+            JointTrajectory, ch, partial(self._on_samples, ch), self._sample_qos(), raw=True,
+            qos_overriding_options=QoSOverridingOptions.with_default_policies(),
+            event_callbacks=SubscriptionEventCallbacks(
+                incompatible_qos=partial(self._on_incompatible_qos, ch)))
+            for ch in self.aligner.channels]
+        self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
         self._estimate_pub = self.create_publisher(
             JointState, '~/estimate',
             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
@@ -269,6 +292,9 @@ class PwlIdentifierNode(Node):
                           scheme=s['scheme'], polish=s['polish'], lowpass_hz=s['lowpass_hz'],
                           sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'],
                           max_mse_ratio=s['max_mse_ratio'])
+        if s['reliability'] not in ('reliable', 'best_effort'):
+            raise SettingsError('reliability', "must be 'reliable' or 'best_effort', got "
+                                               f"{s['reliability']!r}")
         if not 0 < s['align_tolerance'] < 0.5:
             raise SettingsError('align_tolerance', f'must be in (0, 0.5), got '
                                                    f'{s["align_tolerance"]!r}')
@@ -327,6 +353,45 @@ class PwlIdentifierNode(Node):
             self.get_logger().info(f'parameters changed: {sorted(changed)}; window restarted'
                                    if changed & (_REBUILD_WINDOW | _REBUILD_ALIGNER) else
                                    f'parameters changed: {sorted(changed)}')
+
+    def _sample_qos(self) -> QoSProfile:
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.settings['qos_depth'],
+                          reliability=ReliabilityPolicy[self.settings['reliability'].upper()],
+                          durability=DurabilityPolicy.VOLATILE)
+
+    def _restart(self):
+        """A new aligner and window (what a change of the window settings does)."""
+        self.aligner = self._make_aligner(self.settings)
+        self._last_rx = {c: self._last_rx.get(c) for c in self.aligner.channels}
+        self.windowed = self._make_windowed(self.settings)
+        self._last_estimate = None
+        self._last_stats = None          # the new aligner counts from zero
+
+    def _on_reset(self, request, response):
+        dropped = self.windowed.filled
+        self._restart()
+        response.success = True
+        response.message = f'window restarted ({dropped} sample(s) dropped)'
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_incompatible_qos(self, channel: str, status):
+        try:
+            policy = QoSPolicyKind(status.last_policy_kind).name.lower()
+        except ValueError:
+            policy = str(status.last_policy_kind)
+        self._qos_incompatible[channel] = (status.total_count, policy,
+                                           self._last_rx.get(channel))
+
+    def _qos_problems(self) -> list:
+        """One problem per topic with an incompatible publisher and no data since."""
+        out = []
+        for ch, (n, policy, rx) in self._qos_incompatible.items():
+            if self._last_rx.get(ch) == rx:
+                out.append(('qos', f'{ch}: {n} publisher(s) offer an incompatible {policy} '
+                            f"(this node requests {self.settings['reliability']}; set the "
+                            "parameter 'reliability' or qos_overrides)"))
+        return out
 
     # ------------------------------------------------------------------ samples
     def _on_samples(self, channel: str, raw: bytes):
@@ -463,7 +528,8 @@ class PwlIdentifierNode(Node):
         silent = {c: (None if t is None else now - t) for c, t in self._last_rx.items()}
         stats = self.aligner.stats.as_dict()
         stats['bad_messages'] += self._decode_errors
-        problems = self.aligner.take_problems() + self._extra_problems.take()
+        problems = self.aligner.take_problems() + self._extra_problems.take() + \
+            self._qos_problems()
         rin = input_report(stats, problems, silent, self.settings['stale_timeout'],
                            self.aligner.pending(), self.aligner.period_ns,
                            previous=self._last_stats)
@@ -511,8 +577,38 @@ class PwlIdentifierNode(Node):
             self.get_logger().warn(rest.message, throttle_duration_sec=5.0)
 
 
+def parameters() -> list:
+    """``(name, default, description)`` of every parameter the node declares (for ``--help``)."""
+    return [
+        ('dofs', REQUIRED, 'Degrees of freedom, in order (the system description).'),
+        ('links', REQUIRED, 'Links (spring + parallel damper), in order.'),
+        ('forced', [], 'DOFs where a measured external force acts.'),
+        ('<link>.between', REQUIRED, 'The two ends of the link (a DOF or ground); '
+                                     'delta = x_b - x_a.'),
+        ('<link>.spring', 'pwl', "Spring of the link: 'pwl' or 'linear'."),
+        *[(name, default, text + (' Read-only.' if ro else ''))
+          for name, (_t, default, text, _r, ro) in _SETTINGS.items()],
+        ('qos_overrides.<topic>.subscription.{history,depth,reliability}',
+         Text('qos_depth, reliability'),
+         "rclpy's QoS overrides of one sample subscription, <topic> fully qualified (e.g. "
+         '/acceleration). Read-only.'),
+    ]
+
+
+def help_text() -> str:
+    return parameters_help(
+        NODE_NAME, 'Online two-step identification of a piecewise-linear system: subscribes '
+        'to acceleration, velocity, displacement and force (trajectory_msgs/msg/'
+        'JointTrajectory), publishes ~/estimate (sensor_msgs/msg/JointState) and /diagnostics; '
+        'serves ~/reset (std_srvs/srv/Trigger). The system description comes from a '
+        'parameters file (--ros-args --params-file config/sdof_paper.yaml).', parameters())
+
+
 def main(args=None):
     """Console script ``pwl_identifier_node``."""
+    if wants_help(sys.argv[1:] if args is None else args):
+        print(help_text(), end='')
+        return 0
     try:
         rclpy.init(args=args)
     except Exception as exc:  # noqa: BLE001 - e.g. a malformed --ros-args rule

@@ -49,6 +49,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from pwl_identifier.flow import PROGRESS_TOPIC, FlowControl
+from pwl_identifier.node_help import REQUIRED, Text, parameters_help, wants_help
 from pwl_identifier.system import DescriptionError, SystemDescription
 from pwl_identifier.threads import limit_blas_threads
 
@@ -451,8 +452,47 @@ class SimNode(Node):
         self._timer.cancel()
 
 
+def parameters() -> list:
+    """``(name, default, description)`` of the node's parameters (for ``--help``)."""
+    kinds = '; '.join(f"{k}: {', '.join(r + tuple(f'[{o}]' for o in opt)) or '-'}"
+                      for k, (r, opt) in KINDS.items())
+    return [
+        ('dofs', REQUIRED, 'Degree-of-freedom names (the system description).'),
+        ('links', REQUIRED, 'Link names.'),
+        ('forced', [], 'DOFs where a force acts and is measured.'),
+        ('<link>.between', REQUIRED, 'The two ends of the link (a DOF or ground); '
+                                     'delta = x_b - x_a.'),
+        ('<link>.spring', 'pwl', "Spring of the link: 'pwl' (Eq. 1) or 'linear'."),
+        ('<dof>.m', REQUIRED, 'True mass of the DOF, kg.'),
+        ('<link>.c', REQUIRED, 'True damping of the link, N s/m.'),
+        ('<link>.k1, <link>.k2, <link>.xs', REQUIRED, "True primary and secondary stiffness "
+                                                      "(N/m) and knot (m) of a 'pwl' link."),
+        ('<link>.k', REQUIRED, "True stiffness of a 'linear' link, N/m."),
+        ('excitation.<dof>.type', REQUIRED, 'Excitation of every forced DOF, one of: '
+                                            + ', '.join(sorted(KINDS)) + '.'),
+        ('excitation.<dof>.<key>', Text('per kind'), 'Its parameters (optional ones in '
+                                                     'brackets): ' + kinds + '.'),
+        ('initial.<dof>.x', 0.0, 'Initial displacement, m.'),
+        ('initial.<dof>.v', 0.0, 'Initial velocity, m/s.'),
+        *[(s.name, s.default, s.description[:1].upper() + s.description[1:] + '.')
+          for s in SETTINGS],
+    ]
+
+
+def help_text() -> str:
+    return parameters_help(
+        NODE_NAME, 'Simulate a piecewise-linear system and publish acceleration, velocity, '
+        'displacement and force (trajectory_msgs/msg/JointTrajectory) and ~/truth '
+        '(sensor_msgs/msg/JointState, transient local). The system, its true values and the '
+        'excitation come from a parameters file (--ros-args --params-file '
+        'config/sdof_paper.yaml). Parameters cannot change at run time.', parameters())
+
+
 def main(args=None) -> int:
     """Console script ``pwl_sim_node``; returns the exit code (2 for an invalid parameter)."""
+    if wants_help(sys.argv[1:] if args is None else args):
+        print(help_text(), end='')
+        return 0
     try:
         rclpy.init(args=args)
     except Exception as exc:  # noqa: BLE001 - rcl's argument parser: one line, no traceback

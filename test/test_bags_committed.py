@@ -22,14 +22,32 @@ from pwl_identifier.cdr import decode_joint_state
 ROOT = Path(__file__).resolve().parents[1]
 BAGS = ROOT / 'bags'
 CONFIG = ROOT / 'config'
-PWL_IDENTIFY = Path(sys.executable).parent / 'pwl_identify'
+
+
+def installed_command(name: str, module: str) -> list:
+    """The installed console script ``name``: in a colcon install ``<prefix>/lib/<package>``
+    (found through the ament index), in a pip venv beside the interpreter; else the module."""
+    try:
+        from ament_index_python.packages import get_package_prefix
+        script = Path(get_package_prefix('pwl_identifier')) / 'lib' / 'pwl_identifier' / name
+        if script.is_file():
+            return [str(script)]
+    except Exception:  # noqa: BLE001 - no ament index, or the package is not in it
+        pass
+    script = Path(sys.executable).parent / name
+    if script.is_file():
+        return [str(script)]
+    return [sys.executable, '-m', module]
+
+
+PWL_IDENTIFY = installed_command('pwl_identify', 'pwl_identifier.identify_cli')
 
 COMMITTED = ['sdof_paper', 'sdof_paper_noise5', 'mdof3_paper', 'mdof3_paper_noise5',
              'sdof_live']
 
 
 def identify(bag, cfg, *args):
-    out = subprocess.run([str(PWL_IDENTIFY), str(BAGS / f'{bag}.mcap'), '--params',
+    out = subprocess.run([*PWL_IDENTIFY, str(BAGS / f'{bag}.mcap'), '--params',
                           str(CONFIG / cfg), '--json', *args], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr

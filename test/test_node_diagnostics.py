@@ -1,7 +1,7 @@
 """The identifier's health reports (ROS-free part of /diagnostics)."""
 import math
 
-from pwl_identifier.diagnostics import ERROR, OK, WARN, estimate_report, input_report
+from pwl_identifier.diagnostics import ERROR, OK, STALE, WARN, estimate_report, input_report
 from pwl_identifier.extraction import LinkStatus
 from pwl_identifier.stream import WindowEstimate
 
@@ -14,7 +14,7 @@ def test_input_ok_waiting_stale_and_problems():
     r = input_report({}, [], dict.fromkeys(SILENT_OK), 1.0)
     assert r.level == WARN and r.message.startswith('waiting for input on acceleration')
     r = input_report({}, [], {**SILENT_OK, 'force': 3.5}, 1.0)
-    assert r.level == WARN and 'force silent for 3.5 s' in r.message
+    assert r.level == STALE and 'force silent for 3.5 s' in r.message     # diagnostic_msgs' STALE
     assert 'acceleration silent' not in r.message
     r = input_report({}, [('nonfinite', 'velocity: 2 sample(s) with NaN/Inf dropped'),
                           ('nonfinite', 'velocity: 1 sample(s) with NaN/Inf dropped'),

@@ -110,12 +110,13 @@ def test_hostile_input_is_survived_reported_and_never_corrupts_an_estimate():
         assert abs(d['x.m'] / desc.truth['x.m'] - 1) < 0.01
 
     # --- /diagnostics said what happened
-    said = ' | '.join(s.message for s in inputs if s.level == b'\x01')
+    said = ' | '.join(s.message for s in inputs if s.level in (b'\x01', b'\x03'))
     for phrase in ('NaN/Inf', 'lacking joints of the description', 'unknown joint names',
                    'points lacking their field', 'duplicated samples', 'undecodable',
                    'time went backwards', 'force silent for'):
         assert phrase in said, (phrase, said)
     silent = [s.message for s in inputs if 'force silent' in s.message]
+    assert all(s.level == b'\x03' for s in inputs if 'force silent' in s.message)   # STALE
     assert any('acceleration silent' not in m for m in silent)    # only force was silent
     assert final['nonfinite'] == '4' and final['missing_field'] == '10'
     assert final['duplicates'] == '10' and final['resets'] == '1'
