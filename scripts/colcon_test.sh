@@ -26,6 +26,11 @@ echo "import site; site.addsitedir('$base_site')" > "$site/pwl_project_venv.pth"
   flake8-builtins flake8-comprehensions flake8-docstrings flake8-import-order flake8-quotes \
   > "$tmp/pip.log" 2>&1 || { tail -n 30 "$tmp/pip.log" >&2; exit 1; }
 export PATH="$tmp/venv/bin:$PATH"
+# what sourcing a ROS install provides: the ROS wheels' libraries (as the project venv's python
+# finds them) and its ament prefix (message definitions, the ament index)
+LD_LIBRARY_PATH="$("$root/.venv/bin/python" -c 'import os; print(os.environ.get("LD_LIBRARY_PATH", ""))')"
+export LD_LIBRARY_PATH
+export AMENT_PREFIX_PATH="$root/.venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 
 # the workspace: src/pwl_identifier holds the repository's files (tracked and new, not ignored)
 mkdir -p "$tmp/ws/src/pwl_identifier"
