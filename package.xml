@@ -30,6 +30,7 @@
        key, so it is not an exec_depend (rosdep install would fail): apt install
        python3-threadpoolctl, see README. -->
   <exec_depend>std_srvs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <!-- The bag writer imports mcap, the reader zstandard and lz4 (compressed chunks). rosdep has
        no key for these three; its pip key mcap-ros2-support installs all of them (it requires
        mcap, which requires zstandard and lz4), and the tests use it as the independent reader. -->

@@ -240,3 +240,48 @@ def test_play_loop_until_stopped(tmp_path):
         with tn.lock:
             first = [bytes(m) for m in got[:3 * len(sent)]]
     assert first == sent * 3                              # the same bytes, loop after loop
+
+
+def test_play_clock_publishes_the_bag_time(tmp_path):
+    from rclpy.qos import qos_profile_sensor_data
+    from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import JointTrajectory
+
+    bag = tmp_path / 'b.mcap'
+    write_bag(bag, n=1000, spm=10, truth=False)       # log times 0 .. 0.99 s
+    times = [lt for _tp, _ty, lt, _d in iter_messages(bag)]
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        clock = tn.subscribe(Clock, '/clock', qos_profile_sensor_data)
+        tn.subscribe(JointTrajectory, 'velocity', raw=True)
+        procs.start('play', PWL_BAG + ['play', str(bag), '--clock', '100', '--wait-for',
+                                       'velocity'])
+        assert procs.wait('play', 30) == 0, procs.output('play')
+        time.sleep(0.2)
+        with tn.lock:
+            got = [c.clock.sec * NS + c.clock.nanosec for c in clock]
+    assert len(got) >= 40, got                       # ~1 s at 100 Hz (best effort: most)
+    assert got == sorted(got)                        # playback time never goes back
+    assert min(got) >= times[0] and max(got) <= times[-1]
+    assert max(got) - min(got) >= 0.8 * (times[-1] - times[0])
+
+
+def test_play_a_split_directory_bag(tmp_path):
+    from trajectory_msgs.msg import JointTrajectory
+    from pwl_identifier.bag import BagDirectoryWriter
+
+    src = tmp_path / 'b.mcap'
+    write_bag(src, n=600, spm=10, truth=False)
+    sent = [(lt, d) for tp, _ty, lt, d in iter_messages(src) if tp == '/velocity']
+    out = tmp_path / 'split'
+    with BagDirectoryWriter(out, max_bag_duration=0.2) as w:
+        for topic, ty, lt, d in iter_messages(src):
+            w.add_channel(topic, ty)
+            w.write(topic, d, lt)
+    assert len(w.files) == 3
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        got = tn.subscribe(JointTrajectory, 'velocity', raw=True)
+        procs.start('play', PWL_BAG + ['play', str(out), '--fast', '--topics', 'velocity'])
+        assert procs.wait('play', 30) == 0, procs.output('play')
+        assert TestNode.wait_for(lambda: len(got) >= len(sent), 10)
+        with tn.lock:
+            assert [bytes(m) for m in got] == [d for _lt, d in sent]

@@ -4,7 +4,7 @@ Subcommands::
 
     pwl_bag record OUT.mcap [TOPIC ...] [--chunk-size B] [--compression C] [--flush-period S]
                             [--storage-layout {file,dir}] [--max-bag-size B] [--max-bag-duration S]
-    pwl_bag play BAG [--rate R | --fast] [--loop] [--topics T ...]
+    pwl_bag play BAG [--rate R | --fast] [--loop] [--topics T ...] [--clock [HZ]]
     pwl_bag info BAG [--json]
 
 BAG is an ``.mcap`` file or a rosbag2 directory (``metadata.yaml`` + ``*.mcap``, split files
@@ -80,6 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help='seconds to wait for those subscribers (default 30)')
     pl.add_argument('--burst', type=int, default=None, metavar='N',
                     help='with --fast: messages between waits for acknowledgement (default 100)')
+    pl.add_argument('--clock', type=float, nargs='?', const=40.0, default=None, metavar='HZ',
+                    help='also publish /clock with the playback time, at HZ (default 40)')
     pl.add_argument('--max-rate', type=float, default=None, metavar='MSG_PER_S',
                     help='with --fast: most messages per second, all topics (default 2000)')
 
@@ -155,10 +157,12 @@ def _main(argv: list, stop) -> int:
                 raise BagError('--burst must be >= 1')
             if args.max_rate is not None and not args.max_rate >= 1:
                 raise BagError('--max-rate must be >= 1')
+            if args.clock is not None and not 0 < args.clock <= 1e4:
+                raise BagError('--clock must be in (0, 10000] Hz')
             return play_main(['pwl_bag'] + ros_args, bag=args.bag, rate=args.rate,
                              fast=args.fast or None, loop=args.loop or None, topics=args.topics,
                              wait_for=args.wait_for, wait_timeout=args.wait_timeout,
-                             burst=args.burst, max_rate=args.max_rate)
+                             burst=args.burst, max_rate=args.max_rate, clock=args.clock)
     except BagError as e:
         print(f'pwl_bag {args.command}: {e}', file=sys.stderr)
         return 2

@@ -21,6 +21,10 @@ Run: ``pwl_bag play BAG [--rate R | --fast] [--loop] [--topics ...]``.
   default 3 s heartbeat.
 - ``--wait-for TOPIC...``: wait for subscribers on these topics first (in any mode).
 - ``--loop`` replays until stopped (sample times then jump back; the identifier resets).
+- ``--clock [HZ]``: also publish ``/clock`` (``rosgraph_msgs/msg/Clock``, best effort, keep
+  last 1, as ``ros2 bag play --clock``) at HZ (default 40) with the playback time: the bag's log
+  time advancing at ``rate`` (with ``--fast``: the log time of the message just published).
+  Nodes started with ``use_sim_time:=true`` then run on the bag's time.
 - SIGINT/SIGTERM stop it cleanly.
 """
 from __future__ import annotations
@@ -37,6 +41,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 
 from .. import cdr
 from ..flow import PROGRESS_TOPIC, FlowControl
@@ -107,6 +112,12 @@ class BagPlayerNode(Node):
             self._wait_topics = [t for t in self._pubs
                                  if any(match_topic(t, s) for s in SAMPLE_TOPICS)]
         self.published = 0
+        self._clock_pub = None
+        self._clock_next = 0.0
+        if p['clock'] > 0:
+            self._clock_pub = self.create_publisher(Clock, '/clock', QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=1,
+                reliability=ReliabilityPolicy.BEST_EFFORT))
         self.get_logger().info(
             f"playing {self._count} messages of {p['bag']} on "
             f"{', '.join(sorted(self._pubs))} "
@@ -138,6 +149,9 @@ class BagPlayerNode(Node):
         self.declare_parameter('max_rate', 2000.0, desc(
             'With fast: most messages per second (all topics together).',
             floating_point_range=[FloatingPointRange(from_value=1.0, to_value=1e7)]))
+        self.declare_parameter('clock', 0.0, desc(
+            'Publish /clock (the playback time) at this frequency, Hz; 0: no clock.',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e4)]))
         self.declare_parameter('depth', 1000, desc(
             'Keep-last depth of every publisher.',
             integer_range=[IntegerRange(from_value=1, to_value=1_000_000, step=1)]))
@@ -150,7 +164,7 @@ class BagPlayerNode(Node):
 
         return {k: self.get_parameter(k).value for k in
                 ('bag', 'rate', 'fast', 'loop', 'wait_timeout', 'burst', 'max_rate',
-                 'depth')} | \
+                 'depth', 'clock')} | \
             {'topics': arr('topics'), 'wait_for': arr('wait_for')}
 
     def _qos(self, reader: BagReader, topic: str) -> QoSProfile:
@@ -168,14 +182,31 @@ class BagPlayerNode(Node):
                           else DurabilityPolicy.VOLATILE)
 
     # ------------------------------------------------------------------ playing
-    def _sleep_until(self, t: float) -> bool:
+    def _publish_clock(self, bag_ns: int) -> None:
+        now = time.monotonic()
+        if self._clock_pub is None or now < self._clock_next:
+            return
+        self._clock_next = now + 1.0 / self.settings['clock']
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(max(0, int(bag_ns)), 1_000_000_000)
+        self._clock_pub.publish(msg)
+
+    def _sleep_until(self, t: float, clock=None) -> bool:
+        """Sleep until monotonic ``t``; ``clock=(start, t0, rate)`` publishes /clock meanwhile."""
         while True:
             if not self.context.ok():
                 return False
-            d = t - time.monotonic()
+            now = time.monotonic()
+            if clock is not None:
+                start, t0, rate = clock
+                self._publish_clock(t0 + int((min(now, t) - start) * rate * 1e9))
+            d = t - now
             if d <= 0:
                 return True
-            time.sleep(min(d, 0.05))
+            step = min(d, 0.05)
+            if self._clock_pub is not None:
+                step = min(step, 1.0 / self.settings['clock'])
+            time.sleep(step)
 
     def _wait_subscribers(self) -> bool:
         deadline = time.monotonic() + self.settings['wait_timeout']
@@ -296,10 +327,12 @@ class BagPlayerNode(Node):
                     due = start + i * gap
                     if due - time.monotonic() > 0.002 and not self._sleep_until(due):
                         return self.published
-                elif not self._sleep_until(start + (lt - t0) * 1e-9 / rate):
+                elif not self._sleep_until(start + (lt - t0) * 1e-9 / rate,
+                                           clock=(start, t0, rate)):
                     return self.published
                 if not self.context.ok():
                     return self.published
+                self._publish_clock(lt)
                 self._pubs[topic].publish(data)
                 self.published += 1
                 since_ack += 1
