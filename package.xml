@@ -36,7 +36,6 @@
        mcap, which requires zstandard and lz4), and the tests use it as the independent reader. -->
   <exec_depend>mcap-ros2-support</exec_depend>
 
-  <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
