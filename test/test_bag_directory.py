@@ -127,3 +127,29 @@ def test_cli_tools_take_a_directory(split_bag, capsys):
     assert main(['info', str(split_bag)]) == 0
     out = capsys.readouterr().out
     assert 'sdof_split_2.mcap' in out and '/velocity' in out
+
+
+def test_an_unfinished_directory_is_not_read_short_and_recovers(tmp_path):
+    from pwl_identifier.bag.recover import recover
+    d = tmp_path / 'run'
+    w = split_copy(SDOF, d)
+    # as if killed while writing the last file: metadata.yaml lists only the first two
+    meta = yaml.safe_load((d / 'metadata.yaml').read_text())
+    info = meta['rosbag2_bagfile_information']
+    info['relative_file_paths'] = info['relative_file_paths'][:2]
+    info['files'] = info['files'][:2]
+    (d / 'metadata.yaml').write_text(yaml.safe_dump(meta))
+    last = Path(w.files[-1])
+    raw = last.read_bytes()
+    last.write_bytes(raw[:len(raw) // 2])
+    with pytest.raises(BagError, match='truncated'):           # never silently short
+        read_samples(d)
+    rep = recover(d, tmp_path / 'fixed')
+    assert not rep.was_complete
+    out = tmp_path / 'fixed'
+    assert sorted(p.name for p in out.glob('*.mcap')) == [f'fixed_{i}.mcap' for i in range(3)]
+    assert check_metadata_file(out / 'metadata.yaml') == []
+    got = list(iter_messages(out))
+    full = list(iter_messages(SDOF))
+    assert len(got) > 2 * len(full) // 3 and got == full[:len(got)]
+    assert rep.message_count == len(got)

@@ -93,8 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     rc = sub.add_parser('recover', help='salvage an unfinished (hard-killed) recording',
                         description='Copy every complete chunk of IN (possibly truncated) into '
                         'a new, complete bag OUT.')
-    rc.add_argument('input', metavar='IN.mcap')
-    rc.add_argument('output', metavar='OUT.mcap')
+    rc.add_argument('input', metavar='IN.mcap', help='an .mcap file or a rosbag2 directory')
+    rc.add_argument('output', metavar='OUT.mcap', help='the bag to write (a new directory for '
+                    'a directory input)')
     return p
 
 

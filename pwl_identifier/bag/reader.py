@@ -427,8 +427,9 @@ def bag_files(path) -> list[str]:
     """The MCAP files of a bag, in recording order.
 
     ``path`` is an ``.mcap`` file (itself), or a rosbag2 directory: the files its
-    ``metadata.yaml`` lists (``relative_file_paths``), else its ``*.mcap`` files ordered by the
-    split index rosbag2 appends (``name_0.mcap``, ``name_1.mcap``, ...).
+    ``metadata.yaml`` lists (``relative_file_paths``), then any other ``*.mcap`` file in it (an
+    unfinished recording's newest files, which its ``metadata.yaml`` may not list yet), ordered
+    by the split index rosbag2 appends (``name_0.mcap``, ``name_1.mcap``, ...).
 
     Raises
     ------
@@ -460,18 +461,21 @@ def bag_files(path) -> list[str]:
             if not os.path.exists(f):
                 raise BagError(f'{path}: file {r} listed in metadata.yaml is missing')
             files.append(f)
-        if files:
-            return files
-    names = [n for n in os.listdir(path) if n.endswith('.mcap')]
+    else:
+        files = []
+    listed = {os.path.realpath(f) for f in files}
+    names = [n for n in os.listdir(path) if n.endswith('.mcap')
+             and os.path.realpath(os.path.join(path, n)) not in listed]
 
     def key(n):
         m = _SPLIT_RE.search(n)
         return (int(m.group(1)) if m else -1, n)
 
-    if not names:
+    files += [os.path.join(path, n) for n in sorted(names, key=key)]
+    if not files:
         raise BagError(f'{path} is a directory without a rosbag2 bag (no metadata.yaml listing '
                        'files, no .mcap file)')
-    return [os.path.join(path, n) for n in sorted(names, key=key)]
+    return files
 
 
 class BagDirectoryReader:

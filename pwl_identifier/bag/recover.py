@@ -11,9 +11,12 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 
-from .format import BagError
+import yaml
+
+from .format import BagError, bag_metadata
 from .mcap_io import McapFile, read_loose_message, scan_chunk_messages
-from .writer import BagWriter
+from .reader import BagReader, bag_files
+from .writer import METADATA_FILE, BagWriter
 
 __all__ = ['RecoverReport', 'recover']
 
@@ -51,7 +54,9 @@ def recover(source, output, *, compression: str = 'zstd') -> RecoverReport:
     Parameters
     ----------
     source : str or os.PathLike
-        An MCAP file, possibly truncated.
+        An MCAP file, possibly truncated; or a rosbag2 directory (an unfinished recording's
+        newest file included): then each file is recovered into ``output``, a new directory
+        (``OUTPUT_0.mcap`` ...), with a ``metadata.yaml`` of what was kept.
     output : str or os.PathLike
         The bag to write (must differ from ``source``).
 
@@ -63,6 +68,8 @@ def recover(source, output, *, compression: str = 'zstd') -> RecoverReport:
     source, output = os.fspath(source), os.fspath(output)
     if os.path.exists(output) and os.path.exists(source) and os.path.samefile(source, output):
         raise BagError('recover: the output must not be the input file')
+    if os.path.isdir(source):
+        return _recover_directory(source, output, compression)
     f = McapFile(source, allow_truncated=True)
     c = f.contents
     rep = RecoverReport(source, output, was_complete=c.complete)
@@ -121,4 +128,43 @@ def recover(source, output, *, compression: str = 'zstd') -> RecoverReport:
                 topic_of(cid)
     finally:
         f.close()
+    return rep
+
+
+def _recover_directory(source: str, output: str, compression: str) -> RecoverReport:
+    files = bag_files(source)
+    output = os.path.abspath(output).rstrip(os.sep)
+    if os.path.exists(output) and (not os.path.isdir(output) or os.listdir(output)):
+        raise BagError(f'recover: {output} exists and is not an empty directory')
+    os.makedirs(output, exist_ok=True)
+    name = os.path.basename(output)
+    rep = RecoverReport(source, output, was_complete=True)
+    parts, topics = [], {}
+    for i, f in enumerate(files):
+        out = os.path.join(output, f'{name}_{i}.mcap')
+        r = recover(f, out, compression=compression)
+        rep.was_complete &= r.was_complete
+        rep.chunks_kept += r.chunks_kept
+        rep.chunks_dropped += r.chunks_dropped
+        rep.bytes_dropped += r.bytes_dropped
+        rep.problems += [f'{os.path.basename(f)}: {p}' for p in r.problems]
+        for t, n in r.messages.items():
+            rep.messages[t] = rep.messages.get(t, 0) + n
+        with BagReader(out) as b:
+            st = b.contents.statistics
+            counts = b.message_counts()
+            for cid, ch in b.channels.items():
+                t = topics.setdefault(ch.topic, {
+                    'name': ch.topic, 'type': b.type_of(cid),
+                    'offered_qos_profiles': ch.metadata.get('offered_qos_profiles', ''),
+                    'type_description_hash': ch.metadata.get('topic_type_hash', ''),
+                    'message_count': 0})
+                t['message_count'] += counts.get(ch.topic, 0)
+            n = int(st.message_count) if st else 0
+            parts.append({'path': os.path.basename(out), 'message_count': n,
+                          'start_ns': st.message_start_time if n else None,
+                          'end_ns': st.message_end_time if n else None})
+    with open(os.path.join(output, METADATA_FILE), 'w', encoding='utf-8') as f:
+        yaml.safe_dump({'rosbag2_bagfile_information': bag_metadata(parts, list(topics.values()))},
+                       f, sort_keys=False, default_flow_style=False)
     return rep
