@@ -2,7 +2,13 @@
 ``metadata.yaml``) checked field by field, types included, against rosbag2 0.26's version 9
 schema (:mod:`rosbag2_schema`, written down from rosbag2's ``yaml.hpp``, ``qos.cpp``,
 ``metadata_io.cpp`` and the MCAP storage plugin), for every way this package writes a bag.
+
+Where g++ and yaml-cpp are installed, ``rosbag2_decode.cpp`` (the same decoding with yaml-cpp,
+the library rosbag2 uses) must accept the same records and reject the pre-v9 string form with
+yaml-cpp's "bad conversion", as ``ros2 bag info`` did on the old bags.
 """
+import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -92,3 +98,68 @@ def test_pwl_simulate_bag_is_v9(tmp_path):
 def test_committed_bags_are_v9(bag):
     """The committed bags were made by scripts/make_bags.py (pwl_simulate, pwl_bag record)."""
     assert record_problems(bag) == []
+
+
+# --------------------------------------------------------------------------------------------
+# the same, decoded by yaml-cpp as rosbag2 does
+
+@pytest.fixture(scope='module')
+def rosbag2_decode(tmp_path_factory):
+    gxx = shutil.which('g++') or shutil.which('c++')
+    if gxx is None or not Path('/usr/include/yaml-cpp/yaml.h').exists():
+        pytest.skip('needs g++ and yaml-cpp (Debian: libyaml-cpp-dev)')
+    exe = tmp_path_factory.mktemp('decode') / 'rosbag2_decode'
+    out = subprocess.run([gxx, '-std=c++17', '-O1', '-o', str(exe),
+                          str(Path(__file__).parent / 'rosbag2_decode.cpp'), '-lyaml-cpp'],
+                         capture_output=True, text=True, timeout=300)
+    if out.returncode != 0:
+        pytest.skip(f'cannot build rosbag2_decode: {out.stderr[-500:]}')
+
+    def run(mode, text, tmp):
+        f = tmp / f'{mode}.yaml'
+        f.write_text(text)
+        r = subprocess.run([str(exe), mode, str(f)], capture_output=True, text=True, timeout=30)
+        return r.returncode, r.stdout.strip()
+    return run
+
+
+def serialized(path):
+    with open(path, 'rb') as f:
+        reader = make_reader(f)
+        rb = [m for m in reader.iter_metadata() if m.name == 'rosbag2']
+        qos = [c.metadata['offered_qos_profiles'] for c in reader.get_summary().channels.values()]
+    return rb[-1].metadata['serialized_metadata'], qos
+
+
+@pytest.mark.parametrize('bag', BAGS, ids=[b.stem for b in BAGS])
+def test_yaml_cpp_decodes_the_committed_bags(rosbag2_decode, bag, tmp_path):
+    text, qos = serialized(bag)
+    code, out = rosbag2_decode('record', text, tmp_path)
+    assert code == 0 and out.startswith('version 9'), out
+    for q in qos:
+        assert rosbag2_decode('qos', q, tmp_path)[0] == 0
+
+
+def test_yaml_cpp_rejects_the_pre_v9_string_as_rosbag2_did(rosbag2_decode, tmp_path):
+    write_bag(tmp_path / 'b.mcap', n=20)
+    meta = yaml.safe_load(serialized(tmp_path / 'b.mcap')[0])
+    for t in meta['topics_with_message_count']:
+        tm = t['topic_metadata']
+        tm['offered_qos_profiles'] = yaml.safe_dump(tm['offered_qos_profiles'])
+    code, out = rosbag2_decode('record', yaml.safe_dump(meta, sort_keys=False), tmp_path)
+    assert code == 1 and 'bad conversion' in out, out
+    meta['version'] = 8                  # the string form is right for version 8
+    code, out = rosbag2_decode('record', yaml.safe_dump(meta, sort_keys=False), tmp_path)
+    assert code == 0, out
+
+
+def test_yaml_cpp_decodes_a_split_directory_metadata_yaml(rosbag2_decode, tmp_path):
+    from pwl_identifier.bag import BagDirectoryWriter, iter_messages
+    src = tmp_path / 'b.mcap'
+    write_bag(src, n=300)
+    with BagDirectoryWriter(tmp_path / 'd', max_bag_duration=0.1) as w:
+        for topic, ty, lt, d in iter_messages(src):
+            w.add_channel(topic, ty)
+            w.write(topic, d, lt)
+    code, out = rosbag2_decode('file', (tmp_path / 'd' / 'metadata.yaml').read_text(), tmp_path)
+    assert code == 0 and f'{len(w.files)} files' in out and len(w.files) == 3, out
