@@ -11,12 +11,10 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 
-import yaml
-
 from .format import BagError, bag_metadata
 from .mcap_io import McapFile, read_loose_message, scan_chunk_messages
 from .reader import BagReader, bag_files
-from .writer import METADATA_FILE, BagWriter
+from .writer import BagWriter, write_metadata_file
 
 __all__ = ['RecoverReport', 'recover']
 
@@ -164,7 +162,5 @@ def _recover_directory(source: str, output: str, compression: str) -> RecoverRep
             parts.append({'path': os.path.basename(out), 'message_count': n,
                           'start_ns': st.message_start_time if n else None,
                           'end_ns': st.message_end_time if n else None})
-    with open(os.path.join(output, METADATA_FILE), 'w', encoding='utf-8') as f:
-        yaml.safe_dump({'rosbag2_bagfile_information': bag_metadata(parts, list(topics.values()))},
-                       f, sort_keys=False, default_flow_style=False)
+    write_metadata_file(output, bag_metadata(parts, list(topics.values())))
     return rep

@@ -11,7 +11,7 @@ import yaml
 from .format import (MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING, BagError, bag_metadata,
                      bag_metadata_yaml, message_definition, offered_qos_yaml, type_hash)
 
-__all__ = ['BagWriter', 'BagDirectoryWriter', 'METADATA_FILE']
+__all__ = ['BagWriter', 'BagDirectoryWriter', 'METADATA_FILE', 'write_metadata_file']
 
 #: The metadata file of a rosbag2 directory bag.
 METADATA_FILE = 'metadata.yaml'
@@ -20,7 +20,46 @@ _COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE, None: CompressionType.NONE, '': CompressionType.NONE}
 
 
-class BagWriter:
+def write_metadata_file(directory, metadata: dict) -> None:
+    """Write ``directory/metadata.yaml`` (``BagMetadata`` under ``rosbag2_bagfile_information``,
+    as rosbag2's ``MetadataIo`` does), atomically."""
+    text = yaml.safe_dump({'rosbag2_bagfile_information': metadata}, sort_keys=False,
+                          default_flow_style=False)
+    tmp = os.path.join(directory, METADATA_FILE + '.tmp')
+    with open(tmp, 'w', encoding='utf-8') as f:
+        f.write(text)
+    os.replace(tmp, os.path.join(directory, METADATA_FILE))
+
+
+class _Closing:
+    """Context manager; :meth:`close` at exit and, failing that, when garbage collected (never
+    leave a half-written summary behind silently: finish what we have)."""
+
+    path: str
+    _closed: bool
+
+    def close(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def _check_open(self):
+        if self._closed:
+            raise BagError(f'{self.path} is already closed')
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        try:
+            if not getattr(self, '_closed', True):
+                self.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+class BagWriter(_Closing):
     """A rosbag2-compatible MCAP writer (context manager).
 
     Parameters
@@ -189,26 +228,8 @@ class BagWriter:
                                  self._start or 0, self._end or 0, self._count)
         return {'serialized_metadata': text, 'ROS_DISTRO': 'jazzy'}
 
-    def _check_open(self):
-        if self._closed:
-            raise BagError(f'{self.path} is already closed')
 
-    def __enter__(self) -> 'BagWriter':
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def __del__(self):
-        # never leave a half-written summary behind silently: finish what we have
-        try:
-            if not self._closed:
-                self.close()
-        except Exception:  # noqa: BLE001
-            pass
-
-
-class BagDirectoryWriter:
+class BagDirectoryWriter(_Closing):
     """A rosbag2 directory bag: ``PATH/metadata.yaml`` and ``PATH/NAME_0.mcap``, ``NAME_1.mcap``...
 
     What ``ros2 bag record -s mcap`` makes (``NAME`` is the directory's name); each file is a
@@ -331,29 +352,7 @@ class BagDirectoryWriter:
             self._writer.add_channel(topic, type_name, qos, definition=definition)
 
     def _write_metadata(self):
-        text = yaml.safe_dump({'rosbag2_bagfile_information': self.metadata()},
-                              sort_keys=False, default_flow_style=False)
-        tmp = os.path.join(self.path, METADATA_FILE + '.tmp')
-        with open(tmp, 'w', encoding='utf-8') as f:
-            f.write(text)
-        os.replace(tmp, os.path.join(self.path, METADATA_FILE))
-
-    def _check_open(self):
-        if self._closed:
-            raise BagError(f'{self.path} is already closed')
-
-    def __enter__(self) -> 'BagDirectoryWriter':
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def __del__(self):
-        try:
-            if not self._closed:
-                self.close()
-        except Exception:  # noqa: BLE001
-            pass
+        write_metadata_file(self.path, self.metadata())
 
 
 class _DirectFile:
