@@ -207,6 +207,7 @@ class PwlIdentifierNode(Node):
             event_callbacks=SubscriptionEventCallbacks(
                 incompatible_qos=partial(self._on_incompatible_qos, ch)))
             for ch in self.aligner.channels]
+        self._sub_of = dict(zip(self.aligner.channels, self._subs))
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
         self._estimate_pub = self.create_publisher(
             JointState, '~/estimate',
@@ -388,9 +389,10 @@ class PwlIdentifierNode(Node):
         out = []
         for ch, (n, policy, rx) in self._qos_incompatible.items():
             if self._last_rx.get(ch) == rx:
+                asked = self._sub_of[ch].qos_profile.reliability.name.lower()
                 out.append(('qos', f'{ch}: {n} publisher(s) offer an incompatible {policy} '
-                            f"(this node requests {self.settings['reliability']}; set the "
-                            "parameter 'reliability' or qos_overrides)"))
+                            f"(this node requests {asked}; set the parameter 'reliability' or "
+                            'qos_overrides)'))
         return out
 
     # ------------------------------------------------------------------ samples
