@@ -443,8 +443,9 @@ def bag_files(path) -> list[str]:
     if os.path.exists(meta):
         import yaml
         try:
-            with open(meta, encoding='utf-8') as f:
-                info = yaml.safe_load(f)['rosbag2_bagfile_information']
+            with open(meta, encoding='utf-8') as f:     # libyaml's loader when present
+                info = yaml.load(f, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))[
+                    'rosbag2_bagfile_information']
             rel = [str(r) for r in info['relative_file_paths']]
             storage = str(info.get('storage_identifier', 'mcap'))
         except (OSError, yaml.YAMLError, TypeError, KeyError) as e:
