@@ -285,3 +285,31 @@ def test_play_a_split_directory_bag(tmp_path):
         assert TestNode.wait_for(lambda: len(got) >= len(sent), 10)
         with tn.lock:
             assert [bytes(m) for m in got] == [d for _lt, d in sent]
+
+
+def test_play_clock_drives_an_identifier_on_sim_time():
+    """pwl_bag play --clock into pwl_identifier_node with use_sim_time: its /diagnostics are
+    stamped (and its timer runs) on the bag's time, 0..4 s, not the wall clock."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from ros_helpers import ROOT, node_command
+
+    bag = ROOT / 'bags' / 'sdof_paper.mcap'
+    end = max(lt for _tp, _ty, lt, _d in iter_messages(bag))
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        diag = tn.subscribe(DiagnosticArray, '/diagnostics')
+        est = tn.subscribe(JointState, '/pwl_identifier_node/estimate', raw=True)
+        procs.start('id', node_command('pwl_identifier.identifier_node',
+                                       params='config/sdof_paper.yaml', use_sim_time=True,
+                                       diagnostics_period=0.25))
+        assert tn.wait_matched('/pwl_identifier_node/estimate', 20), procs.output('id')
+        procs.start('play', PWL_BAG + ['play', str(bag), '--clock', '200', '--rate', '4',
+                                       '--wait-for', 'acceleration', 'velocity',
+                                       'displacement', 'force'])
+        assert procs.wait('play', 60) == 0, procs.output('play')
+        assert TestNode.wait_for(lambda: len(est) >= 5, 10), procs.output('id')
+        with tn.lock:
+            stamps = [d.header.stamp.sec * NS + d.header.stamp.nanosec for d in diag
+                      if any(s.name.startswith('pwl_identifier_node') for s in d.status)]
+    assert len(stamps) >= 4, stamps                  # the 0.25 s timer ran on the bag's clock
+    assert all(0 < s <= end for s in stamps), (stamps, end)
