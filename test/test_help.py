@@ -13,7 +13,7 @@ SCRIPTS = dict(re.findall(r"'(\w+) = ([\w.]+):main'", (ROOT / 'setup.py').read_t
 
 def test_every_console_script_is_listed():
     assert set(SCRIPTS) == {'pwl_identifier_node', 'pwl_sim_node', 'pwl_simulate',
-                            'pwl_identify', 'pwl_bag', 'pwl_demo'}
+                            'pwl_identify', 'pwl_fleet', 'pwl_bag', 'pwl_demo'}
 
 
 @pytest.mark.parametrize('name', sorted(SCRIPTS))

@@ -14,6 +14,10 @@ THIRD_PARTY = {
     'mcap': ('mcap', 'mcap-ros2-support'), 'zstandard': ('zstandard', 'mcap-ros2-support'),
     'lz4': ('lz4', 'mcap-ros2-support'),
 }
+#: optional imports (guarded; a warning or a clear error without them): module -> setup.py
+#: extra or requirement. rosdep has no key for them, so they are not in package.xml.
+OPTIONAL = {'threadpoolctl': 'threadpoolctl', 'dask': 'dask[distributed]',
+            'distributed': 'dask[distributed]'}
 #: ROS packages from the ROS install (their own package names in package.xml)
 ROS = {'rclpy', 'ament_index_python', 'builtin_interfaces', 'std_msgs', 'sensor_msgs',
        'trajectory_msgs', 'diagnostic_msgs', 'rcl_interfaces', 'std_srvs', 'rosgraph_msgs',
@@ -36,13 +40,15 @@ def test_runtime_imports_are_declared():
     code = [*(ROOT / 'pwl_identifier').rglob('*.py'), *(ROOT / 'pwl_sim').rglob('*.py'),
             *(ROOT / 'launch').glob('*.py')]
     mods = imported(code)
-    unknown = mods - set(THIRD_PARTY) - ROS
+    unknown = mods - set(THIRD_PARTY) - ROS - set(OPTIONAL)
     assert not unknown, f'imported but not classified here: {unknown}'
     xml = (ROOT / 'package.xml').read_text()
     exec_deps = set(re.findall(r'<exec_depend>([^<]+)</exec_depend>', xml))
     setup = (ROOT / 'setup.py').read_text()
     install = setup[setup.index('install_requires'):setup.index('extras_require')]
-    for m in mods:
+    for m in mods & set(OPTIONAL):
+        assert f"'{OPTIONAL[m]}'" in setup, m
+    for m in mods - set(OPTIONAL):
         if m in ROS:
             assert m in exec_deps, m
         else:
