@@ -20,10 +20,12 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from pwl_identifier import cdr
-from pwl_identifier.bag import SAMPLE_TOPICS, iter_messages
+from pwl_identifier.bag import SAMPLE_TOPICS, iter_messages, read_samples
 from pwl_identifier.bag.recover import recover
 from ros_helpers import PYTHON, RosProcesses, TestNode, free_domain_id
+from rosbag2_schema import check_metadata_file
 from test_bag_format import write_bag
+from test_bag_rosbag2 import record_problems
 
 pytestmark = pytest.mark.ros
 
@@ -117,6 +119,38 @@ def test_record_live_graph_round_trip(tmp_path, sig):
     qos = {c.topic: c.metadata['offered_qos_profiles'] for c in summary.channels.values()}
     assert 'durability: transient_local' in qos['/pwl_sim_node/truth']
     assert 'durability: volatile' in qos['/velocity']
+    assert record_problems(out) == []              # rosbag2 Jazzy's v9 metadata schema
+
+
+def test_record_a_split_rosbag2_directory(tmp_path):
+    out = tmp_path / 'run'
+    msgs = sample_messages(30, dofs=('x1',), forced=('x1',))
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        pubs = sample_publishers(tn)
+        proc = procs.start('rec', PWL_BAG + ['record', str(out), *SAMPLE_TOPICS,
+                                             '--storage-layout', 'dir',
+                                             '--max-bag-duration', '0.4',
+                                             '--flush-period', '0.1'])
+        wait_matched(list(pubs.values()))
+        for j, (topic, data, _t, _v) in enumerate(msgs):
+            pubs[topic].publish(data)
+            if j % 4 == 3:
+                time.sleep(0.03)         # ~1 s of recording: at least 2 files
+        for p in pubs.values():
+            assert p.wait_for_all_acked()
+        time.sleep(0.3)
+        os.killpg(proc.pid, signal.SIGINT)
+        assert procs.wait('rec', 15) == 0, procs.output('rec')
+    files = sorted(p.name for p in out.glob('*.mcap'))
+    assert len(files) >= 2 and files[0] == 'run_0.mcap', files
+    assert check_metadata_file(out / 'metadata.yaml') == []
+    for f in files:
+        assert record_problems(out / f) == []
+    s = read_samples(out, truth=False)
+    for topic in SAMPLE_TOPICS:
+        expect = [m for m in msgs if m[0] == topic]
+        assert np.array_equal(s[topic].times_ns, np.concatenate([m[2] for m in expect]))
+        assert np.array_equal(s[topic].values, np.concatenate([m[3] for m in expect]))
 
 
 def test_hard_killed_recording_is_recovered(tmp_path):
@@ -206,3 +240,76 @@ def test_play_loop_until_stopped(tmp_path):
         with tn.lock:
             first = [bytes(m) for m in got[:3 * len(sent)]]
     assert first == sent * 3                              # the same bytes, loop after loop
+
+
+def test_play_clock_publishes_the_bag_time(tmp_path):
+    from rclpy.qos import qos_profile_sensor_data
+    from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import JointTrajectory
+
+    bag = tmp_path / 'b.mcap'
+    write_bag(bag, n=1000, spm=10, truth=False)       # log times 0 .. 0.99 s
+    times = [lt for _tp, _ty, lt, _d in iter_messages(bag)]
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        clock = tn.subscribe(Clock, '/clock', qos_profile_sensor_data)
+        tn.subscribe(JointTrajectory, 'velocity', raw=True)
+        procs.start('play', PWL_BAG + ['play', str(bag), '--clock', '100', '--wait-for',
+                                       'velocity'])
+        assert procs.wait('play', 30) == 0, procs.output('play')
+        time.sleep(0.2)
+        with tn.lock:
+            got = [c.clock.sec * NS + c.clock.nanosec for c in clock]
+    assert len(got) >= 40, got                       # ~1 s at 100 Hz (best effort: most)
+    assert got == sorted(got)                        # playback time never goes back
+    assert min(got) >= times[0] and max(got) <= times[-1]
+    assert max(got) - min(got) >= 0.8 * (times[-1] - times[0])
+
+
+def test_play_a_split_directory_bag(tmp_path):
+    from trajectory_msgs.msg import JointTrajectory
+    from pwl_identifier.bag import BagDirectoryWriter
+
+    src = tmp_path / 'b.mcap'
+    write_bag(src, n=600, spm=10, truth=False)
+    sent = [(lt, d) for tp, _ty, lt, d in iter_messages(src) if tp == '/velocity']
+    out = tmp_path / 'split'
+    with BagDirectoryWriter(out, max_bag_duration=0.2) as w:
+        for topic, ty, lt, d in iter_messages(src):
+            w.add_channel(topic, ty)
+            w.write(topic, d, lt)
+    assert len(w.files) == 3
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        got = tn.subscribe(JointTrajectory, 'velocity', raw=True)
+        procs.start('play', PWL_BAG + ['play', str(out), '--fast', '--topics', 'velocity'])
+        assert procs.wait('play', 30) == 0, procs.output('play')
+        assert TestNode.wait_for(lambda: len(got) >= len(sent), 10)
+        with tn.lock:
+            assert [bytes(m) for m in got] == [d for _lt, d in sent]
+
+
+def test_play_clock_drives_an_identifier_on_sim_time():
+    """pwl_bag play --clock into pwl_identifier_node with use_sim_time: its /diagnostics are
+    stamped (and its timer runs) on the bag's time, 0..4 s, not the wall clock."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from ros_helpers import ROOT, node_command
+
+    bag = ROOT / 'bags' / 'sdof_paper.mcap'
+    end = max(lt for _tp, _ty, lt, _d in iter_messages(bag))
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
+        diag = tn.subscribe(DiagnosticArray, '/diagnostics')
+        est = tn.subscribe(JointState, '/pwl_identifier_node/estimate', raw=True)
+        procs.start('id', node_command('pwl_identifier.identifier_node',
+                                       params='config/sdof_paper.yaml', use_sim_time=True,
+                                       diagnostics_period=0.25))
+        assert tn.wait_matched('/pwl_identifier_node/estimate', 20), procs.output('id')
+        procs.start('play', PWL_BAG + ['play', str(bag), '--clock', '200', '--rate', '4',
+                                       '--wait-for', 'acceleration', 'velocity',
+                                       'displacement', 'force'])
+        assert procs.wait('play', 60) == 0, procs.output('play')
+        assert TestNode.wait_for(lambda: len(est) >= 5, 10), procs.output('id')
+        with tn.lock:
+            stamps = [d.header.stamp.sec * NS + d.header.stamp.nanosec for d in diag
+                      if any(s.name.startswith('pwl_identifier_node') for s in d.status)]
+    assert len(stamps) >= 4, stamps                  # the 0.25 s timer ran on the bag's clock
+    assert all(0 < s <= end for s in stamps), (stamps, end)
