@@ -145,6 +145,8 @@ class RK4Integrator:
         # many DOFs: a located step's RK4 stages are computed directly rather than from a
         # per-region polynomial form, whose build then dominates (regions change too often)
         self._direct = n >= _DIRECT_STEP_DOFS
+        # ... and the composite check uses the Hermite cubics' control values (see _hull_rows)
+        self._hull = self._direct and self.locate_knots
         self._pwl_idx = np.flatnonzero(model.pwl)
         self._Bp = model.B[self._pwl_idx]
         self._xs_p = model.xs[self._pwl_idx]
@@ -304,6 +306,59 @@ class RK4Integrator:
             Y[:, 0] += c1
             Y[:, 1 + N + 2 * j * nf:1 + N + (2 * j + 3) * nf] += Gam
             Y += Ys[j]
+        if self._hull:
+            C, cut, row_sub, row_first = self._hull_rows(Ys, R, nr)
+        else:
+            C, (cut, row_sub, row_first) = self._stage_rows(Ys, A, g, R, nr)
+        # the composite check keeps a margin (GRAZE_MARGIN xs) from the knots: a stage point that
+        # close sends the interval to the substep-wise path, whose Hermite check also sees
+        # excursions past a knot *between* stage points (a graze), which RK4's stages can miss
+        margin = GRAZE_MARGIN * np.abs(bnd) if self.locate_knots else 0.0
+        reps = C.shape[0] // max(nr, 1)
+        b = np.broadcast_to(bnd - margin, (reps, nr)).ravel()
+        band = np.broadcast_to(_RECHECK_BAND * np.abs(bnd), (reps, nr)).ravel()
+        return _RegionMaps(Wst=np.ascontiguousarray(Ys[S]), Ys=Ys,
+                           C=C, Ct=np.ascontiguousarray(C.T), b=b, b_lo=b - band,
+                           b_hi=(b + band).tolist(), cut=cut,
+                           row_sub=row_sub, row_first=row_first, sign=sel_sign, bnd=bounds,
+                           # slack of each bound: crossings by less than this are none (m)
+                           tol=[1e-10 * max(abs(x), 1e-300) for x in bounds],
+                           band=[_START_BAND * abs(x) for x in bounds],
+                           F3=F3, flip_link=sel_rows,
+                           flip_to=flip_to, region=tuple(key), nr=nr, A=A, g=g,
+                           nbytes=Ys.nbytes + 2 * C.nbytes + 3 * b.nbytes
+                           + (0 if F3 is None else F3.nbytes))
+
+    def _hull_rows(self, Ys, R, nr):
+        """Check rows from the Hermite cubics' Bezier control values (many DOFs, knots
+        located): per substep ``j`` and bound, ``R x_j``, ``R (x_j + h/3 v_j)`` and
+        ``R (x_{j+1} - h/3 v_{j+1})`` (``x`` and ``v`` the substep states' halves), then the
+        end state's ``R x_S``. The cubic of every bound over every substep lies within its
+        control values, so a clear check means that :meth:`_first_crossing` finds no crossing
+        in any substep (the only test a located step applies): no stage points to build."""
+        S, n, nz, h = self.S, self.n, self.nz, self.h
+        key = ('hull', nr)
+        rows = self._row_info.get(key)
+        if rows is None:
+            rows = self._row_info[key] = (
+                [3 * nr * j + nr for j in range(S + 1)],
+                [j for j in range(S) for _ in range(3 * nr)] + [S] * nr,
+                ([True] * nr + [False] * (2 * nr)) * S + [True] * nr)
+        X = np.empty((3 * S + 1, n, nz))
+        Z = X[:3 * S].reshape(S, 3, n, nz)
+        Z[:, 0] = Ys[:S, :n]
+        np.multiply(Ys[:S, n:], h / 3.0, out=Z[:, 1])
+        Z[:, 1] += Ys[:S, :n]
+        np.multiply(Ys[1:, n:], -h / 3.0, out=Z[:, 2])
+        Z[:, 2] += Ys[1:, :n]
+        X[3 * S] = Ys[S, :n]
+        # one product: (nr, n) @ (n, (3S + 1) nz), rows back in the order substep, value, bound
+        C = np.dot(R, X.transpose(1, 0, 2).reshape(n, -1)).reshape(nr, 3 * S + 1, nz)
+        return np.ascontiguousarray(C.transpose(1, 0, 2)).reshape(-1, nz), *rows
+
+    def _stage_rows(self, Ys, A, g, R, nr):
+        """Check rows from every substep's four RK4 stage points (the default)."""
+        S, n, nz, h = self.S, self.n, self.nz, self.h
         # every substep's stage points (x rows only: the x rows of A P are P's v rows, and the
         # force and g act on the v rows only)
         Y0 = Ys[:S]
@@ -328,24 +383,7 @@ class RK4Integrator:
                 [4 * nr * j + nr for j in range(S + 1)],
                 [j for j in range(S) for _ in range(4 * nr)] + [S] * nr,
                 ([True] * nr + [False] * (3 * nr)) * S + [True] * nr)
-        cut, row_sub, row_first = rows
-        # the composite check keeps a margin (GRAZE_MARGIN xs) from the knots: a stage point that
-        # close sends the interval to the substep-wise path, whose Hermite check also sees
-        # excursions past a knot *between* stage points (a graze), which RK4's stages can miss
-        margin = GRAZE_MARGIN * np.abs(bnd) if self.locate_knots else 0.0
-        b = np.broadcast_to(bnd - margin, (4 * S + 1, nr)).ravel()
-        band = np.broadcast_to(_RECHECK_BAND * np.abs(bnd), (4 * S + 1, nr)).ravel()
-        return _RegionMaps(Wst=np.ascontiguousarray(Ys[S]), Ys=Ys,
-                           C=C, Ct=np.ascontiguousarray(C.T), b=b, b_lo=b - band,
-                           b_hi=(b + band).tolist(), cut=cut,
-                           row_sub=row_sub, row_first=row_first, sign=sel_sign, bnd=bounds,
-                           # slack of each bound: crossings by less than this are none (m)
-                           tol=[1e-10 * max(abs(x), 1e-300) for x in bounds],
-                           band=[_START_BAND * abs(x) for x in bounds],
-                           F3=F3, flip_link=sel_rows,
-                           flip_to=flip_to, region=tuple(key), nr=nr, A=A, g=g,
-                           nbytes=Ys.nbytes + 2 * C.nbytes + 3 * b.nbytes
-                           + (0 if F3 is None else F3.nbytes))
+        return C, rows
 
     # ------------------------------------------------------------------ explicit step
     def _accel(self, x, v, u):
