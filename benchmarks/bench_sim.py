@@ -156,8 +156,9 @@ def dof_scaling(repeat, dofs=(1, 3, 10, 20), duration=2.0, rate=1000.0):
         el, best, _ = timed(run, repeat)
         integ = holder['s']._integ
         print(f'  {n:3d} DOFs: {duration / el:7.1f}x real time (median {el:.3f} s, best '
-              f'{best:.3f} s), {integ.regions_built} region maps built '
-              f'({integ.regions_built / duration:.0f} per simulated s)')
+              f'{best:.3f} s), {integ.regions_built} regions\' composite maps and '
+              f'{integ.fields_built} fields built ({integ.fields_built / duration:.0f} per '
+              'simulated s)')
 
 
 def convergence():

@@ -77,8 +77,14 @@ _START_BAND = 1e-6
 _P_TAU, _P_T = 6, 3
 #: From this many DOFs on, knot-located steps use RK4's stages instead of a polynomial form.
 _DIRECT_STEP_DOFS = 6
+#: From _DIRECT_STEP_DOFS DOFs on, a region's composite maps are built only once the motion has
+#: spent this many sample intervals in it, stepped substep by substep (see _step_fields).
+_COMPOSITE_AFTER = 10
 #: Memory the kept regions' maps may hold together (see RK4Integrator, max_cache_bytes).
 _MAX_CACHE_BYTES = 64 * 2**20
+#: Memory the kept regions' fields (see _field) may hold together: fixed, since which path an
+#: interval takes depends on them (the composite maps' cache is speed only).
+_MAX_FIELD_BYTES = 32 * 2**20
 
 
 class _RegionMaps:
@@ -99,7 +105,7 @@ class _RegionMaps:
 
     __slots__ = ('Wst', 'Ys', 'C', 'Ct', 'b', 'b_lo', 'b_hi', 'cut', 'row_sub',
                  'row_first', 'sign', 'bnd', 'tol', 'band', 'F3', 'flip_link', 'flip_to',
-                 'region', 'nr', 'A', 'g', 'nbytes')
+                 'region', 'nr', 'A', 'g', 'nbytes', 'Wh', 'lim', 'stepped')
 
     def __init__(self, **kw):
         for k, v in kw.items():
@@ -142,6 +148,8 @@ class RK4Integrator:
         self._max_bytes = _MAX_CACHE_BYTES if max_cache_bytes is None else int(max_cache_bytes)
         self._cache_bytes = 0
         self._maps: OrderedDict[tuple, _RegionMaps] = OrderedDict()
+        self._fields: OrderedDict[tuple, _RegionMaps] = OrderedDict()
+        self._field_bytes = 0
         # many DOFs: a located step's RK4 stages are computed directly rather than from a
         # per-region polynomial form, whose build then dominates (regions change too often)
         self._direct = n >= _DIRECT_STEP_DOFS
@@ -185,7 +193,9 @@ class RK4Integrator:
         self._zr[0] = 1.0
         self._w = np.zeros(1 + n2 + 3 * nf)
         self._w[0] = 1.0
+        self._ws = self._w.copy()           # the substep-wise path's [1, y, u0, uh, u1]
         self.regions_built = 0
+        self.fields_built = 0
 
     # ------------------------------------------------------------------ regions
     def region_of(self, x) -> np.ndarray:
@@ -211,8 +221,66 @@ class RK4Integrator:
             self._cache_bytes -= self._maps.popitem(last=False)[1].nbytes
         return maps
 
-    def _build(self, key: tuple) -> _RegionMaps:
-        mdl, n, nf, S, h, nz = self.model, self.n, self.nf, self.S, self.h, self.nz
+    def _field(self, key: tuple) -> _RegionMaps:
+        """A region's field and one-substep map (many DOFs, knots located): cheap to build, no
+        composite maps (see _step_fields); least recently used dropped past
+        ``_MAX_FIELD_BYTES``. Its ``stepped`` counts the intervals stepped in the region."""
+        fld = self._fields.get(key)
+        if fld is not None:
+            self._fields.move_to_end(key)
+            return fld
+        fld = self._build_field(key)
+        self.fields_built += 1
+        self._fields[key] = fld
+        self._field_bytes += fld.nbytes
+        while len(self._fields) > 1 and self._field_bytes > _MAX_FIELD_BYTES:
+            self._field_bytes -= self._fields.popitem(last=False)[1].nbytes
+        return fld
+
+    def _build_field(self, key: tuple) -> _RegionMaps:
+        """The region's field ``A, g``, its bounds (as _build) and ``Wh``: from ``w = [1, y, u0,
+        uh, u1]``, one RK4 substep's end state ``y1`` and the Bezier control values of every
+        bound's cubic Hermite over the substep (``R x0``, ``R (x0 + h/3 v0)``, ``R (x1 - h/3
+        v1)``, ``R x1``), to compare with ``lim`` (the bounds less GRAZE_MARGIN, as in the
+        composite check)."""
+        n, nf, h, N = self.n, self.nf, self.h, self.n_state
+        A, g = self._field_of(key)
+        sel_rows, sel_sign, bounds, flip_to = self._bounds_of(key)
+        nr = len(bounds)
+        R = np.asarray(sel_sign)[:, None] * self._Bp[np.asarray(sel_rows, dtype=int)] \
+            if nr else np.zeros((0, n))
+        bnd = np.asarray(bounds, float)
+        M = 1 + N + 3 * nf
+        W = np.zeros((N, M))
+        W[:, 1:1 + N] = np.eye(N)
+        E = np.zeros((3, N, M))
+        E[:, :, 0] = g
+        for i in range(3):
+            E[i, :, 1 + N + i * nf:1 + N + (i + 1) * nf] = self._G
+        k1 = A @ W + E[0]
+        k2 = A @ (W + (0.5 * h) * k1) + E[1]
+        k3 = A @ (W + (0.5 * h) * k2) + E[1]
+        k4 = A @ (W + h * k3) + E[2]
+        W1 = W + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        Wh = np.empty((N + 4 * nr, M))
+        Wh[:N] = W1
+        Rx = R @ W[:n]
+        Rv = R @ W[n:]
+        Wh[N:N + nr] = Rx
+        Wh[N + nr:N + 2 * nr] = Rx + (h / 3.0) * Rv
+        Rx1 = R @ W1[:n]
+        Wh[N + 3 * nr:] = Rx1
+        Wh[N + 2 * nr:N + 3 * nr] = Rx1 - (h / 3.0) * (R @ W1[n:])
+        lim = np.tile(bnd - GRAZE_MARGIN * np.abs(bnd), 4)
+        return _RegionMaps(Wh=Wh, lim=lim, stepped=0, sign=sel_sign, bnd=bounds,
+                           tol=[1e-10 * max(abs(x), 1e-300) for x in bounds],
+                           band=[_START_BAND * abs(x) for x in bounds],
+                           F3=None, flip_link=sel_rows, flip_to=flip_to, region=tuple(key),
+                           nr=nr, A=A, g=g, nbytes=Wh.nbytes + A.nbytes + lim.nbytes)
+
+    def _field_of(self, key):
+        """The region's field ``y' = A y + g + G u`` (A, g)."""
+        mdl, n = self.model, self.n
         N = 2 * n
         r = np.array(key, dtype=np.int8)
         # spring of every link in this region: f = kr * delta + br
@@ -229,12 +297,14 @@ class RK4Integrator:
         A[n:, n:] = -self._minv[:, None] * self._C_mat
         g = np.zeros(N)
         g[n:] = -self._minv * (mdl.B.T @ br)
+        return A, g
 
-        # constraint rows of one stage point P (2n x nz): rows @ P[:n] <= bounds
-        # crossing a row's bound moves link sel_rows[i] to branch flip_to[i]
+    def _bounds_of(self, key):
+        """The region's bounds: link, sign, limit and the branch a crossing leads to (lists;
+        ``sign * delta <= limit`` inside)."""
         sel_rows, sel_sign, bounds, flip_to = [], [], [], []
         for j, reg in enumerate(key):
-            xs = float(self._xs_p[j])
+            xs = self._xs_list[j]
             if reg == 0:
                 sel_rows += [j, j]
                 sel_sign += [1.0, -1.0]
@@ -245,6 +315,15 @@ class RK4Integrator:
                 sel_sign.append(-float(reg))
                 bounds.append(-xs)
                 flip_to.append(0)
+        return sel_rows, sel_sign, bounds, flip_to
+
+    def _build(self, key: tuple) -> _RegionMaps:
+        n, nf, S, h, nz = self.n, self.nf, self.S, self.h, self.nz
+        N = 2 * n
+        A, g = self._field_of(key)
+        # constraint rows of one stage point P (2n x nz): rows @ P[:n] <= bounds
+        # crossing a row's bound moves link sel_rows[i] to branch flip_to[i]
+        sel_rows, sel_sign, bounds, flip_to = self._bounds_of(key)
         R = np.asarray(sel_sign)[:, None] * self._Bp[np.asarray(sel_rows, dtype=int)] \
             if sel_rows else np.zeros((0, n))
         bnd = np.asarray(bounds, float)
@@ -431,6 +510,28 @@ class RK4Integrator:
         return y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
 
     # ------------------------------------------------------------------ stepping
+    def _step_fields(self, key, y, U, m):
+        """``m`` substeps one by one on the regions' fields (many DOFs, knots located; see
+        _build_field), from ``y`` in region ``key`` with the forces ``U`` (the first substep's
+        ``u0, uh, u1`` first, fine-grid points shared): one product per substep gives its end
+        state and its bounds' Bezier control values; where one is near or past its bound, the
+        substep is a located step. Returns the state and the region it ends in."""
+        N, nf = self.n_state, self.nf
+        w, dot = self._ws, np.dot
+        fld = self._field(key)
+        for i in range(m):
+            w[1:1 + N] = y
+            u = U[2 * i * nf:(2 * i + 3) * nf]
+            w[1 + N:] = u
+            o = dot(fld.Wh, w)
+            if fld.nr and (o[N:] > fld.lim).any():
+                y, key = self._located_step(y, o[:N], fld, u)
+                if key != fld.region:
+                    fld = self._field(key)
+            else:
+                y = o[:N]
+        return y, fld.region
+
     def _fallback(self, z, maps, viol):
         """Finish one interval after the composite check of ``maps`` failed at row ``viol``.
 
@@ -466,6 +567,8 @@ class RK4Integrator:
                 return y, key
             if key is None:
                 key = self._region_key(y[:n2 // 2])
+            if self._hull and self._field(key).stepped < _COMPOSITE_AFTER:
+                return self._step_fields(key, y, z[1 + n2 + 2 * j0 * nf:], m)
             maps = self._region_maps(key)
             zr = self._zr
             zr[1:1 + n2] = y
@@ -552,7 +655,7 @@ class RK4Integrator:
                 t += tau
             region = list(maps.region)
             region[maps.flip_link[c]] = maps.flip_to[c]
-            maps = self._region_maps(tuple(region))
+            maps = self._field(tuple(region)) if self._hull else self._region_maps(tuple(region))
         return self._poly_step(maps, y, t, h - t)[:N], maps.region
 
     @staticmethod
@@ -630,10 +733,27 @@ class RK4Integrator:
             if nf else None
         Zb, rows, outs, dot = self._Zb, self._rows, self._outs, np.dot
         y = np.array(y0, dtype=float)
-        maps = self._region_maps(self._region_key(y[:self.n]))
+        key = self._region_key(y[:self.n])
+        # many DOFs: maps None while stepping substep-wise on the regions' fields
+        maps = None if self._hull else self._region_maps(key)
+        no_force = np.zeros(0)
         Zb[0, 1:1 + n2] = y
         k, K = 0, _MIN_BATCH
         while k < n_samples:
+            if maps is None:
+                # a region's composite maps are used once the motion has spent
+                # _COMPOSITE_AFTER intervals in it (building them costs about as many): a
+                # decision from the fields alone, so that the maps' cache is speed only
+                fld = self._field(key)
+                if fld.stepped < _COMPOSITE_AFTER:
+                    fld.stepped += 1
+                    y, key = self._step_fields(key, y, U[k] if nf else no_force, S)
+                    out[k] = y
+                    k += 1
+                    continue
+                maps = self._region_maps(key)
+                Zb[0, 1:1 + n2] = y
+                K = _MIN_BATCH
             K = min(K, n_samples - k)
             if nf:
                 Zb[:K, 1 + n2:] = U[k:k + K]
@@ -662,7 +782,9 @@ class RK4Integrator:
             y, key = self._fallback(rows[good], maps, viol)
             out[k] = y
             k += 1
-            maps = self._region_maps(self._region_key(y[:self.n]) if key is None else key)
+            if key is None:
+                key = self._region_key(y[:self.n])
+            maps = None if self._hull else self._region_maps(key)
             Zb[0, 1:1 + n2] = y
             # the buffers hold _MAX_BATCH intervals: a crossing in the last interval of a full
             # batch (good = _MAX_BATCH - 1) must not ask for more

@@ -73,16 +73,24 @@ def test_any_batch_limit_gives_the_same_samples(case, max_batch, rate, chunk):
 def test_region_cache_is_bounded_by_bytes_and_is_speed_only():
     """Issue 14 (a simulator that scales with DOFs): at 20 DOFs a region's maps take about
     1.3 MB, so the cache is bounded by memory, not by a count of 256 regions (then ~350 MB);
-    whatever it keeps (even one region), the samples are the same, bit for bit."""
+    whatever it keeps (even one region), the samples are the same, bit for bit. (Composite maps
+    are built once a region has had ``_COMPOSITE_AFTER`` intervals: 1 here, so that many are.)
+    The regions' fields are bounded by ``_MAX_FIELD_BYTES``."""
     desc, exc = chain(20)
-    big = Simulator(desc, 1000.0, exc, duration=0.0)
-    ref = big.step(300).displacement
-    integ = big._integ
-    assert integ.regions_built > 20
-    assert integ._cache_bytes <= integ._max_bytes
-    assert integ._cache_bytes == sum(m.nbytes for m in integ._maps.values())
-    with mock.patch.object(integrate, '_MAX_CACHE_BYTES', 1):
-        small = Simulator(desc, 1000.0, exc, duration=0.0)
-        got = small.step(300).displacement
+    with mock.patch.object(integrate, '_COMPOSITE_AFTER', 1):
+        big = Simulator(desc, 1000.0, exc, duration=0.0)
+        ref = big.step(300).displacement
+        integ = big._integ
+        assert integ.regions_built > 20
+        assert integ._cache_bytes <= integ._max_bytes
+        assert integ._cache_bytes == sum(m.nbytes for m in integ._maps.values())
+        assert integ._field_bytes == sum(f.nbytes for f in integ._fields.values())
+        with mock.patch.object(integrate, '_MAX_CACHE_BYTES', 1):
+            small = Simulator(desc, 1000.0, exc, duration=0.0)
+            got = small.step(300).displacement
     assert len(small._integ._maps) == 1
     np.testing.assert_array_equal(got, ref)
+    with mock.patch.object(integrate, '_MAX_FIELD_BYTES', 1):
+        few = Simulator(desc, 1000.0, exc, duration=0.0)
+        few.step(300)
+    assert len(few._integ._fields) == 1

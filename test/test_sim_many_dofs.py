@@ -7,7 +7,7 @@ from unittest import mock
 
 import numpy as np
 
-from pwl_sim import integrate, simulate
+from pwl_sim import Simulator, integrate, simulate
 from pwl_sim.model import Model
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'benchmarks'))
@@ -99,3 +99,19 @@ def test_hull_check_clear_means_no_located_crossing_in_any_substep():
             clear += 1
             assert hits == [None] * S
     assert clear > 20 and crossed > 20
+
+
+def test_twenty_dof_chain_in_chunks_is_the_one_go_run_bit_for_bit():
+    """From _DIRECT_STEP_DOFS on, intervals are stepped substep-wise on the regions' fields until
+    a region has had _COMPOSITE_AFTER of them, then by its composite maps: the node's chunks of
+    any size give the samples of one run, bit for bit, and both paths are taken."""
+    desc, exc = chain_case(20)
+    one_go = simulate(desc, 1.0, 1000.0, exc)
+    for chunk in (1, 7, 100):
+        s = Simulator(desc, 1000.0, exc, duration=0.0)
+        parts, left = [], 1000
+        while left:
+            parts.append(s.step(min(chunk, left)).displacement)
+            left -= parts[-1].shape[0]
+        np.testing.assert_array_equal(np.concatenate(parts), one_go.displacement)
+    assert s._integ.regions_built > 0 and s._integ.fields_built > s._integ.regions_built
