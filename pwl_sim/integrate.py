@@ -79,7 +79,7 @@ _P_TAU, _P_T = 6, 3
 _DIRECT_STEP_DOFS = 6
 #: From _DIRECT_STEP_DOFS DOFs on, a region's composite maps are built only once the motion has
 #: spent this many sample intervals in it, stepped substep by substep (see _step_fields).
-_COMPOSITE_AFTER = 10
+_COMPOSITE_AFTER = 30
 #: Memory the kept regions' maps may hold together (see RK4Integrator, max_cache_bytes).
 _MAX_CACHE_BYTES = 64 * 2**20
 #: Memory the kept regions' fields (see _field) may hold together: fixed, since which path an
@@ -251,23 +251,33 @@ class RK4Integrator:
             if nr else np.zeros((0, n))
         bnd = np.asarray(bounds, float)
         M = 1 + N + 3 * nf
+        # RK4's stages on w: k = A P + e, whose x rows are P's v rows (g and the force act on
+        # the v rows only), so only the v rows take a product
+        Av = A[n:]
+        ev = np.zeros((3, n, M))
+        ev[:, :, 0] = g[n:]
+        for i in range(3):
+            ev[i, :, 1 + N + i * nf:1 + N + (i + 1) * nf] = self._G[n:]
         W = np.zeros((N, M))
         W[:, 1:1 + N] = np.eye(N)
-        E = np.zeros((3, N, M))
-        E[:, :, 0] = g
-        for i in range(3):
-            E[i, :, 1 + N + i * nf:1 + N + (i + 1) * nf] = self._G
-        k1 = A @ W + E[0]
-        k2 = A @ (W + (0.5 * h) * k1) + E[1]
-        k3 = A @ (W + (0.5 * h) * k2) + E[1]
-        k4 = A @ (W + h * k3) + E[2]
-        W1 = W + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        inc = np.zeros((N, M))
+        P = W
+        for c, i, f in ((0.5, 0, 1.0), (0.5, 1, 2.0), (1.0, 1, 2.0), (None, 2, 1.0)):
+            k = np.empty((N, M))
+            k[:n] = P[n:]
+            np.dot(Av, P, out=k[n:])
+            k[n:] += ev[i]
+            inc += f * k
+            if c is not None:
+                P = W + (c * h) * k
+        W1 = W + (h / 6.0) * inc
         Wh = np.empty((N + 4 * nr, M))
         Wh[:N] = W1
-        Rx = R @ W[:n]
-        Rv = R @ W[n:]
-        Wh[N:N + nr] = Rx
-        Wh[N + nr:N + 2 * nr] = Rx + (h / 3.0) * Rv
+        # the start's values act on w's y alone
+        Wh[N:N + 2 * nr] = 0.0
+        Wh[N:N + nr, 1:1 + n] = R
+        Wh[N + nr:N + 2 * nr, 1:1 + n] = R
+        Wh[N + nr:N + 2 * nr, 1 + n:1 + N] = (h / 3.0) * R
         Rx1 = R @ W1[:n]
         Wh[N + 3 * nr:] = Rx1
         Wh[N + 2 * nr:N + 3 * nr] = Rx1 - (h / 3.0) * (R @ W1[n:])

@@ -104,14 +104,18 @@ def test_hull_check_clear_means_no_located_crossing_in_any_substep():
 def test_twenty_dof_chain_in_chunks_is_the_one_go_run_bit_for_bit():
     """From _DIRECT_STEP_DOFS on, intervals are stepped substep-wise on the regions' fields until
     a region has had _COMPOSITE_AFTER of them, then by its composite maps: the node's chunks of
-    any size give the samples of one run, bit for bit, and both paths are taken."""
+    any size give the samples of one run, bit for bit, and both paths are taken (with
+    _COMPOSITE_AFTER 5 here, so that composite maps are built within a second)."""
     desc, exc = chain_case(20)
-    one_go = simulate(desc, 1.0, 1000.0, exc)
-    for chunk in (1, 7, 100):
-        s = Simulator(desc, 1000.0, exc, duration=0.0)
-        parts, left = [], 1000
-        while left:
-            parts.append(s.step(min(chunk, left)).displacement)
-            left -= parts[-1].shape[0]
-        np.testing.assert_array_equal(np.concatenate(parts), one_go.displacement)
-    assert s._integ.regions_built > 0 and s._integ.fields_built > s._integ.regions_built
+    with mock.patch.object(integrate, '_COMPOSITE_AFTER', 5):
+        one_go = simulate(desc, 1.0, 1000.0, exc)
+        for chunk in (1, 7, 100):
+            s = Simulator(desc, 1000.0, exc, duration=0.0)
+            parts, left = [], 1000
+            while left:
+                parts.append(s.step(min(chunk, left)).displacement)
+                left -= parts[-1].shape[0]
+            np.testing.assert_array_equal(np.concatenate(parts), one_go.displacement)
+    assert 5 < s._integ.regions_built < s._integ.fields_built
+    default = simulate(desc, 1.0, 1000.0, exc).displacement
+    assert np.abs(default - one_go.displacement).max() < 1e-12 * np.abs(default).max()
