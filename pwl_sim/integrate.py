@@ -37,9 +37,24 @@ two points of the step is seen.
 
 Many DOFs: every link crosses its knots on its own, so the motion enters a new branch region
 hundreds of times per simulated second (about 350 at 20 DOFs), and building a region's maps,
-not stepping, dominates. From ``_DIRECT_STEP_DOFS`` DOFs on, the steps across a knot take RK4's
-four stages directly (the same step, to rounding, without a polynomial form to build), and the
-maps kept are bounded by memory (``max_cache_bytes``), not only by their number.
+not stepping, dominates. From ``_DIRECT_STEP_DOFS`` DOFs on (knots located):
+
+* the steps across a knot take RK4's four stages directly (the same step, to rounding, without
+  a polynomial form to build);
+* a region is first stepped substep by substep on its *field*: one product of a small matrix
+  (built per region in about a tenth of the composite maps' time) with ``[1, y, u0, uh, u1]``
+  gives the substep's end state and the Bezier control values of every bound's cubic Hermite
+  over it, which enclose the cubic; a substep whose values are all clear of the bounds (by
+  ``GRAZE_MARGIN xs``) has no located crossing, the others are located steps. Only once the
+  motion has spent ``_COMPOSITE_AFTER_PER_DOF * n`` intervals in a region are its composite
+  maps built;
+* their check rows are the same Bezier control values over every substep (no stage points),
+  and the maps kept are bounded by memory (``max_cache_bytes``), not only by their number (the
+  fields by ``_MAX_FIELD_BYTES``; which path an interval takes depends on the fields alone, so
+  the maps' cache is speed only).
+
+The results agree with the composite path to rounding (a 20-DOF chain: 6e-14 of its range over
+1 s) and keep fourth order (test_sim_many_dofs).
 
 Measured (``benchmarks/bench_sim.py``, medians of 7 runs on this 2-core machine while other jobs
 ran): the paper's SDOF case (4 s at 1 kHz, about 400 knot crossings) in 17-29 ms, 140-230x real
@@ -78,8 +93,10 @@ _P_TAU, _P_T = 6, 3
 #: From this many DOFs on, knot-located steps use RK4's stages instead of a polynomial form.
 _DIRECT_STEP_DOFS = 6
 #: From _DIRECT_STEP_DOFS DOFs on, a region's composite maps are built only once the motion has
-#: spent this many sample intervals in it, stepped substep by substep (see _step_fields).
-_COMPOSITE_AFTER = 30
+#: spent this many sample intervals per DOF in it (rounded up), stepped substep by substep (see
+#: _step_fields). On the benchmark's chain, 1.5 (9 intervals at 6 DOFs, 30 at 20) was within
+#: about 5 % of the best of the constants 0, 3, 10, 30 and 100 at 6, 10 and 20 DOFs.
+_COMPOSITE_AFTER_PER_DOF = 1.5
 #: Memory the kept regions' maps may hold together (see RK4Integrator, max_cache_bytes).
 _MAX_CACHE_BYTES = 64 * 2**20
 #: Memory the kept regions' fields (see _field) may hold together: fixed, since which path an
@@ -155,6 +172,7 @@ class RK4Integrator:
         self._direct = n >= _DIRECT_STEP_DOFS
         # ... and the composite check uses the Hermite cubics' control values (see _hull_rows)
         self._hull = self._direct and self.locate_knots
+        self._composite_after = math.ceil(_COMPOSITE_AFTER_PER_DOF * n)
         self._pwl_idx = np.flatnonzero(model.pwl)
         self._Bp = model.B[self._pwl_idx]
         self._xs_p = model.xs[self._pwl_idx]
@@ -577,7 +595,7 @@ class RK4Integrator:
                 return y, key
             if key is None:
                 key = self._region_key(y[:n2 // 2])
-            if self._hull and self._field(key).stepped < _COMPOSITE_AFTER:
+            if self._hull and self._field(key).stepped < self._composite_after:
                 return self._step_fields(key, y, z[1 + n2 + 2 * j0 * nf:], m)
             maps = self._region_maps(key)
             zr = self._zr
@@ -752,10 +770,10 @@ class RK4Integrator:
         while k < n_samples:
             if maps is None:
                 # a region's composite maps are used once the motion has spent
-                # _COMPOSITE_AFTER intervals in it (building them costs about as many): a
+                # _composite_after intervals in it (building them costs about as many): a
                 # decision from the fields alone, so that the maps' cache is speed only
                 fld = self._field(key)
-                if fld.stepped < _COMPOSITE_AFTER:
+                if fld.stepped < self._composite_after:
                     fld.stepped += 1
                     y, key = self._step_fields(key, y, U[k] if nf else no_force, S)
                     out[k] = y
