@@ -46,7 +46,7 @@ not stepping, dominates. From ``_DIRECT_STEP_DOFS`` DOFs on (knots located):
   gives the substep's end state and the Bezier control values of every bound's cubic Hermite
   over it, which enclose the cubic; a substep whose values are all clear of the bounds (by
   ``GRAZE_MARGIN xs``) has no located crossing, the others are located steps. Only once the
-  motion has spent ``_COMPOSITE_AFTER_PER_DOF * n`` intervals in a region are its composite
+  motion has spent ``_COMPOSITE_AFTER_PER_DOF2 n^2`` intervals in a region are its composite
   maps built;
 * their check rows are the same Bezier control values over every substep (no stage points),
   and the maps kept are bounded by memory (``max_cache_bytes``), not only by their number (the
@@ -93,10 +93,11 @@ _P_TAU, _P_T = 6, 3
 #: From this many DOFs on, knot-located steps use RK4's stages instead of a polynomial form.
 _DIRECT_STEP_DOFS = 6
 #: From _DIRECT_STEP_DOFS DOFs on, a region's composite maps are built only once the motion has
-#: spent this many sample intervals per DOF in it (rounded up), stepped substep by substep (see
-#: _step_fields). On the benchmark's chain, 1.5 (9 intervals at 6 DOFs, 30 at 20) was within
-#: about 5 % of the best of the constants 0, 3, 10, 30 and 100 at 6, 10 and 20 DOFs.
-_COMPOSITE_AFTER_PER_DOF = 1.5
+#: spent ``_COMPOSITE_AFTER_PER_DOF2 * n**2`` sample intervals in it (rounded up), stepped
+#: substep by substep until then (see _step_fields). On the benchmark's chain the best of the
+#: counts 0, 3, 10, 30 and 100 was about 3 at 6 DOFs, 10-30 at 10 and 30-100 at 20: this gives
+#: 3, 8 and 30.
+_COMPOSITE_AFTER_PER_DOF2 = 0.075
 #: Memory the kept regions' maps may hold together (see RK4Integrator, max_cache_bytes).
 _MAX_CACHE_BYTES = 64 * 2**20
 #: Memory the kept regions' fields (see _field) may hold together: fixed, since which path an
@@ -172,7 +173,7 @@ class RK4Integrator:
         self._direct = n >= _DIRECT_STEP_DOFS
         # ... and the composite check uses the Hermite cubics' control values (see _hull_rows)
         self._hull = self._direct and self.locate_knots
-        self._composite_after = math.ceil(_COMPOSITE_AFTER_PER_DOF * n)
+        self._composite_after = math.ceil(_COMPOSITE_AFTER_PER_DOF2 * n * n)
         self._pwl_idx = np.flatnonzero(model.pwl)
         self._Bp = model.B[self._pwl_idx]
         self._xs_p = model.xs[self._pwl_idx]

@@ -74,11 +74,11 @@ def test_region_cache_is_bounded_by_bytes_and_is_speed_only():
     """Issue 14 (a simulator that scales with DOFs): at 20 DOFs a region's maps take about
     1.3 MB, so the cache is bounded by memory, not by a count of 256 regions (then ~350 MB);
     whatever it keeps (even one region), the samples are the same, bit for bit. (Composite maps
-    are built once a region has had ``_COMPOSITE_AFTER_PER_DOF * n`` intervals: 1 here, so
+    are built once a region has had ``_COMPOSITE_AFTER_PER_DOF2 n^2`` intervals: 1 here, so
     that many are.)
     The regions' fields are bounded by ``_MAX_FIELD_BYTES``."""
     desc, exc = chain(20)
-    with mock.patch.object(integrate, '_COMPOSITE_AFTER_PER_DOF', 0.05):
+    with mock.patch.object(integrate, '_COMPOSITE_AFTER_PER_DOF2', 0.0025):
         big = Simulator(desc, 1000.0, exc, duration=0.0)
         ref = big.step(300).displacement
         integ = big._integ

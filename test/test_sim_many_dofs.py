@@ -103,12 +103,12 @@ def test_hull_check_clear_means_no_located_crossing_in_any_substep():
 
 def test_twenty_dof_chain_in_chunks_is_the_one_go_run_bit_for_bit():
     """From _DIRECT_STEP_DOFS on, intervals are stepped substep-wise on the regions' fields until
-    a region has had _COMPOSITE_AFTER_PER_DOF * n of them, then by its composite maps: the
+    a region has had _COMPOSITE_AFTER_PER_DOF2 n^2 of them, then by its composite maps: the
     node's chunks of any size give the samples of one run, bit for bit, and both paths are
-    taken (_COMPOSITE_AFTER_PER_DOF 0.25 here: 5 intervals, so that composite maps are built
+    taken (_COMPOSITE_AFTER_PER_DOF2 0.0125 here: 5 intervals, so that composite maps are built
     within a second); the default agrees to rounding."""
     desc, exc = chain_case(20)
-    with mock.patch.object(integrate, '_COMPOSITE_AFTER_PER_DOF', 0.25):
+    with mock.patch.object(integrate, '_COMPOSITE_AFTER_PER_DOF2', 0.0125):
         one_go = simulate(desc, 1.0, 1000.0, exc)
         for chunk in (1, 7, 100):
             s = Simulator(desc, 1000.0, exc, duration=0.0)
