@@ -194,6 +194,14 @@ class RK4Integrator:
         for j, i in enumerate(model.forced):
             G[n + i, j] = self._minv[i]
         self._G = G
+        # _build_field's w -> y (identity) and its stages' force terms (v rows)
+        M = 1 + 2 * n + 3 * nf
+        W = np.zeros((2 * n, M))
+        W[:, 1:1 + 2 * n] = np.eye(2 * n)
+        ev = np.zeros((3, n, M))
+        for i in range(3):
+            ev[i, :, 1 + 2 * n + i * nf:1 + 2 * n + (i + 1) * nf] = G[n:]
+        self._field_tmpl = (W, ev)
         self._row_info = {}     # nr -> (cut, row_sub, row_first) of a region's check rows
         # the force's place in every substep's stages 1 and 2-3 (fine-grid points 2j, 2j + 1)
         S = self.S
@@ -273,12 +281,9 @@ class RK4Integrator:
         # RK4's stages on w: k = A P + e, whose x rows are P's v rows (g and the force act on
         # the v rows only), so only the v rows take a product
         Av = A[n:]
-        ev = np.zeros((3, n, M))
+        W, ev = self._field_tmpl
+        ev = ev.copy()
         ev[:, :, 0] = g[n:]
-        for i in range(3):
-            ev[i, :, 1 + N + i * nf:1 + N + (i + 1) * nf] = self._G[n:]
-        W = np.zeros((N, M))
-        W[:, 1:1 + N] = np.eye(N)
         inc = np.zeros((N, M))
         P = W
         for c, i, f in ((0.5, 0, 1.0), (0.5, 1, 2.0), (1.0, 1, 2.0), (None, 2, 1.0)):
@@ -300,7 +305,7 @@ class RK4Integrator:
         Rx1 = R @ W1[:n]
         Wh[N + 3 * nr:] = Rx1
         Wh[N + 2 * nr:N + 3 * nr] = Rx1 - (h / 3.0) * (R @ W1[n:])
-        lim = np.tile(bnd - GRAZE_MARGIN * np.abs(bnd), 4)
+        lim = np.concatenate((bnd - GRAZE_MARGIN * np.abs(bnd),) * 4)
         return _RegionMaps(Wh=Wh, lim=lim, stepped=0, sign=sel_sign, bnd=bounds,
                            tol=[1e-10 * max(abs(x), 1e-300) for x in bounds],
                            band=[_START_BAND * abs(x) for x in bounds],
