@@ -4,6 +4,7 @@ Run::
 
     .venv/bin/python benchmarks/bench_sim.py                 # speed table
     .venv/bin/python benchmarks/bench_sim.py --convergence   # the substeps study
+    .venv/bin/python benchmarks/bench_sim.py --against main  # side by side with a revision
 
 Goals (issue 3): the SDOF case (4 s at 1 kHz) at >= 100x real time, the 3DOF case (10 s at
 500 Hz) at >= 20x, with the default settings (knots located, 8 substeps; 'plain' is RK4 through
@@ -161,6 +162,55 @@ def dof_scaling(repeat, dofs=(1, 3, 10, 20), duration=2.0, rate=1000.0):
               'simulated s)')
 
 
+def against(rev, rounds=5, dofs=(6, 10, 20)):
+    """This tree's integrator against ``pwl_sim/integrate.py`` of git revision ``rev``, in
+    interleaved rounds on the DOF-scaling chain (2 s at 1 kHz) and the paper's cases: x real
+    time of each (medians), the speed-up, and how far apart their displacements are."""
+    import importlib.util
+    import subprocess
+    import tempfile
+
+    import pwl_sim.simulation as simmod
+    src = subprocess.run(['git', '-C', str(ROOT), 'show', f'{rev}:pwl_sim/integrate.py'],
+                         check=True, capture_output=True, text=True).stdout
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / 'integrate_rev.py'
+        path.write_text(src)
+        spec = importlib.util.spec_from_file_location('pwl_sim._integrate_rev', path)
+        mod = importlib.util.module_from_spec(spec)
+        mod.__package__ = 'pwl_sim'
+        spec.loader.exec_module(mod)
+    cases = {}
+    for n in dofs:
+        desc, exc = chain_case(n)
+        cases[f'chain {n} DOFs'] = (desc, exc, 2.0, 1000.0)
+    for name in CASES:
+        flat, desc, exc = load(name)
+        cases[name] = (desc, exc, flat['duration'], flat['rate_hz'])
+    this = simmod.RK4Integrator
+    variants = (('rev', mod.RK4Integrator), ('this', this))
+    times = {(c, v): [] for c in cases for v, _ in variants}
+    disp = {}
+    try:
+        for _ in range(rounds):
+            for c, (desc, exc, duration, rate) in cases.items():
+                for v, cls in variants:
+                    simmod.RK4Integrator = cls
+                    t0 = time.perf_counter()
+                    disp[c, v] = simulate(desc, duration, rate, exc).displacement
+                    times[c, v].append(time.perf_counter() - t0)
+    finally:
+        simmod.RK4Integrator = this
+    print(f'this tree against {rev} (interleaved, medians of {rounds} rounds)')
+    print(f"{'case':14s} {rev + ' x rt':>12s} {'this x rt':>10s} {'speed-up':>8s} "
+          f"{'max|dx|/max|x|':>14s}")
+    for c, (desc, exc, duration, rate) in cases.items():
+        t_rev, t_this = np.median(times[c, 'rev']), np.median(times[c, 'this'])
+        a, b = disp[c, 'rev'], disp[c, 'this']
+        print(f'{c:14s} {duration / t_rev:12.1f} {duration / t_this:10.1f} '
+              f'{t_rev / t_this:8.2f} {np.abs(a - b).max() / np.abs(a).max():14.1e}')
+
+
 def convergence():
     print('RK4 substeps study: max|R(S) - R(2S)| / max|R(2S)| per channel')
     for name, duration in (('mdof3', 10.0), ('sdof', 0.3), ('sdof', 4.0)):
@@ -182,6 +232,8 @@ def convergence():
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--convergence', action='store_true', help='print the substeps study')
+    p.add_argument('--against', metavar='REV',
+                   help="side by side with pwl_sim/integrate.py of git revision REV")
     p.add_argument('--repeat', type=int, default=7,
                    help='median (and best) of N runs (default 7)')
     args = p.parse_args(argv)
@@ -190,6 +242,9 @@ def main(argv=None):
         return
     from pwl_identifier.threads import limit_blas_threads
     limit_blas_threads(1)           # as the node and the tools do
+    if args.against:
+        against(args.against, max(1, args.repeat // 2 + 1))
+        return
     speed(args.repeat)
     streaming(max(1, args.repeat // 2))
     dof_scaling(max(1, args.repeat // 3))
