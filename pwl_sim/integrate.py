@@ -450,13 +450,6 @@ class RK4Integrator:
         control values, so a clear check means that :meth:`_first_crossing` finds no crossing
         in any substep (the only test a located step applies): no stage points to build."""
         S, n, nz, h = self.S, self.n, self.nz, self.h
-        key = ('hull', nr)
-        rows = self._row_info.get(key)
-        if rows is None:
-            rows = self._row_info[key] = (
-                [3 * nr * j + nr for j in range(S + 1)],
-                [j for j in range(S) for _ in range(3 * nr)] + [S] * nr,
-                ([True] * nr + [False] * (2 * nr)) * S + [True] * nr)
         X = np.empty((3 * S + 1, n, nz))
         Z = X[:3 * S].reshape(S, 3, n, nz)
         Z[:, 0] = Ys[:S, :n]
@@ -467,7 +460,20 @@ class RK4Integrator:
         X[3 * S] = Ys[S, :n]
         # one product: (nr, n) @ (n, (3S + 1) nz), rows back in the order substep, value, bound
         C = np.dot(R, X.transpose(1, 0, 2).reshape(n, -1)).reshape(nr, 3 * S + 1, nz)
-        return np.ascontiguousarray(C.transpose(1, 0, 2)).reshape(-1, nz), *rows
+        return np.ascontiguousarray(C.transpose(1, 0, 2)).reshape(-1, nz), *self._rows_of(3, nr)
+
+    def _rows_of(self, per, nr):
+        """``cut, row_sub, row_first`` of check rows laid out as ``per`` values of ``nr`` bounds
+        per substep, the substep's start first (so that a prefix of rows covers whole
+        substeps), then the end state's ``nr``."""
+        S = self.S
+        rows = self._row_info.get((per, nr))
+        if rows is None:
+            rows = self._row_info[per, nr] = (
+                [per * nr * j + nr for j in range(S + 1)],
+                [j for j in range(S) for _ in range(per * nr)] + [S] * nr,
+                ([True] * nr + [False] * ((per - 1) * nr)) * S + [True] * nr)
+        return rows
 
     def _stage_rows(self, Ys, A, g, R, nr):
         """Check rows from every substep's four RK4 stage points (the default)."""
@@ -490,13 +496,7 @@ class RK4Integrator:
         # rows per substep: stage 1 (the substep's start) first, so that a prefix of rows covers
         # whole substeps; then the end state (on success the next interval keeps the region)
         C = np.concatenate([(R @ X).reshape(4 * S * nr, nz), R @ Ys[S, :n]])
-        rows = self._row_info.get(nr)
-        if rows is None:
-            rows = self._row_info[nr] = (
-                [4 * nr * j + nr for j in range(S + 1)],
-                [j for j in range(S) for _ in range(4 * nr)] + [S] * nr,
-                ([True] * nr + [False] * (3 * nr)) * S + [True] * nr)
-        return C, rows
+        return C, self._rows_of(4, nr)
 
     # ------------------------------------------------------------------ explicit step
     def _accel(self, x, v, u):

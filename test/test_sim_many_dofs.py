@@ -15,6 +15,18 @@ from bench_sim import chain_case  # noqa: E402 - the benchmark's DOF-scaling cha
 from test_sim_physics import event_reference  # noqa: E402
 
 
+def chain_errors(n):
+    """Max error over the DOFs of the ``n``-DOF chain, 1 s at 1 kHz, relative to the range of
+    the event-located DOP853 reference: at 8 and 16 substeps, plain RK4, and the range."""
+    desc, exc = chain_case(n)
+    ref = event_reference(desc, exc, 1.0, 1000.0)[:, :n]
+    scale = np.abs(ref).max()
+
+    def err(**kw):
+        return np.abs(simulate(desc, 1.0, 1000.0, exc, **kw).displacement - ref).max() / scale
+    return err(), err(substeps=16), err(locate_knots=False), scale
+
+
 def test_many_dof_chain_is_fourth_order_against_an_event_located_reference():
     """A 6-DOF PWL chain, 1 s at 1 kHz, against DOP853 restarted at every knot: error 1.1e-9
     at 8 substeps, 16x smaller at 16 (fourth order; plain RK4 through the kinks: 5.6e-7), and
@@ -22,12 +34,7 @@ def test_many_dof_chain_is_fourth_order_against_an_event_located_reference():
     n = 6
     assert n >= integrate._DIRECT_STEP_DOFS
     desc, exc = chain_case(n)
-    ref = event_reference(desc, exc, 1.0, 1000.0)[:, :n]
-    scale = np.abs(ref).max()
-
-    def err(**kw):
-        return np.abs(simulate(desc, 1.0, 1000.0, exc, **kw).displacement - ref).max() / scale
-    e8, e16, plain = err(), err(substeps=16), err(locate_knots=False)
+    e8, e16, plain, scale = chain_errors(n)
     assert e8 < 1e-8
     assert e8 / e16 > 10
     assert e8 * 50 < plain
@@ -41,14 +48,7 @@ def test_twenty_dof_chain_is_fourth_order_against_an_event_located_reference():
     """The benchmark's 20-DOF chain (issue 14's goal size), 1 s at 1 kHz, against DOP853
     restarted at every knot: error 3.8e-10 at 8 substeps, 15.7x smaller at 16 (fourth order;
     plain RK4 through the kinks: 4.3e-7)."""
-    n = 20
-    desc, exc = chain_case(n)
-    ref = event_reference(desc, exc, 1.0, 1000.0)[:, :n]
-    scale = np.abs(ref).max()
-
-    def err(**kw):
-        return np.abs(simulate(desc, 1.0, 1000.0, exc, **kw).displacement - ref).max() / scale
-    e8, e16, plain = err(), err(substeps=16), err(locate_knots=False)
+    e8, e16, plain, _ = chain_errors(20)
     assert e8 < 1e-8
     assert e8 / e16 > 12
     assert e8 * 100 < plain
