@@ -119,6 +119,9 @@ class _RegionMaps:
     None from _DIRECT_STEP_DOFS on;
     flip_link, flip_to : lists;  region : tuple of the links' branches;  nr : number of bounds;
     A, g : the region's field ``y' = A y + g + G u``;  nbytes : memory held (the cache's budget).
+    A region's *field* (_build_field) has the bounds' lists, A, g, nbytes and instead of the maps
+    Wh : (2n + 4 nr, 1 + 2n + 3 nf) one substep's end state and Bezier values from
+    ``[1, y, u0, uh, u1]``;  lim : their limits;  stepped : intervals stepped in the region.
     """
 
     __slots__ = ('Wst', 'Ys', 'C', 'Ct', 'b', 'b_lo', 'b_hi', 'cut', 'row_sub',
@@ -776,7 +779,7 @@ class RK4Integrator:
         while k < n_samples:
             if maps is None:
                 # a region's composite maps are used once the motion has spent
-                # _composite_after intervals in it (building them costs about as many): a
+                # _composite_after intervals in it (see _COMPOSITE_AFTER_PER_DOF2): a
                 # decision from the fields alone, so that the maps' cache is speed only
                 fld = self._field(key)
                 if fld.stepped < self._composite_after:
