@@ -41,9 +41,12 @@ from .pwl import pwl_force
 from .result import IdentificationResult, LinkEstimate
 from .system import SystemDescription
 
-__all__ = ['identify', 'order_sensitivity', 'SCHEMES', 'Problem', 'solve_scaled']
+__all__ = ['identify', 'order_sensitivity', 'SCHEMES', 'ESTIMATORS', 'Problem', 'solve_scaled']
 
 SCHEMES = ('joint', 'sequential')
+#: Estimates :func:`identify` can give: ``'exact'`` (the exact-basis estimate, seeded by the
+#: closed form) and ``'two_step'`` (the paper's closed form alone).
+ESTIMATORS = ('exact', 'two_step')
 
 #: Smallest singular value ratio of the scaled design matrix accepted as full rank.
 RCOND = 1e-12
@@ -129,6 +132,17 @@ class Problem:
             if not v > 0:
                 raise IdentificationError(
                     f'channel acceleration of {dof!r} is constant: its mass is not identifiable')
+
+    def subsample(self, step: int) -> 'Problem':
+        """Every ``step``-th sample (for coarse searches); ``xd`` stays the window's."""
+        sub = object.__new__(Problem)
+        sub.__dict__.update(self.__dict__)
+        sl = slice(None, None, step)
+        for name in ('acc', 'vel', 'disp', 'u', 'delta', 'ddelta', 'abs_delta'):
+            setattr(sub, name, getattr(self, name)[sl])
+        sub.n = sub.acc.shape[0]
+        sub._avdc = None if self._avdc is None else self._avdc[sl]
+        return sub
 
     @property
     def forced_mask(self) -> np.ndarray:
@@ -543,9 +557,9 @@ def _extraction_std_errors(ex, a, cov):
 
 
 def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: str = 'joint',
-             polish: bool = False, *, order_check: bool = False, xd=None, z: float = 3.0,
-             rtol: float = 1e-6, min_beyond: float = 0.01, noise: str = 'auto',
-             sample_rate_hz: float | None = None):
+             polish: bool = False, *, estimator: str | None = None, order_check: bool = False,
+             xd=None, z: float = 3.0, rtol: float = 1e-6, min_beyond: float = 0.01,
+             noise: str = 'auto', sample_rate_hz: float | None = None, verdict: bool = False):
     """Identify masses, dampers and PWL springs of ``desc`` from one window of samples.
 
     Step 1 is the direct parameter estimation of Eq. (24) (see the module docstring); Step 2
@@ -562,8 +576,14 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     scheme : {'joint', 'sequential'}
         How the DOF equations are solved (module docstring).
     polish : bool
-        Also refine the knots on the exact PWL basis by variable projection
-        (:func:`pwl_identifier.polish.polish_knots`), starting from the closed-form knots.
+        Shorthand for ``estimator='exact'`` (kept for older callers).
+    estimator : {'two_step', 'exact'}, optional
+        Which estimate ``result.parameters()`` gives (``result.estimator`` says it again):
+        ``'two_step'``, the paper's closed form (the default of this function), or
+        ``'exact'``, the exact-basis estimate (:func:`pwl_identifier.polish.polish_knots`:
+        variable projection on the exact PWL basis, seeded by the closed form or, where it
+        gives up, a knot search), the default of the node and the tools. The two-step
+        numbers are always kept (``result.to_dict()``).
     order_check : bool
         Also identify with order ``p + 2`` and report, per parameter, the relative change
         (``result.order_sensitivity``). The least-squares standard errors assume white
@@ -590,6 +610,8 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
         estimate.
     sample_rate_hz : float, optional
         Sample rate for the noise estimate, Hz (default: from ``data.t``).
+    verdict : bool
+        Judge the estimate (:func:`pwl_identifier.adequacy.assess`: ``result.verdict``).
 
     Returns
     -------
@@ -610,6 +632,10 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
         raise IdentificationError(f'scheme must be one of {SCHEMES}, got {scheme!r}')
     if noise not in ('auto', 'off'):
         raise IdentificationError(f"noise must be 'auto' or 'off', got {noise!r}")
+    if estimator is None:
+        estimator = 'exact' if polish else 'two_step'
+    if estimator not in ESTIMATORS:
+        raise IdentificationError(f'estimator must be one of {ESTIMATORS}, got {estimator!r}')
     if not isinstance(data, SampleData):
         raise IdentificationError(f'data must be a SampleData, got {type(data).__name__}')
     prob = Problem(data, desc, xd)
@@ -621,17 +647,32 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
             result = denoise.noise_aware_estimate(
                 prob, data, desc, levels, identify=identify, order=order, scheme=scheme, z=z,
                 rtol=rtol, order_check=order_check, xd=xd, noise='off')
+            # the IV fit on the exact basis is the exact-basis estimate of noisy data; asked
+            # for the closed form, the caller gets the closed form of the fused channels
+            result.estimator = estimator
+            pol = result.polish
+            if pol is not None and not pol.knots:
+                pol.knots = {lk: pol.parameters[f'{lnk.name}.xs']
+                             for lk, lnk in enumerate(desc.links)
+                             if f'{lnk.name}.xs' in pol.parameters}
+            if verdict:
+                from .adequacy import assess
+                result.verdict = assess(prob, result, estimator)
             result.fit_time = time.perf_counter() - t0
             return result
     result = _two_step(prob, order, scheme, z, rtol, min_beyond)
     if order_check:
         result.order_sensitivity = order_sensitivity(
             result, _two_step(prob, order + 2, scheme, z, rtol, min_beyond))
-    if polish:
+    result.estimator = estimator
+    if estimator == 'exact':
         from .polish import polish_knots
-        result.polish = polish_knots(prob, result)
+        result.polish = polish_knots(prob, result, min_beyond=min_beyond)
     if levels is not None:
         result.extra['noise'] = dict(levels.to_dict(), applied=False)
+    if verdict:
+        from .adequacy import assess
+        result.verdict = assess(prob, result, estimator)
     result.fit_time = time.perf_counter() - t0
     return result
 

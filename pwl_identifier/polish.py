@@ -38,39 +38,17 @@ def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
     return G
 
 
-def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
-                 xtol: float = 1e-12) -> PolishResult:
-    """Refine the knots of the links whose knot the two-step method identified.
+def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int, xtol: float):
+    """Variable-projection Gauss-Newton on the knots of ``design.knotted`` from ``knots``.
 
-    Parameters
-    ----------
-    prob : Problem
-        The window's data.
-    start : IdentificationResult
-        Two-step result; its knots are the starting point. Links without an identified knot
-        keep a single stiffness ``k``.
-    max_iter : int
-        Gauss-Newton iterations at most.
-    xtol : float
-        Stop when every knot moves by less than ``xtol * xd`` (m).
-
-    Returns
-    -------
-    PolishResult
+    Returns ``(fit, knots, iterations, converged)``; ``fit`` holds its own design copy.
     """
-    desc = prob.desc
-    knots = {}
-    for lk, link in enumerate(desc.links):
-        est = start.links[link.name]
-        if est.extraction is not None and est.extraction.ok:
-            knots[lk] = float(est.extraction.xs)
-    order = sorted(knots)
+    order = sorted(design.knotted)
+    knots = dict(knots)
     xd = prob.xd.tolist()
     lo = {lk: 1e-9 * xd[lk] for lk in order}
     hi = {lk: (1 - 1e-9) * xd[lk] for lk in order}
-    # The knot-independent columns are built once; two design buffers take turns: the
-    # current fit's and the trials'.
-    design = ExactDesign(prob, order)
+    # Two design buffers take turns: the current fit's and the trials'.
     bufs = [design.buffer(), design.buffer()]
     cur = 0
     fit = design.fit(knots, into=bufs[cur])
@@ -114,26 +92,261 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
         if moved < xtol:
             converged = True
             break
+    return fit, knots, it, converged
+
+
+def knot_profile(prob: Problem, knots: dict, lk: int, candidates) -> np.ndarray:
+    """Residual sum of squares of the exact model at every candidate knot of link ``lk``
+    (the other knots held at ``knots``), N^2, all candidates at once.
+
+    Only the clip column ``c(xs) = clip(delta, -xs, xs)`` of link ``lk`` depends on the
+    candidate: with ``Q`` an orthonormal basis of the other columns and ``r = (I - QQ^T) b``,
+    ``rss(xs) = r^T r - (c_perp^T r)^2 / c_perp^T c_perp``, ``c_perp = (I - QQ^T) c(xs)``.
+    """
+    desc = prob.desc
+    fixed = ExactDesign(prob, sorted(set(knots) - {lk}))
+    Ab = fixed.buffer()
+    fixed_fit_knots = {j: x for j, x in knots.items() if j != lk}
+    for j, col, rows in fixed._clip:
+        xs = fixed_fit_knots[j]
+        cl = np.clip(prob.delta[:, j], -xs, xs)
+        for r, sign in rows:
+            Ab[r, col] = sign * cl
+    # the link's own clip column is added below; its k column is there already (k2)
+    A, b = Ab[:, :-1], Ab[:, -1]
+    scale = np.sqrt(np.add.reduce(A * A, axis=0))
+    scale[scale == 0] = 1.0
+    Q, _ = np.linalg.qr(A / scale)
+    r = b - Q @ (Q.T @ b)
+    cand = np.asarray(candidates, dtype=float)
+    n = prob.n
+    C1 = np.clip(prob.delta[:, lk][:, None], -cand, cand)           # (n, G)
+    C = np.zeros((desc.n_dofs * n, cand.shape[0]))
+    for i in range(desc.n_dofs):
+        sign = prob.B[lk, i]
+        if sign != 0:
+            C[i * n:(i + 1) * n] = sign * C1
+    Cp = C - Q @ (Q.T @ C)
+    cc = np.einsum('ij,ij->j', Cp, Cp)
+    cr = Cp.T @ r
+    with np.errstate(divide='ignore', invalid='ignore'):
+        out = float(r @ r) - np.where(cc > 0, cr * cr / cc, 0.0)
+    return out
+
+
+def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 256,
+                max_rows: int = 2000, n_best: int = 3) -> list:
+    """One-dimensional search of link ``lk``'s knot on the exact basis, the other knots held.
+
+    The candidates are ``n_grid`` quantiles of ``|delta|`` (0.5th to 99.7th percentile of
+    the window's samples: every candidate has samples on both sides; steady-state windows
+    have narrow minima, so the grid is dense), scored all at once by :func:`knot_profile` on
+    at most ``max_rows`` samples per DOF equation (evenly decimated). Returns the knots (m)
+    of up to ``n_best`` local minima of the profile, best first.
+    """
+    step = max(1, -(-prob.n // max_rows))
+    sub = prob.subsample(step) if step > 1 else prob
+    cand = np.unique(np.quantile(sub.abs_delta[:, lk], np.linspace(0.005, 0.997, n_grid)))
+    cand = cand[(cand > 0) & (cand < prob.xd[lk])]
+    if cand.shape[0] == 0:
+        return []
+    rss = knot_profile(sub, knots, lk, cand)
+    if cand.shape[0] < 3:
+        return [float(cand[int(np.argmin(rss))])]
+    interior = np.flatnonzero((rss[1:-1] <= rss[:-2]) & (rss[1:-1] <= rss[2:])) + 1
+    mins = list(interior) + [i for i in (0, cand.shape[0] - 1)
+                             if rss[i] <= rss[1 if i == 0 else i - 1]]
+    mins = sorted(set(mins), key=lambda i: rss[i])[:n_best]
+    return [float(cand[i]) for i in mins]
+
+
+def _support(prob: Problem, lk: int, xs: float) -> tuple[int, int]:
+    """Samples beyond and inside the knot ``xs`` of link ``lk``."""
+    beyond = int(np.count_nonzero(prob.abs_delta[:, lk] > xs))
+    return beyond, prob.n - beyond
+
+
+def _knot_significant(fit, lk_name: str, rtol: float, z: float):
+    """Does a link's knot explain the data beyond a linear spring? ``(bool, t)``.
+
+    Wald test of ``dk = k1 - k2 = 0`` (no kink: a linear spring) from the fit's covariance,
+    ``|dk| > z se(dk)``; and ``|dk| > rtol max(|k1|, |k2|)`` (noise-free linear data, where
+    ``dk`` and its standard error are both rounding noise).
+    """
+    j = fit.index[f'{lk_name}.dk']
+    N, p = fit.A.shape
+    s2 = fit.rss / max(N - p - 1, 1)
+    dk = float(fit.beta[j])
+    k2 = float(fit.beta[fit.index[f'{lk_name}.k2']])
+    se = math.sqrt(max(float(fit.cov_unit[j, j]) * s2, 0.0))
+    t = abs(dk) / se if se > 0 else math.inf
+    return bool(t > z and abs(dk) > rtol * max(abs(k2 + dk), abs(k2))), t
+
+
+def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
+                 xtol: float = 1e-12, *, min_beyond: float = 0.01, search: bool = True,
+                 rtol: float = 1e-6, z: float = 4.0) -> PolishResult:
+    """The exact-basis estimate: knots refined by variable projection on the exact PWL basis.
+
+    Seeds are the two-step knots. A PWL link whose knot the closed form does not identify is
+    seeded by a one-dimensional knot search (:func:`knot_search`); so are all links when the
+    refined exact model fits worse than the Legendre series (a wrong basin: the closed form
+    was biased). The result with the smaller residual wins. Every refined knot then passes
+    the excitation rule of the closed form (at least ``max(3, min_beyond * n)`` samples
+    beyond it and inside it) and a significance test against a linear spring (``k1 - k2``
+    more than ``z`` standard errors, and more than ``rtol`` of the stiffness, from zero:
+    see :func:`_knot_significant`); a knot that fails is dropped (the link reports ``k``) and the
+    others are refined again.
+
+    Parameters
+    ----------
+    prob : Problem
+        The window's data.
+    start : IdentificationResult
+        Two-step result; its knots are the starting point.
+    max_iter : int
+        Gauss-Newton iterations at most.
+    xtol : float
+        Stop when every knot moves by less than ``xtol * xd`` (m).
+    min_beyond : float
+        Fraction of the samples that must lie beyond (and inside) every knot.
+    search : bool
+        Seed by the knot search where the closed form gives up (default True).
+
+    Returns
+    -------
+    PolishResult
+    """
+    desc = prob.desc
+    pwl = [lk for lk, link in enumerate(desc.links) if link.is_pwl]
+    seeds = {}
+    for lk, link in enumerate(desc.links):
+        est = start.links[link.name]
+        if est.extraction is not None and est.extraction.ok:
+            seeds[lk] = float(est.extraction.xs)
+    seeded = {lk: 'closed_form' for lk in seeds}
+    if search:
+        for lk in pwl:
+            if lk not in seeds:
+                found = knot_search(prob, seeds, lk, n_best=1)
+                if found:
+                    seeds[lk], seeded[lk] = found[0], 'knot_search'
+    its = 0
+    fit, knots, it, converged = _gauss_newton(prob, ExactDesign(prob, sorted(seeds)), seeds,
+                                              max_iter, xtol)
+    its += it
+    series_mse = start.mse_percent
+    if search and pwl and exact_mse(prob, fit) > series_mse:
+        # worse than the series: a wrong basin; search every knot from scratch
+        # (coordinate search, one sweep from the refined knots; the best few minima of the
+        # last link's profile each start a refinement)
+        alt = dict(knots)
+        starts = []
+        for lk in pwl:
+            found = knot_search(prob, alt, lk)
+            if found:
+                alt[lk] = found[0]
+                starts = [{**alt, lk: xs} for xs in found]
+        for st in starts:
+            fit2, knots2, it, conv2 = _gauss_newton(prob, ExactDesign(prob, sorted(st)), st,
+                                                    max_iter, xtol)
+            its += it
+            if fit2.rss < fit.rss:
+                fit, knots, converged = fit2, knots2, conv2
+                seeded = {lk: 'knot_search' for lk in knots}
+    dropped = {}
+    min_n = max(3, min_beyond * prob.n)
+    while knots:
+        bad = None
+        for lk in sorted(knots):
+            beyond, inside = _support(prob, lk, knots[lk])
+            if beyond < min_n:
+                bad = (lk, f'knot not excited: {beyond} sample(s) beyond the refined knot')
+            elif inside < min_n:
+                bad = (lk, f'knot not identified: {inside} sample(s) inside the refined knot')
+            else:
+                sig, t = _knot_significant(fit, desc.links[lk].name, rtol, z)
+                if not sig:
+                    bad = (lk, f'knot not significant: k1 - k2 is {t:.3g} standard errors '
+                               f'from zero')
+            if bad:
+                break
+        if bad is None:
+            break
+        lk, why = bad
+        dropped[desc.links[lk].name] = why
+        knots.pop(lk)
+        seeded.pop(lk, None)
+        fit, knots, it, conv = _gauss_newton(prob, ExactDesign(prob, sorted(knots)), knots,
+                                             max_iter, xtol)
+        its += it
+        converged = converged and conv
+    order = sorted(knots)
     params = exact_parameters(prob, fit, knots)
-    std = _std_errors(prob, fit, knots, order)
-    return PolishResult(params, std, it, converged, exact_mse(prob, fit))
+    std, cond = _std_errors(prob, fit, knots, order)
+    support = {desc.links[lk].name: _support(prob, lk, knots[lk]) for lk in order}
+    return PolishResult(params, std, its, converged, exact_mse(prob, fit),
+                        seeds={desc.links[lk].name: seeded.get(lk, 'closed_form')
+                               for lk in order},
+                        dropped=dropped, support=support, rss=fit.rss,
+                        n_equations=fit.A.shape[0], n_unknowns=fit.A.shape[1] + len(order),
+                        fit=fit, knots=dict(knots), condition_number=cond)
+
+
+def long_run_covariance(H: np.ndarray, n_blocks: int, n_batches: int = 32) -> np.ndarray:
+    """``sum_t sum_s h_t h_s^T`` over correlated rows, by batch means.
+
+    ``H`` (n_blocks * n, p) are the score rows ``r_t J_t`` of ``n_blocks`` stacked equations
+    (each a time series of ``n`` samples). Each block is cut into ``n_batches`` batches of
+    consecutive samples; the sums of the scores over the batches are nearly independent when
+    the residual's correlation is shorter than a batch, so ``S = sum_k g_k g_k^T``. For white
+    residuals this is the usual ``sum_t h_t h_t^T`` on average.
+    """
+    N, p = H.shape
+    n = N // n_blocks
+    b = max(1, n // n_batches)
+    nb = n // b
+    Hb = H.reshape(n_blocks, n, p)
+    g = np.add.reduce(Hb[:, :nb * b].reshape(n_blocks, nb, b, p), axis=2).reshape(-1, p)
+    S = g.T @ g
+    if nb * b < n:
+        rest = np.add.reduce(Hb[:, nb * b:], axis=1)
+        S += rest.T @ rest
+    return S
 
 
 def _std_errors(prob, fit, knots, order):
+    """Standard errors of the exact estimate (``to_dict`` keys) and the condition number.
+
+    The covariance is the sandwich ``C S C`` with ``C = (J^T J)^-1`` of the full Jacobian
+    ``J = [A, (dA/dxs) beta]`` and ``S`` the batch-means long-run covariance of the scores
+    (:func:`long_run_covariance`): it stays honest when the residual is not white (a model
+    error, coloured noise). A floor from rounding is added in quadrature: a backward-stable
+    least-squares solution is exact for data perturbed by ``eps`` (relative), so its error
+    in the column-scaled unknowns ``s_j beta_j`` is up to ``eps cond ||s beta||`` (Golub and
+    Van Loan, Sec. 5.3.7); per unknown ``eps cond ||s beta|| / s_j``. On noise-free data the
+    residual is rounding and this floor is the honest standard error.
+    """
     desc = prob.desc
     N, pA = fit.A.shape
     p = pA + len(order)
-    s2 = fit.rss / max(N - p, 1)
     # [J_f, 0] with J_f = [A, (dA/dxs) beta]; a zero right-hand side (only the covariance).
     Jb = np.empty((N, p + 1), order='F')
     Jb[:, :pA] = fit.A
     if order:
         Jb[:, pA:p] = knot_jacobian(prob, fit, knots, order)
     Jb[:, p] = 0.0
+    scale = np.sqrt(np.add.reduce(Jb[:, :p] * Jb[:, :p], axis=0))
+    H = Jb[:, :p] * fit.resid.reshape(-1)[:, None]
+    cond = math.nan
     try:
-        _, cov_unit, _, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in order], 'polish',
-                                         overwrite=True)
-        cov = cov_unit * s2
+        _, cov_unit, cond, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in order],
+                                            'polish', overwrite=True)
+        S = long_run_covariance(H, desc.n_dofs)
+        cov = cov_unit @ S @ cov_unit * (N / max(N - p, 1))
+        theta = np.concatenate([fit.beta, [knots[lk] for lk in order]])
+        floor = np.finfo(float).eps * cond * float(np.linalg.norm(theta * scale)) / scale
+        cov[np.diag_indices(p)] += floor * floor
     except IdentificationError:
         cov = np.full((p, p), np.nan)
     idx = dict(fit.index)
@@ -156,4 +369,4 @@ def _std_errors(prob, fit, knots, order):
             out[f'{link.name}.xs'] = se(f'{link.name}.xs')
         else:
             out[f'{link.name}.k'] = se(f'{link.name}.k')
-    return out
+    return out, cond

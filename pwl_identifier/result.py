@@ -93,6 +93,23 @@ class PolishResult:
     converged : bool
     mse_percent : float
         Eq. (26) of the polished PWL model.
+    seeds : dict
+        Per link with a refined knot: where its start came from (``'closed_form'`` or
+        ``'knot_search'``).
+    dropped : dict
+        Per PWL link whose refined knot was rejected: why (the link reports ``k``).
+    support : dict
+        Per link with a knot: ``(samples beyond, samples inside)`` the knot.
+    rss : float
+        Residual sum of squares of the exact model, N^2.
+    n_equations, n_unknowns : int
+        Rows and unknowns (knots included) of the exact least squares.
+    fit : ExactFit or None
+        The final linear fit (design, residuals), for the adequacy checks.
+    knots : dict
+        ``{link index: xs}`` of the final fit.
+    condition_number : float
+        Of the column-scaled full Jacobian (knots included).
     """
 
     parameters: dict
@@ -100,6 +117,15 @@ class PolishResult:
     iterations: int
     converged: bool
     mse_percent: float
+    seeds: dict = field(default_factory=dict)
+    dropped: dict = field(default_factory=dict)
+    support: dict = field(default_factory=dict)
+    rss: float = math.nan
+    n_equations: int = 0
+    n_unknowns: int = 0
+    fit: object = field(default=None, repr=False)
+    knots: dict = field(default_factory=dict)
+    condition_number: float = math.nan
 
 
 @dataclass
@@ -126,6 +152,8 @@ class IdentificationResult:
     fit_time: float = math.nan
     order_sensitivity: dict | None = None
     extra: dict = field(default_factory=dict)
+    estimator: str = 'two_step'
+    verdict: object = None
 
     def to_dict(self) -> dict[str, float]:
         """Two-step physical parameters by name (SI units)."""
@@ -168,13 +196,15 @@ class IdentificationResult:
         return None if self.polish is None else dict(self.polish.std_errors)
 
     def parameters(self) -> dict[str, float]:
-        """The best available estimate: polished when the polish ran and converged."""
-        if self.polish is not None and self.polish.converged:
+        """The estimate of :attr:`estimator`: the exact-basis one (``'exact'``) or the
+        closed form (``'two_step'``, also :meth:`to_dict`)."""
+        if self.estimator == 'exact' and self.polish is not None:
             return dict(self.polish.parameters)
         return self.to_dict()
 
     def best_std_errors(self) -> dict[str, float]:
-        if self.polish is not None and self.polish.converged:
+        """Standard errors of :meth:`parameters`."""
+        if self.estimator == 'exact' and self.polish is not None:
             return dict(self.polish.std_errors)
         return self.std_errors
 
@@ -200,4 +230,7 @@ class IdentificationResult:
             out['polished'] = clean(self.polish.parameters)
             out['polished_std_errors'] = clean(self.polish.std_errors)
             out['polish_converged'] = self.polish.converged
+        out['estimator'] = self.estimator
+        if self.verdict is not None:
+            out['verdict'] = self.verdict.summary()
         return out

@@ -68,3 +68,107 @@ def paper_case(name, c=None):
         window = slice(501, 1501)
     data = SampleData(A[window], V[window], X[window], U[window], t[window])
     return desc, data
+
+
+def multisine(frequencies, amplitude_rms, seed=0):
+    """A random-phase multisine ``sum_j a sin(2 pi f_j t + phi_j)`` with the given RMS (N)."""
+    f = np.asarray(frequencies, dtype=float)
+    phi = np.random.default_rng(seed).uniform(0, 2 * np.pi, f.shape[0])
+    a = amplitude_rms * np.sqrt(2.0 / f.shape[0])
+
+    def force(t):
+        t = np.asarray(t, dtype=float)
+        return a * np.sin(2 * np.pi * f * t[..., None] + phi).sum(-1)
+    return force
+
+
+def simulate_located(desc: SystemDescription, duration, rate_hz, forces, rtol=1e-12):
+    """DOP853 with every knot crossing located (an event per knot; the integration restarts
+    there), so that each step integrates a smooth, linear vector field.
+
+    ``forces``: {dof name: callable f(t) -> N}. Returns ``(t, X, V, A, U)`` (U in the order of
+    ``desc.forced``); the acceleration comes from the equation of motion at every sample.
+    """
+    tr = desc.require_truth()
+    B = desc.incidence()
+    D = desc.n_dofs
+    m = np.array([tr[f'{d}.m'] for d in desc.dofs])
+    c = np.array([tr[f'{lk.name}.c'] for lk in desc.links])
+    k1 = np.array([tr[f'{lk.name}.k1'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
+    k2 = np.array([tr[f'{lk.name}.k2'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
+    xs = np.array([tr[f'{lk.name}.xs'] if lk.is_pwl else np.inf for lk in desc.links])
+    fidx = [desc.dof_index(d) for d in forces]
+    ffun = list(forces.values())
+
+    def u_at(t):
+        t = np.asarray(t, dtype=float)
+        u = np.zeros((D,) + t.shape)
+        for i, f in zip(fidx, ffun):
+            u[i] = f(t)
+        return u
+
+    def spring_region(delta, region):
+        # region: -1 below -xs, 0 inside, +1 above xs (per link): the branch's linear force
+        inner = k1 * delta
+        outer = k2 * delta + (k1 - k2) * xs * region
+        return np.where(region == 0, inner, outer)
+
+    def region_of(delta, ddelta):
+        r = np.zeros(len(desc.links))
+        r[delta > xs] = 1
+        r[delta < -xs] = -1
+        # on a knot, the branch the motion enters
+        on = np.isclose(np.abs(delta), xs, rtol=1e-12, atol=0)
+        r[on & (delta > 0)] = np.where(ddelta[on & (delta > 0)] > 0, 1, 0)
+        r[on & (delta < 0)] = np.where(ddelta[on & (delta < 0)] < 0, -1, 0)
+        return r
+
+    t_eval = np.arange(int(round(duration * rate_hz))) / rate_hz
+    y = np.zeros(2 * D)
+    t0 = 0.0
+    Y = np.empty((2 * D, t_eval.shape[0]))
+    done = 0
+    knotted = [lk for lk in range(len(desc.links)) if np.isfinite(xs[lk])]
+    while done < t_eval.shape[0]:
+        d0, dd0 = B @ y[:D], B @ y[D:]
+        region = region_of(d0, dd0)
+
+        def rhs(t, yy, region=region):
+            x, v = yy[:D], yy[D:]
+            f = c * (B @ v) + spring_region(B @ x, region)
+            return np.concatenate([v, (u_at(t) - B.T @ f) / m])
+
+        events = []
+        for lk in knotted:
+            for s in (1.0, -1.0):
+                def ev(t, yy, lk=lk, s=s):
+                    return (B[lk] @ yy[:D]) - s * xs[lk]
+                ev.terminal = True
+                events.append(ev)
+        te = t_eval[done:]
+        te = te[te >= t0]
+        sol = solve_ivp(rhs, (t0, t_eval[-1]), y, t_eval=te, method='DOP853', rtol=rtol,
+                        atol=1e-15, events=events or None, dense_output=False,
+                        max_step=1.0 / rate_hz)
+        if not sol.success and sol.status == -1:
+            raise RuntimeError(f"reference integration failed at t = {t0}: {sol.message}")
+        k = np.asarray(sol.t).shape[0]
+        Y[:, done:done + k] = sol.y
+        done += k
+        if sol.status != 1:
+            break
+        # restart just after the located crossing
+        hits = [(ts[0], ys[0]) for ts, ys in zip(sol.t_events, sol.y_events) if len(ts)]
+        t0, y = min(hits, key=lambda h: h[0])
+        # step the state off the knot a hair so the event does not fire again at once
+        if done < t_eval.shape[0]:
+            t1 = min(t0 + 1e-9 / rate_hz, t_eval[done])
+            y = y + (t1 - t0) * rhs(t0, y, region_of(B @ y[:D], B @ y[D:]))
+            t0 = t1
+    X, V = Y[:D], Y[D:]
+    delta = B @ X
+    f = c[:, None] * (B @ V) + pwl_force(delta, k1[:, None], k2[:, None], xs[:, None])
+    U = u_at(t_eval)
+    A = (U - B.T @ f) / m[:, None]
+    forced = [desc.dof_index(d) for d in desc.forced]
+    return t_eval, X.T.copy(), V.T.copy(), A.T.copy(), U[forced].T.copy()
