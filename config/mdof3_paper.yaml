@@ -31,7 +31,8 @@
     hop: 500                   # new samples between refits
     order: 9                   # highest odd Legendre order p (Eqs. 22-24)
     scheme: sequential         # joint | sequential (the paper's, a chain forced at one end)
-    polish: false              # true: polish the knots on the exact PWL basis
+    estimator: exact           # exact (exact-basis estimate) | two_step (paper's closed form)
+    publish_untrusted: true    # untrusted windows on ~/estimate_untrusted (false: dropped)
     lowpass_hz: 0.0            # zero-phase low-pass inside each window, Hz; 0 = off
     denoise: auto              # noisy windows: noise levels, fused channels, IV fit; off = not
     sample_rate_hz: 0.0        # 0 = estimate from the stream

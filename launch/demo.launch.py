@@ -7,7 +7,8 @@ vs estimate as the estimates arrive and, at the end, CONVERGED or NOT CONVERGED 
 When a case's monitor exits, that case's nodes are stopped and the next case starts; after the
 last one the launch shuts down. Discovery is confined to loopback.
 
-Arguments: ``case:=all|sdof|mdof3`` (default all), ``polish:=true|false`` (default true).
+Arguments: ``case:=all|sdof|mdof3`` (default all), ``estimator:=exact|two_step`` (default exact:
+the exact-basis estimate; two_step: the paper's closed form alone).
 """
 import os
 
@@ -36,28 +37,30 @@ def _config(name):
                             'config', name)
 
 
-def _case_actions(case, polish):
+def _case_actions(case, estimator):
     cfg, ns, windows = CASES[case]
     path = _config(cfg)
     ident = Node(package=PACKAGE, executable='pwl_identifier_node', namespace=ns,
-                 parameters=[path, {'polish': polish}], output='screen')
+                 parameters=[path, {'estimator': estimator}], output='screen')
     sim = Node(package=PACKAGE, executable='pwl_sim_node', namespace=ns,
                parameters=[path, {'realtime': True, 'wait_for_subscribers': 1,
                                   'exit_when_done': True}], output='screen')
     monitor = Node(package=PACKAGE, executable='pwl_demo', name='pwl_demo_monitor',
-                   arguments=['--monitor', case, '--windows', str(windows)]
-                   + ([] if polish else ['--no-polish']), output='screen')
+                   arguments=['--monitor', case, '--windows', str(windows),
+                              '--estimator', estimator], output='screen')
     return [ident, monitor, sim], ident, sim, monitor
 
 
 def _setup(context, *args, **kwargs):
     which = LaunchConfiguration('case').perform(context)
-    polish = LaunchConfiguration('polish').perform(context).lower() in ('true', '1', 'yes')
+    estimator = LaunchConfiguration('estimator').perform(context)
+    if estimator not in ('exact', 'two_step'):
+        raise RuntimeError(f'estimator must be exact or two_step, got {estimator!r}')
     if which not in ('all', *CASES):
         raise RuntimeError(f"case must be all, sdof or mdof3, got {which!r}")
     order = list(CASES) if which == 'all' else [which]
-    built = [_case_actions(c, polish) for c in order]
-    actions = [LogInfo(msg=f'pwl demo: {", ".join(order)}; polish {polish}')]
+    built = [_case_actions(c, estimator) for c in order]
+    actions = [LogInfo(msg=f'pwl demo: {", ".join(order)}; estimator {estimator}')]
     actions += built[0][0]
     for i, (_, ident, sim, monitor) in enumerate(built):
         then = [EmitEvent(event=ShutdownProcess(process_matcher=matches_action(ident))),
@@ -76,7 +79,8 @@ def generate_launch_description():
         SetEnvironmentVariable('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST'),
         DeclareLaunchArgument('case', default_value='all',
                               description='all, sdof (paper Sec. 5.1) or mdof3 (Sec. 5.2)'),
-        DeclareLaunchArgument('polish', default_value='true',
-                              description='polish the knots (false: the closed form only)'),
+        DeclareLaunchArgument('estimator', default_value='exact',
+                              description="exact (the exact-basis estimate) or two_step (the "
+                                          "paper's closed form alone)"),
         OpaqueFunction(function=_setup),
     ])

@@ -8,15 +8,16 @@ then its 3DOF case (``config/mdof3_paper.yaml``, Sec. 5.2):
   discovery confined to loopback (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) and a ROS domain
   id of the demo's own (``--domain-id``, default ``$ROS_DOMAIN_ID`` or one derived from the pid);
 - a monitor that reads the truth (``pwl_sim_node/truth``) and every estimate
-  (``pwl_identifier_node/estimate``) and prints truth, estimate and error per parameter as the
-  estimates arrive.
+  (``pwl_identifier_node/estimate``, the trusted windows, and
+  ``pwl_identifier_node/estimate_untrusted``) and prints truth, estimate, error and verdict per
+  parameter as the estimates arrive.
 
 It exits 0 when every case converged: the last ``--settle`` windows (default 3) have every true
-parameter within ``--tolerance`` (default 1 % with the knot polish, which is on by default;
-``--no-polish`` shows the paper's closed form alone, with 5 % on masses, stiffnesses and knots,
-damping shown but not judged). Otherwise it exits 1 with a message saying which parameter did not
-converge, or which process failed. The child processes are always stopped (SIGINT, then SIGTERM,
-then SIGKILL, each by its process id).
+parameter within ``--tolerance`` (default 1 % with the exact-basis estimate, the default;
+``--estimator two_step`` shows the paper's closed form alone, with 5 % on masses, stiffnesses
+and knots, damping shown but not judged). Otherwise it exits 1 with a message saying which
+parameter did not converge, or which process failed. The child processes are always stopped
+(SIGINT, then SIGTERM, then SIGKILL, each by its process id).
 
 ``--monitor CASE --namespace NS`` runs only the monitor (the launch file ``demo.launch.py``
 starts the nodes itself).
@@ -95,10 +96,15 @@ def converged(history, truth, tolerance, settle, skip_damping=False):
     return True, f'every parameter within {worst * 100:.2g} % over the last {settle} windows'
 
 
-def _table(title, index, stamp_ns, est, se, truth, skip_damping):
-    lines = [f'{title}: window {index}, newest sample t = {stamp_ns * 1e-9:.3f} s',
+_VERDICT = {0: 'ok', 1: 'warn', 2: 'not identified'}
+
+
+def _table(title, index, stamp_ns, est, se, truth, skip_damping, codes=None, trusted=True):
+    codes = codes or {}
+    lines = [f'{title}: window {index}, newest sample t = {stamp_ns * 1e-9:.3f} s, '
+             + ('trusted' if trusted else 'UNTRUSTED (on estimate_untrusted)'),
              f'    {"parameter":<10} {"truth":>13} {"estimate":>13} {"std err":>11} '
-             f'{"error":>10}']
+             f'{"error":>10}  verdict']
     for key in list(truth) + [k for k in est if k not in truth]:
         t = truth.get(key)
         e = est.get(key)
@@ -106,9 +112,11 @@ def _table(title, index, stamp_ns, est, se, truth, skip_damping):
         err = '' if t is None or e is None or t == 0 else f'{(e - t) / t * 100:+9.3f}%'
         if skip_damping and key.endswith('.c') and err:
             err += ' (not judged)'
+        c = codes.get(key)
         lines.append(f'    {key:<10} {"" if t is None else f"{t:13.6g}":>13} '
                      f'{"-" if e is None else f"{e:13.6g}":>13} '
-                     f'{"" if not math.isfinite(s) else f"{s:11.3g}":>11} {err:>10}')
+                     f'{"" if not math.isfinite(s) else f"{s:11.3g}":>11} {err:>10}  '
+                     f'{_VERDICT.get(int(c), "?") if c is not None and math.isfinite(c) else ""}')
     return '\n'.join(lines)
 
 
@@ -137,12 +145,17 @@ class _Monitor:
         self.estimate_sub = self.node.create_subscription(
             JointState, 'pwl_identifier_node/estimate', lambda m: self.inbox.put(('est', m)),
             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        self.untrusted_sub = self.node.create_subscription(
+            JointState, 'pwl_identifier_node/estimate_untrusted',
+            lambda m: self.inbox.put(('untrusted', m)),
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
 
     def spin(self, seconds: float):
         self.executor.spin_once(timeout_sec=seconds)
 
     def matched(self) -> bool:
-        return self.estimate_sub.get_publisher_count() > 0
+        return self.estimate_sub.get_publisher_count() > 0 and \
+            self.untrusted_sub.get_publisher_count() > 0
 
     def close(self):
         self.executor.shutdown(timeout_sec=1.0)
@@ -222,7 +235,7 @@ def _watch(case, mon, args, children=None, out=print):
     pending = []
     started = time.monotonic()
     deadline = started + args.timeout
-    skip_damping = not args.polish or args.noise > 0     # damping: no target under noise
+    skip_damping = args.estimator != 'exact' or args.noise > 0    # damping: no target under noise
     sim_done_at = None
     last_at = time.monotonic()
     while time.monotonic() < deadline:
@@ -236,7 +249,7 @@ def _watch(case, mon, args, children=None, out=print):
             if kind == 'truth':
                 truth = msg.as_dict()
             else:
-                pending.append(msg)
+                pending.append((msg, kind == 'est'))
         if truth is None and pending and time.monotonic() - started > 5.0:
             # the simulator's truth topic is late (it is published once, transient local):
             # the simulator reads its true values from the same parameters file
@@ -244,12 +257,14 @@ def _watch(case, mon, args, children=None, out=print):
             out(f'{title}: no truth from pwl_sim_node yet: showing the true values of '
                 f'{cfg}')
         if truth is not None:
-            for msg in pending:
+            for msg, trusted in pending:
                 est = msg.as_dict()
                 se = dict(zip(msg.names, msg.velocity))
+                codes = dict(zip(msg.names, msg.effort))
                 history.append(est)
                 last_at = time.monotonic()
-                out(_table(title, n, msg.stamp_ns, est, se, truth, skip_damping))
+                out(_table(title, n, msg.stamp_ns, est, se, truth, skip_damping, codes,
+                           trusted))
                 n += 1
             pending = []
         if children is not None:
@@ -285,7 +300,7 @@ def _watch(case, mon, args, children=None, out=print):
         return False, f'neither truth nor estimates received{logs}'
     if truth is None:
         truth = file_truth
-    for msg in pending:
+    for msg, _ in pending:
         history.append(msg.as_dict())
     return converged(history, truth, args.tolerance, args.settle, skip_damping)
 
@@ -295,12 +310,12 @@ def _run_case(case, args, env, out=print):
     path = config_dir() / cfg
     py = sys.executable
     ident = [py, '-m', 'pwl_identifier.identifier_node', '--ros-args', '--params-file',
-             str(path), '-r', f'__ns:={ns}', '-p', f'polish:={"true" if args.polish else "false"}']
+             str(path), '-r', f'__ns:={ns}', '-p', f'estimator:={args.estimator}']
     sim = [py, '-m', 'pwl_sim.sim_node', '--ros-args', '--params-file', str(path),
            '-r', f'__ns:={ns}', '-p', 'realtime:=true', '-p', 'wait_for_subscribers:=1',
            '-p', 'exit_when_done:=true', '-p', f'noise:={float(args.noise)!r}']
     noise = f', noise {100 * args.noise:g} %' if args.noise > 0 else ''
-    out(f'\n=== {title}: {path.name}, polish {"on" if args.polish else "off"}{noise} ===')
+    out(f'\n=== {title}: {path.name}, estimator {args.estimator}{noise} ===')
     children = _Children(env)
     mon = None
     try:
@@ -328,15 +343,16 @@ def _parser():
         prog='pwl_demo', description='Simulator + identifier nodes on a local ROS graph: the '
         "paper's SDOF case, then its 3DOF case, truth vs estimate as the estimates arrive.")
     p.add_argument('--case', choices=['sdof', 'mdof3', 'all'], default='all')
-    p.add_argument('--no-polish', dest='polish', action='store_false',
-                   help="the paper's closed form only (default: knot polish on)")
+    p.add_argument('--estimator', choices=('exact', 'two_step'), default='exact',
+                   help="the identifier's estimate: 'exact' (default, the exact-basis estimate) "
+                        "or 'two_step' (the paper's closed form alone)")
     p.add_argument('--noise', type=float, default=0.0, metavar='FRACTION',
                    help="measurement noise of the simulator on all four channels, a fraction "
                         "of each channel's RMS (e.g. 0.05; the identifier's noise-aware path "
                         "handles it; default 0)")
     p.add_argument('--tolerance', type=float, default=None,
                    help='relative error that counts as converged (default 0.01, 0.05 with '
-                        '--no-polish or --noise)')
+                        '--estimator two_step or --noise)')
     p.add_argument('--settle', type=int, default=3,
                    help='number of newest windows that must all be within the tolerance')
     p.add_argument('--timeout', type=float, default=60.0, help='seconds per case')
@@ -366,7 +382,7 @@ def main(argv=None) -> int:
         return 2
     args = _parser().parse_args(argv)
     if args.tolerance is None:
-        args.tolerance = 0.01 if args.polish and not args.noise > 0 else 0.05
+        args.tolerance = 0.01 if args.estimator == 'exact' and not args.noise > 0 else 0.05
     if not 0 <= args.noise < 1:
         print(f'pwl_demo: --noise must be in [0, 1), got {args.noise}', file=sys.stderr)
         return 2

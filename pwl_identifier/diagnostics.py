@@ -164,7 +164,7 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
     max_condition : float
         A window whose (scaled) condition number exceeds this is reported ill-conditioned.
     settings : mapping
-        window, hop, order, scheme, polish, lowpass_hz (shown as values).
+        window, hop, order, scheme, estimator, lowpass_hz (shown as values).
     max_order_sensitivity : float
         With the order check on, a published two-step estimate that moves by more than this
         (relative) from order p to p + 2 is reported biased by the truncation of the series.
@@ -234,11 +234,30 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
         level = WARN
         reasons.append(f'ill-conditioned: condition number {cond:.3g} > {max_condition:.3g}')
     polish = getattr(res, 'polish', None)
+    estimator = getattr(res, 'estimator', 'two_step')
+    exact = estimator == 'exact' and polish is not None
+    values['estimator'] = str(estimator)
     if polish is not None:
         values['polish_converged'] = str(bool(polish.converged))
-        if not polish.converged:
+    if exact:
+        # the paper's closed form beside the exact-basis estimate
+        for k, v in res.to_dict().items():
+            values[f'two_step.{k}'] = _fmt(float(v))
+    verdict = getattr(res, 'verdict', None)
+    if verdict is not None:
+        names = list(last.parameters())
+        flagged = []
+        for n in names:
+            lv, why = verdict.of(n)
+            values[f'verdict.{n}'] = lv if not why else f'{lv}: {why}'
+            if lv != 'ok':
+                flagged.append((n, lv, why))
+        values['trusted'] = str(not flagged)
+        if flagged:
             level = WARN
-            reasons.append('knot polish did not converge (reporting the closed form)')
+            shown = '; '.join(f'{n} {lv} ({why})' for n, lv, why in flagged[:3])
+            more = f' and {len(flagged) - 3} more' if len(flagged) > 3 else ''
+            reasons.append(f'untrusted window: {shown}{more}')
     noise = (getattr(res, 'extra', None) or {}).get('noise')
     if noise:
         values['noise_aware'] = str(bool(noise.get('applied')))
@@ -254,7 +273,7 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
         values['order_sensitivity_parameter'] = name
         for k, v in sens.items():
             values[f'order_sensitivity.{k}'] = _fmt(float(v))
-        polished = polish is not None and polish.converged
+        polished = exact
         moved = sorted(((v, k) for k, v in sens.items() if v > max_order_sensitivity),
                        reverse=True)
         if not polished and moved:
@@ -263,7 +282,7 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
             more = f' and {len(moved) - 4} more' if len(moved) > 4 else ''
             reasons.append(f'truncation bias: {listed}{more} move by more than '
                            f'{100 * max_order_sensitivity:g} % from order p to p + 2 (standard '
-                           f'errors do not cover it; use the polish or a window with more '
+                           f'errors do not cover it; use estimator exact or a window with more '
                            f'transient)')
     for k, v in last.parameters().items():
         values[k] = _fmt(float(v))

@@ -3,7 +3,9 @@
 For fixed knots ``xs_l`` the PWL force of Eq. (1) is linear in its stiffnesses:
 ``f(delta) = k2 delta + (k1 - k2) clip(delta, -xs, xs)``. So the equations of motion (Eq. 22) are
 linear in the masses, the damping coefficients, ``k2`` and ``dk = k1 - k2`` of every link with a
-knot, and ``k`` of every link without one. All DOF equations are solved jointly.
+knot, and ``k`` of every link without one. By default all DOF equations are solved jointly; a
+design may also hold some DOF equations only, for the unknowns of some links, with its own
+right-hand side (a step of the sequential scheme, :mod:`pwl_identifier.dpe`).
 """
 from __future__ import annotations
 
@@ -44,6 +46,8 @@ class ExactFit:
     A: np.ndarray
     cov_unit: np.ndarray
     cond: float
+    dofs: tuple = ()
+    links: tuple = ()
 
     def value(self, name):
         return float(self.beta[self.index[name]])
@@ -63,41 +67,49 @@ class ExactDesign:
         Indices of the links with a knot (the others have one stiffness ``k``).
     """
 
-    def __init__(self, prob: Problem, knotted):
+    def __init__(self, prob: Problem, knotted, dofs=None, links=None, rhs=None):
         desc = prob.desc
-        D, n = desc.n_dofs, prob.n
+        n = prob.n
         self.prob = prob
+        self.dofs = tuple(range(desc.n_dofs)) if dofs is None else tuple(dofs)
+        self.links = tuple(range(len(desc.links))) if links is None else tuple(links)
+        self.rhs = rhs
+        D = len(self.dofs)
         self.knotted = frozenset(knotted)
-        names = [f'{d}.m' for d in desc.dofs]
-        link_cols = []
-        for lk, link in enumerate(desc.links):
+        names = [f'{desc.dofs[i]}.m' for i in self.dofs]
+        link_cols = {}
+        for lk in self.links:
+            link = desc.links[lk]
             start = len(names)
             names.append(f'{link.name}.c')
             if lk in self.knotted:
                 names.extend([f'{link.name}.k2', f'{link.name}.dk'])
             else:
                 names.append(f'{link.name}.k')
-            link_cols.append(slice(start, len(names)))
+            link_cols[lk] = slice(start, len(names))
         self.names = names
         self.index = {k: j for j, k in enumerate(names)}
         #: per knotted link: its clip column and the (row block, sign) of every DOF it acts on
         self._clip = []
         Ab = np.zeros((D * n, len(names) + 1), order='F')
-        for lk in range(len(desc.links)):
+        for lk in self.links:
             cols = link_cols[lk]
             rows = []
-            for i in range(D):
+            for b, i in enumerate(self.dofs):
                 sign = prob.B[lk, i]
                 if sign != 0:
-                    r = slice(i * n, (i + 1) * n)
+                    r = slice(b * n, (b + 1) * n)
                     Ab[r, cols.start] = sign * prob.ddelta[:, lk]
                     Ab[r, cols.start + 1] = sign * prob.delta[:, lk]
                     rows.append((r, sign))
             if lk in self.knotted:
                 self._clip.append((lk, cols.start + 2, rows))
-        for i in range(D):
-            Ab[i * n:(i + 1) * n, i] = prob.acc[:, i]
-        Ab[:, -1] = prob.u.T.reshape(-1)
+        for b, i in enumerate(self.dofs):
+            Ab[b * n:(b + 1) * n, b] = prob.acc[:, i]
+        if rhs is None:
+            Ab[:, -1] = prob.u[:, list(self.dofs)].T.reshape(-1)
+        else:
+            Ab[:, -1] = np.asarray(rhs, dtype=float).reshape(-1)
         self._template = Ab
         self._buf = np.empty(n)
 
@@ -124,7 +136,8 @@ class ExactDesign:
         beta, cov_unit, cond, rss = solve_scaled(Ab, self.names, 'exact PWL fit')
         resid = Ab[:, -1] - A @ beta
         return ExactFit(beta, list(self.names), self.index, float(resid @ resid),
-                        resid.reshape(prob.desc.n_dofs, prob.n), A, cov_unit, cond)
+                        resid.reshape(len(self.dofs), prob.n), A, cov_unit, cond, self.dofs,
+                        self.links)
 
 
 def exact_fit(prob: Problem, knots: dict) -> ExactFit:

@@ -7,9 +7,14 @@ A thin adapter around :mod:`pwl_identifier.stream`:
   (``trajectory_msgs/msg/JointTrajectory``, the sample topics contract);
 - aligns them by sample time (:class:`~pwl_identifier.stream.SampleAligner`), identifies a
   sliding window every ``hop`` samples (:class:`~pwl_identifier.stream.WindowedIdentifier`);
-- publishes ``~/estimate`` (``sensor_msgs/msg/JointState``: stamp = newest sample of the window,
-  name = parameter names, position = estimates in SI units, velocity = standard errors, NaN
-  where none) and ``/diagnostics`` (``diagnostic_msgs/msg/DiagnosticArray``, about 1 Hz);
+- publishes the windows whose every parameter has the verdict ``ok``
+  (:mod:`pwl_identifier.adequacy`) on ``~/estimate`` and the others on
+  ``~/estimate_untrusted`` (unless ``publish_untrusted`` is false), both
+  ``sensor_msgs/msg/JointState``: stamp = newest sample of the window, name = parameter names,
+  position = estimates in SI units, velocity = standard errors (NaN where none), effort = the
+  verdict per parameter (0 ok, 1 warn, 2 not identified); and ``/diagnostics``
+  (``diagnostic_msgs/msg/DiagnosticArray``, about 1 Hz) with the verdict's reasons and the
+  closed-form numbers beside the exact-basis ones;
 - serves ``~/reset`` (``std_srvs/srv/Trigger``): drop the window and the pending samples and
   start again (as a change of the window settings does).
 
@@ -54,8 +59,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import cdr
 from .diagnostics import ERROR, estimate_report, input_report
-from .stream import (DEFAULT_MAX_MSE_RATIO, ProblemLog, SampleAligner, SettingsError,
-                     WindowedIdentifier, validate_settings)
+from .stream import (DEFAULT_ESTIMATOR, DEFAULT_MAX_MSE_RATIO, ProblemLog, SampleAligner,
+                     SettingsError, WindowedIdentifier, validate_settings)
 from .dpe import order_sensitivity
 from .flow import PROGRESS_PERIOD_S, PROGRESS_TOPIC, ProgressReport
 from .node_help import REQUIRED, Text, parameters_help, wants_help
@@ -80,8 +85,13 @@ _SETTINGS = {
     'scheme': (ParameterType.PARAMETER_STRING, 'joint',
                "Least-squares scheme: 'joint' (all equations at once) or 'sequential' (the "
                "paper's, for a chain forced at one end).", None, False),
-    'polish': (ParameterType.PARAMETER_BOOL, False,
-               'Polish the knots on the exact PWL basis after the closed form.', None, False),
+    'estimator': (ParameterType.PARAMETER_STRING, DEFAULT_ESTIMATOR,
+                  "Estimate to publish: 'exact' (the exact-basis estimate, seeded by the closed "
+                  "form) or 'two_step' (the paper's closed form alone).", None, False),
+    'publish_untrusted': (ParameterType.PARAMETER_BOOL, True,
+                          'Publish windows whose verdict is not ok on ~/estimate_untrusted '
+                          '(false: not at all). ~/estimate only ever carries trusted windows.',
+                          None, False),
     'lowpass_hz': (ParameterType.PARAMETER_DOUBLE, 0.0,
                    'Zero-phase low-pass cut-off applied inside each window, Hz (0 = off).',
                    FloatingPointRange(from_value=0.0, to_value=1e7), False),
@@ -139,8 +149,8 @@ _SETTINGS = {
                      BLAS_THREADS_HELP[0].upper() + BLAS_THREADS_HELP[1:] + '.',
                      IntegerRange(from_value=0, to_value=1024, step=1), True),
 }
-_REBUILD_WINDOW = {'window', 'hop', 'order', 'scheme', 'polish', 'lowpass_hz', 'sample_rate_hz',
-                   'order_check', 'max_mse_ratio', 'denoise'}
+_REBUILD_WINDOW = {'window', 'hop', 'order', 'scheme', 'estimator', 'lowpass_hz',
+                   'sample_rate_hz', 'order_check', 'max_mse_ratio', 'denoise'}
 _REBUILD_ALIGNER = {'sample_rate_hz', 'align_tolerance', 'max_pending'}
 
 
@@ -213,10 +223,11 @@ class PwlIdentifierNode(Node):
             for ch in self.aligner.channels]
         self._sub_of = dict(zip(self.aligner.channels, self._subs))
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
-        self._estimate_pub = self.create_publisher(
-            JointState, '~/estimate',
-            QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                       reliability=ReliabilityPolicy.RELIABLE))
+        est_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                             reliability=ReliabilityPolicy.RELIABLE)
+        self._estimate_pub = self.create_publisher(JointState, '~/estimate', est_qos)
+        self._untrusted_pub = self.create_publisher(JointState, '~/estimate_untrusted', est_qos)
+        self._untrusted = 0
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._diag_timer = self.create_timer(self.settings['diagnostics_period'],
                                              self._publish_diagnostics)
@@ -226,7 +237,7 @@ class PwlIdentifierNode(Node):
             f'identifying {len(self.desc.dofs)} DOF(s) {list(self.desc.dofs)}, links '
             f'{[l.name for l in self.desc.links]}, window {self.settings["window"]}, hop '
             f'{self.settings["hop"]}, p = {self.settings["order"]}, scheme '
-            f'{self.settings["scheme"]}, polish {self.settings["polish"]}')
+            f'{self.settings["scheme"]}, estimator {self.settings["estimator"]}')
 
     # ------------------------------------------------------------------ parameters
     def _declare(self, name, ptype, default, description, rng=None, read_only=False):
@@ -294,7 +305,8 @@ class PwlIdentifierNode(Node):
 
     def _check(self, s):
         validate_settings(self.desc, window=s['window'], hop=s['hop'], order=s['order'],
-                          scheme=s['scheme'], polish=s['polish'], lowpass_hz=s['lowpass_hz'],
+                          scheme=s['scheme'], estimator=s['estimator'],
+                          lowpass_hz=s['lowpass_hz'],
                           sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'],
                           max_mse_ratio=s['max_mse_ratio'], denoise=s['denoise'])
         if s['reliability'] not in ('reliable', 'best_effort'):
@@ -318,14 +330,14 @@ class PwlIdentifierNode(Node):
         try:
             self._check_windowed = WindowedIdentifier(
                 self.desc, window=s['window'], hop=s['hop'], order=check_order,
-                scheme=s['scheme'], lowpass_hz=s['lowpass_hz'],
+                scheme=s['scheme'], estimator='two_step', lowpass_hz=s['lowpass_hz'],
                 sample_rate_hz=s['sample_rate_hz'], max_mse_ratio=0.0, denoise=s['denoise']) \
                 if s['order_check'] and check_order <= 49 else None
         except SettingsError as exc:
             self._check_windowed = None
             self.get_logger().warn(f'order check off: {exc}')
         return WindowedIdentifier(self.desc, window=s['window'], hop=s['hop'], order=s['order'],
-                                  scheme=s['scheme'], polish=s['polish'],
+                                  scheme=s['scheme'], estimator=s['estimator'],
                                   lowpass_hz=s['lowpass_hz'],
                                   sample_rate_hz=s['sample_rate_hz'],
                                   max_mse_ratio=s['max_mse_ratio'], denoise=s['denoise'])
@@ -498,9 +510,18 @@ class PwlIdentifierNode(Node):
         params = est.parameters()
         se = est.std_errors()
         names = list(params)
-        self._estimate_pub.publish(cdr.encode_joint_state(
+        verdict = est.verdict
+        trusted = est.trusted
+        codes = verdict.codes(names) if verdict is not None else \
+            [0 if trusted else 1] * len(names)
+        if not trusted:
+            self._untrusted += 1
+            if not self.settings['publish_untrusted']:
+                return
+        pub = self._estimate_pub if trusted else self._untrusted_pub
+        pub.publish(cdr.encode_joint_state(
             est.t_end_ns, names, [params[n] for n in names],
-            [se.get(n, math.nan) for n in names]))
+            [se.get(n, math.nan) for n in names], [float(c) for c in codes]))
         self._published += 1
         # receipt of the message completing the window -> estimate published (in this node)
         self._latency.append(time.monotonic() - rx)
@@ -544,8 +565,8 @@ class PwlIdentifierNode(Node):
         period_s = self.aligner.period_ns * 1e-9
         stale_after = max(2 * self.settings['stale_timeout'],
                           3 * self.settings['hop'] * period_s)
-        settings = {k: self.settings[k] for k in ('window', 'hop', 'order', 'scheme', 'polish',
-                                                  'lowpass_hz')}
+        settings = {k: self.settings[k] for k in ('window', 'hop', 'order', 'scheme',
+                                                  'estimator', 'lowpass_hz')}
         rest = estimate_report(self._last_estimate, filled=self.windowed.filled,
                                window=self.windowed.window, windows_fitted=self._fitted,
                                windows_failed=self._failed,
@@ -560,6 +581,7 @@ class PwlIdentifierNode(Node):
                                warnings=self._graph_warnings())
         self._skipped_reported, self._queued_reported = self._skipped, queued
         rest.values['windows_queued'] = str(queued)
+        rest.values['windows_untrusted'] = str(self._untrusted)
         if self._latency:
             lat = sorted(self._latency)
             rest.values['node_latency_ms_p50'] = f'{lat[len(lat) // 2] * 1e3:.3f}'

@@ -3,8 +3,8 @@
 ::
 
     pwl_identify BAG --params DESCRIPTION.yaml [--start N --count M | --window W --hop H]
-                 [--order p] [--scheme joint|sequential] [--lowpass HZ] [--polish]
-                 [--noise auto|off] [--json] [--plot OUT.png]
+                 [--order p] [--scheme joint|sequential] [--lowpass HZ]
+                 [--estimator exact|two_step] [--noise auto|off] [--json] [--plot OUT.png]
 
 The bag's four sample topics are read with :func:`pwl_identifier.bag.read_samples`, aligned by
 :class:`pwl_identifier.stream.SampleAligner` and identified window by window by
@@ -16,13 +16,18 @@ offline nothing is skipped). The identifier settings come from the parameters fi
 ``--start N --count M`` identifies the single window of aligned samples ``N .. N + M - 1`` (the
 paper's ``2000 .. 2999`` is ``--start 2000 --count 1000``).
 
-Output: a table per window (the truth beside the estimates when the bag holds ``~/truth``, or
-the description holds true values), or with ``--json``
-``{"windows": [{"t_end": s, "parameters": {...}, "std_errors": {...}, "status": {link: ...},
-"mse_percent": ...}, ...]}``. ``--plot`` draws, for the last identified window, the measured
-restoring force of every link against its displacement with the exact (true), polynomial
-(Legendre series) and identified PWL curves (the paper's Figs 5, 6, 10-12), and the parameter
-tracks over the windows.
+The estimate is the exact-basis one by default (``--estimator two_step``: the paper's closed
+form alone); every window carries a verdict per parameter (``ok`` / ``warn`` /
+``not_identified`` with a reason, :mod:`pwl_identifier.adequacy`).
+
+Output: a table per window with its verdict (the truth beside the estimates when the bag holds
+``~/truth``, or the description holds true values), or with ``--json``
+``{"windows": [{"t_end": s, "parameters": {...}, "std_errors": {...}, "estimator": ...,
+"trusted": bool, "verdict": {name: {"level": ..., "reason": ...}}, "two_step": {...},
+"status": {link: ...}, "mse_percent": ...}, ...]}``. ``--plot`` draws, for the last identified
+window, the restoring force of every link against its displacement with the exact (true),
+polynomial (Legendre series) and identified PWL curves (the paper's Figs 5, 6, 10-12), and the
+parameter tracks over the windows with +-1 standard-error bars and the verdicts.
 
 Errors (missing/truncated bag, missing topics, wrong types, DOF names not matching the
 description, bad settings) print one line and exit with status 2; so does a run in which no
@@ -40,7 +45,8 @@ import time
 import numpy as np
 
 from .bag import BagError, read_samples
-from .stream import CHANNELS, SampleAligner, SettingsError, WindowedIdentifier, validate_settings
+from .stream import (CHANNELS, DEFAULT_ESTIMATOR, ESTIMATORS, SampleAligner,
+                     SettingsError, WindowedIdentifier, validate_settings)
 from .system import DescriptionError, SystemDescription, load_parameters_file
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
 
@@ -48,9 +54,9 @@ __all__ = ['main', 'run', 'build_parser', 'CliError', 'identify_bag']
 
 PROG = 'pwl_identify'
 NODE_NAME = 'pwl_identifier_node'
-_DEFAULTS = {'window': 1000, 'hop': 500, 'order': 9, 'scheme': 'joint', 'polish': False,
-             'lowpass_hz': 0.0, 'sample_rate_hz': 0.0, 'align_tolerance': 0.25,
-             'order_check': True, 'denoise': 'auto'}
+_DEFAULTS = {'window': 1000, 'hop': 500, 'order': 9, 'scheme': 'joint',
+             'estimator': DEFAULT_ESTIMATOR, 'lowpass_hz': 0.0, 'sample_rate_hz': 0.0,
+             'align_tolerance': 0.25, 'order_check': True, 'denoise': 'auto'}
 
 
 class CliError(Exception):
@@ -79,8 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--scheme', choices=('joint', 'sequential'), help='least-squares scheme')
     p.add_argument('--lowpass', type=float, metavar='HZ',
                    help='zero-phase low-pass cut-off inside each window, Hz (0 = off)')
-    p.add_argument('--polish', action='store_true', default=None,
-                   help='polish the knots on the exact PWL basis')
+    p.add_argument('--estimator', choices=ESTIMATORS,
+                   help="'exact': the exact-basis estimate seeded by the closed form (default); "
+                        "'two_step': the paper's closed form alone")
     p.add_argument('--no-order-check', dest='order_check', action='store_false', default=None,
                    help='skip the order p + 2 fit that reports how much each estimate moves '
                         '(the truncation-bias check, on by default as in the node)')
@@ -103,7 +110,7 @@ def _settings(flat: dict, args) -> dict:
     s = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
     for key, opt in (('window', args.window), ('hop', args.hop), ('order', args.order),
                      ('scheme', args.scheme), ('lowpass_hz', args.lowpass),
-                     ('polish', args.polish), ('order_check', args.order_check),
+                     ('estimator', args.estimator), ('order_check', args.order_check),
                      ('denoise', args.denoise)):
         if opt is not None:
             s[key] = opt
@@ -174,7 +181,8 @@ def identify_bag(bag: str, desc: SystemDescription, settings: dict, *, start=Non
         raise CliError(f'{bag}: no sample is present on every topic at the same time '
                        f'(aligner: {al.stats.as_dict()})')
     t2 = time.perf_counter()
-    kw = dict(order=settings['order'], scheme=settings['scheme'], polish=settings['polish'],
+    kw = dict(order=settings['order'], scheme=settings['scheme'],
+              estimator=settings['estimator'],
               lowpass_hz=settings['lowpass_hz'], sample_rate_hz=rate,
               order_check=settings['order_check'], denoise=settings['denoise'])
     estimates = []
@@ -219,8 +227,23 @@ def windows_json(estimates) -> list:
             w['parameters'] = {k: _num(v) for k, v in e.parameters().items()}
             w['std_errors'] = {k: _num(v) for k, v in e.std_errors().items()}
             w['status'] = {k: s.code for k, s in r.status.items()}
-            w['mse_percent'] = _num(r.mse_percent)
-            w['polished'] = r.polish is not None and r.polish.converged
+            w['mse_percent'] = _num(_estimate_mse(r))
+            w['mse_series_percent'] = _num(r.mse_percent)
+            w['estimator'] = getattr(r, 'estimator', 'two_step')
+            w['trusted'] = e.trusted
+            v = e.verdict
+            if v is not None:
+                w['verdict'] = {k: dict(zip(('level', 'reason'), v.of(k)))
+                                for k in e.parameters()}
+                w['not_identified'] = {k: v.of(k)[1] for k, (lv, _) in v.parameters.items()
+                                       if lv == 'not_identified' and k not in e.parameters()}
+            w['two_step'] = {k: _num(x) for k, x in r.to_dict().items()}
+            w['two_step_std_errors'] = {k: _num(x) for k, x in r.std_errors.items()}
+            if r.polish is not None:
+                w['exact'] = {'converged': bool(r.polish.converged),
+                              'iterations': r.polish.iterations,
+                              'seeds': dict(r.polish.seeds),
+                              'mse_percent': _num(r.polish.mse_percent)}
             if r.order_sensitivity is not None:
                 w['order_sensitivity'] = {k: _num(v) for k, v in r.order_sensitivity.items()}
             if 'noise' in r.extra:
@@ -237,31 +260,58 @@ def _fmt(v) -> str:
     return f'{v:.6g}'
 
 
+def _estimate_mse(r) -> float:
+    """Eq. (26) of the reported estimate's model (the exact PWL model, or the series)."""
+    if getattr(r, 'estimator', 'two_step') == 'exact' and r.polish is not None:
+        return r.polish.mse_percent
+    return r.mse_percent
+
+
+def verdict_text(e) -> str:
+    """One line: the window's worst verdict and its reason (``ok`` when trusted)."""
+    v = e.verdict
+    if v is None:
+        return 'no verdict'
+    worst, name = ('ok', ''), None
+    order = ('ok', 'warn', 'not_identified')
+    for k in e.parameters():
+        lv = v.of(k)
+        if order.index(lv[0]) > order.index(worst[0]):
+            worst, name = lv, k
+    if name is None:
+        return 'ok'
+    flagged = [k for k in e.parameters() if v.of(k)[0] != 'ok']
+    who = ', '.join(flagged[:3]) + (f' +{len(flagged) - 3}' if len(flagged) > 3 else '')
+    return f'{worst[0]} ({who}): {worst[1]}'
+
+
 def table(estimates, truth: dict | None) -> str:
     names = []
     for e in estimates:
         for k in e.parameters():
             if k not in names:
                 names.append(k)
-    head = ['window', 't_end [s]'] + names + ['MSE %', 'status']
+    head = ['window', 't_end [s]'] + names + ['MSE %', 'verdict']
     rows = []
     if truth:
         rows.append(['truth', ''] + [_fmt(truth.get(k)) for k in names] + ['', ''])
     for e in estimates:
         p = e.parameters()
         if e.ok:
-            st = ', '.join(f'{k}: {s.code}' for k, s in e.result.status.items())
             rows.append([str(e.index), f'{e.t_end_ns * 1e-9:.4f}']
                         + [_fmt(p.get(k)) for k in names]
-                        + [_fmt(e.result.mse_percent), st])
+                        + [_fmt(_estimate_mse(e.result)), verdict_text(e)])
         else:
             rows.append([str(e.index), f'{e.t_end_ns * 1e-9:.4f}'] + ['-'] * len(names)
                         + ['-', f'error: {e.error}'])
     ok = [e for e in estimates if e.ok]
+
+    def ok_values(k):       # the windows where this parameter's verdict is ok
+        return [e.parameters()[k] for e in ok if k in e.parameters()
+                and (e.verdict is None or e.verdict.of(k)[0] == 'ok')]
     if len(ok) > 1:
-        med = {k: float(np.median([e.parameters()[k] for e in ok if k in e.parameters()]))
-               for k in names if any(k in e.parameters() for e in ok)}
-        rows.append(['median', ''] + [_fmt(med.get(k)) for k in names] + ['', ''])
+        med = {k: float(np.median(ok_values(k))) for k in names if ok_values(k)}
+        rows.append(['median ok', ''] + [_fmt(med.get(k)) for k in names] + ['', ''])
         if truth:
             rows.append(['error %', ''] + [
                 _fmt(100 * (med[k] - truth[k]) / truth[k]) if k in med and truth.get(k)
@@ -273,16 +323,27 @@ def table(estimates, truth: dict | None) -> str:
             for k in names] + ['', ''])
     widths = [max(len(head[i]), *(len(r[i]) for r in rows)) if rows else len(head[i])
               for i in range(len(head))]
-    lines = ['  '.join(h.rjust(w) for h, w in zip(head, widths))]
-    lines += ['  '.join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
+    lines = ['  '.join(h.rjust(w) if i < len(head) - 1 else h
+                       for i, (h, w) in enumerate(zip(head, widths)))]
+    lines += ['  '.join(c.rjust(w) if i < len(head) - 1 else c
+                        for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
     failed = len(estimates) - len(ok)
+    trusted = sum(1 for e in ok if e.trusted)
     lines.append(f'{len(estimates)} window(s), {len(ok)} identified'
-                 + (f', {failed} failed' if failed else ''))
+                 + (f', {failed} failed' if failed else '')
+                 + f', {trusted} trusted (every verdict ok)')
     return '\n'.join(lines)
 
 
-def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None) -> None:
-    """Force-displacement per link (last identified window) and parameter tracks."""
+_UNITS = {'m': 'kg', 'c': 'N s/m', 'k1': 'N/m', 'k2': 'N/m', 'k': 'N/m', 'xs': 'm'}
+_LEVEL_STYLE = {'ok': ('o', 'C0', 'ok'), 'warn': ('s', 'C1', 'warn'),
+                'not_identified': ('x', 'C3', 'not identified')}
+
+
+def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None,
+         bag: str = '') -> None:
+    """Force-displacement per link (last identified window) and, with more than one window,
+    the parameter tracks (+-1 standard error, marked by verdict)."""
     try:
         import matplotlib
         matplotlib.use('Agg')
@@ -307,59 +368,95 @@ def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None
     Ufull = np.zeros_like(A)
     for j, d in enumerate(desc.forced):
         Ufull[:, desc.dofs.index(d)] = U[:, j]
-    masses = np.array([res.masses[d] for d in desc.dofs])
-    # m a + B^T F = u: the links' total forces (least squares when B is not square)
+    p = last.parameters()
+    # The restoring forces need the masses and dampers: m a + B^T (f + c d(delta)/dt) = u.
+    # With the true values at hand they are used (the scatter then checks the identified
+    # springs independently); otherwise the identified ones, and the legend says so.
+    tr = truth or {}
+    use_truth = all(f'{d}.m' in tr for d in desc.dofs) and \
+        all(f'{lk.name}.c' in tr for lk in desc.links)
+    src = tr if use_truth else p
+    masses = np.array([src[f'{d}.m'] for d in desc.dofs])
     F = np.linalg.lstsq(B.T, (Ufull - masses * A).T, rcond=None)[0].T
     delta, ddelta = X @ B.T, V @ B.T
     nl = len(desc.links)
-    params = [k for k in ok[-1].parameters()]
-    ncols = max(nl, 3)
-    nrows = 1 + -(-len(params) // ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 3.2 * nrows), squeeze=False)
+    verdict = last.verdict
+    params = list(p) if len(ok) > 1 else []
+    ncols = min(3, max(nl + 1 if nl < 3 else nl, len(params)))
+    rows_top = -(-nl // ncols)
+    rows_tr = -(-len(params) // ncols)
+    fig = plt.figure(figsize=(4.6 * ncols, 3.4 * (rows_top + rows_tr) + 0.6),
+                     layout='constrained')
+    gs = fig.add_gridspec(rows_top + rows_tr, ncols)
+    scatter_label = ('measured: u - m a - c v (true m, c)' if use_truth else
+                     'u - m a - c v with the IDENTIFIED m, c')
     for j, link in enumerate(desc.links):
-        ax = axes[0, j]
+        ax = fig.add_subplot(gs[j // ncols, j % ncols])
         est = res.links[link.name]
-        f_meas = F[:, j] - est.c * ddelta[:, j]
+        f_meas = F[:, j] - src[f'{link.name}.c'] * ddelta[:, j]
         d = delta[:, j]
-        ax.plot(d, f_meas, '.', ms=2, color='0.6', label='measured')
+        ax.plot(d, f_meas, '.', ms=2, color='0.6', label=scatter_label)
         grid = np.linspace(d.min(), d.max(), 400)
-        tr = truth or {}
         if link.is_pwl and all(f'{link.name}.{k}' in tr for k in ('k1', 'k2', 'xs')):
             ax.plot(grid, pwl_force(grid, tr[f'{link.name}.k1'], tr[f'{link.name}.k2'],
-                                    tr[f'{link.name}.xs']), 'k-', lw=1.5, label='exact')
+                                    tr[f'{link.name}.xs']), 'k-', lw=1.5, label='true')
         elif f'{link.name}.k' in tr:
-            ax.plot(grid, tr[f'{link.name}.k'] * grid, 'k-', lw=1.5, label='exact')
+            ax.plot(grid, tr[f'{link.name}.k'] * grid, 'k-', lw=1.5, label='true')
         if link.is_pwl:
             eta = grid / est.xd
             inside = np.abs(eta) <= 1
             ax.plot(grid[inside], legendre_odd_basis(eta[inside], res.order)
-                    @ est.coefficients, 'b--', lw=1.2, label=f'polynomial (p = {res.order})')
-        p = last.parameters()
+                    @ est.coefficients, 'b--', lw=1.2,
+                    label=f'Legendre series (p = {res.order}, closed form)')
         if f'{link.name}.xs' in p:
             ax.plot(grid, pwl_force(grid, p[f'{link.name}.k1'], p[f'{link.name}.k2'],
                                     p[f'{link.name}.xs']), 'r-.', lw=1.2, label='identified PWL')
         elif f'{link.name}.k' in p:
             ax.plot(grid, p[f'{link.name}.k'] * grid, 'r-.', lw=1.2, label='identified linear')
-        ax.ticklabel_format(axis='x', style='sci', scilimits=(-2, 2))
-        ax.set_title(f'link {link.name} ({est.status.code})')
-        ax.set_xlabel('relative displacement [m]')
+        ax.ticklabel_format(axis='both', style='sci', scilimits=(-2, 3))
+        lv = verdict.links(desc)[link.name][0] if verdict is not None else 'no verdict'
+        ax.set_title(f'link {link.name}: {lv.replace("_", " ")}', fontsize=10)
+        ax.set_xlabel(r'relative displacement $\delta$ [m]')
         ax.set_ylabel('restoring force [N]')
         ax.legend(fontsize=7)
-    for ax in axes[0, nl:]:
+    if nl % ncols:
+        # the rest of the links' row: the window's estimates, standard errors and verdicts
+        ax = fig.add_subplot(gs[rows_top - 1, nl % ncols:])
         ax.axis('off')
+        se_last = last.std_errors()
+        lines = [f'window {last.index}: {verdict_text(last)}'[:90], '']
+        for k, val in p.items():
+            lv, why = verdict.of(k) if verdict is not None else ('?', '')
+            unit = _UNITS.get(k.rsplit('.', 1)[1], '')
+            lines.append(f'{k:>6} = {val:.6g} +- {se_last.get(k, math.nan):.2g} {unit}  '
+                         f'{lv}' + (f': {why}'[:60] if why else ''))
+        ax.text(0.0, 1.0, '\n'.join(lines), va='top', ha='left', family='monospace',
+                fontsize=7, transform=ax.transAxes)
     tend = np.array([e.t_end_ns * 1e-9 for e in ok])
     for i, name in enumerate(params):
-        ax = axes[1 + i // ncols, i % ncols]
+        ax = fig.add_subplot(gs[rows_top + i // ncols, i % ncols])
         vals = np.array([e.parameters().get(name, np.nan) for e in ok])
-        ax.plot(tend, vals, 'o-', ms=3, lw=0.8)
-        if truth and name in truth:
-            ax.axhline(truth[name], color='k', lw=1, ls='--', label='truth')
-            ax.legend(fontsize=7)
-        ax.set_title(name)
+        se = np.array([e.std_errors().get(name, np.nan) for e in ok])
+        lv = np.array([(e.verdict.of(name)[0] if e.verdict is not None else 'warn')
+                       if name in e.parameters() else 'not_identified' for e in ok])
+        ax.plot(tend, vals, '-', lw=0.6, color='0.7')
+        for level, (marker, color, text) in _LEVEL_STYLE.items():
+            m = lv == level
+            if m.any():
+                ax.errorbar(tend[m], vals[m], yerr=se[m], fmt=marker, ms=4, color=color,
+                            capsize=2, lw=0.8, label=text, mfc='none' if level != 'ok' else color)
+        if name in tr:
+            ax.axhline(tr[name], color='k', lw=1, ls='--', label='truth')
+        ax.set_title(name, fontsize=10)
         ax.set_xlabel('window end [s]')
-    for j in range(len(params), (nrows - 1) * ncols):
-        axes[1 + j // ncols, j % ncols].axis('off')
-    fig.tight_layout()
+        ax.set_ylabel(f'{name} [{_UNITS.get(name.rsplit(".", 1)[1], "")}]')
+        ax.legend(fontsize=7)
+    est_name = getattr(res, 'estimator', 'two_step')
+    span = f'{last.t_start_ns * 1e-9:.3f} - {last.t_end_ns * 1e-9:.3f} s'
+    title = (f'{bag}: window {last.index} ({span}, {last.n_samples} samples), p = {res.order}, '
+             f'estimator {est_name}' + (f'; tracks over {len(ok)} windows (bars: +-1 s.e.)'
+                                        if params else ''))
+    fig.suptitle(title, fontsize=10)
     try:
         fig.savefig(path, dpi=110)
     except OSError as e:
@@ -390,8 +487,8 @@ def run(argv=None) -> int:
         one = args.start is not None
         validate_settings(desc, window=args.count if one else s['window'],
                           hop=args.count if one else s['hop'], order=s['order'],
-                          scheme=s['scheme'],
-                          polish=s['polish'], lowpass_hz=s['lowpass_hz'],
+                          scheme=s['scheme'], estimator=s['estimator'],
+                          lowpass_hz=s['lowpass_hz'],
                           sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'],
                           denoise=s['denoise'])
         if not 0 < s['align_tolerance'] < 0.5:
@@ -406,7 +503,7 @@ def run(argv=None) -> int:
                                             timing=timing)
     truth = samples.truth or (dict(desc.truth) if desc.truth else None)
     if args.json:
-        keys = ('window', 'hop', 'order', 'scheme', 'polish', 'lowpass_hz', 'denoise')
+        keys = ('window', 'hop', 'order', 'scheme', 'estimator', 'lowpass_hz', 'denoise')
         doc = {'bag': args.bag, 'settings': {k: s[k] for k in keys},
                'truth': {k: _num(v) for k, v in truth.items()} if truth else None,
                'windows': windows_json(estimates)}
@@ -417,7 +514,7 @@ def run(argv=None) -> int:
         print(table(estimates, truth))
     if args.plot:
         t1 = time.perf_counter()
-        plot(args.plot, estimates, runs, desc, truth)
+        plot(args.plot, estimates, runs, desc, truth, bag=args.bag)
         timing['plot_s'] = time.perf_counter() - t1
     timing['total_s'] = time.perf_counter() - t0
     if args.timing:

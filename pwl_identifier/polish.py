@@ -7,8 +7,16 @@ For given knots the exact PWL model is linear in every other unknown
 ``J = -(I - P) (dA/dxs) beta`` and a step-halving safeguard, started at the two-step knots, takes
 a few linear solves; no grid. ``d clip(delta, -xs, xs) / dxs = sign(delta) [|delta| > xs]``.
 
-Standard errors come from the Gauss-Newton covariance ``s^2 (J_f^T J_f)^-1`` of the full
-Jacobian ``J_f = [A, (dA/dxs) beta]``. The polish always solves the DOF equations jointly.
+Standard errors: :func:`_std_errors` (a sandwich on the full Jacobian
+``J_f = [A, (dA/dxs) beta]``, robust to correlated residuals, with a rounding floor).
+
+The scheme of the closed form is respected: ``'joint'`` refines one least-squares problem over
+all DOF equations; ``'sequential'`` refines the equations in the order of the paper's scheme
+(the forced DOF first; each later equation with the link forces identified before it moved to
+its right-hand side), so that every problem has a measured scale. On a chain the joint problem
+trades the scale of the forced equation against the unforced ones, whose right-hand side is
+zero: with noisy regressors it shrinks every estimate (5 % noise on the paper's 3-DOF case:
+masses and stiffnesses about 12 % low, joint; within 3 %, sequential).
 """
 from __future__ import annotations
 
@@ -18,24 +26,51 @@ import numpy as np
 
 from .data import IdentificationError
 from .dpe import Problem, solve_scaled
-from .exact import ExactDesign, exact_mse, exact_parameters
+from .exact import ExactDesign
 from .result import IdentificationResult, PolishResult
 
 __all__ = ['polish_knots', 'knot_jacobian']
 
 
 def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
-    """``(dA/dxs_l) beta`` for each knotted link ``l`` in ``order``: shape (n_dofs * n, len)."""
+    """``(dA/dxs_l) beta`` for each knotted link ``l`` in ``order``: shape (rows, len)."""
     desc, n = prob.desc, prob.n
-    G = np.empty((n, len(order))) if prob.sdof else np.zeros((desc.n_dofs * n, len(order)))
+    dofs = fit.dofs or tuple(range(desc.n_dofs))
+    G = np.empty((n, len(order))) if prob.sdof else np.zeros((len(dofs) * n, len(order)))
     for j, lk in enumerate(order):
         dk = fit.value(f'{desc.links[lk].name}.dk')
         g = dk * np.sign(prob.delta[:, lk]) * (prob.abs_delta[:, lk] > knots[lk])
-        for i in range(desc.n_dofs):
+        for b, i in enumerate(dofs):
             sign = prob.B[lk, i]
             if sign != 0:
-                np.multiply(g, sign, out=G[i * n:(i + 1) * n, j])
+                np.multiply(g, sign, out=G[b * n:(b + 1) * n, j])
     return G
+
+
+class _Group:
+    """DOF equations solved together, for the unknowns of some links (``rhs``: their
+    right-hand side, shape (len(dofs), n); None = the measured forces)."""
+
+    def __init__(self, dofs, links, rhs=None):
+        self.dofs, self.links, self.rhs = tuple(dofs), tuple(links), rhs
+
+    def design(self, prob, knotted):
+        return ExactDesign(prob, sorted(knotted), self.dofs, self.links, self.rhs)
+
+    def subsample(self, step):
+        return _Group(self.dofs, self.links,
+                      None if self.rhs is None else self.rhs[:, ::step])
+
+    def mse(self, prob, fit) -> float:
+        """Eq. (26) over the group's equations (the references of :func:`_mse_from_ss`)."""
+        ref = 0.0
+        for i in self.dofs:
+            if prob._forced[i]:
+                ref += prob._var_u[i]
+            else:
+                m = fit.value(f'{prob.desc.dofs[i]}.m')
+                ref += m * m * prob._var_acc[i]
+        return 100.0 * fit.rss / (prob.n * ref) if ref > 0 else math.inf
 
 
 def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int, xtol: float):
@@ -95,7 +130,7 @@ def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int
     return fit, knots, it, converged
 
 
-def knot_profile(prob: Problem, knots: dict, lk: int, candidates) -> np.ndarray:
+def knot_profile(prob: Problem, knots: dict, lk: int, candidates, group=None) -> np.ndarray:
     """Residual sum of squares of the exact model at every candidate knot of link ``lk``
     (the other knots held at ``knots``), N^2, all candidates at once.
 
@@ -103,8 +138,8 @@ def knot_profile(prob: Problem, knots: dict, lk: int, candidates) -> np.ndarray:
     candidate: with ``Q`` an orthonormal basis of the other columns and ``r = (I - QQ^T) b``,
     ``rss(xs) = r^T r - (c_perp^T r)^2 / c_perp^T c_perp``, ``c_perp = (I - QQ^T) c(xs)``.
     """
-    desc = prob.desc
-    fixed = ExactDesign(prob, sorted(set(knots) - {lk}))
+    group = group or _Group(range(prob.desc.n_dofs), range(len(prob.desc.links)))
+    fixed = group.design(prob, set(knots) - {lk})
     Ab = fixed.buffer()
     fixed_fit_knots = {j: x for j, x in knots.items() if j != lk}
     for j, col, rows in fixed._clip:
@@ -121,11 +156,11 @@ def knot_profile(prob: Problem, knots: dict, lk: int, candidates) -> np.ndarray:
     cand = np.asarray(candidates, dtype=float)
     n = prob.n
     C1 = np.clip(prob.delta[:, lk][:, None], -cand, cand)           # (n, G)
-    C = np.zeros((desc.n_dofs * n, cand.shape[0]))
-    for i in range(desc.n_dofs):
+    C = np.zeros((len(group.dofs) * n, cand.shape[0]))
+    for b, i in enumerate(group.dofs):
         sign = prob.B[lk, i]
         if sign != 0:
-            C[i * n:(i + 1) * n] = sign * C1
+            C[b * n:(b + 1) * n] = sign * C1
     Cp = C - Q @ (Q.T @ C)
     cc = np.einsum('ij,ij->j', Cp, Cp)
     cr = Cp.T @ r
@@ -135,7 +170,7 @@ def knot_profile(prob: Problem, knots: dict, lk: int, candidates) -> np.ndarray:
 
 
 def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 256,
-                max_rows: int = 2000, n_best: int = 3) -> list:
+                max_rows: int = 2000, n_best: int = 3, group=None) -> list:
     """One-dimensional search of link ``lk``'s knot on the exact basis, the other knots held.
 
     The candidates are ``n_grid`` quantiles of ``|delta|`` (0.5th to 99.7th percentile of
@@ -144,13 +179,15 @@ def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 256,
     at most ``max_rows`` samples per DOF equation (evenly decimated). Returns the knots (m)
     of up to ``n_best`` local minima of the profile, best first.
     """
+    group = group or _Group(range(prob.desc.n_dofs), range(len(prob.desc.links)))
     step = max(1, -(-prob.n // max_rows))
     sub = prob.subsample(step) if step > 1 else prob
+    sub_group = group.subsample(step) if step > 1 else group
     cand = np.unique(np.quantile(sub.abs_delta[:, lk], np.linspace(0.005, 0.997, n_grid)))
     cand = cand[(cand > 0) & (cand < prob.xd[lk])]
     if cand.shape[0] == 0:
         return []
-    rss = knot_profile(sub, knots, lk, cand)
+    rss = knot_profile(sub, knots, lk, cand, sub_group)
     if cand.shape[0] < 3:
         return [float(cand[int(np.argmin(rss))])]
     interior = np.flatnonzero((rss[1:-1] <= rss[:-2]) & (rss[1:-1] <= rss[2:])) + 1
@@ -195,17 +232,17 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     the excitation rule of the closed form (at least ``max(3, min_beyond * n)`` samples
     beyond it and inside it) and a significance test against a linear spring (``k1 - k2``
     more than ``z`` standard errors, and more than ``rtol`` of the stiffness, from zero:
-    see :func:`_knot_significant`); a knot that fails is dropped (the link reports ``k``) and the
-    others are refined again.
+    see :func:`_knot_significant`); a knot that fails is dropped (the link reports ``k``) and
+    the others are refined again. The scheme of ``start`` is respected (module docstring).
 
     Parameters
     ----------
     prob : Problem
         The window's data.
     start : IdentificationResult
-        Two-step result; its knots are the starting point.
+        Two-step result; its knots are the starting point, its scheme the scheme.
     max_iter : int
-        Gauss-Newton iterations at most.
+        Gauss-Newton iterations at most (per problem).
     xtol : float
         Stop when every knot moves by less than ``xtol * xd`` (m).
     min_beyond : float
@@ -217,38 +254,138 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     -------
     PolishResult
     """
+    from .dpe import _mse_from_ss, _pwl_residual_ss, _sequential_order
     desc = prob.desc
-    pwl = [lk for lk, link in enumerate(desc.links) if link.is_pwl]
-    seeds = {}
+    closed = {}
     for lk, link in enumerate(desc.links):
         est = start.links[link.name]
         if est.extraction is not None and est.extraction.ok:
-            seeds[lk] = float(est.extraction.xs)
+            closed[lk] = float(est.extraction.xs)
+    opts = dict(max_iter=max_iter, xtol=xtol, min_beyond=min_beyond, search=search,
+                rtol=rtol, z=z)
+    if start.scheme != 'sequential' or desc.n_dofs == 1:
+        steps = [(_Group(range(desc.n_dofs), range(len(desc.links))), start.mse_percent)]
+    else:
+        steps = None
+    params, std = {}, {}
+    knots, dropped, seeded = {}, {}, {}
+    its, converged, conds = 0, True, []
+    fit = None
+    if steps is not None:
+        group, series = steps[0]
+        fit, kn, dr, sd, it, conv = _refine_group(prob, group, closed, series, **opts)
+        parts = [(group, fit, kn)]
+        knots, dropped, seeded = dict(kn), dict(dr), dict(sd)
+        its, converged = it, conv
+    else:
+        parts = []
+        known = {}
+        for i, unknown in _sequential_order(desc):
+            rhs = prob.u[:, i].copy()
+            for lk, f in known.items():
+                if prob.B[lk, i] != 0:
+                    rhs -= prob.B[lk, i] * f
+            group = _Group([i], unknown, rhs[None, :])
+            series = (start.mse_by_dof or {}).get(desc.dofs[i], math.inf)
+            fit, kn, dr, sd, it, conv = _refine_group(
+                prob, group, {lk: x for lk, x in closed.items() if lk in unknown}, series,
+                **opts)
+            parts.append((group, fit, kn))
+            knots.update(kn)
+            dropped.update(dr)
+            seeded.update(sd)
+            its += it
+            converged = converged and conv
+            for lk in unknown:
+                name = desc.links[lk].name
+                force = fit.value(f'{name}.c') * prob.ddelta[:, lk]
+                if lk in kn:
+                    force = force + fit.value(f'{name}.k2') * prob.delta[:, lk] \
+                        + fit.value(f'{name}.dk') * np.clip(prob.delta[:, lk], -kn[lk], kn[lk])
+                else:
+                    force = force + fit.value(f'{name}.k') * prob.delta[:, lk]
+                known[lk] = force
+    for group, gfit, kn in parts:
+        params.update(_group_parameters(prob, gfit, kn))
+        se, cond = _std_errors(prob, gfit, kn, sorted(kn))
+        std.update(se)
+        conds.append(cond)
+    # order of to_dict(): masses, then per link
+    keys = [f'{d}.m' for d in desc.dofs]
+    for lk, link in enumerate(desc.links):
+        keys += [f'{link.name}.c'] + ([f'{link.name}.{k}' for k in ('k1', 'k2', 'xs')]
+                                      if lk in knots else [f'{link.name}.k'])
+    params = {k: params[k] for k in keys}
+    std = {k: std[k] for k in keys}
+    masses = [params[f'{d}.m'] for d in desc.dofs]
+    link_params = []
+    for lk, link in enumerate(desc.links):
+        nm = link.name
+        if lk in knots:
+            link_params.append((params[f'{nm}.c'], params[f'{nm}.k1'], params[f'{nm}.k2'],
+                                knots[lk]))
+        else:
+            link_params.append((params[f'{nm}.c'], params[f'{nm}.k'], params[f'{nm}.k'], None))
+    ss = _pwl_residual_ss(prob, masses, link_params)
+    mse, _ = _mse_from_ss(prob, ss, masses, by_dof=False)
+    support = {desc.links[lk].name: _support(prob, lk, knots[lk]) for lk in sorted(knots)}
+    n_unknowns = sum(g.A.shape[1] + len(k) for _, g, k in parts)
+    return PolishResult(params, std, its, converged, mse,
+                        seeds={desc.links[lk].name: seeded.get(lk, 'closed_form')
+                               for lk in sorted(knots)},
+                        dropped={desc.links[lk].name: why for lk, why in dropped.items()},
+                        support=support, rss=float(sum(ss)),
+                        n_equations=desc.n_dofs * prob.n, n_unknowns=n_unknowns,
+                        fit=fit if len(parts) == 1 else None, knots=dict(knots),
+                        condition_number=max(conds) if conds else math.nan)
+
+
+def _group_parameters(prob, fit, knots):
+    """Physical parameters of the DOFs and links of one group's fit."""
+    desc = prob.desc
+    out = {f'{desc.dofs[i]}.m': fit.value(f'{desc.dofs[i]}.m') for i in fit.dofs}
+    for lk in fit.links:
+        name = desc.links[lk].name
+        out[f'{name}.c'] = fit.value(f'{name}.c')
+        if lk in knots:
+            k2 = fit.value(f'{name}.k2')
+            out[f'{name}.k1'] = k2 + fit.value(f'{name}.dk')
+            out[f'{name}.k2'] = k2
+            out[f'{name}.xs'] = float(knots[lk])
+        else:
+            out[f'{name}.k'] = fit.value(f'{name}.k')
+    return out
+
+
+def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond, search,
+                  rtol, z):
+    """Seed, refine, check one group's knots; ``(fit, knots, dropped, seeded, iterations,
+    converged)`` (``dropped``: {link index: why})."""
+    desc = prob.desc
+    pwl = [lk for lk in group.links if desc.links[lk].is_pwl]
+    seeds = dict(seeds)
     seeded = {lk: 'closed_form' for lk in seeds}
     if search:
         for lk in pwl:
             if lk not in seeds:
-                found = knot_search(prob, seeds, lk, n_best=1)
+                found = knot_search(prob, seeds, lk, n_best=1, group=group)
                 if found:
                     seeds[lk], seeded[lk] = found[0], 'knot_search'
-    its = 0
-    fit, knots, it, converged = _gauss_newton(prob, ExactDesign(prob, sorted(seeds)), seeds,
-                                              max_iter, xtol)
-    its += it
-    series_mse = start.mse_percent
-    if search and pwl and exact_mse(prob, fit) > series_mse:
-        # worse than the series: a wrong basin; search every knot from scratch
+    fit, knots, its, converged = _gauss_newton(prob, group.design(prob, seeds), seeds,
+                                               max_iter, xtol)
+    if search and pwl and group.mse(prob, fit) > series_mse:
+        # worse than the series: a wrong basin; search every knot again
         # (coordinate search, one sweep from the refined knots; the best few minima of the
         # last link's profile each start a refinement)
         alt = dict(knots)
         starts = []
         for lk in pwl:
-            found = knot_search(prob, alt, lk)
+            found = knot_search(prob, alt, lk, group=group)
             if found:
                 alt[lk] = found[0]
                 starts = [{**alt, lk: xs} for xs in found]
         for st in starts:
-            fit2, knots2, it, conv2 = _gauss_newton(prob, ExactDesign(prob, sorted(st)), st,
+            fit2, knots2, it, conv2 = _gauss_newton(prob, group.design(prob, st), st,
                                                     max_iter, xtol)
             its += it
             if fit2.rss < fit.rss:
@@ -274,23 +411,14 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
         if bad is None:
             break
         lk, why = bad
-        dropped[desc.links[lk].name] = why
+        dropped[lk] = why
         knots.pop(lk)
         seeded.pop(lk, None)
-        fit, knots, it, conv = _gauss_newton(prob, ExactDesign(prob, sorted(knots)), knots,
+        fit, knots, it, conv = _gauss_newton(prob, group.design(prob, knots), knots,
                                              max_iter, xtol)
         its += it
         converged = converged and conv
-    order = sorted(knots)
-    params = exact_parameters(prob, fit, knots)
-    std, cond = _std_errors(prob, fit, knots, order)
-    support = {desc.links[lk].name: _support(prob, lk, knots[lk]) for lk in order}
-    return PolishResult(params, std, its, converged, exact_mse(prob, fit),
-                        seeds={desc.links[lk].name: seeded.get(lk, 'closed_form')
-                               for lk in order},
-                        dropped=dropped, support=support, rss=fit.rss,
-                        n_equations=fit.A.shape[0], n_unknowns=fit.A.shape[1] + len(order),
-                        fit=fit, knots=dict(knots), condition_number=cond)
+    return fit, knots, dropped, seeded, its, converged
 
 
 def long_run_covariance(H: np.ndarray, n_blocks: int, n_batches: int = 32) -> np.ndarray:
@@ -342,7 +470,7 @@ def _std_errors(prob, fit, knots, order):
     try:
         _, cov_unit, cond, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in order],
                                             'polish', overwrite=True)
-        S = long_run_covariance(H, desc.n_dofs)
+        S = long_run_covariance(H, len(fit.dofs) or desc.n_dofs)
         cov = cov_unit @ S @ cov_unit * (N / max(N - p, 1))
         theta = np.concatenate([fit.beta, [knots[lk] for lk in order]])
         floor = np.finfo(float).eps * cond * float(np.linalg.norm(theta * scale)) / scale
@@ -358,8 +486,11 @@ def _std_errors(prob, fit, knots, order):
         v = var[idx[name]]
         return float(math.sqrt(v)) if v >= 0 else math.nan
 
-    out = {f'{d}.m': se(f'{d}.m') for d in desc.dofs}
-    for lk, link in enumerate(desc.links):
+    dofs = fit.dofs or tuple(range(desc.n_dofs))
+    links = fit.links or tuple(range(len(desc.links)))
+    out = {f'{desc.dofs[i]}.m': se(f'{desc.dofs[i]}.m') for i in dofs}
+    for lk in links:
+        link = desc.links[lk]
         out[f'{link.name}.c'] = se(f'{link.name}.c')
         if lk in knots:
             i2, idk = idx[f'{link.name}.k2'], idx[f'{link.name}.dk']

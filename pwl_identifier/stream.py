@@ -75,11 +75,17 @@ def number_of_unknowns(desc: SystemDescription, order: int) -> int:
     return n
 
 
+#: Estimators of the node and the tools (see :func:`pwl_identifier.identify`); the first is
+#: the default.
+ESTIMATORS = ('exact', 'two_step')
+DEFAULT_ESTIMATOR = ESTIMATORS[0]
+
+
 def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: int,
-                      scheme: str, polish: bool, lowpass_hz: float,
+                      scheme: str, lowpass_hz: float, estimator: str = DEFAULT_ESTIMATOR,
                       sample_rate_hz: float = 0.0, order_check: bool = False,
                       max_mse_ratio: float = DEFAULT_MAX_MSE_RATIO,
-                      denoise: str = 'auto') -> None:
+                      denoise: str = 'auto', polish: bool | None = None) -> None:
     """Check the identifier settings; raise :class:`SettingsError` naming the first bad one.
 
     Parameters
@@ -91,7 +97,10 @@ def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: 
     order : int
         Odd Legendre order p >= 5 (a1, a3, a5 are needed for the knot, Eqs. 19-21), <= 49.
     scheme : {'joint', 'sequential'}
-    polish : bool
+    estimator : {'exact', 'two_step'}
+        The exact-basis estimate (default) or the paper's closed form alone.
+    polish : bool, optional
+        Older spelling: ``True`` means ``estimator='exact'``.
     lowpass_hz : float
         Cut-off of the zero-phase low-pass filter in Hz, 0 = off; below Nyquist when the
         sample rate is known.
@@ -130,7 +139,10 @@ def validate_settings(desc: SystemDescription, *, window: int, hop: int, order: 
         raise SettingsError('hop', f'must be an integer >= 1, got {hop!r}')
     if scheme not in ('joint', 'sequential'):
         raise SettingsError('scheme', f"must be 'joint' or 'sequential', got {scheme!r}")
-    if not isinstance(polish, (bool, np.bool_)):
+    if estimator not in ESTIMATORS:
+        raise SettingsError('estimator', f"must be one of {', '.join(ESTIMATORS)}, got "
+                                         f"{estimator!r}")
+    if polish is not None and not isinstance(polish, (bool, np.bool_)):
         raise SettingsError('polish', f'must be true or false, got {polish!r}')
     if not isinstance(order_check, (bool, np.bool_)):
         raise SettingsError('order_check', f'must be true or false, got {order_check!r}')
@@ -1035,16 +1047,26 @@ class WindowEstimate:
     def ok(self) -> bool:
         return self.result is not None
 
-    @property
-    def trusted(self) -> bool:
-        """Identified, and the data-quality gate has nothing against it."""
-        return self.result is not None and self.suspect is None
-
     def parameters(self) -> dict[str, float]:
-        """Best available estimates by name (polished if present), {} on error."""
+        """The estimates by name (of the result's estimator), {} on error."""
         if self.result is None:
             return {}
         return dict(self.result.parameters())
+
+    @property
+    def verdict(self):
+        """The result's :class:`pwl_identifier.adequacy.Verdict` (None without one)."""
+        return getattr(self.result, 'verdict', None)
+
+    @property
+    def trusted(self) -> bool:
+        """Identified, the data-quality gate has nothing against it, and every parameter's
+        verdict is ``ok`` (a result without a verdict -- an injected ``identify`` -- is judged
+        by the gate alone)."""
+        if self.result is None or self.suspect is not None:
+            return False
+        v = self.verdict
+        return v is None or v.trusted(self.parameters())
 
     def std_errors(self) -> dict[str, float]:
         """Standard errors by the names of :meth:`parameters` (NaN where none)."""
@@ -1092,8 +1114,11 @@ class WindowedIdentifier:
     order : int
         Odd Legendre order p of Eqs. 22-24 (default 9).
     scheme : {'joint', 'sequential'}
-    polish : bool
-        Polish the knots on the exact PWL basis after the closed form.
+    estimator : {'exact', 'two_step'}
+        Which estimate ``WindowEstimate.parameters()`` gives: the exact-basis estimate
+        seeded by the closed form (default) or the paper's closed form alone.
+    polish : bool, optional
+        Older spelling: ``True`` means ``estimator='exact'``, ``False`` ``'two_step'``.
     lowpass_hz : float
         Zero-phase low-pass cut-off applied to every channel inside the window, Hz; 0 = off.
         Segments of the window split by gaps are filtered separately; segments too short to
@@ -1110,8 +1135,8 @@ class WindowedIdentifier:
         ``identify``'s noise-aware estimate on noisy windows (``'auto'``, the default) or not
         (``identify(..., noise=denoise)``).
     identify : callable, optional
-        ``identify(SampleData, desc, order=, scheme=, polish=)`` (and ``order_check=True``
-        when asked for); default
+        ``identify(SampleData, desc, order=, scheme=, estimator=)`` (and
+        ``order_check=True`` when asked for); default
         :func:`pwl_identifier.identify` (injectable for tests).
     """
 
@@ -1119,23 +1144,26 @@ class WindowedIdentifier:
     MSE_HISTORY = 8
 
     def __init__(self, desc: SystemDescription, window: int = 1000, hop: int | None = None,
-                 order: int = 9, scheme: str = 'joint', polish: bool = False,
+                 order: int = 9, scheme: str = 'joint', polish: bool | None = None,
                  lowpass_hz: float = 0.0, sample_rate_hz: float = 0.0,
                  identify: Callable | None = None, sample_data: Callable | None = None,
                  order_check: bool = False, max_mse_ratio: float = DEFAULT_MAX_MSE_RATIO,
-                 denoise: str = 'auto'):
+                 denoise: str = 'auto', estimator: str | None = None):
         if hop is None:
             hop = max(1, int(window) // 2) if isinstance(window, int) else window
+        if estimator is None:
+            estimator = DEFAULT_ESTIMATOR if polish is None else \
+                ('exact' if polish else 'two_step')
         validate_settings(desc, window=window, hop=hop, order=order, scheme=scheme,
-                          polish=polish, lowpass_hz=lowpass_hz, sample_rate_hz=sample_rate_hz,
-                          order_check=order_check, max_mse_ratio=max_mse_ratio,
-                          denoise=denoise)
+                          estimator=estimator, polish=polish, lowpass_hz=lowpass_hz,
+                          sample_rate_hz=sample_rate_hz, order_check=order_check,
+                          max_mse_ratio=max_mse_ratio, denoise=denoise)
         self.desc = desc
         self.denoise = denoise
         self.max_mse_ratio = float(max_mse_ratio)
         self._mse_recent: deque = deque(maxlen=self.MSE_HISTORY)
         self.window, self.hop, self.order = int(window), int(hop), int(order)
-        self.scheme, self.polish = scheme, bool(polish)
+        self.scheme, self.estimator = scheme, estimator
         self.order_check = bool(order_check)
         self.lowpass_hz, self.sample_rate_hz = float(lowpass_hz), float(sample_rate_hz)
         self._identify = identify
@@ -1266,7 +1294,7 @@ class WindowedIdentifier:
             if self.denoise != 'auto':                 # identify's default is 'auto'
                 extra['noise'] = self.denoise
             res = identify(data, self.desc, order=self.order, scheme=self.scheme,
-                           polish=self.polish, **extra)
+                           estimator=self.estimator, **extra)
             params = dict(res.parameters())
             bad = [k for k, v in params.items()
                    if not isinstance(v, (int, float, np.floating)) or not math.isfinite(v)]
@@ -1298,6 +1326,9 @@ class WindowedIdentifier:
                                f'median {med:.3g} % of the last {len(recent)} windows (a sensor '
                                f'fault, or the system changed?)')
                 self.suspects += 1
+                verdict = getattr(est.result, 'verdict', None)
+                if verdict is not None:         # every surface tells the same truth
+                    verdict.add('warn', f'data quality: {est.suspect}')
         recent.append(float(mse))
 
     def _library(self):

@@ -67,32 +67,33 @@ def test_every_bag_is_committed_small_and_documented():
         assert f'{name}.mcap' in readme
 
 
-def test_sdof_noise_free_two_step_and_polish():
+def test_sdof_noise_free_two_step_and_exact():
     truth = load_description(CONFIG / 'sdof_paper.yaml').truth
-    (w,) = identify('sdof_paper', 'sdof_paper.yaml', '--start', '2000', '--count', '1000')
-    assert w['status'] == {'f': 'ok'}
+    (w,) = identify('sdof_paper', 'sdof_paper.yaml', '--start', '2000', '--count', '1000',
+                    '--estimator', 'two_step')
+    assert w['status'] == {'f': 'ok'} and w['estimator'] == 'two_step'
     assert w['order_sensitivity'].keys() == w['parameters'].keys()
     assert max(w['order_sensitivity'].values()) < 0.1
     (w0,) = identify('sdof_paper', 'sdof_paper.yaml', '--start', '2000', '--count', '1000',
-                     '--no-order-check')
+                     '--no-order-check', '--estimator', 'two_step')
     assert 'order_sensitivity' not in w0 and w0['parameters'] == w['parameters']
     e = errors(w['parameters'], truth, {'xs', 'k1', 'k2', 'm'})
     assert e['f.xs'] < 0.01 and e['f.k1'] < 0.015 and e['f.k2'] < 0.03 and e['x.m'] < 0.005, e
-    (w,) = identify('sdof_paper', 'sdof_paper.yaml', '--start', '2000', '--count', '1000',
-                    '--polish')
-    assert w['polished']
+    (w,) = identify('sdof_paper', 'sdof_paper.yaml', '--start', '2000', '--count', '1000')
+    assert w['estimator'] == 'exact' and w['exact']['converged'] and w['trusted']
+    assert w['two_step'] == w0['parameters']
     assert max(errors(w['parameters'], truth, {'xs', 'k1', 'k2', 'm', 'c'}).values()) < 1e-4
 
 
-def test_mdof3_noise_free_sequential_and_polish():
+def test_mdof3_noise_free_sequential_and_exact():
     truth = load_description(CONFIG / 'mdof3_paper.yaml').truth
     (w,) = identify('mdof3_paper', 'mdof3_paper.yaml', '--start', '501', '--count', '1000',
-                    '--scheme', 'sequential')
+                    '--scheme', 'sequential', '--estimator', 'two_step')
     assert set(w['status'].values()) == {'ok'}
     assert max(errors(w['parameters'], truth, {'m'}).values()) < 0.02
     assert max(errors(w['parameters'], truth, {'xs', 'k1', 'k2'}).values()) < 0.05
     (w,) = identify('mdof3_paper', 'mdof3_paper.yaml', '--start', '501', '--count', '1000',
-                    '--scheme', 'sequential', '--polish')
+                    '--scheme', 'sequential')
     assert max(errors(w['parameters'], truth, {'m', 'c', 'xs', 'k1', 'k2'}).values()) < 0.005
 
 
@@ -127,7 +128,9 @@ def test_live_bag_holds_estimates_diagnostics_truth_and_they_reproduce_offline()
     assert len(recorded) >= 5
     # The node's windows (window 1000, hop 500 from the config) are reproduced offline, to
     # rounding, by pwl_identify on the recorded samples.
-    offline = {round(w['t_end'], 6): w for w in identify('sdof_live', 'sdof_paper.yaml')}
+    # (the bag was recorded with the closed form: the default before the exact-basis one)
+    offline = {round(w['t_end'], 6): w for w in identify('sdof_live', 'sdof_paper.yaml',
+                                                         '--estimator', 'two_step')}
     truth = load_description(CONFIG / 'sdof_paper.yaml').truth
     matched = 0
     for est in recorded:

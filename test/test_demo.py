@@ -115,7 +115,7 @@ def test_monitor_mode_watches_nodes_started_elsewhere_as_the_launch_file_does():
     cfg = 'config/sdof_paper.yaml'
     with free_domain_id() as dom, RosProcesses(dom) as procs:
         procs.start('id', node_command('pwl_identifier.identifier_node', params=cfg,
-                                       polish=True) + ['-r', '__ns:=/sdof'])
+                                       estimator='exact') + ['-r', '__ns:=/sdof'])
         procs.start('mon', [PYTHON, '-m', 'pwl_identifier.demo', '--monitor', 'sdof',
                             '--windows', '7', '--ros-args', '-r', '__node:=pwl_demo_monitor'])
         time.sleep(2.0)

@@ -37,9 +37,14 @@ def test_one_window_equals_the_library(sdof, capsys):
     sl = slice(2000, 3000)
     res = identify(SampleData(npz['acceleration'][sl], npz['velocity'][sl],
                               npz['displacement'][sl], npz['force'][sl]),
-                   load_description(SDOF), order=9, scheme='joint')
+                   load_description(SDOF), order=9, scheme='joint', estimator='exact')
     assert w['parameters'] == pytest.approx(res.parameters(), rel=1e-12, abs=0)
-    assert w['status'] == {'f': 'ok'} and w['mse_percent'] == pytest.approx(res.mse_percent)
+    assert w['two_step'] == pytest.approx(res.to_dict(), rel=1e-12, abs=0)
+    assert w['estimator'] == 'exact' and w['trusted']
+    assert {v['level'] for v in w['verdict'].values()} == {'ok'}
+    assert w['status'] == {'f': 'ok'}
+    assert w['mse_percent'] == pytest.approx(res.polish.mse_percent, rel=1e-6, abs=1e-20)
+    assert w['mse_series_percent'] == pytest.approx(res.mse_percent)
     assert w['t_end'] == pytest.approx(npz['t'][2999])
     # the paper's SDOF case identifies within a few per cent of the truth
     for k, v in out['truth'].items():
@@ -66,8 +71,8 @@ def test_table_shows_truth_and_errors(sdof, capsys):
     out = capsys.readouterr().out.splitlines()
     assert out[0].split()[:4] == ['window', 't_end', '[s]', 'x.m']
     assert out[1].split()[:3] == ['truth', '25', '15']
-    assert any(line.startswith('error %') for line in out)
-    assert out[-1] == '4 window(s), 4 identified'
+    assert any(line.lstrip().startswith('error %') for line in out)
+    assert out[-1] == '4 window(s), 4 identified, 4 trusted (every verdict ok)'
 
 
 def test_plot_writes_a_png(sdof, tmp_path, capsys):
@@ -84,7 +89,7 @@ def test_mdof_bag_and_settings_from_the_params_file(tmp_path, capsys):
     out = run_json(capsys, [str(bag), '--params', str(MDOF)])
     # window 1000, hop 500 and the sequential scheme come from config/mdof3_paper.yaml (500 Hz)
     assert out['settings'] == {'window': 1000, 'hop': 500, 'order': 9, 'scheme': 'sequential',
-                               'polish': False, 'lowpass_hz': 0.0, 'denoise': 'auto'}
+                               'estimator': 'exact', 'lowpass_hz': 0.0, 'denoise': 'auto'}
     assert len(out['windows']) == (2000 - 1000) // 500 + 1
     assert set(out['windows'][0]['status']) == {'f', 'g', 'h'}
 
@@ -165,5 +170,5 @@ def test_help(capsys):
     assert e.value.code == 0
     out = capsys.readouterr().out
     for opt in ('--params', '--start', '--count', '--window', '--hop', '--order', '--scheme',
-                '--lowpass', '--polish', '--json', '--plot'):
+                '--lowpass', '--estimator', '--json', '--plot'):
         assert opt in out

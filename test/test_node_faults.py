@@ -328,6 +328,8 @@ def test_node_stray_stamps_huge_names_rate_restart_and_stale_estimate():
 
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
         est = tn.subscribe(JointState, '/pwl_identifier_node/estimate', raw=True)
+        # untrusted windows come on their own topic (issue 8): both count here
+        unt = tn.subscribe(JointState, '/pwl_identifier_node/estimate_untrusted', raw=True)
         diag = tn.subscribe(DiagnosticArray, '/diagnostics')
         procs.start('id', node_command('pwl_identifier.identifier_node',
                                        params='config/sdof_paper.yaml', window=300, hop=150,
@@ -337,10 +339,11 @@ def test_node_stray_stamps_huge_names_rate_restart_and_stale_estimate():
         publish_samples(tn, desc, t1, s1.acceleration, s1.velocity, s1.displacement, s1.force,
                         mutate=hostile)
         n1 = (1500 - 300) // 150 + 1
-        assert tn.wait_for(lambda: len(est) >= n1, 20), (len(est), procs.output('id'))
+        assert tn.wait_for(lambda: len(est) + len(unt) >= n1, 20), \
+            (len(est), len(unt), procs.output('id'))
         publish_samples(tn, desc, t2, s2.acceleration, s2.velocity, s2.displacement, s2.force)
-        tn.wait_for(lambda: len(est) >= n1 + 20, 20)
-        n_est = len(est)
+        tn.wait_for(lambda: len(est) + len(unt) >= n1 + 20, 20)
+        n_est = len(est) + len(unt)
         # then nothing: the estimate goes stale
         stale = tn.wait_for(lambda: any('stale estimate' in s.message for s in
                                         _statuses(tn, diag, ': estimate')), 10)
@@ -348,7 +351,8 @@ def test_node_stray_stamps_huge_names_rate_restart_and_stale_estimate():
         code = procs.stop('id')
         out = procs.output('id')
         with tn.lock:
-            ests = [cdr.decode_joint_state(r) for r in est]
+            ests = sorted((cdr.decode_joint_state(r) for r in list(est) + list(unt)),
+                          key=lambda m: m.stamp_ns)
     assert alive and code == 0 and 'Traceback' not in out, out
     from pwl_identifier.stream import WindowedIdentifier
     ref = list(WindowedIdentifier(desc, window=300, hop=150).windows(
@@ -440,12 +444,16 @@ def test_node_force_gain_halving_is_flagged_even_between_two_ticks():
     U[4200:] *= 0.5
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
         est = tn.subscribe(JointState, '/pwl_identifier_node/estimate', raw=True)
+        unt = tn.subscribe(JointState, '/pwl_identifier_node/estimate_untrusted', raw=True)
         diag = tn.subscribe(DiagnosticArray, '/diagnostics')
         procs.start('id', node_command('pwl_identifier.identifier_node',
                                        params='config/sdof_paper.yaml', diagnostics_period=3.0))
         assert tn.wait_matched('/pwl_identifier_node/estimate', 20), procs.output('id')
+        assert tn.wait_matched('/pwl_identifier_node/estimate_untrusted', 20)
         publish_samples(tn, desc, t, sim.acceleration, sim.velocity, sim.displacement, U)
-        assert tn.wait_for(lambda: len(est) >= 13, 20), len(est)
+        assert tn.wait_for(lambda: len(est) + len(unt) >= 13, 20), (len(est), len(unt))
+        # the windows the gate flags never come on ~/estimate
+        assert len(unt) >= 1
 
         def flagged():
             return [s for s in _statuses(tn, diag, ': estimate')

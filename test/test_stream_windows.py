@@ -29,8 +29,8 @@ class Recorder:
         self.calls = []
         self.fail_when = fail_when
 
-    def __call__(self, data, desc, order, scheme, polish):
-        self.calls.append((data, order, scheme, polish))
+    def __call__(self, data, desc, order, scheme, estimator):
+        self.calls.append((data, order, scheme, estimator))
         if self.fail_when is not None:
             self.fail_when(data)
         return FakeResult(data)
@@ -60,7 +60,7 @@ def test_window_placement_and_time_stamps():
     assert [e.index for e in out] == list(range(len(out)))
     assert all(e.n_samples == 50 and e.ok for e in out)
     np.testing.assert_array_equal(rec.calls[2][0].displacement, X[40:90])
-    assert rec.calls[0][1:] == (9, 'joint', False)
+    assert rec.calls[0][1:] == (9, 'joint', 'exact')
 
 
 @settings(max_examples=40, deadline=None)
@@ -158,12 +158,13 @@ def test_lowpass_filters_each_gap_free_segment_and_drops_short_ones():
 
 
 def test_settings_are_validated_naming_the_parameter():
-    good = dict(window=1000, hop=500, order=9, scheme='joint', polish=False, lowpass_hz=0.0,
-                sample_rate_hz=0.0)
+    good = dict(window=1000, hop=500, order=9, scheme='joint', estimator='exact',
+                lowpass_hz=0.0, sample_rate_hz=0.0)
     validate_settings(DESC, **good)
     for key, bad in [('order', 8), ('order', 3), ('order', 51), ('order', 9.0),
                      ('window', number_of_unknowns(DESC, 9)), ('hop', 0), ('scheme', 'both'),
-                     ('polish', 'yes'), ('lowpass_hz', -1.0), ('lowpass_hz', math.nan),
+                     ('estimator', 'polish'), ('polish', 'yes'), ('lowpass_hz', -1.0),
+                     ('lowpass_hz', math.nan),
                      ('sample_rate_hz', -5.0)]:
         with pytest.raises(SettingsError, match=f"'{key}'") as err:
             validate_settings(DESC, **{**good, key: bad})
@@ -185,7 +186,7 @@ def test_real_library_same_code_path_as_a_direct_call():
     paper = out[4]                      # samples 2000..2999
     assert paper.t_start_ns == t_ns[2000] and paper.t_end_ns == t_ns[2999]
     direct = identify(SampleData(A[2000:3000], V[2000:3000], X[2000:3000], U[2000:3000]),
-                      desc, order=9, scheme='joint')
+                      desc, order=9, scheme='joint', estimator='exact')
     assert paper.parameters() == direct.parameters()
     tr = desc.truth
     p = paper.parameters()
