@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     ap.add_argument('--hop', type=int, default=500)
     ap.add_argument('--order', type=int, default=9)
     ap.add_argument('--scheme', default='sequential')
-    ap.add_argument('--polish', action='store_true')
+    ap.add_argument('--estimator', choices=('exact', 'two_step'), default='exact')
     ap.add_argument('--no-order-check', dest='order_check', action='store_false',
                     help='identifier skips its order p + 2 check (one fit per window, not two)')
     ap.add_argument('--latest-only', action='store_true',
@@ -94,13 +94,15 @@ def main(argv=None) -> int:
 
         def on_est(raw):
             est_rx.append((time.monotonic(), cdr.decode_joint_state(raw).stamp_ns))
-        tn.node.create_subscription(JointState, '/pwl_identifier_node/estimate', on_est, qos,
-                                    raw=True)
+        # trusted windows on ~/estimate, the others on ~/estimate_untrusted: both count
+        for topic in ('estimate', 'estimate_untrusted'):
+            tn.node.create_subscription(JointState, f'/pwl_identifier_node/{topic}', on_est,
+                                        qos, raw=True)
         diags = tn.subscribe(DiagnosticArray, '/diagnostics')
 
         procs.start('identifier', node_command(
             'pwl_identifier.identifier_node', params=cfg, window=a.window, hop=a.hop,
-            order=a.order, scheme=a.scheme, polish=a.polish, latest_only=a.latest_only,
+            order=a.order, scheme=a.scheme, estimator=a.estimator, latest_only=a.latest_only,
             order_check=a.order_check))
         ident_pid = procs.procs['identifier'].pid
         if not TestNode.wait_for(lambda: tn.node.count_publishers(
@@ -135,7 +137,7 @@ def main(argv=None) -> int:
 
     print(f'bench_node: 3-DOF chain (mdof3_paper), {a.rate:g} Hz, {a.spm} samples/message, '
           f'{a.duration:g} s real time; identifier window {a.window}, hop {a.hop}, p = {a.order}, '
-          f'{a.scheme}, polish {a.polish}, order_check {a.order_check}, '
+          f'{a.scheme}, estimator {a.estimator}, order_check {a.order_check}, '
           f'latest_only {a.latest_only}')
     if rc != 0:
         print(f'simulator exit code {rc}:\n{sim_out}')
