@@ -9,9 +9,11 @@ right-hand side (a step of the sequential scheme, :mod:`pwl_identifier.dpe`).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import lapack
 
 from .dpe import Problem, _mse_percent, solve_scaled
 
@@ -117,6 +119,24 @@ class ExactDesign:
         """A copy of the design with its knot-independent columns, for :meth:`fit`."""
         return self._template.copy(order='F')
 
+    def _fill(self, knots, Ab):
+        prob = self.prob
+        clip = self._buf
+        for lk, col, rows in self._clip:
+            xs = knots[lk]
+            np.maximum(prob.delta[:, lk], -xs, out=clip)
+            np.minimum(clip, xs, out=clip)                        # clip(delta, -xs, xs)
+            for r, sign in rows:
+                np.multiply(clip, sign, out=Ab[r, col])
+
+    def rss(self, knots: dict, into: np.ndarray) -> float:
+        """The residual sum of squares only (one QR of ``into``, which it overwrites; N^2):
+        for trial knots. NaN if the QR fails."""
+        self._fill(knots, into)
+        qr, _, _, info = lapack.dgeqrf(into, overwrite_a=True)
+        p = into.shape[1] - 1
+        return float(qr[p, p] ** 2) if info == 0 else math.nan
+
     def fit(self, knots: dict, into: np.ndarray | None = None) -> ExactFit:
         """Fit for the knots ``{link index: xs}`` (m) of the knotted links.
 
@@ -125,13 +145,7 @@ class ExactDesign:
         """
         prob = self.prob
         Ab = self.buffer() if into is None else into
-        clip = self._buf
-        for lk, col, rows in self._clip:
-            xs = knots[lk]
-            np.maximum(prob.delta[:, lk], -xs, out=clip)
-            np.minimum(clip, xs, out=clip)                        # clip(delta, -xs, xs)
-            for r, sign in rows:
-                np.multiply(clip, sign, out=Ab[r, col])
+        self._fill(knots, Ab)
         A = Ab[:, :-1]
         beta, cov_unit, cond, rss = solve_scaled(Ab, self.names, 'exact PWL fit')
         resid = Ab[:, -1] - A @ beta

@@ -85,6 +85,7 @@ def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int
     hi = {lk: (1 - 1e-9) * xd[lk] for lk in order}
     # Two design buffers take turns: the current fit's and the trials'.
     bufs = [design.buffer(), design.buffer()]
+    scratch = design.buffer()
     cur = 0
     fit = design.fit(knots, into=bufs[cur])
     it, converged = 0, not order
@@ -113,10 +114,13 @@ def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int
         for _ in range(40):
             trial = {lk: min(max(knots[lk] + s, lo[lk]), hi[lk])
                      for lk, s in zip(order, step.tolist())}
-            trial_fit = design.fit(trial, into=bufs[1 - cur])
-            if trial_fit.rss <= fit.rss:
-                accepted = True
-                break
+            # the trial's residual first (one QR); the full fit only for an accepted step
+            np.copyto(scratch, design._template)
+            if design.rss(trial, scratch) <= fit.rss:
+                trial_fit = design.fit(trial, into=bufs[1 - cur])
+                if trial_fit.rss <= fit.rss:
+                    accepted = True
+                    break
             step = step / 2
         if not accepted:
             converged = True   # no descent direction left: a (local) minimum
@@ -169,8 +173,8 @@ def knot_profile(prob: Problem, knots: dict, lk: int, candidates, group=None) ->
     return out
 
 
-def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 256,
-                max_rows: int = 2000, n_best: int = 3, group=None) -> list:
+def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 160,
+                max_rows: int = 1000, n_best: int = 3, group=None) -> list:
     """One-dimensional search of link ``lk``'s knot on the exact basis, the other knots held.
 
     The candidates are ``n_grid`` quantiles of ``|delta|`` (0.5th to 99.7th percentile of
@@ -183,7 +187,12 @@ def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 256,
     step = max(1, -(-prob.n // max_rows))
     sub = prob.subsample(step) if step > 1 else prob
     sub_group = group.subsample(step) if step > 1 else group
-    cand = np.unique(np.quantile(sub.abs_delta[:, lk], np.linspace(0.005, 0.997, n_grid)))
+    # quantiles (linear interpolation between the sorted samples: candidates fall between
+    # samples, where the profile is smooth, not on its kinks at the samples)
+    srt = np.sort(sub.abs_delta[:, lk])
+    pos = np.linspace(0.005, 0.997, n_grid) * (srt.shape[0] - 1)
+    i = np.minimum(pos.astype(np.intp), srt.shape[0] - 2)
+    cand = np.unique(srt[i] + (pos - i) * (srt[i + 1] - srt[i]))
     cand = cand[(cand > 0) & (cand < prob.xd[lk])]
     if cand.shape[0] == 0:
         return []
