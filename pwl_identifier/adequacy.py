@@ -164,7 +164,7 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
         inadequate (warn every parameter).
     truncation_ratio : float
         Closed form only: the exact basis at the closed-form knots below this fraction of
-        the series' MSE: the series is truncated (warn every stiffness, knot and mass).
+        the series' MSE: the series is truncated (warn every parameter).
     max_condition : float
         Condition number of the (scaled) least squares above which the window warns.
     """
@@ -214,7 +214,7 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
                 v.values['residual_lag1_autocorrelation'] = rho
                 v.values['standard_error_inflation'] = inflate
             v.values['mse_exact_at_closed_form_knots_percent'] = e_mse
-            names = [n for n in params if not n.endswith('.c')]
+            names = list(params)      # damping too: the truncation error leaks into it
             if series <= ROUNDING_MSE_PERCENT:
                 pass                        # both at rounding: nothing to compare
             elif e_mse < truncation_ratio * series:
