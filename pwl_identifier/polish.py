@@ -27,6 +27,7 @@ import numpy as np
 from .data import IdentificationError
 from .dpe import Problem, solve_scaled
 from .exact import ExactDesign
+from .extraction import LinkStatus
 from .result import IdentificationResult, PolishResult
 
 __all__ = ['polish_knots', 'knot_jacobian']
@@ -266,12 +267,15 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     from .dpe import _mse_from_ss, _pwl_residual_ss, _sequential_order
     desc = prob.desc
     closed = {}
+    quiet = set()           # the series shows no nonlinearity (a3 insignificant)
     for lk, link in enumerate(desc.links):
         est = start.links[link.name]
         if est.extraction is not None and est.extraction.ok:
             closed[lk] = float(est.extraction.xs)
+        elif est.status is LinkStatus.A3_INSIGNIFICANT:
+            quiet.add(lk)
     opts = dict(max_iter=max_iter, xtol=xtol, min_beyond=min_beyond, search=search,
-                rtol=rtol, z=z)
+                rtol=rtol, z=z, quiet=quiet)
     if start.scheme != 'sequential' or desc.n_dofs == 1:
         steps = [(_Group(range(desc.n_dofs), range(len(desc.links))), start.mse_percent)]
     else:
@@ -367,7 +371,7 @@ def _group_parameters(prob, fit, knots):
 
 
 def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond, search,
-                  rtol, z):
+                  rtol, z, quiet=()):
     """Seed, refine, check one group's knots; ``(fit, knots, dropped, seeded, iterations,
     converged)`` (``dropped``: {link index: why})."""
     desc = prob.desc
@@ -376,7 +380,9 @@ def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond,
     seeded = {lk: 'closed_form' for lk in seeds}
     if search:
         for lk in pwl:
-            if lk not in seeds:
+            # (a link whose series shows no nonlinearity starts linear; the search below
+            # still runs if the exact model then fits worse than the series)
+            if lk not in seeds and lk not in quiet:
                 found = knot_search(prob, seeds, lk, n_best=1, group=group)
                 if found:
                     seeds[lk], seeded[lk] = found[0], 'knot_search'
