@@ -79,8 +79,14 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--minutes', type=float, default=60.0)
     ap.add_argument('--compare-minutes', type=float, default=1.0)
+    ap.add_argument('--estimator', choices=('exact', 'two_step'), default=None,
+                    help='default: that of pwl_identify (exact)')
+    ap.add_argument('--also', choices=('exact', 'two_step'), default=None,
+                    help='identify the same bag again with this estimator (side by side)')
     args = ap.parse_args()
     desc, settings = settings_and_description()
+    if args.estimator:
+        settings['estimator'] = args.estimator
     with tempfile.TemporaryDirectory() as d:
         bag = os.path.join(d, 'hour.mcap')
         t0 = time.perf_counter()
@@ -90,8 +96,10 @@ def main():
         tm = {}
         total, (est, samples, runs) = identify_seconds(bag, desc, settings, timing=tm)
         ok = sum(e.ok for e in est)
+        trusted = sum(e.trusted for e in est)
         print(f'pwl_identify path: {total:.2f} s for {tm["aligned_samples"]} aligned samples, '
-              f'{tm["windows"]} windows ({ok} identified), scheme {settings["scheme"]}')
+              f'{tm["windows"]} windows ({ok} identified, {trusted} trusted), scheme '
+              f'{settings["scheme"]}, estimator {settings["estimator"]}')
         print(f'  read bag (read_samples):  {tm["read_s"]:6.2f} s  '
               f'[decompress+index {tm["read_read_decompress_s"]:.2f}, batch decode '
               f'{tm["read_decode_s"]:.2f}, concat {tm["read_concat_sort_s"]:.2f}]')
@@ -102,6 +110,11 @@ def main():
         moon = ' and the 10 s moonshot' if total < 10 else ''
         print(f'  {goal}{moon}' if args.minutes == 60 else
               f'  (extrapolated to 1 hour: {total * 60 / args.minutes:.1f} s)')
+        if args.also:
+            t2 = time.perf_counter()
+            est2, _, _ = identify_bag(bag, desc, {**settings, 'estimator': args.also})
+            print(f'  again with estimator {args.also}: {time.perf_counter() - t2:.2f} s '
+                  f'({sum(e.trusted for e in est2)} of {len(est2)} windows trusted)')
         n, tr = rclpy_decode(bag, min(args.compare_minutes, args.minutes))
         msgs = sum(samples[c].message_count for c in samples.topics)
         est_read = tr * msgs / max(1, n)

@@ -161,18 +161,20 @@ def exact_fit(prob: Problem, knots: dict) -> ExactFit:
 
 
 def exact_parameters(prob: Problem, fit: ExactFit, knots: dict):
-    """Physical parameters (``to_dict`` keys) of an :class:`ExactFit`."""
+    """Physical parameters (``to_dict`` keys) of the DOFs and links of an :class:`ExactFit`."""
     desc = prob.desc
-    out = {f'{d}.m': fit.value(f'{d}.m') for d in desc.dofs}
-    for lk, link in enumerate(desc.links):
-        out[f'{link.name}.c'] = fit.value(f'{link.name}.c')
+    dofs = fit.dofs or range(desc.n_dofs)
+    out = {f'{desc.dofs[i]}.m': fit.value(f'{desc.dofs[i]}.m') for i in dofs}
+    for lk in fit.links or range(len(desc.links)):
+        name = desc.links[lk].name
+        out[f'{name}.c'] = fit.value(f'{name}.c')
         if knots.get(lk) is not None:
-            k2 = fit.value(f'{link.name}.k2')
-            out[f'{link.name}.k1'] = k2 + fit.value(f'{link.name}.dk')
-            out[f'{link.name}.k2'] = k2
-            out[f'{link.name}.xs'] = float(knots[lk])
+            k2 = fit.value(f'{name}.k2')
+            out[f'{name}.k1'] = k2 + fit.value(f'{name}.dk')
+            out[f'{name}.k2'] = k2
+            out[f'{name}.xs'] = float(knots[lk])
         else:
-            out[f'{link.name}.k'] = fit.value(f'{link.name}.k')
+            out[f'{name}.k'] = fit.value(f'{name}.k')
     return out
 
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from .data import IdentificationError
 from .dpe import Problem, solve_scaled
-from .exact import ExactDesign
+from .exact import ExactDesign, exact_parameters
 from .extraction import LinkStatus
 from .result import IdentificationResult, PolishResult
 
@@ -319,7 +319,7 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
                     force = force + fit.value(f'{name}.k') * prob.delta[:, lk]
                 known[lk] = force
     for group, gfit, kn in parts:
-        params.update(_group_parameters(prob, gfit, kn))
+        params.update(exact_parameters(prob, gfit, kn))
         se, cond = _std_errors(prob, gfit, kn, sorted(kn))
         std.update(se)
         conds.append(cond)
@@ -351,23 +351,6 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
                         n_equations=desc.n_dofs * prob.n, n_unknowns=n_unknowns,
                         fit=fit if len(parts) == 1 else None, knots=dict(knots),
                         condition_number=max(conds) if conds else math.nan)
-
-
-def _group_parameters(prob, fit, knots):
-    """Physical parameters of the DOFs and links of one group's fit."""
-    desc = prob.desc
-    out = {f'{desc.dofs[i]}.m': fit.value(f'{desc.dofs[i]}.m') for i in fit.dofs}
-    for lk in fit.links:
-        name = desc.links[lk].name
-        out[f'{name}.c'] = fit.value(f'{name}.c')
-        if lk in knots:
-            k2 = fit.value(f'{name}.k2')
-            out[f'{name}.k1'] = k2 + fit.value(f'{name}.dk')
-            out[f'{name}.k2'] = k2
-            out[f'{name}.xs'] = float(knots[lk])
-        else:
-            out[f'{name}.k'] = fit.value(f'{name}.k')
-    return out
 
 
 def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond, search,

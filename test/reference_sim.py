@@ -15,19 +15,24 @@ from pwl_identifier import SampleData, SystemDescription, load_description, pwl_
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
-def simulate_reference(desc: SystemDescription, duration, rate_hz, amplitude, frequency,
-                       rtol=1e-11, atol=1e-14, max_step=None, force=None):
-    """Harmonic force ``amplitude sin(2 pi frequency t)`` at the first forced DOF, from rest
-    (or ``force(t)``, N, when given); steps of at most ``max_step`` (default a quarter
-    sample)."""
+def _truth_arrays(desc: SystemDescription):
+    """Masses, dampers, k1, k2, knots (inf for a linear link) as arrays, from the truth."""
     tr = desc.require_truth()
-    B = desc.incidence()
-    D = desc.n_dofs
     m = np.array([tr[f'{d}.m'] for d in desc.dofs])
     c = np.array([tr[f'{lk.name}.c'] for lk in desc.links])
     k1 = np.array([tr[f'{lk.name}.k1'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
     k2 = np.array([tr[f'{lk.name}.k2'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
     xs = np.array([tr[f'{lk.name}.xs'] if lk.is_pwl else np.inf for lk in desc.links])
+    return m, c, k1, k2, xs
+
+
+def simulate_reference(desc: SystemDescription, duration, rate_hz, amplitude, frequency,
+                       rtol=1e-11, atol=1e-14, max_step=None, force=None):
+    """Harmonic force ``amplitude sin(2 pi frequency t)`` at the first forced DOF, from rest
+    (or ``force(t)``, N, when given); steps of at most ``max_step`` (default a quarter
+    sample)."""
+    B, D = desc.incidence(), desc.n_dofs
+    m, c, k1, k2, xs = _truth_arrays(desc)
     fi = desc.dof_index(desc.forced[0])
     if force is None:
         def force(t):
@@ -89,14 +94,8 @@ def simulate_located(desc: SystemDescription, duration, rate_hz, forces, rtol=1e
     ``forces``: {dof name: callable f(t) -> N}. Returns ``(t, X, V, A, U)`` (U in the order of
     ``desc.forced``); the acceleration comes from the equation of motion at every sample.
     """
-    tr = desc.require_truth()
-    B = desc.incidence()
-    D = desc.n_dofs
-    m = np.array([tr[f'{d}.m'] for d in desc.dofs])
-    c = np.array([tr[f'{lk.name}.c'] for lk in desc.links])
-    k1 = np.array([tr[f'{lk.name}.k1'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
-    k2 = np.array([tr[f'{lk.name}.k2'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
-    xs = np.array([tr[f'{lk.name}.xs'] if lk.is_pwl else np.inf for lk in desc.links])
+    B, D = desc.incidence(), desc.n_dofs
+    m, c, k1, k2, xs = _truth_arrays(desc)
     fidx = [desc.dof_index(d) for d in forces]
     ffun = list(forces.values())
 
