@@ -343,7 +343,8 @@ _LEVEL_STYLE = {'ok': ('o', 'C0', 'ok'), 'warn': ('s', 'C1', 'warn'),
 def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None,
          bag: str = '') -> None:
     """Force-displacement per link (last identified window) and, with more than one window,
-    the parameter tracks (+-1 standard error, marked by verdict)."""
+    the parameter tracks (+-1 standard error, marked by verdict). Returns the figure's title
+    and its panels' titles, axis labels and legends (for checks)."""
     try:
         import matplotlib
         matplotlib.use('Agg')
@@ -457,12 +458,17 @@ def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None
              f'estimator {est_name}' + (f'; tracks over {len(ok)} windows (bars: +-1 s.e.)'
                                         if params else ''))
     fig.suptitle(title, fontsize=10)
+    panels = [{'title': ax.get_title(), 'xlabel': ax.get_xlabel(), 'ylabel': ax.get_ylabel(),
+               'legend': [t.get_text() for t in ax.get_legend().get_texts()]
+               if ax.get_legend() else [], 'visible': ax.axison}
+              for ax in fig.axes]
     try:
         fig.savefig(path, dpi=110)
     except OSError as e:
         raise CliError(f'--plot: cannot write {path}: {e.strerror}') from None
     finally:
         plt.close(fig)
+    return {'title': title, 'panels': panels}
 
 
 # ------------------------------------------------------------------------------ main

@@ -183,3 +183,48 @@ def test_order_check_tracks_the_truncation_bias_that_standard_errors_miss(bag, c
     if bag == 'mdof3_paper':
         err, z = worst[-1]
         assert err > 0.2 and z > 100      # far outside the standard errors: they cannot tell
+
+
+@pytest.mark.parametrize('estimator', ['two_step', 'exact'])
+def test_settling_3dof_window_every_surface_tells_the_same_truth(estimator, tmp_path):
+    """The paper's 3-DOF case settling (its last window, 8.0-10.0 s): the closed form's masses
+    are tens of % off. Its verdict, the JSON, the table and the plot say so; the exact-basis
+    estimate is exact and trusted everywhere. (The node's topics: test_node_graph.)"""
+    from pwl_identifier.identify_cli import identify_bag, plot, table
+    from pwl_identifier.system import SystemDescription, load_parameters_file
+    truth = load_description(CONFIG / 'mdof3_paper.yaml').truth
+    (w,) = identify('mdof3_paper', 'mdof3_paper.yaml', '--start', '4000', '--count', '1000',
+                    '--estimator', estimator)
+    worst = max(errors(w['parameters'], truth, {'m', 'k1', 'k2', 'xs'}).values())
+    flat = load_parameters_file(CONFIG / 'mdof3_paper.yaml', 'pwl_identifier_node')
+    desc = SystemDescription.from_parameters(flat)
+    settings = {'window': 1000, 'hop': 1000, 'order': 9, 'scheme': 'sequential',
+                'estimator': estimator, 'lowpass_hz': 0.0, 'sample_rate_hz': 0.0,
+                'align_tolerance': 0.25, 'order_check': False}
+    est, samples, runs = identify_bag(str(BAGS / 'mdof3_paper.mcap'), desc, settings,
+                                      start=4000, count=1000)
+    text = table(est, truth).splitlines()
+    fig = plot(str(tmp_path / 'w.png'), est, runs, desc, truth, bag='mdof3_paper.mcap')
+    assert (tmp_path / 'w.png').stat().st_size > 10_000
+    # the plot: title with bag, span, order, estimator; units on every axis; no empty panel
+    assert 'mdof3_paper.mcap' in fig['title'] and '8.000 - 9.998 s' in fig['title']
+    assert 'p = 9' in fig['title'] and f'estimator {estimator}' in fig['title']
+    shown = [p for p in fig['panels'] if p['visible']]
+    assert len(shown) == 3                     # one window: the three links, no tracks
+    for p in shown:
+        assert '[m]' in p['xlabel'] and '[N]' in p['ylabel'], p
+        assert any('true m, c' in t or 'IDENTIFIED' in t for t in p['legend']), p['legend']
+    if estimator == 'two_step':
+        assert worst > 0.2
+        assert not w['trusted'] and w['estimator'] == 'two_step'
+        flagged = [k for k, v in w['verdict'].items() if v['level'] != 'ok']
+        assert {'x1.m', 'x2.m', 'x3.m'} <= set(flagged)
+        assert all(w['verdict'][k]['reason'] for k in flagged)
+        assert '0 trusted' in text[-1] and 'ok' not in text[2].split()[-1]
+        assert [p['title'] for p in shown] != ['link f: ok', 'link g: ok', 'link h: ok']
+    else:
+        assert worst < 1e-9
+        assert w['trusted'] and {v['level'] for v in w['verdict'].values()} == {'ok'}
+        assert text[2].rstrip().endswith('ok') and '1 trusted' in text[-1]
+        assert [p['title'] for p in shown] == ['link f: ok', 'link g: ok', 'link h: ok']
+        assert w['two_step'] != w['parameters']     # the closed form beside it
