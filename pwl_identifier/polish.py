@@ -112,9 +112,12 @@ def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int
             except np.linalg.LinAlgError:
                 break
         accepted = False
-        for _ in range(40):
+        # step halving, down to a move of xtol * xd (below it the knot is converged)
+        for _ in range(50):
             trial = {lk: min(max(knots[lk] + s, lo[lk]), hi[lk])
                      for lk, s in zip(order, step.tolist())}
+            if max(abs(trial[lk] - knots[lk]) / xd[lk] for lk in order) < xtol:
+                break
             # the trial's residual first (one QR); the full fit only for an accepted step
             np.copyto(scratch, design._template)
             if design.rss(trial, scratch) <= fit.rss:
@@ -231,7 +234,7 @@ def _knot_significant(fit, lk_name: str, rtol: float, z: float):
 
 
 def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
-                 xtol: float = 1e-12, *, min_beyond: float = 0.01, search: bool = True,
+                 xtol: float = 1e-15, *, min_beyond: float = 0.01, search: bool = True,
                  rtol: float = 1e-6, z: float = 4.0) -> PolishResult:
     """The exact-basis estimate: knots refined by variable projection on the exact PWL basis.
 
@@ -254,7 +257,9 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     max_iter : int
         Gauss-Newton iterations at most (per problem).
     xtol : float
-        Stop when every knot moves by less than ``xtol * xd`` (m).
+        Stop when every knot moves by less than ``xtol * xd`` (m); the linear unknowns are
+        far more sensitive to the knot than the knot is to the data (noise-free: a knot off
+        by 1e-12 xd moves k1, k2 by up to 1e-9), hence the default near the rounding.
     min_beyond : float
         Fraction of the samples that must lie beyond (and inside) every knot.
     search : bool
