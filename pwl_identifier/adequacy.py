@@ -181,7 +181,8 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
     exact = estimator == 'exact' and result.polish is not None
     inflate = 1.0
     if estimator == 'exact' and result.polish is None:
-        v.add(WARN, 'the exact-basis estimate is missing: closed form reported')
+        why = result.extra.get('exact_error', 'not computed')
+        v.add(WARN, f'exact-basis estimate failed ({why}): closed form reported')
     if exact:
         pol = result.polish
         ratio = pol.mse_percent / series if series > 0 else math.inf

@@ -667,7 +667,11 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     result.estimator = estimator
     if estimator == 'exact':
         from .polish import polish_knots
-        result.polish = polish_knots(prob, result, min_beyond=min_beyond)
+        try:
+            result.polish = polish_knots(prob, result, min_beyond=min_beyond)
+        except IdentificationError as exc:
+            # never worse than the closed form: report it, and the verdict says why
+            result.extra['exact_error'] = str(exc)
     if levels is not None:
         result.extra['noise'] = dict(levels.to_dict(), applied=False)
     if verdict:

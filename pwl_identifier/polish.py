@@ -121,8 +121,11 @@ def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int
             # the trial's residual first (one QR); the full fit only for an accepted step
             np.copyto(scratch, design._template)
             if design.rss(trial, scratch) <= fit.rss:
-                trial_fit = design.fit(trial, into=bufs[1 - cur])
-                if trial_fit.rss <= fit.rss:
+                try:
+                    trial_fit = design.fit(trial, into=bufs[1 - cur])
+                except IdentificationError:     # a knot beyond (nearly) every sample
+                    trial_fit = None
+                if trial_fit is not None and trial_fit.rss <= fit.rss:
                     accepted = True
                     break
             step = step / 2
@@ -374,8 +377,17 @@ def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond,
                 found = knot_search(prob, seeds, lk, n_best=1, group=group)
                 if found:
                     seeds[lk], seeded[lk] = found[0], 'knot_search'
-    fit, knots, its, converged = _gauss_newton(prob, group.design(prob, seeds), seeds,
-                                               max_iter, xtol)
+    min_n = max(3, min_beyond * prob.n)
+    try:
+        fit, knots, its, converged = _gauss_newton(prob, group.design(prob, seeds), seeds,
+                                                   max_iter, xtol)
+    except IdentificationError:
+        # a seed the data barely support makes the design rank deficient: start without
+        # the seeds that fail the excitation rule
+        seeds = {lk: x for lk, x in seeds.items() if min(_support(prob, lk, x)) >= min_n}
+        seeded = {lk: v for lk, v in seeded.items() if lk in seeds}
+        fit, knots, its, converged = _gauss_newton(prob, group.design(prob, seeds), seeds,
+                                                   max_iter, xtol)
     if search and pwl and group.mse(prob, fit) > series_mse:
         # worse than the series: a wrong basin; search every knot again
         # (coordinate search, one sweep from the refined knots; the best few minima of the
@@ -388,14 +400,16 @@ def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond,
                 alt[lk] = found[0]
                 starts = [{**alt, lk: xs} for xs in found]
         for st in starts:
-            fit2, knots2, it, conv2 = _gauss_newton(prob, group.design(prob, st), st,
-                                                    max_iter, xtol)
+            try:
+                fit2, knots2, it, conv2 = _gauss_newton(prob, group.design(prob, st), st,
+                                                        max_iter, xtol)
+            except IdentificationError:
+                continue
             its += it
             if fit2.rss < fit.rss:
                 fit, knots, converged = fit2, knots2, conv2
                 seeded = {lk: 'knot_search' for lk in knots}
     dropped = {}
-    min_n = max(3, min_beyond * prob.n)
     while knots:
         bad = None
         for lk in sorted(knots):

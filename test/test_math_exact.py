@@ -150,3 +150,22 @@ def test_reference_integration_with_located_knots_satisfies_the_model():
     res = identify(data, c.desc, estimator='exact')
     assert res.polish.mse_percent < 1e-20
     assert math.isfinite(res.polish.condition_number)
+
+
+def test_a_seed_beyond_every_sample_does_not_fail_the_window():
+    """A closed-form knot that (nearly) no sample passes makes the exact design rank
+    deficient; the refinement must go on without it, never fail where the closed form did not
+    (it once raised 'rank deficient: f.k2, f.dk' on ~1 % of the windows of an hour-long 3-DOF
+    recording)."""
+    from pwl_identifier import PwlExtraction
+    case = short('SDOF k2/k1 = 16, multisine')
+    data = case_windows(case)[0]
+    start = identify(data, case.desc, estimator='two_step')
+    prob = Problem(data, case.desc)
+    ex = start.links['f'].extraction
+    xd = float(prob.xd[0])
+    start.links['f'].extraction = PwlExtraction(xd * (1 - 1e-13), ex.k1, ex.k2, ex.status, ex.k,
+                                                ex.eta_s, ex.r1, ex.r2, ex.t_a3)
+    pol = polish_knots(prob, start)
+    for k, v in pol.parameters.items():
+        assert v == pytest.approx(case.desc.truth[k], rel=1e-6, abs=1e-9), k
