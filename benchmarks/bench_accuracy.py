@@ -82,10 +82,10 @@ def run_estimator(case, data, which):
             if best is None or r.mse_pwl_percent < best[0]:
                 best = (r.mse_pwl_percent, p)
         res = identify(data, case.desc, order=best[1], scheme=case.scheme,
-                       estimator='two_step')
+                       estimator='two_step', verdict=True)
     else:
         res = identify(data, case.desc, order=9, scheme=case.scheme,
-                       estimator='exact' if which == 'exact' else 'two_step')
+                       estimator='exact' if which == 'exact' else 'two_step', verdict=True)
     return res.parameters(), res.best_std_errors(), res.verdict, time.perf_counter() - t0
 
 

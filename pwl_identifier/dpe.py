@@ -611,7 +611,9 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     sample_rate_hz : float, optional
         Sample rate for the noise estimate, Hz (default: from ``data.t``).
     verdict : bool
-        Judge the estimate (:func:`pwl_identifier.adequacy.assess`: ``result.verdict``).
+        Also judge the estimate (:func:`pwl_identifier.adequacy.assess`: ``result.verdict``,
+        per parameter ok / warn / not identified with a reason). Off by default here (it costs
+        about one more fit); the node and the tools always ask for it.
 
     Returns
     -------

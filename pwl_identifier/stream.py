@@ -28,6 +28,7 @@ Units: time in ns (int64), displacement m, velocity m/s, acceleration m/s^2, for
 """
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -1334,8 +1335,8 @@ class WindowedIdentifier:
     def _library(self):
         if self._identify is None or self._sample_data is None:
             from . import SampleData, identify   # the lead's library (lazy: no cycle)
-            if self._identify is None:
-                self._identify = identify
+            if self._identify is None:          # with the verdict, which the tools publish
+                self._identify = functools.partial(identify, verdict=True)
             if self._sample_data is None:
                 self._sample_data = SampleData
         return self._identify, self._sample_data
