@@ -226,7 +226,7 @@ def test_n7_a_window_with_a_residual_far_above_the_recent_ones_is_suspect():
     reported like any other. The gate marks them (``suspect``, not ``trusted``)."""
     mses = iter([0.02, 0.03, 0.025, 0.02, 40.0, 0.02, 0.021, 0.15])
 
-    def ident(data, desc, order, scheme, polish):
+    def ident(data, desc, order, scheme, estimator):
         return MseResult(data, next(mses))
     w = WindowedIdentifier(DESC, window=50, hop=50, identify=ident, sample_data=SampleData)
     out = list(w.windows(*make(400)))
