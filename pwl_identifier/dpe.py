@@ -559,7 +559,8 @@ def _extraction_std_errors(ex, a, cov):
 def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: str = 'joint',
              polish: bool = False, *, estimator: str | None = None, order_check: bool = False,
              xd=None, z: float = 3.0, rtol: float = 1e-6, min_beyond: float = 0.01,
-             noise: str = 'auto', sample_rate_hz: float | None = None, verdict: bool = False):
+             noise: str = 'auto', sample_rate_hz: float | None = None, verdict: bool = False,
+             knot_hint: dict | None = None):
     """Identify masses, dampers and PWL springs of ``desc`` from one window of samples.
 
     Step 1 is the direct parameter estimation of Eq. (24) (see the module docstring); Step 2
@@ -610,6 +611,9 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
         estimate.
     sample_rate_hz : float, optional
         Sample rate for the noise estimate, Hz (default: from ``data.t``).
+    knot_hint : dict, optional
+        ``{link: xs}``, m: extra starting knots for the exact-basis estimate (a stream passes
+        the previous window's; see :func:`pwl_identifier.polish.polish_knots`).
     verdict : bool
         Also judge the estimate (:func:`pwl_identifier.adequacy.assess`: ``result.verdict``,
         per parameter ok / warn / not identified with a reason). Off by default here (it costs
@@ -670,7 +674,8 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     if estimator == 'exact':
         from .polish import polish_knots
         try:
-            result.polish = polish_knots(prob, result, min_beyond=min_beyond)
+            result.polish = polish_knots(prob, result, min_beyond=min_beyond,
+                                         hint=knot_hint)
         except IdentificationError as exc:
             # never worse than the closed form: report it, and the verdict says why
             result.extra['exact_error'] = str(exc)

@@ -238,7 +238,7 @@ def _knot_significant(fit, lk_name: str, rtol: float, z: float):
 
 def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
                  xtol: float = 1e-15, *, min_beyond: float = 0.01, search: bool = True,
-                 rtol: float = 1e-6, z: float = 4.0) -> PolishResult:
+                 rtol: float = 1e-6, z: float = 4.0, hint: dict | None = None) -> PolishResult:
     """The exact-basis estimate: knots refined by variable projection on the exact PWL basis.
 
     Seeds are the two-step knots. A PWL link whose knot the closed form does not identify is
@@ -267,6 +267,11 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
         Fraction of the samples that must lie beyond (and inside) every knot.
     search : bool
         Seed by the knot search where the closed form gives up (default True).
+    hint : dict, optional
+        ``{link: xs}``, e.g. the previous window's refined knots: tried before the knot
+        search when the refinement from the closed form fits worse than the series (a stream
+        near steady state: consecutive windows have the same knots). Only a start: the
+        result is whichever fits best, checked as every other.
 
     Returns
     -------
@@ -282,8 +287,13 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
             closed[lk] = float(est.extraction.xs)
         elif est.status is LinkStatus.A3_INSIGNIFICANT:
             quiet.add(lk)
+    hints = {}
+    for lk, link in enumerate(desc.links):
+        x = (hint or {}).get(link.name)
+        if link.is_pwl and x is not None and 0 < x < prob.xd[lk]:
+            hints[lk] = float(x)
     opts = dict(max_iter=max_iter, xtol=xtol, min_beyond=min_beyond, search=search,
-                rtol=rtol, z=z, quiet=quiet)
+                rtol=rtol, z=z, quiet=quiet, hints=hints)
     if start.scheme != 'sequential' or desc.n_dofs == 1:
         steps = [(_Group(range(desc.n_dofs), range(len(desc.links))), start.mse_percent)]
     else:
@@ -362,7 +372,7 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
 
 
 def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond, search,
-                  rtol, z, quiet=()):
+                  rtol, z, quiet=(), hints=None):
     """Seed, refine, check one group's knots; ``(fit, knots, dropped, seeded, iterations,
     converged)`` (``dropped``: {link index: why})."""
     desc = prob.desc
@@ -388,6 +398,20 @@ def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond,
         seeded = {lk: v for lk, v in seeded.items() if lk in seeds}
         fit, knots, its, converged = _gauss_newton(prob, group.design(prob, seeds), seeds,
                                                    max_iter, xtol)
+    hinted = {lk: x for lk, x in (hints or {}).items() if lk in pwl}
+    if hinted and pwl and group.mse(prob, fit) > series_mse:
+        # worse than the series: first the hint (the previous window's knots)
+        st = {**knots, **hinted}
+        try:
+            fit2, knots2, it, conv2 = _gauss_newton(prob, group.design(prob, st), st,
+                                                    max_iter, xtol)
+            its += it
+            if fit2.rss < fit.rss:
+                fit, knots, converged = fit2, knots2, conv2
+                seeded = {lk: 'previous_window' if lk in hinted else seeded.get(lk)
+                          for lk in knots}
+        except IdentificationError:
+            pass
     if search and pwl and group.mse(prob, fit) > series_mse:
         # worse than the series: a wrong basin; search every knot again
         # (coordinate search, one sweep from the refined knots; the best few minima of the

@@ -1168,6 +1168,9 @@ class WindowedIdentifier:
         self.order_check = bool(order_check)
         self.lowpass_hz, self.sample_rate_hz = float(lowpass_hz), float(sample_rate_hz)
         self._identify = identify
+        self._own_identify = False      # True once the library's identify is in use
+        #: ``{link: xs}`` of the newest window's exact-basis estimate (the next one's hint)
+        self._knot_hint: dict = {}
         self._sample_data = sample_data
         self.skipped = 0
         self.suspects = 0
@@ -1177,6 +1180,7 @@ class WindowedIdentifier:
 
     def reset(self):
         """Empty the window (time went backwards, or settings changed)."""
+        self._knot_hint = {}
         nd, nf = self.desc.n_dofs, len(self.desc.forced)
         self._t = np.empty(0, np.int64)
         self._A = np.empty((0, nd))
@@ -1294,6 +1298,8 @@ class WindowedIdentifier:
             extra = {'order_check': True} if self.order_check else {}
             if self.denoise != 'auto':                 # identify's default is 'auto'
                 extra['noise'] = self.denoise
+            if self._own_identify and self.estimator == 'exact' and self._knot_hint:
+                extra['knot_hint'] = dict(self._knot_hint)
             res = identify(data, self.desc, order=self.order, scheme=self.scheme,
                            estimator=self.estimator, **extra)
             params = dict(res.parameters())
@@ -1305,6 +1311,10 @@ class WindowedIdentifier:
                 est.error = 'the identification returned no parameters'
             else:
                 est.result = res
+                pol = getattr(res, 'polish', None)
+                if self._own_identify and pol is not None:
+                    self._knot_hint = {self.desc.links[lk].name: x
+                                       for lk, x in pol.knots.items()}
                 self._gate(est)
         except ValueError as exc:               # IdentificationError is a ValueError
             est.error = str(exc) or exc.__class__.__name__
@@ -1337,6 +1347,7 @@ class WindowedIdentifier:
             from . import SampleData, identify   # the lead's library (lazy: no cycle)
             if self._identify is None:          # with the verdict, which the tools publish
                 self._identify = functools.partial(identify, verdict=True)
+                self._own_identify = True
             if self._sample_data is None:
                 self._sample_data = SampleData
         return self._identify, self._sample_data
