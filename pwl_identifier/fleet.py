@@ -34,7 +34,8 @@ from .system import SystemDescription
 __all__ = ['COLUMNS', 'identify_fleet', 'fleet_settings', 'identify_one', 'FleetError']
 
 #: Leading columns of the table (then parameters and their standard errors, ``<name>.se``).
-COLUMNS = ('bag', 'window', 't_start', 't_end', 'n_samples', 'ok', 'mse_percent', 'error')
+COLUMNS = ('bag', 'window', 't_start', 't_end', 'n_samples', 'ok', 'trusted', 'mse_percent',
+           'error')
 
 
 class FleetError(ValueError):
@@ -51,7 +52,8 @@ def fleet_settings(desc: SystemDescription, flat: Mapping | None = None, **overr
         raise FleetError(f'unknown setting(s) {sorted(unknown)} (settings: {sorted(_DEFAULTS)})')
     try:
         validate_settings(desc, window=s['window'], hop=s['hop'], order=s['order'],
-                          scheme=s['scheme'], polish=s['polish'], lowpass_hz=s['lowpass_hz'],
+                          scheme=s['scheme'], estimator=s['estimator'],
+                          lowpass_hz=s['lowpass_hz'],
                           sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'])
     except SettingsError as exc:
         raise FleetError(f'invalid setting {exc}') from None
@@ -63,6 +65,7 @@ def _rows(bag: str, windows: list) -> list[dict]:
     for w in windows:
         row = {'bag': bag, 'window': w['index'], 't_start': w['t_start'], 't_end': w['t_end'],
                'n_samples': w['n_samples'], 'ok': 'error' not in w,
+               'trusted': bool(w.get('trusted', False)),
                'mse_percent': w.get('mse_percent'), 'error': w.get('error')}
         for k, v in w['parameters'].items():
             row[k] = v
@@ -85,7 +88,8 @@ def identify_one(bag: str, desc: SystemDescription, settings: dict, namespace=No
         what = str(exc) if isinstance(exc, (CliError, BagError, OSError)) \
             else f'{exc.__class__.__name__}: {exc}'
         return [{'bag': os.fspath(bag), 'window': None, 't_start': None, 't_end': None,
-                 'n_samples': 0, 'ok': False, 'mse_percent': None, 'error': what}]
+                 'n_samples': 0, 'ok': False, 'trusted': False, 'mse_percent': None,
+                 'error': what}]
     return _rows(os.fspath(bag), windows_json(estimates))
 
 

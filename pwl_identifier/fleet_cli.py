@@ -20,6 +20,7 @@ import math
 import sys
 
 from .fleet import FleetError, fleet_settings, identify_fleet, table_columns
+from .stream import ESTIMATORS
 from .system import DescriptionError, SystemDescription, load_parameters_file
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS
 
@@ -47,8 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--hop', type=int, metavar='H', help='samples between windows (default 500)')
     p.add_argument('--order', type=int, metavar='p', help='odd Legendre order (default 9)')
     p.add_argument('--scheme', choices=('joint', 'sequential'), help='least-squares scheme')
-    p.add_argument('--polish', action='store_true', default=None,
-                   help='polish the knots on the exact PWL basis')
+    p.add_argument('--estimator', choices=ESTIMATORS,
+                   help="'exact' (default: the exact-basis estimate) or 'two_step' (the paper's "
+                        "closed form alone)")
     p.add_argument('--no-order-check', dest='order_check', action='store_false', default=None,
                    help='skip the order p + 2 fit')
     p.add_argument('--namespace', metavar='NS', help='read the topics of this namespace')
@@ -94,7 +96,7 @@ def run(argv=None) -> int:
     except DescriptionError as exc:
         raise FleetError(str(exc)) from None
     settings = fleet_settings(desc, flat, window=args.window, hop=args.hop, order=args.order,
-                              scheme=args.scheme, polish=args.polish,
+                              scheme=args.scheme, estimator=args.estimator,
                               order_check=args.order_check)
     if args.window is not None and args.hop is None and 'hop' not in flat:
         settings['hop'] = max(1, args.window // 2)
