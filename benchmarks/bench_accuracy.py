@@ -40,6 +40,8 @@ from pwl_identifier.adequacy import OK  # noqa: E402
 from reference_cases import case_windows, cases  # noqa: E402
 
 FAMILIES = ('m', 'k', 'xs', 'c')
+#: identify()'s noise path: 'off' (default here: the data are noise-free) or 'auto' (--noise)
+NOISE = ['off']
 ESTIMATORS = ('two_step_p9', 'two_step_best', 'exact', 'grid')
 LABEL = {'two_step_p9': 'closed form p=9', 'two_step_best': 'closed form best p',
          'exact': 'exact-basis (default)', 'grid': 'grid search'}
@@ -76,16 +78,17 @@ def run_estimator(case, data, which):
         for p in range(5, 23, 2):
             try:
                 r = identify(data, case.desc, order=p, scheme=case.scheme,
-                             estimator='two_step', verdict=False)
+                             estimator='two_step', verdict=False, noise=NOISE[0])
             except ValueError:
                 continue
             if best is None or r.mse_pwl_percent < best[0]:
                 best = (r.mse_pwl_percent, p)
         res = identify(data, case.desc, order=best[1], scheme=case.scheme,
-                       estimator='two_step', verdict=True)
+                       estimator='two_step', verdict=True, noise=NOISE[0])
     else:
         res = identify(data, case.desc, order=9, scheme=case.scheme,
-                       estimator='exact' if which == 'exact' else 'two_step', verdict=True)
+                       estimator='exact' if which == 'exact' else 'two_step', verdict=True,
+                       noise=NOISE[0])
     return res.parameters(), res.best_std_errors(), res.verdict, time.perf_counter() - t0
 
 
@@ -144,7 +147,10 @@ def main(argv=None):
     ap.add_argument('--case', action='append', help='only cases whose name contains this')
     ap.add_argument('--estimators', default=','.join(ESTIMATORS))
     ap.add_argument('--json', action='store_true')
+    ap.add_argument('--noise', choices=('off', 'auto'), default='off',
+                    help="identify()'s noise-aware path (default off: noise-free data)")
     a = ap.parse_args(argv)
+    NOISE[0] = a.noise
     which = a.estimators.split(',')
     t0 = time.perf_counter()
     rows, doc = [], []

@@ -653,9 +653,10 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
             result = denoise.noise_aware_estimate(
                 prob, data, desc, levels, identify=identify, order=order, scheme=scheme, z=z,
                 rtol=rtol, order_check=order_check, xd=xd, noise='off')
-            # the IV fit on the exact basis is the exact-basis estimate of noisy data; asked
-            # for the closed form, the caller gets the closed form of the fused channels
-            result.estimator = estimator
+            # the IV fit on the exact basis is the exact-basis estimate of noisy data, and
+            # the best estimate there whichever estimator was asked for (issue 9)
+            result.estimator = 'exact'
+            estimator = 'exact'
             pol = result.polish
             if pol is not None and not pol.knots:
                 pol.knots = {lk: pol.parameters[f'{lnk.name}.xs']

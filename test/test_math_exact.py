@@ -1,5 +1,6 @@
 """The exact-basis estimate and its verdict on independent data (a subset of
-benchmarks/bench_accuracy.py, shortened), and its rules (issue 8)."""
+benchmarks/bench_accuracy.py, shortened), and its rules (issue 8). Noise-free data: the
+noise-aware path is off (``noise='off'``), as in the benchmark."""
 import dataclasses
 import math
 
@@ -40,7 +41,8 @@ def test_exact_estimate_recovers_the_truth_and_its_errors_cover_the_error(name):
     case = short(name, 3.0 if 'chain' not in name else 4.0)
     zs = []
     for data in case_windows(case):
-        res = identify(data, case.desc, scheme=case.scheme, estimator='exact', verdict=True)
+        res = identify(data, case.desc, scheme=case.scheme, estimator='exact',
+                       verdict=True, noise='off')
         p, se = res.parameters(), res.best_std_errors()
         assert res.estimator == 'exact'
         assert set(p) == set(case.desc.truth), p.keys()
@@ -60,12 +62,14 @@ def test_settling_3dof_window_exact_trusted_closed_form_flagged():
     case = CASES['paper 3-DOF (Sec. 5.2)']
     data = case_windows(case)[-1]
     tr = case.desc.truth
-    two = identify(data, case.desc, scheme='sequential', estimator='two_step', verdict=True)
+    two = identify(data, case.desc, scheme='sequential', estimator='two_step',
+                   verdict=True, noise='off')
     assert max(abs(two.parameters()[f'{d}.m'] / tr[f'{d}.m'] - 1) for d in case.desc.dofs) > 0.2
     for k, v in two.parameters().items():
         if not k.endswith('.c') and abs(v / tr[k] - 1) > 0.1:
             assert two.verdict.of(k)[0] != OK, (k, v)
-    ex = identify(data, case.desc, scheme='sequential', estimator='exact', verdict=True)
+    ex = identify(data, case.desc, scheme='sequential', estimator='exact',
+                  verdict=True, noise='off')
     for k, v in ex.parameters().items():
         assert v == pytest.approx(tr[k], rel=1e-6), k
         assert ex.verdict.of(k) == (OK, ''), (k, ex.verdict.of(k))
@@ -74,7 +78,7 @@ def test_settling_3dof_window_exact_trusted_closed_form_flagged():
 def test_linear_spring_described_as_pwl_reports_k_and_says_why():
     case = short('SDOF linear spring as pwl')
     for data in case_windows(case):
-        res = identify(data, case.desc, estimator='exact', verdict=True)
+        res = identify(data, case.desc, estimator='exact', verdict=True, noise='off')
         p = res.parameters()
         assert set(p) == {'x.m', 'f.c', 'f.k'}
         assert p['f.k'] == pytest.approx(case.desc.truth['f.k1'], rel=1e-9)
@@ -88,13 +92,14 @@ def test_excitation_rule_applies_to_the_refined_knot():
     sample supported): with min_beyond = 0.6 no knot of this window passes."""
     case = short('SDOF k2/k1 = 16, harmonic')
     data = case_windows(case)[0]
-    start = identify(data, case.desc, estimator='two_step', verdict=True, min_beyond=0.0)
+    start = identify(data, case.desc, estimator='two_step',
+                     verdict=True, noise='off', min_beyond=0.0)
     assert start.status['f'].ok
     prob = Problem(data, case.desc)
     pol = polish_knots(prob, start, min_beyond=0.6)
     assert 'f.xs' not in pol.parameters and 'f.k' in pol.parameters
     assert pol.dropped['f'].startswith('knot not') and 'refined knot' in pol.dropped['f']
-    res = identify(data, case.desc, estimator='exact', verdict=True, min_beyond=0.6)
+    res = identify(data, case.desc, estimator='exact', verdict=True, noise='off', min_beyond=0.6)
     assert res.verdict.of('f.k2')[0] == NOT_IDENTIFIED
 
 
@@ -113,7 +118,7 @@ def test_noise_free_standard_error_has_a_rounding_floor():
     """Noise-free, the exact model's residual is rounding: the standard errors are the
     rounding floor (tiny, positive, and they cover the error)."""
     case = short('SDOF k2/k1 = 16, multisine')
-    res = identify(case_windows(case)[0], case.desc, estimator='exact')
+    res = identify(case_windows(case)[0], case.desc, estimator='exact', noise='off')
     for k, s in res.best_std_errors().items():
         v = res.parameters()[k]
         assert 0 < s < 1e-9 * scale_of(case.desc, k), (k, s)
@@ -125,7 +130,7 @@ def test_near_steady_state_closed_form_is_not_ok():
     displacement nearly collinear; the closed form is far off and says so."""
     case = short('SDOF knot at 0.95 xd')
     data = case_windows(case)[-1]
-    res = identify(data, case.desc, estimator='two_step', verdict=True)
+    res = identify(data, case.desc, estimator='two_step', verdict=True, noise='off')
     tr = case.desc.truth
     for k, v in res.parameters().items():
         if not k.endswith('.c') and abs(v - tr[k]) / scale_of(case.desc, k) > 0.1:
@@ -135,7 +140,7 @@ def test_near_steady_state_closed_form_is_not_ok():
 
 def test_verdict_takes_findings_of_other_checks():
     case = short('SDOF k2/k1 = 16, multisine')
-    res = identify(case_windows(case)[0], case.desc, estimator='exact', verdict=True)
+    res = identify(case_windows(case)[0], case.desc, estimator='exact', verdict=True, noise='off')
     assert res.verdict.trusted(res.parameters())
     res.verdict.add(WARN, 'data quality: MSE jump')
     assert not res.verdict.trusted(res.parameters())
@@ -147,7 +152,7 @@ def test_verdict_takes_findings_of_other_checks():
 def test_reference_integration_with_located_knots_satisfies_the_model():
     c = sdof('x', 330e3, 660e3, 4e-4, ('harmonic', 400.0, 12.0), duration=1.5, skip=0.0)
     (data,) = case_windows(dataclasses.replace(c, hop=1000))[:1]
-    res = identify(data, c.desc, estimator='exact', verdict=True)
+    res = identify(data, c.desc, estimator='exact', verdict=True, noise='off')
     assert res.polish.mse_percent < 1e-20
     assert math.isfinite(res.polish.condition_number)
 
@@ -160,7 +165,7 @@ def test_a_seed_beyond_every_sample_does_not_fail_the_window():
     from pwl_identifier import PwlExtraction
     case = short('SDOF k2/k1 = 16, multisine')
     data = case_windows(case)[0]
-    start = identify(data, case.desc, estimator='two_step', verdict=True)
+    start = identify(data, case.desc, estimator='two_step', verdict=True, noise='off')
     prob = Problem(data, case.desc)
     ex = start.links['f'].extraction
     xd = float(prob.xd[0])
