@@ -17,6 +17,12 @@ lives), so ``s_a`` comes from ``a`` alone: the median of its sixth differences, 
 ``(2 sin(w dt / 2))^12`` suppresses the signal band; a signal with content near the Nyquist
 frequency (knot impacts, broadband forcing at a low sample rate) makes it an over-estimate.
 
+That over-estimate must not make noise-free data look noisy (a stiff knot, k2/k1 = 16, gives
+1-2 % from its impacts alone). The lag-1 autocovariance of the ``(v, a)`` residual,
+``g1 = (8/9) dt^2 s_a^2``, does not see the velocity's noise at all and vanishes for the signal
+to the Simpson rule's order: ``s_a1 = sqrt(9 g1 / 8) / dt`` is a second, noisier but
+signal-free estimate (``acceleration_lag1``), which confirms or refutes the first.
+
 The force channel has no redundant partner; its noise level is estimated the same way as
 ``s_a`` (sixth differences).
 """
@@ -45,7 +51,9 @@ class NoiseLevels:
     force : ndarray, shape (n_forced,)
         N.
     relative : dict
-        The same divided by each channel column's RMS (a fraction: 0.05 is 5 %).
+        The same divided by each channel column's RMS (a fraction: 0.05 is 5 %), plus
+        ``'acceleration_lag1'``: the acceleration's level from the lag-1 autocovariance of the
+        ``(v, a)`` Simpson residual (module docstring), relative.
     dt : float
         Sample interval the levels were estimated with, s.
     """
@@ -58,9 +66,15 @@ class NoiseLevels:
     dt: float = math.nan
 
     def max_relative(self) -> float:
-        """Largest relative level over the kinematic channels."""
-        return max(float(np.max(self.relative[c]))
-                   for c in ('displacement', 'velocity', 'acceleration'))
+        """Largest relative level over the kinematic channels; the acceleration's counts as
+        the smaller of its two estimates (the sixth differences' over-estimates signal near
+        the Nyquist frequency, the lag-1 one does not)."""
+        acc = self.relative['acceleration']
+        lag1 = self.relative.get('acceleration_lag1')
+        if lag1 is not None:
+            acc = np.minimum(acc, lag1)
+        return max(float(np.max(r)) for r in
+                   (self.relative['displacement'], self.relative['velocity'], acc))
 
     def to_dict(self) -> dict:
         """JSON-ready: per channel the absolute and relative levels as lists."""
@@ -68,6 +82,8 @@ class NoiseLevels:
         for c in ('displacement', 'velocity', 'acceleration', 'force'):
             out[c] = np.asarray(getattr(self, c)).tolist()
             out[f'{c}_relative'] = np.asarray(self.relative[c]).tolist()
+        out['acceleration_lag1_relative'] = np.asarray(
+            self.relative.get('acceleration_lag1', [])).tolist()
         out['dt'] = self.dt
         return out
 
@@ -117,7 +133,7 @@ def estimate_noise(x, v, a, force, dt: float) -> NoiseLevels:
         raise ValueError(f'dt must be positive, got {dt!r}')
     s_a2 = difference_noise(a) ** 2
     h = simpson_residual(v, a, dt)
-    h0, h2 = _autocov(h, 0), _autocov(h, 2)
+    h0, h1, h2 = _autocov(h, 0), _autocov(h, 1), _autocov(h, 2)
     s_v2 = 0.5 * ((h0 - 2 * dt * dt * s_a2) / 2 + (dt * dt * s_a2 / 9 - h2))
     s_v2 = np.maximum(s_v2, 0.0)
     g = simpson_residual(x, v, dt)
@@ -131,4 +147,7 @@ def estimate_noise(x, v, a, force, dt: float) -> NoiseLevels:
     for c, s in levels.items():
         rms = np.sqrt(np.mean(chans[c] ** 2, axis=0)) if n else np.zeros_like(s)
         rel[c] = np.divide(s, rms, out=np.zeros_like(s), where=rms > 0)
+    s_a1 = np.sqrt(np.maximum(h1, 0.0) * (9.0 / 8.0)) / dt
+    a_rms = np.sqrt(np.mean(a ** 2, axis=0))
+    rel['acceleration_lag1'] = np.divide(s_a1, a_rms, out=np.zeros_like(s_a1), where=a_rms > 0)
     return NoiseLevels(relative=rel, dt=float(dt), **levels)

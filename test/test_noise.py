@@ -210,3 +210,21 @@ def test_cli_noise_option_and_json(tmp_path, capsys):
     assert 0.04 < w_auto['noise']['displacement_relative'][0] < 0.06
     assert 'noise' not in w_off
     assert w_auto['parameters'] != w_off['parameters']
+
+
+def test_stiff_knot_impacts_are_not_taken_for_noise():
+    """Noise-free k2/k1 = 16 windows: the sixth differences of the acceleration read 1-2 %
+    from the impacts alone; the lag-1 Simpson estimate refutes it, so 'auto' leaves the exact
+    answer alone (issue 8's accuracy benchmark with --noise auto). Accelerometer noise alone
+    (2 %, clean x and v) is still detected."""
+    from pwl_identifier.denoise import is_noisy
+    from reference_cases import case_windows, cases
+    case = next(c for c in cases() if c.name.startswith('SDOF k2/k1 = 16, multisine'))
+    for i, w in enumerate(case_windows(case)[:6]):
+        lv = levels_of(w)
+        assert lv.relative['acceleration'].max() > 5e-3      # the over-estimate is there
+        assert not is_noisy(lv)
+        a = np.asarray(w.acceleration, dtype=float)
+        rng = np.random.default_rng(i)
+        a = a + 0.02 * np.sqrt(np.mean(a * a, axis=0)) * rng.standard_normal(a.shape)
+        assert is_noisy(levels_of(SampleData(a, w.velocity, w.displacement, w.force, w.t)))
