@@ -337,6 +337,47 @@ class _Channel:
         self.behind_last = _NO_TIME
 
 
+def _period_of_steps(d: np.ndarray) -> tuple[int, float]:
+    """Sample period, ns, of positive steps ``d`` between a topic's first stamps, and how well
+    it lines the stamps up (1: exactly on a grid; about 0.75 under jitter of +-0.2 periods).
+
+    Lost samples lengthen steps to whole multiples of the period and jitter spreads every stamp
+    around its place, so neither the median step (1, 1, 2, 2 periods: 1.5) nor the shortest is
+    the period. The period is the longest trial period that lines the stamps up within 80 % as
+    well as the best one, by the Rayleigh statistic ``R = |mean exp(2 pi i t / p)|``, over
+    trials from 0.9 to 1.8 times the 10 % quantile of the steps (above half and below twice a
+    single step, even under jitter of 0.4 periods); then the least-squares slope of the stamps
+    against their whole multiples. With few jittered stamps a shorter trial can line them up
+    by chance: the caller waits for more stamps unless ``R`` is high.
+    """
+    cut = np.flatnonzero(d > 50 * np.median(d))      # a stray stamp or a long gap: the
+    if cut.size:                                      # longest stretch between them counts
+        parts = np.split(d, cut)
+        parts = [q[1:] if i else q for i, q in enumerate(parts)]
+        d = max(parts, key=len)
+        if d.size == 0:
+            return 0, 0.0
+    t = np.concatenate([[0.0], np.cumsum(d, dtype=float)])
+    low = float(np.percentile(d, 10))
+    trial = low * np.arange(0.9, 1.8, 0.0025)
+    ph = np.exp(2j * np.pi * t[None, :] / trial[:, None])
+    r = np.abs(ph.mean(axis=1))
+    best = int(np.flatnonzero(r >= 0.8 * r.max())[-1])     # not an alias of a shorter one
+    guess = period = float(trial[best])
+    t0 = np.angle(ph[best].mean()) / (2 * np.pi) * period
+    for _ in range(3):                  # whole multiples, then the slope through them
+        k = np.rint((t - t0) / period)
+        kc = k - k.mean()
+        den = float(np.dot(kc, kc))
+        if den <= 0:
+            break
+        slope = float(np.dot(kc, t - t.mean())) / den
+        if abs(slope / guess - 1) > 0.1:        # multiples miscounted: keep the trial
+            break
+        period, t0 = slope, float(t.mean() - slope * k.mean())
+    return int(round(period)), float(r.max())
+
+
 class SampleAligner:
     """Align the four sample channels by time (bounded memory, vectorised).
 
@@ -536,6 +577,9 @@ class SampleAligner:
 
     def flush(self) -> AlignedSamples:
         """Decide every pending sample (end of data): match what can be matched, drop the rest."""
+        if not self._period:                 # jittered stamps, fewer than 32 on every topic
+            longest = max(self._ch.values(), key=lambda c: len(c.first_times))
+            self._period_from_first_times(longest, final=True)
         for ch in self._ch.values():         # a jump forward nothing contradicted: keep it
             parts, ch.cand = ch.cand, []
             for p in parts:
@@ -596,13 +640,15 @@ class SampleAligner:
         if len(ch.first_times) < 32:
             ch.first_times.extend(t[:32 - len(ch.first_times)].tolist())
         if len(ch.first_times) >= 9:
-            d = np.diff(np.asarray(ch.first_times, np.int64))
-            d = d[d > 0]
-            if d.size >= 4:
-                # lost samples only lengthen steps: the median of the steps near the lower
-                # quartile, not of all steps (a gappy first topic would give 1.5 periods)
-                q = np.percentile(d, 25)
-                self._period = int(np.median(d[d <= 1.5 * q]))
+            self._period_from_first_times(ch, final=len(ch.first_times) >= 32)
+
+    def _period_from_first_times(self, ch: _Channel, final: bool):
+        d = np.diff(np.asarray(ch.first_times, np.int64))
+        d = d[d > 0]
+        if d.size >= 4:
+            period, lined_up = _period_of_steps(d)
+            if period > 0 and (final or lined_up >= 0.9):   # jittered: wait for 32 stamps
+                self._period = period
 
     def _ingest(self, ch: _Channel, t: np.ndarray, vals: np.ndarray, bad_field: np.ndarray):
         """Split a block at backward steps and at jumps forward; process each part."""

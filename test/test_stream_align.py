@@ -537,3 +537,20 @@ def test_period_estimate_is_not_lengthened_by_a_gappy_first_topic():
     al = SampleAligner(DESC)
     al.push('displacement', *blocks_of('displacement', idx, [idx.size])[0])
     assert al.period_ns == P
+
+
+def test_period_estimate_is_not_shortened_by_jitter():
+    """Found by the interleaving property after the gappy-topic fix: ten samples jittered by
+    up to a fifth of a period gave 0.74 periods, and stamps 0.27 periods off were not aligned.
+    Jittered stamps now wait for 32 of them (or the end of the data) before they set it: with
+    32, 2000 draws were all within 0.8 %; ten alone (at the end of the data) within 18 %."""
+    rng = np.random.default_rng(3392425353)
+    for n, flush in ((10, True), (40, False)):
+        idx = np.arange(n)
+        for _ in range(50):
+            jit = rng.integers(-P // 5, P // 5, idx.size)
+            al = SampleAligner(DESC)
+            al.push('velocity', *blocks_of('velocity', idx, [idx.size], jitter=jit)[0])
+            if flush:
+                al.flush()
+            assert abs(al.period_ns - P) <= (0.2 if flush else 0.02) * P
