@@ -15,6 +15,12 @@ Two reports per period:
     data-quality gate), a link whose knot was not excited (and why), ill-conditioning, the
     windows failed or not trusted since the last report, falling behind, a stale estimate;
     key values MSE (Eq. 26), FI (Eq. 15), condition number, samples used, fit time.
+``load``
+    Whether the node keeps up (:func:`load_report`): the true lag from a sample's own stamp to
+    the publication of the estimate of its window, WARN above a limit; ERROR when samples or
+    windows were lost because the node did not keep up, each cause named apart from ordinary
+    input gaps (reader queue overflow, a late topic, messages lost in transport, windows
+    skipped by the fitting thread).
 
 Levels follow diagnostic_msgs: OK = 0, WARN = 1, ERROR = 2, STALE = 3.
 """
@@ -25,7 +31,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping
 
-__all__ = ['OK', 'WARN', 'ERROR', 'STALE', 'Report', 'input_report', 'estimate_report']
+__all__ = ['OK', 'WARN', 'ERROR', 'STALE', 'Report', 'input_report', 'estimate_report',
+           'load_report', 'LOAD_CAUSES']
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
@@ -291,4 +298,101 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
         reasons += extra
     msg = '; '.join(reasons) if reasons else \
         f'identified window {last.index} ({last.n_samples} samples)'
+    return Report(level, msg, values)
+
+
+#: causes of losses for want of speed (``load_report``'s ``losses``): kind -> text
+LOAD_CAUSES = {
+    'reader_queue': 'reader queue overflow: messages lost before the callback took them '
+                    '(rmw message-lost event; the callbacks are slower than the input)',
+    'late_topic': 'late topic: samples dropped waiting for a topic that arrives late',
+    'lost_messages': 'lost messages: gaps in the publication sequence (messages that never '
+                     'reached the callback: the reader queue overflowed or the transport lost '
+                     'them)',
+    'skipped_windows': 'windows skipped: the fitting thread fell behind',
+}
+#: a lag beyond this (s), or a sample stamped this far ahead, is a clock mismatch, not load
+CLOCK_MISMATCH_S = 3600.0
+
+
+def _percentile(sorted_values, q: float) -> float:
+    return sorted_values[min(len(sorted_values) - 1, int(q * len(sorted_values)))]
+
+
+def load_report(lags_s: Iterable[float], *, max_lag_s: float,
+                pending_lag_s: float = math.nan, input_lag_s: float = math.nan,
+                losses: Mapping[str, tuple] | None = None,
+                skipped_by_design: bool = False, clock_offset_s: float = math.nan) -> Report:
+    """Whether the node keeps up with its input, over the last period.
+
+    Parameters
+    ----------
+    lags_s : iterable of float
+        True lags of the estimates published since the last report: the node's clock at
+        publication minus the stamp of the window's newest sample, s (it includes the wait in
+        the DDS reader queue, the alignment and the fit).
+    max_lag_s : float
+        A lag above this (s) is reported (WARN): the node falls behind its input.
+    pending_lag_s : float
+        Age (same clock) of the oldest window completed and not yet published, s: a fit slower
+        than the input shows here before its estimate comes out.
+    input_lag_s : float
+        Largest lag of a message's newest sample at its callback since the last report, s (the
+        DDS queue wait alone).
+    losses : mapping of kind to (count, samples, message), optional
+        Losses for want of speed since the last report, kinds of :data:`LOAD_CAUSES`: ERROR.
+    skipped_by_design : bool
+        Skipped windows were asked for (``latest_only``): WARN, not ERROR.
+
+    clock_offset_s : float
+        The smallest (node clock - newest sample stamp) of any message at its callback. Beyond
+        :data:`CLOCK_MISMATCH_S` either way the stamps are not in the node's clock (a simulator
+        starting at t = 0, a bag replayed without ``/clock``): every lag is then measured from
+        that least-delayed message (a lower bound of the true lag), and the values say so.
+    """
+    lags = sorted(float(v) for v in lags_s if math.isfinite(v))
+    values = {'lag_limit_s': _fmt(float(max_lag_s)), 'estimates_since_report': str(len(lags))}
+    if math.isfinite(clock_offset_s) and abs(clock_offset_s) > CLOCK_MISMATCH_S:
+        # stamps in another time base: lags from the least-delayed message instead
+        lags = [v - clock_offset_s for v in lags]
+        pending_lag_s -= clock_offset_s
+        input_lag_s -= clock_offset_s
+        values['clock_offset_s'] = f'{clock_offset_s:.9g}'
+        values['lag_reference'] = ('the least-delayed message (sample stamps are not in this '
+                                   "node's clock)")
+    else:
+        values['lag_reference'] = "the sample stamps (this node's clock)"
+    if lags:
+        values.update(lag_ms_p50=f'{_percentile(lags, 0.5) * 1e3:.3f}',
+                      lag_ms_p99=f'{_percentile(lags, 0.99) * 1e3:.3f}',
+                      lag_ms_max=f'{lags[-1] * 1e3:.3f}')
+    for key, v in (('pending_lag_ms', pending_lag_s), ('input_lag_ms_max', input_lag_s)):
+        if math.isfinite(v):
+            values[key] = f'{v * 1e3:.3f}'
+    level, reasons, errors = OK, [], []
+    over = [(name, v) for name, v in (('estimate lag', lags[-1] if lags else math.nan),
+                                      ('oldest unpublished window', pending_lag_s),
+                                      ('input lag', input_lag_s))
+            if math.isfinite(v) and v > max_lag_s]
+    if over:
+        level = WARN
+        listed = ', '.join(f'{name} {v:.3g} s' for name, v in over)
+        reasons.append(f'falling behind the input: {listed} > {max_lag_s:.3g} s '
+                       f'(max_lag_windows)')
+    for kind, item in (losses or {}).items():
+        item = tuple(item)
+        count, samples, message = item + (0, 0, '')[len(item):]
+        if not count:
+            continue
+        text = LOAD_CAUSES.get(kind, kind)
+        design = kind == 'skipped_windows' and skipped_by_design
+        level = max(level, WARN if design else ERROR)
+        what = f'{count}x' + (f', {samples} samples' if samples else '')
+        (reasons if design else errors).append(
+            f'{text} ({what}' + (f', last: {message}' if message else '')
+            + (', latest_only is on' if design else '') + ')')
+        values[f'lost_since_report.{kind}'] = str(samples or count)
+    reasons = errors + reasons
+    msg = '; '.join(reasons) if reasons else 'keeping up' + (
+        f' (lag p99 {_percentile(lags, 0.99) * 1e3:.3g} ms)' if lags else '')
     return Report(level, msg, values)

@@ -58,7 +58,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from . import cdr
-from .diagnostics import ERROR, estimate_report, input_report
+from .diagnostics import ERROR, estimate_report, input_report, load_report
 from .stream import (DEFAULT_ESTIMATOR, DEFAULT_MAX_MSE_RATIO, ProblemLog, SampleAligner,
                      SettingsError, WindowedIdentifier, validate_settings)
 from .dpe import order_sensitivity
@@ -126,6 +126,11 @@ _SETTINGS = {
                       'Data-quality gate: a window whose residual (MSE) exceeds this many times '
                       'the median of the recent windows\' is reported not trusted (0 = off).',
                       FloatingPointRange(from_value=0.0, to_value=1e300), False),
+    'max_lag_windows': (ParameterType.PARAMETER_DOUBLE, 2.0,
+                        'Lag from a sample\'s stamp to the publication of its window\'s '
+                        'estimate (node clock) above which /diagnostics warns that the node '
+                        'falls behind, in window durations (window / sample rate).',
+                        FloatingPointRange(from_value=0.01, to_value=1e6), False),
     'max_pending': (ParameterType.PARAMETER_INTEGER, 20000,
                     'Most samples held per topic waiting for the other topics.',
                     IntegerRange(from_value=100, to_value=100_000_000, step=1), False),
@@ -194,6 +199,17 @@ class PwlIdentifierNode(Node):
         self._fit_time_max = math.nan
         self._published = 0
         self._latency: deque = deque(maxlen=1000)
+        # load (diagnostics.load_report): true lags since the last report, node clock
+        self._lag_lock = threading.Lock()
+        self._lags: list = []
+        self._input_lag_max_ns = None
+        self._clock_offset_ns = None       # least (clock - newest stamp) of any message
+        self._fitting_t_end = None         # stamp of the window the worker is fitting
+        self._lost: dict = {}              # channel -> messages lost (rmw message-lost event)
+        self._lost_reported: dict = {}
+        self._seq: dict = {}               # channel -> last publication sequence number
+        self._seq_gaps: dict = {}          # channel -> messages missing since the last report
+        self._gap_wait_ns = 0              # longest reader-queue wait of a message after a gap
         self._queue: deque = deque()
         self._max_queued = 100
         self._skipped = 0
@@ -216,10 +232,12 @@ class PwlIdentifierNode(Node):
         self._qos_incompatible: dict = {}     # channel -> (events, policy, last rx at the event)
         # one profile per subscription: rclpy applies a topic's qos_overrides to it in place
         self._subs = [self.create_subscription(
-            JointTrajectory, ch, partial(self._on_samples, ch), self._sample_qos(), raw=True,
+            JointTrajectory, ch, partial(self._on_samples_info, ch), self._sample_qos(),
+            raw=True,
             qos_overriding_options=QoSOverridingOptions.with_default_policies(),
             event_callbacks=SubscriptionEventCallbacks(
-                incompatible_qos=partial(self._on_incompatible_qos, ch)))
+                incompatible_qos=partial(self._on_incompatible_qos, ch),
+                message_lost=partial(self._on_message_lost, ch)))
             for ch in self.aligner.channels]
         self._sub_of = dict(zip(self.aligner.channels, self._subs))
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
@@ -383,6 +401,7 @@ class PwlIdentifierNode(Node):
         self.windowed = self._make_windowed(self.settings)
         self._last_estimate = None
         self._last_stats = None          # the new aligner counts from zero
+        self._clock_offset_ns = None
 
     def _on_reset(self, request, response):
         dropped = self.windowed.filled
@@ -400,6 +419,9 @@ class PwlIdentifierNode(Node):
         self._qos_incompatible[channel] = (status.total_count, policy,
                                            self._last_rx.get(channel))
 
+    def _on_message_lost(self, channel: str, status):
+        self._lost[channel] = int(status.total_count)
+
     def _qos_problems(self) -> list:
         """One problem per topic with an incompatible publisher and no data since."""
         out = []
@@ -412,6 +434,21 @@ class PwlIdentifierNode(Node):
         return out
 
     # ------------------------------------------------------------------ samples
+    def _on_samples_info(self, channel: str, raw: bytes, info):
+        """Count the messages that never reached this callback (gaps in the writer's
+        publication sequence numbers: the reader queue overflowed, or the transport lost
+        them), then take the message."""
+        seq = info.get('publication_sequence_number') if isinstance(info, dict) else None
+        if seq is not None:
+            last = self._seq.get(channel)
+            if last is not None and seq > last + 1:
+                self._seq_gaps[channel] = self._seq_gaps.get(channel, 0) + seq - last - 1
+                rx = info.get('received_timestamp')
+                if rx:
+                    self._gap_wait_ns = max(self._gap_wait_ns, time.time_ns() - rx)
+            self._seq[channel] = seq
+        self._on_samples(channel, raw)
+
     def _on_samples(self, channel: str, raw: bytes):
         rx = time.monotonic()
         self._last_rx[channel] = rx
@@ -422,8 +459,16 @@ class PwlIdentifierNode(Node):
             self._extra_problems.add('decode', f'{channel}: {exc}')
             return
         self._progress.took(channel, block.stamp_ns)
+        if len(block.offsets_ns):
+            lag = self.get_clock().now().nanoseconds - block.stamp_ns - int(block.offsets_ns[-1])
+            if self._input_lag_max_ns is None or lag > self._input_lag_max_ns:
+                self._input_lag_max_ns = lag
+            if self._clock_offset_ns is None or lag < self._clock_offset_ns:
+                self._clock_offset_ns = lag
         try:
             aligned = self.aligner.push_block(channel, block)
+            if aligned.reset:
+                self._clock_offset_ns = None        # a new run: its own time base
             if len(aligned) == 0 and not aligned.reset:
                 return
             windowed = self.windowed
@@ -476,6 +521,7 @@ class PwlIdentifierNode(Node):
                     return
                 windowed, pw, rx = self._queue.popleft()
                 self._busy = True
+                self._fitting_t_end = pw.t_end_ns
             try:
                 est = windowed.fit(pw)
                 if windowed is self.windowed:          # not from before a settings change
@@ -490,6 +536,7 @@ class PwlIdentifierNode(Node):
                 self._extra_problems.add('internal', f'fit: {exc!r}')
             finally:
                 self._busy = False
+                self._fitting_t_end = None
 
     def _on_estimate(self, est, rx):
         self._last_estimate = est
@@ -523,6 +570,8 @@ class PwlIdentifierNode(Node):
             est.t_end_ns, names, [params[n] for n in names],
             [se.get(n, math.nan) for n in names], [float(c) for c in codes]))
         self._published += 1
+        with self._lag_lock:    # the sample's own stamp -> its estimate published (node clock)
+            self._lags.append((self.get_clock().now().nanoseconds - est.t_end_ns) * 1e-9)
         # receipt of the message completing the window -> estimate published (in this node)
         self._latency.append(time.monotonic() - rx)
 
@@ -579,6 +628,7 @@ class PwlIdentifierNode(Node):
                                queued=queued, queued_before=self._queued_reported,
                                age_s=now - self._last_estimate_at, stale_after_s=stale_after,
                                warnings=self._graph_warnings())
+        rload = self._load_report(problems, self._skipped - self._skipped_reported)
         self._skipped_reported, self._queued_reported = self._skipped, queued
         rest.values['windows_queued'] = str(queued)
         rest.values['windows_untrusted'] = str(self._untrusted)
@@ -592,7 +642,7 @@ class PwlIdentifierNode(Node):
         hw = self.settings['hardware_id'] or name
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
-        for suffix, rep in (('input', rin), ('estimate', rest)):
+        for suffix, rep in (('input', rin), ('estimate', rest), ('load', rload)):
             st = DiagnosticStatus()
             st.level = bytes([min(max(rep.level, 0), 3)])
             st.name = f'{name}: {suffix}'
@@ -601,8 +651,52 @@ class PwlIdentifierNode(Node):
             st.values = [KeyValue(key=k, value=str(v)) for k, v in rep.values.items()]
             msg.status.append(st)
         self._diag_pub.publish(msg)
-        if rest.level == ERROR:
-            self.get_logger().warn(rest.message, throttle_duration_sec=5.0)
+        for rep in (rest, rload):
+            if rep.level == ERROR:
+                self.get_logger().warn(rep.message, throttle_duration_sec=5.0)
+
+    def _load_report(self, problems, skipped_since: int):
+        """The ``load`` status: true lags since the last report and the losses for want of
+        speed, each cause apart (see :func:`~pwl_identifier.diagnostics.load_report`)."""
+        now = self.get_clock().now().nanoseconds
+        with self._lag_lock:
+            lags, self._lags = self._lags, []
+        with self._work:
+            ends = [pw.t_end_ns for _w, pw, _rx in self._queue]
+        if self._fitting_t_end is not None:
+            ends.append(self._fitting_t_end)
+        pending = (now - min(ends)) * 1e-9 if ends else math.nan
+        inp, self._input_lag_max_ns = self._input_lag_max_ns, None
+        losses = {}
+        lost = {c: n - self._lost_reported.get(c, 0) for c, n in self._lost.items()}
+        self._lost_reported.update(self._lost)
+        if any(lost.values()):
+            losses['reader_queue'] = (sum(lost.values()), 0, ', '.join(
+                f'{c}: {n} message(s)' for c, n in lost.items() if n))
+        gaps, self._seq_gaps = self._seq_gaps, {}
+        wait, self._gap_wait_ns = self._gap_wait_ns, 0
+        # sequence numbers are per writer: with several publishers on a topic they interleave
+        several = {c for c in gaps if self._sub_of[c].get_publisher_count() > 1}
+        gaps = {c: n for c, n in gaps.items() if n and c not in several}
+        if gaps:
+            losses['lost_messages'] = (sum(gaps.values()), 0, ', '.join(
+                f'{c}: {n} message(s)' for c, n in gaps.items()) + (
+                f'; the next one had waited {wait * 1e-6:.0f} ms in the reader queue'
+                if wait > 0 else ''))
+        p = next((p for p in problems if p[0] == 'overflow'), None)
+        if p is not None:
+            losses['late_topic'] = (p[2], p[3], p[1]) if len(p) > 3 else (1, 0, p[1])
+        if skipped_since > 0:
+            losses['skipped_windows'] = (skipped_since, 0, '')
+        period_s = self.aligner.period_ns * 1e-9
+        limit = self.settings['max_lag_windows'] * self.settings['window'] * period_s \
+            if period_s > 0 else math.inf
+        rep = load_report(lags, max_lag_s=limit, pending_lag_s=pending,
+                          input_lag_s=math.nan if inp is None else inp * 1e-9,
+                          losses=losses, skipped_by_design=self.settings['latest_only'],
+                          clock_offset_s=math.nan if self._clock_offset_ns is None
+                          else self._clock_offset_ns * 1e-9)
+        return rep
 
 
 def parameters() -> list:
