@@ -42,3 +42,4 @@
     max_order_sensitivity: 0.1   # relative move from p to p + 2 that is reported
     max_mse_ratio: 10.0        # a window's residual this far above the recent ones' is not trusted
     latest_only: false         # true: while a fit runs, keep only the newest window
+    max_lag_windows: 2.0       # /diagnostics warns when a sample waits longer (windows)

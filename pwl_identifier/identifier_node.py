@@ -14,7 +14,9 @@ A thin adapter around :mod:`pwl_identifier.stream`:
   position = estimates in SI units, velocity = standard errors (NaN where none), effort = the
   verdict per parameter (0 ok, 1 warn, 2 not identified); and ``/diagnostics``
   (``diagnostic_msgs/msg/DiagnosticArray``, about 1 Hz) with the verdict's reasons and the
-  closed-form numbers beside the exact-basis ones;
+  closed-form numbers beside the exact-basis ones, and a ``load`` status: the true lag from a
+  sample's stamp to its estimate and what was lost for want of speed
+  (:func:`pwl_identifier.diagnostics.load_report`);
 - serves ``~/reset`` (``std_srvs/srv/Trigger``): drop the window and the pending samples and
   start again (as a change of the window settings does).
 

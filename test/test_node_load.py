@@ -157,3 +157,19 @@ def test_messages_lost_to_a_full_reader_queue_are_an_error_naming_the_cause():
     assert 'waited' in msg and 'reader queue' in msg, msg
     assert int(values['lost_since_report.lost_messages']) > 0
     assert 'input gaps' not in msg and 'Traceback' not in out
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('value', [0.0, -1.0, 2e6])
+def test_an_invalid_max_lag_windows_exits_naming_it(value):
+    import subprocess
+
+    from ros_helpers import ROOT, free_domain_id, node_command, ros_env
+    with free_domain_id() as dom:
+        proc = subprocess.run(node_command('pwl_identifier.identifier_node',
+                                           params='config/sdof_paper.yaml',
+                                           max_lag_windows=value),
+                              env=ros_env(dom), cwd=ROOT, capture_output=True, text=True,
+                              timeout=30)
+    assert proc.returncode == 2, proc.stderr
+    assert "'max_lag_windows'" in proc.stderr and 'Traceback' not in proc.stderr + proc.stdout
