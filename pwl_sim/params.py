@@ -63,6 +63,9 @@ SETTINGS = (
     Setting('start_time', float, 0.0, 0.0, 2.0**31 - 1,
             'header.stamp of sample 0, s (the simulation time base)'),
     Setting('blas_threads', int, DEFAULT_BLAS_THREADS, 0, 1024, BLAS_THREADS_HELP),
+    Setting('depth', int, 0, 0, 1_000_000,
+            'keep-last depth (writer history) of the sample publishers, messages; a deeper '
+            'history lets a reliable link repair longer outages; 0 = one second of messages'),
 )
 _BY_NAME = {s.name: s for s in SETTINGS}
 
@@ -110,6 +113,7 @@ class SimSettings:
     exit_when_done: bool = True
     start_time: float = 0.0
     blas_threads: int = DEFAULT_BLAS_THREADS
+    depth: int = 0
 
     @property
     def subscribers_needed(self) -> int:
@@ -126,7 +130,10 @@ class SimSettings:
 
     @property
     def qos_depth(self) -> int:
-        """Keep-last depth that holds at least one second of messages."""
+        """Keep-last depth of the sample publishers: ``depth``, or (0) one that holds at
+        least one second of messages."""
+        if self.depth > 0:
+            return self.depth
         return max(1, math.ceil(self.rate_hz / self.samples_per_message))
 
 

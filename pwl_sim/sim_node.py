@@ -12,8 +12,8 @@ node with a message naming it and exit code 2): the system description and its t
 conditions ``initial.<dof>.x`` / ``initial.<dof>.v``, and the settings of
 :data:`pwl_sim.params.SETTINGS` (``rate_hz``, ``duration``, ``substeps``, ``noise``,
 ``noise_window``, ``seed``, ``samples_per_message``, ``realtime``, ``wait_for_subscribers``,
-``exit_when_done``, ``start_time``, ``locate_knots``, ``blas_threads``). Parameters cannot
-change at run time.
+``exit_when_done``, ``start_time``, ``locate_knots``, ``blas_threads``, ``depth``). Parameters
+cannot change at run time.
 
 ``realtime: false`` publishes as fast as the readers take the messages, without loss: when a
 reader publishes its progress on ``input_progress`` (``pwl_identifier_node`` does; see
@@ -25,8 +25,9 @@ that keeps all, or enough, of its history). ``wait_for_subscribers`` counts subs
 *every* sample topic.
 
 Topics: ``acceleration``, ``velocity``, ``displacement``, ``force``
-(``trajectory_msgs/msg/JointTrajectory``, reliable, keep-last with a depth of one second of
-messages), ``~/truth`` (``sensor_msgs/msg/JointState``, transient local, published once).
+(``trajectory_msgs/msg/JointTrajectory``, reliable, keep-last with a depth of ``depth``
+messages, by default one second's), ``~/truth`` (``sensor_msgs/msg/JointState``, transient
+local, published once).
 """
 from __future__ import annotations
 
