@@ -84,6 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help='also publish /clock with the playback time, at HZ (default 40)')
     pl.add_argument('--max-rate', type=float, default=None, metavar='MSG_PER_S',
                     help='with --fast: most messages per second, all topics (default 2000)')
+    pl.add_argument('--depth', type=int, default=None, metavar='N',
+                    help='keep-last depth (writer history) of every publisher, messages '
+                         '(default 1000)')
 
     i = sub.add_parser('info', help='topics, types, counts, duration, sample rate, DOF names',
                        description='Summarise a bag.')
@@ -160,10 +163,13 @@ def _main(argv: list, stop) -> int:
                 raise BagError('--max-rate must be >= 1')
             if args.clock is not None and not 0 < args.clock <= 1e4:
                 raise BagError('--clock must be in (0, 10000] Hz')
+            if args.depth is not None and not 1 <= args.depth <= 1_000_000:
+                raise BagError('--depth must be in 1..1000000')
             return play_main(['pwl_bag'] + ros_args, bag=args.bag, rate=args.rate,
                              fast=args.fast or None, loop=args.loop or None, topics=args.topics,
                              wait_for=args.wait_for, wait_timeout=args.wait_timeout,
-                             burst=args.burst, max_rate=args.max_rate, clock=args.clock)
+                             burst=args.burst, max_rate=args.max_rate, clock=args.clock,
+                             depth=args.depth)
     except BagError as e:
         print(f'pwl_bag {args.command}: {e}', file=sys.stderr)
         return 2
