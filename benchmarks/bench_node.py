@@ -134,6 +134,7 @@ def main(argv=None) -> int:
         procs.stop('identifier')
         with tn.lock:
             last_diag = diags[-1] if diags else None
+            loads = [st for d in diags for st in d.status if st.name.endswith(': load')]
 
     print(f'bench_node: 3-DOF chain (mdof3_paper), {a.rate:g} Hz, {a.spm} samples/message, '
           f'{a.duration:g} s real time; identifier window {a.window}, hop {a.hop}, p = {a.order}, '
@@ -179,6 +180,16 @@ def main(argv=None) -> int:
         print(f'  latency inside the identifier (receipt of the message completing a window -> '
               f'estimate published, last 1000 windows): p50 {vals["node_latency_ms_p50"]} ms, '
               f'p99 {vals["node_latency_ms_p99"]} ms, max {vals["node_latency_ms_max"]} ms')
+    if loads:      # the node's own account of the true lag (sample stamp -> estimate)
+        levels = {n: sum(1 for st in loads if st.level[0] == v)
+                  for n, v in (('OK', 0), ('WARN', 1), ('ERROR', 2))}
+        lag = [float(kv.value) for st in loads for kv in st.values if kv.key == 'lag_ms_max']
+        print(f'  load status of the identifier: {levels} reports; true lag max '
+              f'{max(lag) if lag else float("nan"):.1f} ms')
+        for name, v in (('WARN', 1), ('ERROR', 2)):
+            bad = next((st for st in loads if st.level[0] == v), None)
+            if bad is not None:
+                print(f'  first {name} load report: {bad.message[:300]}')
     with open('/proc/loadavg') as f:
         print(f'  machine load average (1, 5, 15 min): {" ".join(f.read().split()[:3])} on '
               f'{os.cpu_count()} cores')
