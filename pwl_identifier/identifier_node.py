@@ -683,7 +683,8 @@ class PwlIdentifierNode(Node):
         if gaps:
             losses['lost_messages'] = (sum(gaps.values()), 0, ', '.join(
                 f'{c}: {n} message(s)' for c, n in gaps.items()) + (
-                f'; the next one had waited {wait * 1e-6:.0f} ms in the reader queue'
+                f'; a message after a gap had waited up to {wait * 1e-6:.0f} ms in the reader '
+                f'queue'
                 if wait > 0 else ''))
         p = next((p for p in problems if p[0] == 'overflow'), None)
         if p is not None:
