@@ -248,6 +248,20 @@ class TestNode:
         return bool(predicate())
 
 
+def call_service(test_node: 'TestNode', client, request, timeout: float = 10.0,
+                 attempts: int = 3):
+    """The response of ``client`` to ``request`` (None if none came), resending it when no
+    answer comes within ``timeout / attempts``: ``wait_for_service`` can return before the
+    service's response writer has matched the client's reader, and a request answered then is
+    lost (a DDS discovery race). For idempotent requests only."""
+    for _ in range(attempts):
+        fut = client.call_async(request)
+        if test_node.wait_for(fut.done, timeout / attempts):
+            return fut.result()
+        client.remove_pending_request(fut)
+    return None
+
+
 def publish_samples(test_node: 'TestNode', desc, t_ns, A, V, X, U, samples_per_message: int = 10,
                     namespace: str = '', pace_s: float = 0.0005, depth: int = 2000,
                     wait_subscribers: float = 10.0, mutate=None, skip=()):

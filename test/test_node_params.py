@@ -4,8 +4,8 @@ import subprocess
 
 import pytest
 
-from ros_helpers import (PYTHON, ROOT, RosProcesses, TestNode, free_domain_id, node_command,
-                         ros_env)
+from ros_helpers import (PYTHON, ROOT, RosProcesses, TestNode, call_service, free_domain_id,
+                         node_command, ros_env)
 
 pytestmark = pytest.mark.ros
 MOD = 'pwl_identifier.identifier_node'
@@ -65,9 +65,9 @@ def test_runtime_changes_are_validated():
         assert cli.wait_for_service(timeout_sec=20), procs.output('id')
 
         def call(*params):
-            fut = cli.call_async(SetParameters.Request(parameters=list(params)))
-            assert tn.wait_for(fut.done, 10)
-            return fut.result().results
+            res = call_service(tn, cli, SetParameters.Request(parameters=list(params)))
+            assert res is not None, procs.output('id')
+            return res.results
 
         r = call(pv('order', type=I, integer_value=4))
         assert not r[0].successful and 'order' in r[0].reason
@@ -81,9 +81,9 @@ def test_runtime_changes_are_validated():
         assert r[0].successful, r[0].reason
         r = call(pv('lowpass_hz', type=D, double_value=100.0))
         assert r[0].successful, r[0].reason
-        fut = get.call_async(GetParameters.Request(names=['order', 'scheme', 'lowpass_hz']))
-        assert tn.wait_for(fut.done, 10)
-        vals = fut.result().values
+        res = call_service(tn, get, GetParameters.Request(names=['order', 'scheme', 'lowpass_hz']))
+        assert res is not None
+        vals = res.values
         assert vals[0].integer_value == 7 and vals[1].string_value == 'joint'
         assert vals[2].double_value == 100.0
         assert procs.procs['id'].poll() is None
@@ -104,11 +104,11 @@ def test_n1_runtime_window_the_order_check_cannot_solve_is_refused_not_fatal():
         assert cli.wait_for_service(timeout_sec=20), procs.output('id')
 
         def call(*params):
-            fut = cli.call_async(SetParameters.Request(parameters=[
+            res = call_service(tn, cli, SetParameters.Request(parameters=[
                 Parameter(name=n, value=ParameterValue(type=t, **{f: v})) for n, t, f, v in
                 params]))
-            assert tn.wait_for(fut.done, 10), procs.output('id')
-            return fut.result().results
+            assert res is not None, procs.output('id')
+            return res.results
 
         r = call(('window', I, 'integer_value', 22))
         assert not r[0].successful and 'order check' in r[0].reason, r[0].reason

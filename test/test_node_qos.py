@@ -15,7 +15,8 @@ import pytest
 from pwl_identifier import cdr
 from pwl_identifier.system import load_description, load_parameters_file
 from pwl_sim import excitation_from_parameters, simulate
-from ros_helpers import PYTHON, ROOT, RosProcesses, TestNode, free_domain_id, node_command
+from ros_helpers import (PYTHON, ROOT, RosProcesses, TestNode, call_service, free_domain_id,
+                         node_command)
 
 pytestmark = pytest.mark.ros
 
@@ -120,17 +121,16 @@ def test_qos_overrides_and_reset_service():
         from rcl_interfaces.srv import GetParameters
         params = tn.node.create_client(GetParameters, '/pwl_identifier_node/get_parameters')
         assert params.wait_for_service(timeout_sec=10)
-        future = params.call_async(GetParameters.Request(names=[
+        res = call_service(tn, params, GetParameters.Request(names=[
             'qos_overrides./velocity.subscription.depth',
             'qos_overrides./force.subscription.reliability']))
-        assert tn.wait_for(future.done, 10)
-        depth, force = future.result().values
+        assert res is not None
+        depth, force = res.values
         assert depth.integer_value == 7 and force.string_value == 'reliable'
         client = tn.node.create_client(Trigger, '/pwl_identifier_node/reset')
         assert client.wait_for_service(timeout_sec=10)
-        future = client.call_async(Trigger.Request())
-        assert tn.wait_for(future.done, 10)
-        res = future.result()
+        res = call_service(tn, client, Trigger.Request())
+        assert res is not None
         assert res.success and res.message.startswith('window restarted'), res
 
 
