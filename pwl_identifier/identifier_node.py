@@ -65,7 +65,7 @@ from .stream import (DEFAULT_ESTIMATOR, DEFAULT_MAX_MSE_RATIO, ProblemLog, Sampl
                      SettingsError, WindowedIdentifier, validate_settings)
 from .dpe import order_sensitivity
 from .flow import PROGRESS_PERIOD_S, PROGRESS_TOPIC, ProgressReport
-from .node_help import REQUIRED, Text, parameters_help, wants_help
+from .node_help import DESCRIPTION_PARAMETERS, Text, parameters_help, wants_help
 from .system import DescriptionError, SystemDescription
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
 
@@ -705,12 +705,7 @@ class PwlIdentifierNode(Node):
 def parameters() -> list:
     """``(name, default, description)`` of every parameter the node declares (for ``--help``)."""
     return [
-        ('dofs', REQUIRED, 'Degrees of freedom, in order (the system description).'),
-        ('links', REQUIRED, 'Links (spring + parallel damper), in order.'),
-        ('forced', [], 'DOFs where a measured external force acts.'),
-        ('<link>.between', REQUIRED, 'The two ends of the link (a DOF or ground); '
-                                     'delta = x_b - x_a.'),
-        ('<link>.spring', 'pwl', "Spring of the link: 'pwl' or 'linear'."),
+        *DESCRIPTION_PARAMETERS,
         *[(name, default, text + (' Read-only.' if ro else ''))
           for name, (_t, default, text, _r, ro) in _SETTINGS.items()],
         ('qos_overrides.<topic>.subscription.{history,depth,reliability}',

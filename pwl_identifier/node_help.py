@@ -7,7 +7,7 @@ from __future__ import annotations
 import textwrap
 from typing import Iterable, Sequence
 
-__all__ = ['REQUIRED', 'Text', 'wants_help', 'parameters_help']
+__all__ = ['DESCRIPTION_PARAMETERS', 'REQUIRED', 'Text', 'wants_help', 'parameters_help']
 
 #: The default shown for a parameter that has none (it must be given).
 REQUIRED = object()
@@ -15,6 +15,17 @@ REQUIRED = object()
 
 class Text(str):
     """A default shown as written (not quoted as a string value)."""
+
+
+#: The system description's parameters, declared by both nodes (``system.SystemDescription``).
+DESCRIPTION_PARAMETERS = (
+    ('dofs', REQUIRED, 'Degrees of freedom, in order (the system description).'),
+    ('links', REQUIRED, 'Links (spring + parallel damper), in order.'),
+    ('forced', [], 'DOFs where a measured external force acts.'),
+    ('<link>.between', REQUIRED, 'The two ends of the link (a DOF or ground); '
+                                 'delta = x_b - x_a.'),
+    ('<link>.spring', 'pwl', "Spring of the link: 'pwl' (symmetric PWL, Eq. 1) or 'linear'."),
+)
 
 
 def wants_help(argv: Sequence[str]) -> bool:

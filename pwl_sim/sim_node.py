@@ -50,7 +50,8 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from pwl_identifier.flow import PROGRESS_TOPIC, FlowControl
-from pwl_identifier.node_help import REQUIRED, Text, parameters_help, wants_help
+from pwl_identifier.node_help import (DESCRIPTION_PARAMETERS, REQUIRED, Text, parameters_help,
+                                      wants_help)
 from pwl_identifier.system import DescriptionError, SystemDescription
 from pwl_identifier.threads import limit_blas_threads
 
@@ -458,12 +459,7 @@ def parameters() -> list:
     kinds = '; '.join(f"{k}: {', '.join(r + tuple(f'[{o}]' for o in opt)) or '-'}"
                       for k, (r, opt) in KINDS.items())
     return [
-        ('dofs', REQUIRED, 'Degree-of-freedom names (the system description).'),
-        ('links', REQUIRED, 'Link names.'),
-        ('forced', [], 'DOFs where a force acts and is measured.'),
-        ('<link>.between', REQUIRED, 'The two ends of the link (a DOF or ground); '
-                                     'delta = x_b - x_a.'),
-        ('<link>.spring', 'pwl', "Spring of the link: 'pwl' (Eq. 1) or 'linear'."),
+        *DESCRIPTION_PARAMETERS,
         ('<dof>.m', REQUIRED, 'True mass of the DOF, kg.'),
         ('<link>.c', REQUIRED, 'True damping of the link, N s/m.'),
         ('<link>.k1, <link>.k2, <link>.xs', REQUIRED, "True primary and secondary stiffness "

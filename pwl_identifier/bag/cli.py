@@ -68,8 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument('--rate', type=float, default=None, metavar='R',
                    help='speed factor (default 1: as recorded)')
     g.add_argument('--fast', action='store_true',
-                   help='wait for subscribers, then publish as fast as they acknowledge '
-                   '(reliable, no loss)')
+                   help='wait for subscribers, then publish as fast as the readers take the '
+                   "messages (flow control from an identifier's input_progress, else "
+                   'acknowledgements; reliable, what was not delivered is counted)')
     pl.add_argument('--loop', action='store_true', help='replay until stopped')
     pl.add_argument('--topics', nargs='+', default=None, metavar='TOPIC',
                     help='play only these topics (recorded or relative names)')
