@@ -171,3 +171,111 @@ def simulate_located(desc: SystemDescription, duration, rate_hz, forces, rtol=1e
     A = (U - B.T @ f) / m[:, None]
     forced = [desc.dof_index(d) for d in desc.forced]
     return t_eval, X.T.copy(), V.T.copy(), A.T.copy(), U[forced].T.copy()
+
+
+def simulate_hinged(desc: SystemDescription, springs, duration, rate_hz, forces, f0=None,
+                    rtol=1e-12, truth=None):
+    """:func:`simulate_located` for springs of any continuous PWL type (bilinear, asymmetric,
+    ...) given in hinge form, with a constant force per DOF.
+
+    ``springs``: {link name: (alpha, beta, [(d_j, D_j), ...])} with
+    ``f = alpha + beta delta + sum D_j relu(delta - d_j)`` (see
+    ``pwl_identifier.asymmetric.hinge_form``); links not listed use the description's spring.
+    ``f0``: {dof: N}, a constant applied force. ``truth``: masses and dampers when the
+    description has none. Every crossing of every hinge is located by an event; between
+    crossings the vector field is linear. Returns ``(t, X, V, A, U)`` as
+    :func:`simulate_located`.
+    """
+    B, D, L = desc.incidence(), desc.n_dofs, len(desc.links)
+    tr = dict(desc.truth)
+    tr.update(truth or {})
+    m = np.array([tr[f'{d}.m'] for d in desc.dofs])
+    c = np.array([tr[f'{lk.name}.c'] for lk in desc.links])
+    forms = []
+    for lk in desc.links:
+        if lk.name in springs:
+            forms.append(springs[lk.name])
+        elif lk.is_pwl:
+            k1, k2, xs = tr[f'{lk.name}.k1'], tr[f'{lk.name}.k2'], tr[f'{lk.name}.xs']
+            forms.append((-(k1 - k2) * xs, k2, [(-xs, k1 - k2), (xs, k2 - k1)]))
+        else:
+            forms.append((0.0, tr[f'{lk.name}.k'], []))
+    fconst = np.zeros(D)
+    for dof, v in (f0 or {}).items():
+        fconst[desc.dof_index(dof)] = v
+    fidx = [desc.dof_index(d) for d in forces]
+    ffun = list(forces.values())
+
+    def u_at(t):
+        t = np.asarray(t, dtype=float)
+        u = np.zeros((D,) + t.shape)
+        for i, f in zip(fidx, ffun):
+            u[i] = f(t)
+        return u
+
+    def spring(delta, active=None):
+        """Link forces; ``active``: per link, per hinge, 1 if the hinge is on (None: from
+        ``delta``)."""
+        out = []
+        for lk, (alpha, beta, hinges) in enumerate(forms):
+            f = alpha + beta * delta[lk]
+            for j, (d, Dj) in enumerate(hinges):
+                on = (delta[lk] > d) if active is None else active[lk][j]
+                f = f + Dj * (delta[lk] - d) * on
+            out.append(f)
+        return np.array(out)
+
+    def active_of(delta, ddelta):
+        act = []
+        for lk, (_, _, hinges) in enumerate(forms):
+            row = []
+            for d, _ in hinges:
+                if np.isclose(delta[lk], d, rtol=1e-12, atol=1e-18):
+                    row.append(1.0 if ddelta[lk] > 0 else 0.0)
+                else:
+                    row.append(1.0 if delta[lk] > d else 0.0)
+            act.append(row)
+        return act
+
+    t_eval = np.arange(int(round(duration * rate_hz))) / rate_hz
+    y = np.zeros(2 * D)
+    t0, done = 0.0, 0
+    Y = np.empty((2 * D, t_eval.shape[0]))
+    while done < t_eval.shape[0]:
+        act = active_of(B @ y[:D], B @ y[D:])
+
+        def rhs(t, yy, act=act):
+            x, v = yy[:D], yy[D:]
+            f = c * (B @ v) + spring(B @ x, act)
+            return np.concatenate([v, (u_at(t) + fconst - B.T @ f) / m])
+
+        events = []
+        for lk, (_, _, hinges) in enumerate(forms):
+            for d, _ in hinges:
+                def ev(t, yy, lk=lk, d=d):
+                    return (B[lk] @ yy[:D]) - d
+                ev.terminal = True
+                events.append(ev)
+        te = t_eval[done:]
+        te = te[te >= t0]
+        sol = solve_ivp(rhs, (t0, t_eval[-1]), y, t_eval=te, method='DOP853', rtol=rtol,
+                        atol=1e-15, events=events or None, max_step=1.0 / rate_hz)
+        if not sol.success and sol.status == -1:
+            raise RuntimeError(f'reference integration failed at t = {t0}: {sol.message}')
+        k = np.asarray(sol.t).shape[0]
+        Y[:, done:done + k] = sol.y
+        done += k
+        if sol.status != 1:
+            break
+        hits = [(ts[0], ys[0]) for ts, ys in zip(sol.t_events, sol.y_events) if len(ts)]
+        t0, y = min(hits, key=lambda h: h[0])
+        if done < t_eval.shape[0]:
+            t1 = min(t0 + 1e-9 / rate_hz, t_eval[done])
+            y = y + (t1 - t0) * rhs(t0, y, active_of(B @ y[:D], B @ y[D:]))
+            t0 = t1
+    X, V = Y[:D], Y[D:]
+    f = c[:, None] * (B @ V) + spring(B @ X)
+    U = u_at(t_eval)
+    A = (U + fconst[:, None] - B.T @ f) / m[:, None]
+    forced = [desc.dof_index(d) for d in desc.forced]
+    return t_eval, X.T.copy(), V.T.copy(), A.T.copy(), U[forced].T.copy()

@@ -1,0 +1,247 @@
+"""Which spring type does a window support? Linear, symmetric, bilinear or asymmetric.
+
+For a link, every candidate type is fitted on the exact basis
+(:func:`pwl_identifier.asymmetric_fit.exact_fit`; the other links keep their described
+types) and scored by the Bayesian information criterion of the Gaussian likelihood of the
+equation residuals::
+
+    BIC = N log(RSS_eff / N) + q log N,      RSS_eff = max(RSS, N s_floor^2)
+
+over ``N`` equations with ``q`` unknowns (masses, dampers, stiffnesses, knots, constant
+forces). ``s_floor`` is the residual that rounding alone leaves (``1e-8`` of the RMS of the
+measured forces) or, where the caller gives one (e.g. from :mod:`pwl_identifier.noise`), the
+residual that the measurement noise alone leaves; without the floor, noise-free windows would
+reward the extra unknowns of a larger model for fitting rounding. The lowest BIC wins; a
+tie goes to the simpler type. How strongly: ``delta_bic`` to the runner-up (Kass and
+Raftery's scale: < 2 weak, 2-6 positive, 6-10 strong, > 10 very strong) and the BIC
+weights ``exp(-BIC / 2)``, normalised (approximate posterior probabilities of the types
+under equal priors). An F-test of the winner against the best smaller nested type is reported
+too (``p_value``: the chance that the extra unknowns reduce the residual as much under the
+smaller type; ``None`` when the winner nests no other type).
+
+A constant force per DOF (``f0``) is in every candidate by default, so that a sensor offset
+or a preload is not mistaken for a kind of spring. An ``asymmetric`` winner is reported with
+its centre ``x0 = (xs_neg + xs_pos) / 2`` and half-gap: a symmetric clearance read by an
+offset sensor is "asymmetric (offset x0 = ...)", with ``k2_neg`` and ``k2_pos`` equal within
+their standard errors.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+
+from .asymmetric_fit import exact_fit, series_fit
+from .data import IdentificationError
+from .dpe import Problem
+from .noise import DIFF_ORDER, difference_noise
+
+__all__ = ['CANDIDATES', 'SpringCandidate', 'SpringComparison', 'compare_springs']
+
+#: Candidate spring types, simplest first (the tie-break order).
+CANDIDATES = ('linear', 'pwl', 'bilinear', 'asymmetric')
+#: Types each type nests (a special case of it).
+_NESTS = {'linear': (), 'pwl': ('linear',), 'bilinear': ('linear',),
+          'asymmetric': ('linear', 'pwl', 'bilinear')}
+#: Relative residual that rounding leaves in a noise-free window.
+ROUNDING = 1e-8
+#: No knot of a candidate closer than this many displacement-noise levels (the median of
+#: sixth differences, :func:`pwl_identifier.noise.difference_noise`) to the extremes.
+EDGE_NOISE = 3.0
+
+
+@dataclass
+class SpringCandidate:
+    """One fitted candidate type: ``kind``, ``rss`` (N^2), ``n_unknowns``, ``bic``, ``weight``,
+    ``params`` and ``std`` of the link (keys without the link prefix), ``status``."""
+
+    kind: str
+    rss: float
+    n_unknowns: int
+    bic: float
+    weight: float
+    params: dict
+    std: dict
+    status: str
+
+
+@dataclass
+class SpringComparison:
+    """The model choice for one link.
+
+    Attributes
+    ----------
+    link : str
+    chosen : str
+        The type the window supports best.
+    delta_bic : float
+        BIC of the runner-up minus the winner's (``inf`` with one candidate).
+    strength : str
+        ``'weak'``, ``'positive'``, ``'strong'`` or ``'very strong'`` (module docstring).
+    p_value : float or None
+        F-test of the winner against its best nested smaller type.
+    candidates : list of SpringCandidate
+        Best first.
+    offset, half_gap : float or None
+        Centre and half-gap of an asymmetric winner, m.
+    symmetric_about_offset : bool or None
+        ``k2_neg`` and ``k2_pos`` of an asymmetric winner within 3 standard errors.
+    """
+
+    link: str
+    chosen: str
+    delta_bic: float
+    strength: str
+    p_value: float | None
+    candidates: list = field(default_factory=list)
+    offset: float | None = None
+    half_gap: float | None = None
+    symmetric_about_offset: bool | None = None
+
+    @property
+    def summary(self) -> str:
+        what = self.chosen
+        if self.offset is not None:
+            what += f' (offset x0 = {self.offset:.6g} m, half-gap {self.half_gap:.6g} m'
+            what += ', symmetric about x0)' if self.symmetric_about_offset else ')'
+        return (f'{self.link}: {what}; {self.strength} (delta BIC {self.delta_bic:.3g}'
+                + (f', F-test p = {self.p_value:.3g}' if self.p_value is not None else '')
+                + ')')
+
+    def to_dict(self) -> dict:
+        return {'link': self.link, 'chosen': self.chosen, 'delta_bic': self.delta_bic,
+                'strength': self.strength, 'p_value': self.p_value, 'offset': self.offset,
+                'half_gap': self.half_gap, 'symmetric_about_offset': self.symmetric_about_offset,
+                'summary': self.summary,
+                'candidates': [{'kind': c.kind, 'rss': c.rss, 'n_unknowns': c.n_unknowns,
+                                'bic': c.bic, 'weight': c.weight, 'status': c.status,
+                                'params': c.params} for c in self.candidates]}
+
+
+def _strength(d: float) -> str:
+    if d > 10:
+        return 'very strong'
+    if d > 6:
+        return 'strong'
+    if d > 2:
+        return 'positive'
+    return 'weak'
+
+
+def compare_springs(data, desc, links=None, *, candidates=CANDIDATES, f0=True, order: int = 9,
+                    noise_rms: float | None = None, kinds=None,
+                    min_beyond: float = 0.05) -> dict:
+    """Compare spring types for each link on the exact basis (module docstring).
+
+    Parameters
+    ----------
+    data : SampleData or Problem
+    desc : SystemDescription
+    links : iterable of str, optional
+        The links to compare (default all).
+    candidates : iterable of str
+        Types to compare (:data:`CANDIDATES`).
+    f0 : bool or iterable of DOF names
+        Constant forces in every candidate (default: every DOF).
+    order : int
+        Order of the series that seeds the knots.
+    noise_rms : float, optional
+        RMS (N) of the equation residual that the measurement noise alone would leave; the
+        residual floor of the criterion (default: rounding only).
+    kinds : dict, optional
+        Types of the links not compared (default: the description's).
+    min_beyond : float
+        Knots closer than ``EDGE_NOISE`` displacement-noise levels to the extremes of the
+        motion are not candidates either. Fraction of the samples that must lie beyond every knot of a candidate (default 5 %:
+        a hinge at the very edge of the motion, with a handful of samples beyond it, fits
+        noise; the search over its position makes that fit look significant).
+
+    Returns
+    -------
+    dict
+        ``{link: SpringComparison}``.
+    """
+    prob = data if isinstance(data, Problem) else Problem(data, desc)
+    names = [lk.name for lk in desc.links] if links is None else list(links)
+    base = {lk.name: getattr(lk, 'spring', 'linear') for lk in desc.links}
+    base.update(kinds or {})
+    cands = [c for c in CANDIDATES if c in tuple(candidates)]
+    unknown = set(candidates) - set(CANDIDATES)
+    if unknown or not cands:
+        raise ValueError(f'candidates must be among {CANDIDATES}, got {tuple(candidates)}')
+    N = prob.n * desc.n_dofs
+    scale2 = float(np.mean(prob.u[:, prob.forced_mask] ** 2)) * prob.forced_mask.sum() \
+        / desc.n_dofs
+    floor = N * max(ROUNDING * ROUNDING * scale2, (noise_rms or 0.0) ** 2)
+    # knots closer than 3 displacement-noise levels to the extremes are not identifiable
+    sd = difference_noise(prob.delta) if prob.n > 2 * DIFF_ORDER + 8 else np.zeros(len(base))
+    margin = {lk.name: EDGE_NOISE * float(s) for lk, s in zip(desc.links, sd)}
+    out = {}
+    for name in names:
+        if name not in base:
+            raise ValueError(f'unknown link {name!r}')
+        fits = []
+        for kind in cands:
+            ks = dict(base, **{name: kind})
+            try:
+                start = series_fit(prob, desc, kinds=ks, order=order, f0=f0)
+            except IdentificationError:
+                start = None
+            try:
+                fit = exact_fit(prob, desc, kinds=ks, f0=f0, order=order, start=start,
+                                min_beyond=min_beyond, margin=margin)
+            except IdentificationError:
+                continue
+            fits.append((kind, fit))
+        out[name] = _choose(name, fits, N, floor)
+    return out
+
+
+def _choose(name, fits, N, floor) -> SpringComparison:
+    if not fits:
+        raise IdentificationError(f'link {name!r}: no candidate spring type could be fitted')
+    rows = []
+    for kind, fit in fits:
+        rss_eff = max(fit.rss, floor)
+        bic = N * math.log(rss_eff / N) + fit.n_unknowns * math.log(N)
+        p = f'{name}.'
+        rows.append([kind, fit, bic, rss_eff, {k[len(p):]: v for k, v in fit.params.items()
+                                               if k.startswith(p)},
+                     {k[len(p):]: v for k, v in fit.std.items() if k.startswith(p)}])
+    order = {k: i for i, k in enumerate(CANDIDATES)}
+    # a candidate whose knots were all dropped is the simpler type it reduced to: not a
+    # rival of its own
+    kept = {r[0]: r for r in rows}
+    for r in rows:
+        fitted = r[1].reduced.get(name, r[1].kinds.get(name))
+        if fitted != r[0] and fitted in kept and r[0] != fitted:
+            del kept[r[0]]
+    rows = list(kept.values())
+    rows.sort(key=lambda r: (round(r[2], 9), r[1].n_unknowns, order[r[0]]))
+    best = rows[0][2]
+    w = np.exp(-0.5 * (np.array([r[2] for r in rows]) - best))
+    w = w / w.sum()
+    cands = [SpringCandidate(r[0], float(r[1].rss), int(r[1].n_unknowns), float(r[2]),
+                             float(wi), r[4], r[5], r[1].status.get(name, 'ok'))
+             for r, wi in zip(rows, w)]
+    win = rows[0]
+    delta = rows[1][2] - best if len(rows) > 1 else math.inf
+    p_value = None
+    nested = [r for r in rows if r[0] in _NESTS[win[0]] and r[1].n_unknowns < win[1].n_unknowns]
+    if nested:
+        small = min(nested, key=lambda r: r[3])
+        dq = small[1].n_unknowns - win[1].n_unknowns
+        dof = N - win[1].n_unknowns
+        F = ((small[3] - win[3]) / -dq) / (win[3] / max(dof, 1))
+        p_value = float(stats.f.sf(max(F, 0.0), -dq, max(dof, 1)))
+    comp = SpringComparison(name, win[0], float(delta), _strength(delta), p_value, cands)
+    prm, sd = win[4], win[5]
+    if win[0] == 'asymmetric' and 'xs_neg' in prm and 'xs_pos' in prm:
+        comp.offset = 0.5 * (prm['xs_neg'] + prm['xs_pos'])
+        comp.half_gap = 0.5 * (prm['xs_pos'] - prm['xs_neg'])
+        diff = abs(prm['k2_neg'] - prm['k2_pos'])
+        se = math.hypot(sd.get('k2_neg', 0.0), sd.get('k2_pos', 0.0))
+        comp.symmetric_about_offset = bool(diff <= 3 * se or diff <= 1e-6 * abs(prm['k2_pos']))
+    return comp
