@@ -127,16 +127,28 @@ def _excursions(mask: np.ndarray) -> int:
     return int(m[0]) + int(np.count_nonzero(np.diff(m) == 1))
 
 
-def _scale_of(name, params, xd, link_of):
-    kind = name.rsplit('.', 1)[1]
+def _roles(desc) -> dict:
+    """Role of every parameter name (``'mass'``, ``'damping'``, and the roles its link's
+    spring type gives, :attr:`pwl_identifier.springs.SpringType.roles`)."""
+    out = {f'{d}.m': 'mass' for d in desc.dofs}
+    for lk in desc.links:
+        out[f'{lk.name}.c'] = 'damping'
+        for t in (lk.type, lk.type.without_knots()):
+            out.update({f'{lk.name}.{p}': r for p, r in t.roles.items()})
+    return out
+
+
+def _stiffnesses(params, link: str, role: dict) -> list:
+    return [abs(v) for n, v in params.items()
+            if role.get(n) == 'stiffness' and n.rsplit('.', 1)[0] == link]
+
+
+def _scale_of(name, params, xd, role):
     v = params.get(name, math.nan)
-    if kind == 'm':
-        return abs(v)
     ln = name.rsplit('.', 1)[0]
-    if kind in ('k1', 'k2', 'k'):
-        ks = [abs(params[f'{ln}.{k}']) for k in ('k1', 'k2', 'k') if f'{ln}.{k}' in params]
-        return max(ks)
-    if kind == 'xs':
+    if role.get(name) == 'stiffness':
+        return max(_stiffnesses(params, ln, role))
+    if role.get(name) == 'knot':
         return xd[ln]
     return abs(v)
 
@@ -175,7 +187,7 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
     params = result.parameters()
     se = result.best_std_errors()
     xd = {lk.name: float(x) for lk, x in zip(desc.links, prob.xd.tolist())}
-    link_of = {}
+    role = _roles(desc)
     series = float(result.mse_percent)
     v.values['mse_series_percent'] = series
     exact = estimator == 'exact' and result.polish is not None
@@ -198,8 +210,11 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
         dropped = dict(pol.dropped)
     else:
         cond = float(result.condition_number)
-        knots = {name: est.extraction.xs for name, est in result.links.items()
-                 if est.extraction is not None and est.extraction.ok}
+        knots = {}
+        for lk in desc.links:
+            seed = lk.type.closed_form_knots(result.links[lk.name])
+            if seed is not None:
+                knots[lk.name] = seed[0] if len(seed) == 1 else seed
         dropped = {name: est.status.reason for name, est in result.links.items()
                    if est.extraction is not None and not est.extraction.ok}
         try:
@@ -235,7 +250,7 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
 
     # knots: support, or why a PWL link reports k
     for lk_i, lk in enumerate(desc.links):
-        if not lk.is_pwl:
+        if not lk.type.n_knots:
             continue
         name = lk.name
         if name in knots:
@@ -246,14 +261,14 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
                 v.values[f'{name}.share_{side}'] = share
                 v.values[f'{name}.excursions_{side}'] = exc
                 if share < min_share or exc < min_excursions:
-                    which = [f'{name}.k2', f'{name}.xs'] if side == 'beyond' else \
-                        [f'{name}.k1', f'{name}.xs']
+                    which = [f'{name}.{p}' for p in lk.type.sides.get(side, ())]
                     v.add(WARN, f'knot barely excited: {100 * share:.2g} % of the samples '
                                 f'in {exc} excursion(s) {side} the knot', which)
         else:
             why = dropped.get(name, 'knot not identified')
-            v.add(NOT_IDENTIFIED, why, [f'{name}.k1', f'{name}.k2', f'{name}.xs'])
-            v.add(OK, f'linear stiffness in this window ({why})', [f'{name}.k'])
+            v.add(NOT_IDENTIFIED, why, lk.type.names(name)[1:])
+            v.add(OK, f'linear stiffness in this window ({why})',
+                  lk.type.without_knots().names(name)[1:])
 
     # separability: standard errors against each parameter's scale
     acc, disp = prob.acc, prob.disp
@@ -267,14 +282,13 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
             steady.append(d)
     c_ref = {}
     for lk_i, lk in enumerate(desc.links):
-        ks = [abs(params[f'{lk.name}.{k}']) for k in ('k1', 'k2', 'k')
-              if f'{lk.name}.{k}' in params]
+        ks = _stiffnesses(params, lk.name, role)
         dd = prob.ddelta[:, lk_i]
         de = prob.delta[:, lk_i]
         rv, rx = math.sqrt(float(dd @ dd)), math.sqrt(float(de @ de))
         c_ref[lk.name] = 1e-3 * max(ks) * rx / rv if rv > 0 else 0.0
     # physically impossible values: negative mass, stiffness or damping beyond 3 s.e.
-    bad = [n for n, val in params.items() if n.rsplit('.', 1)[1] in ('m', 'k1', 'k2', 'k', 'c')
+    bad = [n for n, val in params.items() if role.get(n) in ('mass', 'stiffness', 'damping')
            and val < -3 * se.get(n, 0.0)]
     if bad:
         v.add(NOT_IDENTIFIED, 'non-physical: negative ' + ', '.join(bad), bad)
@@ -283,9 +297,9 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
                   [n for n in params if not n.endswith('.c')])
     for name, val in params.items():
         s = se.get(name, math.nan) * inflate
-        kind = name.rsplit('.', 1)[1]
-        scale = _scale_of(name, params, xd, link_of)
-        if kind == 'c':
+        kind = role.get(name)
+        scale = _scale_of(name, params, xd, role)
+        if kind == 'damping':
             scale = max(scale, c_ref[name.rsplit('.', 1)[0]])
         if not (math.isfinite(s) and math.isfinite(val)):
             v.add(NOT_IDENTIFIED, 'no standard error', [name])
@@ -296,7 +310,7 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
             continue
         level = NOT_IDENTIFIED if rel > fail_rel_se else WARN
         why = f'standard error {100 * rel:.2g} % of its scale'
-        if steady and kind in ('m', 'k', 'k1', 'k2'):
+        if steady and kind in ('mass', 'stiffness'):
             why = (f'near steady state ({", ".join(steady)}): mass and stiffness not '
                    f'separable; {why}')
         v.add(level, why, [name])
@@ -306,7 +320,7 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
     for lk in desc.links:
         ends = [e for e in lk.between if e in desc.dofs]
         springs = [n for n in params if n.rsplit('.', 1)[0] == lk.name
-                   and n.rsplit('.', 1)[1] in ('k1', 'k2', 'k', 'xs')]
+                   and role.get(n) in ('stiffness', 'knot')]
         for d in ends:
             m = f'{d}.m'
             if v.of(m)[0] != OK:

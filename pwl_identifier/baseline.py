@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .data import IdentificationError, SampleData
-from .dpe import Problem
+from .lsq import Problem
 from .exact import exact_fit, exact_mse, exact_parameters
 from .system import SystemDescription
 
@@ -63,7 +63,7 @@ def grid_search_knot(data: SampleData, desc: SystemDescription, bounds: dict | N
         raise IdentificationError(f'n_grid must be an integer >= 2, got {n_grid!r}')
     prob = Problem(data, desc)
     bounds = dict(bounds or {})
-    pwl = [j for j, link in enumerate(desc.links) if link.is_pwl]
+    pwl = [j for j, link in enumerate(desc.links) if link.type.n_knots]
     grids = {}
     for j in pwl:
         name = desc.links[j].name

@@ -21,9 +21,10 @@ import math
 import numpy as np
 
 from .data import SampleData
-from .dpe import Problem
+from .lsq import Problem, link_models, mse_from_ss, residual_ss
 from .eiv import iv_exact_fit
-from .extraction import LinkStatus, PwlExtraction
+from .exact import knot_tuple
+from .extraction import LinkStatus
 from .fusion import fuse_kinematics
 from .noise import DIFF_ORDER, NoiseLevels, estimate_noise
 from .result import PolishResult
@@ -90,18 +91,18 @@ def noise_aware_estimate(prob: Problem, data: SampleData, desc, levels: NoiseLev
     inst = Problem(loo, desc, xd=prob.xd)
     knots = {}
     for lk, link in enumerate(desc.links):
-        if link.is_pwl and res.links[link.name].extraction.ok:
-            name = f'{link.name}.xs'
-            start = res.polish.parameters.get(name) if res.polish is not None else None
-            knots[lk] = start if start is not None else res.links[link.name].extraction.xs
+        seed = link.type.closed_form_knots(res.links[link.name])
+        if seed is not None:
+            pol = res.polish.knots if res.polish is not None else {}
+            knots[lk] = pol[lk] if lk in pol else seed[0]
     fit = iv_exact_fit(prob, inst, knots, nl.displacement)
     abs_fused = np.abs(fr.displacement @ prob.B.T)
     for _ in range(len(knots)):
         drop = {}
         for lk in sorted(fit.knots):
-            name = desc.links[lk].name
-            t = fit.t_value(f'{name}.dk')
-            beyond = np.count_nonzero(abs_fused[:, lk] > fit.knots[lk]) / prob.n
+            t = fit.knot_t_value(lk)
+            beyond = desc.links[lk].type.knot_support(
+                abs_fused[:, lk], knot_tuple(fit.knots[lk]))[0] / prob.n
             if beyond < min_beyond:
                 drop[lk] = LinkStatus.KNOT_NOT_EXCITED
             elif not t > z:
@@ -109,11 +110,7 @@ def noise_aware_estimate(prob: Problem, data: SampleData, desc, levels: NoiseLev
         if not drop:
             break
         for lk, status in drop.items():
-            link = res.links[desc.links[lk].name]
-            k = link.k
-            link.extraction = PwlExtraction(None, k, k, status, k,
-                                            t_a3=link.extraction.t_a3)
-            link.xs_se = link.k1_se = link.k2_se = math.nan
+            desc.links[lk].type.drop_knots(res.links[desc.links[lk].name], status)
             knots.pop(lk)
         fit = iv_exact_fit(prob, inst, knots, nl.displacement)
     res.extra['noise'] = info
@@ -123,18 +120,7 @@ def noise_aware_estimate(prob: Problem, data: SampleData, desc, levels: NoiseLev
 
 
 def _mse(prob, fit):
-    from .dpe import _mse_from_ss, _pwl_residual_ss
     params = fit.parameters
-    desc = prob.desc
-    masses = [params[f'{d}.m'] for d in desc.dofs]
-    link_params = []
-    for lk, link in enumerate(desc.links):
-        nm = link.name
-        if f'{nm}.xs' in params:
-            link_params.append((params[f'{nm}.c'], params[f'{nm}.k1'], params[f'{nm}.k2'],
-                                params[f'{nm}.xs']))
-        else:
-            k = params[f'{nm}.k']
-            link_params.append((params[f'{nm}.c'], k, k, None))
-    return _mse_from_ss(prob, _pwl_residual_ss(prob, masses, link_params), masses,
-                        by_dof=False)[0]
+    masses = [params[f'{d}.m'] for d in prob.desc.dofs]
+    return mse_from_ss(prob, residual_ss(prob, masses, link_models(prob.desc, params)), masses,
+                       by_dof=False)[0]

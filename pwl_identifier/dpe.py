@@ -32,13 +32,12 @@ import time
 from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import lapack
 
 from .data import IdentificationError, SampleData
-from .extraction import LinkStatus, PwlExtraction, extract_pwl
-from .legendre import _check_order, _odd_basis, _series_fitness
-from .pwl import pwl_force
+from .legendre import _check_order
+from .lsq import Problem, link_models, mse_from_ss, residual_ss, sequential_order, solve_scaled
 from .result import IdentificationResult, LinkEstimate
+from .springs import extraction_std_errors as _extraction_std_errors  # noqa: F401 (tests)
 from .system import SystemDescription
 
 __all__ = ['identify', 'order_sensitivity', 'SCHEMES', 'ESTIMATORS', 'Problem', 'solve_scaled']
@@ -47,240 +46,6 @@ SCHEMES = ('joint', 'sequential')
 #: Estimates :func:`identify` can give: ``'exact'`` (the exact-basis estimate, seeded by the
 #: closed form) and ``'two_step'`` (the paper's closed form alone).
 ESTIMATORS = ('exact', 'two_step')
-
-#: Smallest singular value ratio of the scaled design matrix accepted as full rank.
-RCOND = 1e-12
-
-
-class Problem:
-    """Validated window data in the form the estimators use.
-
-    The four channels are copied once into one float64 Fortran-order buffer (columns: forces,
-    accelerations, velocities, displacements); the attributes are views of it. One
-    column-sum pass over the buffer gives both the NaN/Inf test and the means of the variances.
-
-    Attributes
-    ----------
-    acc, vel, disp : ndarray, shape (n, n_dofs)
-    u : ndarray, shape (n, n_dofs)
-        External force per DOF (zero at unforced DOFs).
-    delta, ddelta : ndarray, shape (n, n_links)
-        Relative displacement and velocity of every link.
-    abs_delta : ndarray, shape (n, n_links)
-        ``|delta|``.
-    xd : ndarray, shape (n_links,)
-        Normalising displacement of every link, m.
-    var_u, var_acc : ndarray, shape (n_dofs,)
-        Population variances of the force (zero at unforced DOFs) and acceleration of every
-        DOF: the references of Eq. (26).
-    sdof : bool
-        One DOF on one link to the ground (``delta = x``).
-    """
-
-    def __init__(self, data: SampleData, desc: SystemDescription, xd=None):
-        X, sums = _stack_channels(data, desc)
-        D, F, L = desc.n_dofs, len(desc.forced), len(desc.links)
-        self.desc = desc
-        self.n = n = X.shape[0]
-        self.B = B = desc.incidence()
-        forced = [desc.dof_index(d) for d in desc.forced]
-        force = X[:, :F]
-        self.acc, self.vel = X[:, F:F + D], X[:, F + D:F + 2 * D]
-        self.disp = X[:, F + 2 * D:F + 3 * D]
-        # [acc, vel, disp, scratch] of a single DOF side by side (for the PWL residual)
-        self._avdc = X[:, F:] if D == 1 else None
-        self._forced = [i in forced for i in range(D)]
-        var = _variance(X[:, :F + D], sums[:F + D]).tolist()
-        self._var_acc = var[F:]
-        self._var_u = [0.0] * D
-        for j, i in enumerate(forced):
-            self._var_u[i] = var[j]
-        if forced == list(range(D)):
-            self.u = force
-        else:
-            self.u = np.zeros((n, D), order='F')
-            self.u[:, forced] = force
-        self.sdof = B.shape == (1, 1) and B[0, 0] == 1
-        if self.sdof:
-            self.delta, self.ddelta = self.disp, self.vel
-        else:
-            self.delta, self.ddelta = self.disp @ B.T, self.vel @ B.T
-        self.abs_delta = np.abs(self.delta)
-        if xd is None:
-            self.xd = np.maximum.reduce(self.abs_delta, axis=0) if n else np.zeros(L)
-        else:
-            self.xd = np.array([xd[lk.name] for lk in desc.links] if isinstance(xd, dict)
-                               else np.broadcast_to(xd, (L,)), dtype=float)
-        self._check_excitation(forced)
-
-    def _check_excitation(self, forced):
-        desc = self.desc
-        if not desc.forced:
-            raise IdentificationError('no forced DOF: the force scale is not identifiable '
-                                      "(list the DOFs with a measured force in 'forced')")
-        if self.n < 2:
-            raise IdentificationError(f'{self.n} samples: too few samples')
-        for dof, i in zip(desc.forced, forced):
-            if not self._var_u[i] > 0:
-                what = 'zero' if not np.any(self.u[:, i]) else 'constant'
-                raise IdentificationError(f'channel force of {dof!r} is {what}: no excitation')
-        for link, xd in zip(desc.links, self.xd.tolist()):
-            if not xd > 0:
-                raise IdentificationError(
-                    f'link {link.name!r}: relative displacement is zero (the link is not excited)')
-        for dof, v in zip(desc.dofs, self._var_acc):
-            if not v > 0:
-                raise IdentificationError(
-                    f'channel acceleration of {dof!r} is constant: its mass is not identifiable')
-
-    def subsample(self, step: int) -> 'Problem':
-        """Every ``step``-th sample (for coarse searches); ``xd`` stays the window's."""
-        sub = object.__new__(Problem)
-        sub.__dict__.update(self.__dict__)
-        sl = slice(None, None, step)
-        for name in ('acc', 'vel', 'disp', 'u', 'delta', 'ddelta', 'abs_delta'):
-            setattr(sub, name, getattr(self, name)[sl])
-        sub.n = sub.acc.shape[0]
-        sub._avdc = None if self._avdc is None else self._avdc[sl]
-        return sub
-
-    @property
-    def forced_mask(self) -> np.ndarray:
-        """True at the forced DOFs, shape (n_dofs,)."""
-        return np.array(self._forced, dtype=bool)
-
-    @property
-    def var_u(self) -> np.ndarray:
-        return np.array(self._var_u)
-
-    @property
-    def var_acc(self) -> np.ndarray:
-        return np.array(self._var_acc)
-
-    def eta(self, lk: int) -> np.ndarray:
-        return self.delta[:, lk] / self.xd[lk]
-
-
-def _stack_channels(data: SampleData, desc: SystemDescription):
-    """The channels side by side, ``[force, acceleration, velocity, displacement, scratch]``,
-    and the column sums (without the scratch column).
-
-    Regular input (arrays of the right shapes, all finite) costs one copy and one summation
-    pass; anything else goes through :meth:`SampleData.validated`, which names the problem.
-    """
-    D, F = desc.n_dofs, len(desc.forced)
-    widths = (F, D, D, D)
-    arrays = _regular_channels(data, widths)
-    checked = arrays is None
-    if checked:
-        v = data.validated(desc)
-        arrays = (v.force, v.acceleration, v.velocity, v.displacement)
-    n = arrays[1].shape[0]
-    X = np.empty((n, 3 * D + F + 1), order='F')       # + a scratch column, left out below
-    col = 0
-    for arr, w in zip(arrays, widths):
-        X[:, col:col + w] = arr
-        col += w
-    sums = np.add.reduce(X[:, :col], axis=0)
-    # A NaN or Inf anywhere makes the sum of all samples non-finite (so may an overflow of
-    # finite values: then validated() finds nothing wrong and the window goes on).
-    if not checked and not math.isfinite(sum(sums.tolist())):
-        data.validated(desc)
-    return X, sums
-
-
-def _regular_channels(data: SampleData, widths):
-    """Force, acceleration, velocity and displacement as float arrays of shape (n, width),
-    or None if any is missing or irregular."""
-    out = []
-    n = None
-    for raw, w in zip((data.force, data.acceleration, data.velocity, data.displacement), widths):
-        if raw is None:
-            return None
-        try:
-            arr = np.asarray(raw, dtype=float)
-        except (TypeError, ValueError):
-            return None
-        if arr.ndim == 1 and w == 1:
-            arr = arr[:, None]
-        if arr.ndim != 2 or arr.shape[1] != w or (n is not None and arr.shape[0] != n):
-            return None
-        n = arr.shape[0]
-        out.append(arr)
-    return out
-
-
-def solve_scaled(Ab: np.ndarray, names, what='window', overwrite=False):
-    """Least squares by Householder QR of the augmented matrix ``[A, b]``.
-
-    The QR factorisation is invariant to column scaling (``A S^-1 = Q (R S^-1)``), so the
-    column norms ``s`` come from ``R`` and the scaled triangle ``R S^-1`` gives the condition
-    number of the unit-norm-column design matrix, the rank test and the covariance, with no
-    pass over ``A`` beyond the factorisation.
-
-    Parameters
-    ----------
-    Ab : ndarray, shape (N, p + 1)
-        Design matrix with the right-hand side as its last column.
-    names : list of str
-        Names of the ``p`` unknowns (for error messages).
-    what : str
-        What is solved (for error messages).
-    overwrite : bool
-        Let the factorisation overwrite ``Ab`` (Fortran-ordered: no copy).
-
-    Returns
-    -------
-    beta : ndarray
-        The solution.
-    cov_unit : ndarray
-        ``(A^T A)^-1``; times ``s^2 = RSS / (N - p)`` it is the covariance of ``beta``.
-    cond : float
-        2-norm condition number of the column-scaled design matrix.
-    rss : float
-        Residual sum of squares.
-
-    Raises
-    ------
-    IdentificationError
-        Too few equations, an all-zero regressor, or a rank-deficient design matrix (naming
-        the columns of the null space).
-    """
-    N, p = Ab.shape[0], Ab.shape[1] - 1
-    if N < p + 1:
-        raise IdentificationError(
-            f'{what}: {N} equations for {p} unknowns: too few samples (need more than {p})')
-    # LAPACK directly: the wrappers cost more here.
-    qr, _, _, info = lapack.dgeqrf(Ab, overwrite_a=overwrite)
-    if info != 0:
-        raise IdentificationError(f'{what}: QR factorisation failed (LAPACK info {info})')
-    R = qr[:p, :p] * _upper_mask(p)
-    qtb = qr[:p, p]
-    rss = float(qr[p, p] ** 2)
-    scale = np.sqrt(np.add.reduce(R * R, axis=0))
-    if not all(s > 0 for s in scale.tolist()):
-        j = int(np.flatnonzero(~(scale > 0))[0])
-        raise IdentificationError(f'{what}: the regressor of {names[j]!r} is identically zero')
-    Rs = R / scale
-    S = lapack.dgesdd(Rs, compute_uv=0)[1]
-    s_max, s_min = float(S[0]), float(S[-1])
-    if not s_min > RCOND * s_max:
-        null = np.abs(np.linalg.svd(Rs)[2][-1])
-        involved = [names[j] for j in np.argsort(null)[::-1][:3] if null[j] > 0.1]
-        raise IdentificationError(
-            f'{what}: design matrix is rank deficient (condition number '
-            f'{s_max / max(s_min, 1e-300):.3g}); linearly dependent: {", ".join(involved)}')
-    Rinv = lapack.dtrtri(Rs)[0]
-    beta = (Rinv @ qtb) / scale
-    cov_unit = (Rinv @ Rinv.T) / (scale[:, None] * scale)
-    return beta, cov_unit, s_max / s_min, rss
-
-
-@lru_cache(maxsize=64)
-def _upper_mask(p: int) -> np.ndarray:
-    mask = np.triu(np.ones((p, p)))
-    mask.setflags(write=False)
-    return mask
 
 
 class _Columns:
@@ -297,10 +62,7 @@ class _Columns:
             link = links[lk]
             start = len(self.names)
             self.names.append(f'{link.name}.c')
-            if link.is_pwl:
-                self.names.extend(f'{link.name}.a{k}' for k in range(1, order + 1, 2))
-            else:
-                self.names.append(f'{link.name}.k')
+            self.names.extend(f'{link.name}.{t}' for t in link.type.dpe_terms(order))
             self.slices[('l', lk)] = slice(start, len(self.names))
 
 
@@ -311,15 +73,13 @@ def _columns(dof_names: tuple, links: tuple, order: int, dofs: tuple, unknown: t
 
 
 def _link_block(prob: Problem, lk: int, order: int, out=None) -> np.ndarray:
-    """Regressors of link ``l`` (n, ncol): ``[d(delta)/dt, P_1(eta), P_3(eta), ...]`` or
-    ``[d(delta)/dt, delta]``; written into ``out`` when given."""
-    link = prob.desc.links[lk]
-    ncol = 1 + (order + 1) // 2 if link.is_pwl else 2
+    """Regressors of link ``l`` (n, ncol): ``[d(delta)/dt, <its spring type's Step-1
+    columns>]`` (PWL: ``P_1(eta), P_3(eta), ...``; linear: ``delta``); written into ``out``
+    when given."""
+    spring = prob.desc.links[lk].type
+    ncol = 1 + len(spring.dpe_terms(order))
     block = np.empty((prob.n, ncol), order='F') if out is None else out
-    if link.is_pwl:
-        _odd_basis(prob.delta[:, lk], prob.xd[lk], order, block[:, 1:])     # P_k(delta / xd)
-    else:
-        block[:, 1] = prob.delta[:, lk]
+    spring.dpe_columns(prob.delta[:, lk], prob.xd[lk], order, block[:, 1:])
     block[:, 0] = prob.ddelta[:, lk]
     return block
 
@@ -401,37 +161,6 @@ def _solve_joint(prob, order):
     return est, cond, ss
 
 
-def _sequential_order(desc: SystemDescription):
-    """Plan of the sequential scheme: [(dof index, [unknown link indices])...]."""
-    known_links: set[int] = set()
-    done: set[int] = set()
-    plan = []
-    B = desc.incidence()
-    forced = {desc.dof_index(d) for d in desc.forced}
-    while len(done) < desc.n_dofs:
-        progress = False
-        for i in range(desc.n_dofs):
-            if i in done:
-                continue
-            touching = [lk for lk in range(len(desc.links)) if B[lk, i] != 0]
-            has_known = i in forced or any(lk in known_links for lk in touching)
-            if not has_known:
-                continue
-            unknown = [lk for lk in touching if lk not in known_links]
-            plan.append((i, unknown))
-            known_links.update(unknown)
-            done.add(i)
-            progress = True
-            break
-        if not progress:
-            rest = [desc.dofs[i] for i in range(desc.n_dofs) if i not in done]
-            raise IdentificationError(
-                'sequential scheme cannot proceed: the equations of '
-                f'{", ".join(rest)} have no measured force and no identified link (use '
-                "scheme='joint')")
-    return plan
-
-
 def _solve_sequential(prob, order):
     desc = prob.desc
     D, L = desc.n_dofs, len(desc.links)
@@ -440,7 +169,7 @@ def _solve_sequential(prob, order):
     ss = [0.0] * D
     conds = []
     known_force = {}
-    for i, unknown in _sequential_order(desc):
+    for i, unknown in sequential_order(desc):
         rhs = prob.u[:, i].copy()
         for lk, f in known_force.items():
             if prob.B[lk, i] != 0:
@@ -464,96 +193,6 @@ class _Estimates:
         self.mass_var = [0.0] * D
         self.link = [None] * L
         self.link_cov = [None] * L
-
-
-def _variance(x: np.ndarray, sums=None) -> np.ndarray:
-    """Population variance of every column (``sums``: the column sums, if known)."""
-    n = max(x.shape[0], 1)
-    d = x - (np.add.reduce(x, axis=0) if sums is None else sums) / n
-    d *= d
-    return np.add.reduce(d, axis=0) / n
-
-
-def _mse_percent(prob: Problem, dof_resid: np.ndarray, masses):
-    """Eq. (26) per DOF equation and over all equations, in %, from the residuals
-    ``dof_resid`` (n_dofs, n) and the identified masses; see :func:`_mse_from_ss`."""
-    ss = np.einsum('ij,ij->i', dof_resid, dof_resid).tolist()
-    return _mse_from_ss(prob, ss, np.asarray(masses, dtype=float).tolist())
-
-
-def _mse_from_ss(prob: Problem, ss, masses, by_dof=True):
-    """Eq. (26) per DOF equation and over all equations, in %.
-
-    ``ss`` are the residual sums of squares of the DOF equations (N^2), ``masses`` the
-    identified masses (lists). The reference variance of a forced DOF's equation is that of its
-    measured force (Eq. 26); an unforced DOF's equation balances no measured force, so its
-    inertia force ``m_i a_i`` (with the identified mass) takes that place. Without ``by_dof``
-    the per-DOF dict is None.
-    """
-    n = prob.n
-    var = [vu if f else m * m * va
-           for f, vu, m, va in zip(prob._forced, prob._var_u, masses, prob._var_acc)]
-    vsum = sum(var)
-    total = 100.0 * sum(ss) / (n * vsum) if vsum > 0 else math.inf
-    if not by_dof:
-        return total, None
-    per = {d: (100.0 * e / (n * v) if v > 0 else math.inf)
-           for d, e, v in zip(prob.desc.dofs, ss, var)}
-    return total, per
-
-
-def _pwl_residual_ss(prob: Problem, masses, link_params) -> list:
-    """Residual sum of squares of every DOF equation (Eq. 22) with each link's force from its
-    physical parameters ``(c, k1, k2, xs)`` (Eq. 1 written as ``k2 delta + (k1 - k2)
-    clip(delta, -xs, xs)``; ``xs = None``: linear, stiffness ``k2``), N^2."""
-    if prob.sdof:
-        # r = u - [a, v, x, clip(x, -xs, xs)] @ (m, c, k2, k1 - k2)
-        ((c, k1, k2, xs),) = link_params
-        avdc = prob._avdc
-        if xs is None:
-            r = prob.u[:, 0] - avdc[:, :3] @ np.array((masses[0], c, k2))
-        else:
-            np.maximum(prob.delta[:, 0], -xs, out=avdc[:, 3])
-            np.minimum(avdc[:, 3], xs, out=avdc[:, 3])
-            r = prob.u[:, 0] - avdc @ np.array((masses[0], c, k2, k1 - k2))
-        return [float(r @ r)]
-    f = np.empty_like(prob.delta)
-    for lk, (c, k1, k2, xs) in enumerate(link_params):
-        spring = k2 * prob.delta[:, lk] if xs is None else pwl_force(prob.delta[:, lk], k1, k2, xs)
-        f[:, lk] = c * prob.ddelta[:, lk] + spring
-    r = prob.u - prob.acc * masses - f @ prob.B
-    return np.einsum('ij,ij->j', r, r).tolist()
-
-
-def _extraction_std_errors(ex, a, cov):
-    """Delta-method standard errors of (xs, k1, k2) from the covariance of (a1, a3, a5).
-
-    Analytic Jacobian of Eqs. (19)-(21) and (5): with ``q = a5 / a3``,
-    ``d eta/d a5 = 7 / (33 eta a3)``, ``d eta/d a3 = -q d eta/d a5``; ``r1 = a1 - g1(eta) a3``,
-    ``g1' = -(8/7) (eta^2 + 3 eta + 1) / (eta^2 (1 + eta)^3)``; ``r2 = a1 + g2(eta) a3``,
-    ``g2' = (8/7) eta (5 - eta^2) / (1 - eta^2)^3``. Scalar arithmetic; ``cov`` is an array
-    (its leading 3 x 3 block is used) or a 3 x 3 nested list.
-    """
-    e, xd = ex.eta_s, ex.xs / ex.eta_s
-    a3, a5 = float(a[1]), float(a[2])
-    de5 = 7.0 / (33.0 * e * a3)
-    de3 = -(a5 / a3) * de5
-    g1 = 4.0 * (e + 2.0) / (7.0 * e * (1.0 + e) ** 2)
-    g1p = -8.0 / 7.0 * (e * e + 3.0 * e + 1.0) / (e * e * (1.0 + e) ** 3)
-    g2 = 4.0 * (3.0 - e * e) / (7.0 * (1.0 - e * e) ** 2)
-    g2p = 8.0 / 7.0 * e * (5.0 - e * e) / (1.0 - e * e) ** 3
-    J = ((0.0, xd * de3, xd * de5),
-         (1.0 / xd, (-g1 - a3 * g1p * de3) / xd, -a3 * g1p * de5 / xd),
-         (1.0 / xd, (g2 + a3 * g2p * de3) / xd, a3 * g2p * de5 / xd))
-    if not isinstance(cov, list):
-        cov = np.asarray(cov, dtype=float)[:3, :3].tolist()
-    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = cov
-    out = []
-    for j0, j1, j2 in J:                                   # diag(J C J^T)
-        v = (j0 * (c00 * j0 + c01 * j1 + c02 * j2) + j1 * (c10 * j0 + c11 * j1 + c12 * j2)
-             + j2 * (c20 * j0 + c21 * j1 + c22 * j2))
-        out.append(math.sqrt(v) if v >= 0 else math.nan)
-    return tuple(out)
 
 
 def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: str = 'joint',
@@ -659,9 +298,9 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
             estimator = 'exact'
             pol = result.polish
             if pol is not None and not pol.knots:
-                pol.knots = {lk: pol.parameters[f'{lnk.name}.xs']
-                             for lk, lnk in enumerate(desc.links)
-                             if f'{lnk.name}.xs' in pol.parameters}
+                pol.knots = {lk: pol.parameters[f'{lnk.name}.{lnk.type.knots[0]}']
+                             for lk, lnk in enumerate(desc.links) if lnk.type.knots
+                             and f'{lnk.name}.{lnk.type.knots[0]}' in pol.parameters}
             if verdict:
                 from .adequacy import assess
                 result.verdict = assess(prob, result, estimator)
@@ -710,10 +349,9 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
     solver = _solve_joint if scheme == 'joint' else _solve_sequential
     est, cond, ss = solver(prob, order)
     mass, mass_var = est.mass, est.mass_var
-    mse_total, mse_by_dof = _mse_from_ss(prob, ss, mass)
+    mse_total, mse_by_dof = mse_from_ss(prob, ss, mass)
 
     links = {}
-    link_params = []
     xd = prob.xd.tolist()
     for lk, link in enumerate(desc.links):
         beta, cov = est.link[lk], est.link_cov[lk]
@@ -721,39 +359,15 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
         # sqrt(max(v, 0)) of every variance (NaN stays NaN)
         se = [math.sqrt(v) if v > 0 else (0.0 if v <= 0 else math.nan)
               for v in cov.diagonal().tolist()]
-        xd_l = xd[lk]
-        if link.is_pwl:
-            a, a_se = b[1:], se[1:]
-            n_a = len(a)
-            ex = extract_pwl(a[0], a[1] if n_a > 1 else 0.0, a[2] if n_a > 2 else 0.0, xd_l,
-                             se_a3=a_se[1] if n_a > 1 else None, z=z, rtol=rtol)
-            ok = ex.ok
-            if ok:
-                beyond = int(np.count_nonzero(prob.abs_delta[:, lk] > ex.xs))
-                if beyond < max(3, min_beyond * prob.n):
-                    ex = PwlExtraction(None, ex.k, ex.k, LinkStatus.KNOT_NOT_EXCITED, ex.k,
-                                       t_a3=ex.t_a3)
-                    ok = False
-            if ok and n_a >= 3:
-                se_phys = _extraction_std_errors(ex, a, cov[1:4, 1:4].tolist())
-                fit = _series_fitness(a, ex.r1, ex.r2, ex.eta_s)
-            else:
-                se_phys = (math.nan, math.nan, math.nan)
-                fit = math.nan
-            links[link.name] = LinkEstimate(
-                name=link.name, spring=link.spring, c=b[0], c_se=se[0], xd=xd_l,
-                coefficients=np.array(a), coefficient_std_errors=np.array(a_se),
-                extraction=ex, xs_se=se_phys[0], k1_se=se_phys[1], k2_se=se_phys[2],
-                k_se=a_se[0] / xd_l, fitness=fit)
-            link_params.append((b[0], ex.k1, ex.k2, ex.xs))
-        else:
-            links[link.name] = LinkEstimate(
-                name=link.name, spring=link.spring, c=b[0], c_se=se[0], xd=xd_l,
-                coefficients=beta[1:].copy(), coefficient_std_errors=np.array(se[1:]),
-                extraction=None, k=b[1], k_se=se[1])
-            link_params.append((b[0], b[1], b[1], None))
-    mse_pwl, _ = _mse_from_ss(prob, _pwl_residual_ss(prob, est.mass, link_params), mass,
-                              by_dof=False)
+        fields = link.type.step2(b[1:], se[1:], cov[1:, 1:], xd[lk], prob.abs_delta[:, lk],
+                                 z=z, rtol=rtol, min_beyond=min_beyond)    # Step 2
+        links[link.name] = LinkEstimate(name=link.name, spring=link.spring, c=b[0],
+                                        c_se=se[0], xd=xd[lk], **fields)
+    params = {}
+    for est_l in links.values():
+        params.update(est_l.parameters())
+    mse_pwl, _ = mse_from_ss(prob, residual_ss(prob, est.mass, link_models(desc, params)),
+                             mass, by_dof=False)
     return IdentificationResult(
         description=desc, order=order, scheme=scheme, n_samples=prob.n,
         masses=dict(zip(desc.dofs, mass)),

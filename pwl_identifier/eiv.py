@@ -7,8 +7,10 @@ kinematic channels (:meth:`pwl_identifier.fusion.KinematicSmoother.leave_one_out
 not depend on the noise of the sample itself. With white measurement noise the just-identified
 IV estimate ``theta = (Z^T X)^-1 Z^T u`` is then consistent whatever the smoother's model.
 
-The clip column of a knotted link is nonlinear in the noise: ``E clip(delta + e) !=
-clip(delta)`` near the knot. The measured clip column is corrected by the expected blur,
+The knot columns of a link's spring type may be nonlinear in the noise
+(:meth:`pwl_identifier.springs.SpringType.noisy_knot_columns`); the clip column of a PWL link is:
+``E clip(delta + e) != clip(delta)`` near the knot. The measured clip column is corrected by
+the expected blur,
 ``E[clip(d + e, -xs, xs)] - clip(d, -xs, xs)`` at the leave-one-out ``d`` with ``e ~ N(0,
 s_delta^2)`` (closed form below), ``s_delta`` from the estimated displacement noise.
 
@@ -27,8 +29,8 @@ import math
 import numpy as np
 from scipy.special import ndtr
 
-from .dpe import Problem
-from .exact import ExactDesign
+from .exact import ExactDesign, knot_tuple, link_spring
+from .lsq import Problem
 
 __all__ = ['expected_clip', 'iv_exact_fit', 'IVFit']
 
@@ -83,6 +85,14 @@ class IVFit:
         v = self.covariance[i, i]
         return abs(self._theta[i]) / math.sqrt(v) if v > 0 else math.inf
 
+    def knot_t_value(self, lk: int) -> float:
+        """``|t|`` of the knot change of link ``lk`` (its spring type's
+        :meth:`~pwl_identifier.springs.SpringType.knot_change`; PWL: ``dk = k1 - k2``)."""
+        link = self._desc.links[lk]
+        terms = link.type.exact_terms()
+        theta = [self._theta[self.names.index(f'{link.name}.{t}')] for t in terms]
+        return self.t_value(f'{link.name}.{terms[link.type.knot_change(theta)[0]]}')
+
 
 class _Designs:
     """Regressor and instrument designs of one window; the knot-independent columns are
@@ -95,26 +105,28 @@ class _Designs:
 
     def fill(self, knots):
         raw, inst = self.raw, self.inst
-        for (lk, col, rows), (_, zcol, zrows) in zip(self.dA._clip, self.dZ._clip):
-            xs = knots[lk]
-            d = inst.delta[:, lk]
-            cz = np.clip(d, -xs, xs)
-            c = np.clip(raw.delta[:, lk], -xs, xs) - (expected_clip(d, xs, self.s_delta[lk])
-                                                      - cz)
-            for r, sign in rows:
-                self.Ab[r, col] = sign * c
-            for r, sign in zrows:
-                self.Zb[r, zcol] = sign * cz
+        for (lk, cols, rows, spring), (_, zcols, zrows, _) in zip(self.dA._clip, self.dZ._clip):
+            c = np.empty((raw.n, len(cols)), order='F')
+            cz = np.empty_like(c)
+            spring.noisy_knot_columns(raw.delta[:, lk], inst.delta[:, lk],
+                                      knot_tuple(knots[lk]), self.s_delta[lk], c, cz)
+            for j, (col, zcol) in enumerate(zip(cols, zcols)):
+                for r, sign in rows:
+                    self.Ab[r, col] = sign * c[:, j]
+                for r, sign in zrows:
+                    self.Zb[r, zcol] = sign * cz[:, j]
         return self.Ab[:, :-1], self.Ab[:, -1], self.Zb[:, :-1]
 
 
 def _knot_columns(prob: Problem, theta, index, names, knots, order):
-    """``(dX/dxs_l) theta`` per knotted link: ``dk sign(delta) [|delta| > xs]``."""
+    """``(dX/dxs_l) theta`` per knotted link (PWL: ``dk sign(delta) [|delta| > xs]``)."""
     desc, n = prob.desc, prob.n
     G = np.zeros((desc.n_dofs * n, len(order)))
     for j, lk in enumerate(order):
-        dk = theta[index[f'{desc.links[lk].name}.dk']]
-        g = dk * np.sign(prob.delta[:, lk]) * (prob.abs_delta[:, lk] > knots[lk])
+        link = desc.links[lk]
+        (g,) = link.type.knot_derivatives(
+            prob.delta[:, lk], prob.abs_delta[:, lk], knot_tuple(knots[lk]),
+            [theta[index[f'{link.name}.{t}']] for t in link.type.exact_terms()])
         for i in range(desc.n_dofs):
             sign = prob.B[lk, i]
             if sign != 0:
@@ -188,7 +200,7 @@ def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter:
         Xf, Zf = np.hstack([X, G]), np.hstack([Z, GZ])
     else:
         Xf, Zf = X, Z
-    names += [f'{desc.links[lk].name}.xs' for lk in order]
+    names += [f'{desc.links[lk].name}.{k}' for lk in order for k in desc.links[lk].type.knots]
     r = u - X @ theta
     cov = _sandwich(Xf, Zf, r, desc.n_dofs, raw.n)
     index = {nm: j for j, nm in enumerate(names)}
@@ -196,6 +208,7 @@ def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter:
     params, se = _physical(desc, full, cov, index, knots)
     fit = IVFit(params, se, cov, names, knots, it)
     fit._theta = full
+    fit._desc = desc
     return fit
 
 
@@ -225,15 +238,14 @@ def _physical(desc, theta, cov, index, knots):
         nm = link.name
         j = index[f'{nm}.c']
         params[f'{nm}.c'], std[f'{nm}.c'] = float(theta[j]), se(cov[j, j])
-        if lk in knots:
-            i2, idk, ix = index[f'{nm}.k2'], index[f'{nm}.dk'], index[f'{nm}.xs']
-            params[f'{nm}.k1'] = float(theta[i2] + theta[idk])
-            params[f'{nm}.k2'] = float(theta[i2])
-            params[f'{nm}.xs'] = float(theta[ix])
-            std[f'{nm}.k1'] = se(cov[i2, i2] + cov[idk, idk] + 2 * cov[i2, idk])
-            std[f'{nm}.k2'] = se(cov[i2, i2])
-            std[f'{nm}.xs'] = se(cov[ix, ix])
-        else:
-            j = index[f'{nm}.k']
-            params[f'{nm}.k'], std[f'{nm}.k'] = float(theta[j]), se(cov[j, j])
+        spring = link_spring(link, lk in knots)
+        terms = [index[f'{nm}.{t}'] for t in spring.exact_terms()]
+        idx = terms + [index[f'{nm}.{k}'] for k in spring.knots]
+        th = [theta[i] for i in terms]
+        kn = [float(theta[i]) for i in idx[len(terms):]]
+        for name, value in spring.exact_values(th, kn).items():
+            params[f'{nm}.{name}'] = value
+        for name, grad in spring.exact_jacobian(th, kn).items():
+            nz = [(i, g) for i, g in zip(idx, grad) if g != 0]
+            std[f'{nm}.{name}'] = se(sum(ga * gb * cov[ia, ib] for ia, ga in nz for ib, gb in nz))
     return params, std

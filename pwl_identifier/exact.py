@@ -1,11 +1,13 @@
-"""Least squares on the exact PWL basis for given knots (shared by the polish and the baseline).
+"""Least squares on the exact basis for given knots (shared by the polish and the baseline).
 
-For fixed knots ``xs_l`` the PWL force of Eq. (1) is linear in its stiffnesses:
+For fixed knots every spring's force is linear in its remaining unknowns (its type's exact
+basis, :meth:`pwl_identifier.springs.SpringType.exact_terms`): the PWL force of Eq. (1) is
 ``f(delta) = k2 delta + (k1 - k2) clip(delta, -xs, xs)``. So the equations of motion (Eq. 22) are
-linear in the masses, the damping coefficients, ``k2`` and ``dk = k1 - k2`` of every link with a
-knot, and ``k`` of every link without one. By default all DOF equations are solved jointly; a
-design may also hold some DOF equations only, for the unknowns of some links, with its own
-right-hand side (a step of the sequential scheme, :mod:`pwl_identifier.dpe`).
+linear in the masses, the damping coefficients and the exact-basis unknowns of every link
+(``k2`` and ``dk = k1 - k2`` of a PWL link with a knot, ``k`` of a link without one).
+By default all DOF equations are solved jointly; a design may also hold some DOF equations
+only, for the unknowns of some links, with its own right-hand side (a step of the sequential
+scheme, :mod:`pwl_identifier.dpe`).
 """
 from __future__ import annotations
 
@@ -15,9 +17,20 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import lapack
 
-from .dpe import Problem, _mse_percent, solve_scaled
+from .lsq import Problem, mse_percent, solve_scaled
 
-__all__ = ['ExactFit', 'ExactDesign', 'exact_fit']
+__all__ = ['ExactFit', 'ExactDesign', 'exact_fit', 'exact_parameters', 'exact_mse', 'knot_tuple',
+           'link_spring', 'link_theta', 'link_force']
+
+
+def knot_tuple(x) -> tuple:
+    """A link's knots as a tuple (the estimators keep a one-knot link's knot as a float)."""
+    return tuple(x) if isinstance(x, (tuple, list)) else (x,)
+
+
+def link_spring(link, knotted: bool):
+    """The spring type a link is fitted as: its own with its knots, else without them."""
+    return link.type if knotted else link.type.without_knots()
 
 
 @dataclass
@@ -79,33 +92,37 @@ class ExactDesign:
         D = len(self.dofs)
         self.knotted = frozenset(knotted)
         names = [f'{desc.dofs[i]}.m' for i in self.dofs]
-        link_cols = {}
+        springs = {lk: link_spring(desc.links[lk], lk in self.knotted) for lk in self.links}
+        starts = {}
         for lk in self.links:
-            link = desc.links[lk]
-            start = len(names)
-            names.append(f'{link.name}.c')
-            if lk in self.knotted:
-                names.extend([f'{link.name}.k2', f'{link.name}.dk'])
-            else:
-                names.append(f'{link.name}.k')
-            link_cols[lk] = slice(start, len(names))
+            starts[lk] = len(names)
+            names.append(f'{desc.links[lk].name}.c')
+            names.extend(f'{desc.links[lk].name}.{t}' for t in springs[lk].exact_terms())
         self.names = names
         self.index = {k: j for j, k in enumerate(names)}
-        #: per knotted link: its clip column and the (row block, sign) of every DOF it acts on
+        #: per knotted link: its spring type, its knot-dependent columns and the (row block,
+        #: sign) of every DOF it acts on
         self._clip = []
         Ab = np.zeros((D * n, len(names) + 1), order='F')
+        width = 1
         for lk in self.links:
-            cols = link_cols[lk]
+            spring, start = springs[lk], starts[lk]
+            kcols = spring.knot_columns if lk in self.knotted else ()
+            cols = np.empty((n, len(spring.exact_terms())), order='F')
+            spring.exact_fixed_columns(prob.delta[:, lk], cols)
             rows = []
             for b, i in enumerate(self.dofs):
                 sign = prob.B[lk, i]
                 if sign != 0:
                     r = slice(b * n, (b + 1) * n)
-                    Ab[r, cols.start] = sign * prob.ddelta[:, lk]
-                    Ab[r, cols.start + 1] = sign * prob.delta[:, lk]
+                    Ab[r, start] = sign * prob.ddelta[:, lk]
+                    for j in range(cols.shape[1]):
+                        if j not in kcols:
+                            Ab[r, start + 1 + j] = sign * cols[:, j]
                     rows.append((r, sign))
-            if lk in self.knotted:
-                self._clip.append((lk, cols.start + 2, rows))
+            if kcols:
+                self._clip.append((lk, [start + 1 + j for j in kcols], rows, spring))
+                width = max(width, len(kcols))
         for b, i in enumerate(self.dofs):
             Ab[b * n:(b + 1) * n, b] = prob.acc[:, i]
         if rhs is None:
@@ -113,7 +130,7 @@ class ExactDesign:
         else:
             Ab[:, -1] = np.asarray(rhs, dtype=float).reshape(-1)
         self._template = Ab
-        self._buf = np.empty(n)
+        self._buf = np.empty((n, width), order='F')
 
     def buffer(self) -> np.ndarray:
         """A copy of the design with its knot-independent columns, for :meth:`fit`."""
@@ -121,13 +138,12 @@ class ExactDesign:
 
     def _fill(self, knots, Ab):
         prob = self.prob
-        clip = self._buf
-        for lk, col, rows in self._clip:
-            xs = knots[lk]
-            np.maximum(prob.delta[:, lk], -xs, out=clip)
-            np.minimum(clip, xs, out=clip)                        # clip(delta, -xs, xs)
-            for r, sign in rows:
-                np.multiply(clip, sign, out=Ab[r, col])
+        for lk, cols, rows, spring in self._clip:
+            buf = self._buf[:, :len(cols)]
+            spring.exact_knot_columns(prob.delta[:, lk], knot_tuple(knots[lk]), buf)
+            for j, col in enumerate(cols):
+                for r, sign in rows:
+                    np.multiply(buf[:, j], sign, out=Ab[r, col])
 
     def rss(self, knots: dict, into: np.ndarray) -> float:
         """The residual sum of squares only (one QR of ``into``, which it overwrites; N^2):
@@ -147,7 +163,7 @@ class ExactDesign:
         Ab = self.buffer() if into is None else into
         self._fill(knots, Ab)
         A = Ab[:, :-1]
-        beta, cov_unit, cond, rss = solve_scaled(Ab, self.names, 'exact PWL fit')
+        beta, cov_unit, cond, rss = solve_scaled(Ab, self.names, 'exact-basis fit')
         resid = Ab[:, -1] - A @ beta
         return ExactFit(beta, list(self.names), self.index, float(resid @ resid),
                         resid.reshape(len(self.dofs), prob.n), A, cov_unit, cond, self.dofs,
@@ -160,24 +176,45 @@ def exact_fit(prob: Problem, knots: dict) -> ExactFit:
     return design.fit(knots, into=design._template)
 
 
+def link_theta(fit, link, spring) -> list:
+    """The exact-basis unknowns of ``link`` (fitted as ``spring``) in an :class:`ExactFit`."""
+    return [fit.value(f'{link.name}.{t}') for t in spring.exact_terms()]
+
+
+def link_force(prob: Problem, lk: int, fit, knots: dict) -> np.ndarray:
+    """The force of link ``lk`` (spring and damper, N) of an :class:`ExactFit`."""
+    link = prob.desc.links[lk]
+    spring = link_spring(link, lk in knots)
+    delta = prob.delta[:, lk]
+    cols = np.empty((prob.n, len(spring.exact_terms())), order='F')
+    spring.exact_fixed_columns(delta, cols)
+    if lk in knots:
+        kc = np.empty((prob.n, len(spring.knot_columns)), order='F')
+        spring.exact_knot_columns(delta, knot_tuple(knots[lk]), kc)
+        for j, col in enumerate(spring.knot_columns):
+            cols[:, col] = kc[:, j]
+    force = fit.value(f'{link.name}.c') * prob.ddelta[:, lk]
+    for j, theta in enumerate(link_theta(fit, link, spring)):
+        force = force + theta * cols[:, j]
+    return force
+
+
 def exact_parameters(prob: Problem, fit: ExactFit, knots: dict):
     """Physical parameters (``to_dict`` keys) of the DOFs and links of an :class:`ExactFit`."""
     desc = prob.desc
     dofs = fit.dofs or range(desc.n_dofs)
     out = {f'{desc.dofs[i]}.m': fit.value(f'{desc.dofs[i]}.m') for i in dofs}
     for lk in fit.links or range(len(desc.links)):
-        name = desc.links[lk].name
-        out[f'{name}.c'] = fit.value(f'{name}.c')
-        if knots.get(lk) is not None:
-            k2 = fit.value(f'{name}.k2')
-            out[f'{name}.k1'] = k2 + fit.value(f'{name}.dk')
-            out[f'{name}.k2'] = k2
-            out[f'{name}.xs'] = float(knots[lk])
-        else:
-            out[f'{name}.k'] = fit.value(f'{name}.k')
+        link = desc.links[lk]
+        knotted = knots.get(lk) is not None
+        spring = link_spring(link, knotted)
+        out[f'{link.name}.c'] = fit.value(f'{link.name}.c')
+        values = spring.exact_values(link_theta(fit, link, spring),
+                                     knot_tuple(knots[lk]) if knotted else ())
+        out.update({f'{link.name}.{k}': v for k, v in values.items()})
     return out
 
 
 def exact_mse(prob: Problem, fit: ExactFit) -> float:
     masses = [fit.value(f'{d}.m') for d in prob.desc.dofs]
-    return _mse_percent(prob, fit.resid, masses)[0]
+    return mse_percent(prob, fit.resid, masses)[0]

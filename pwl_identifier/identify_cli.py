@@ -351,8 +351,7 @@ def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None
         import matplotlib.pyplot as plt
     except ImportError:
         raise CliError('--plot needs matplotlib (pip install matplotlib)') from None
-    from .legendre import legendre_odd_basis
-    from .pwl import pwl_force
+    from .lsq import link_models
 
     ok = [e for e in estimates if e.ok]
     if not ok:
@@ -398,22 +397,20 @@ def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None
         d = delta[:, j]
         ax.plot(d, f_meas, '.', ms=2, color='0.6', label=scatter_label)
         grid = np.linspace(d.min(), d.max(), 400)
-        if link.is_pwl and all(f'{link.name}.{k}' in tr for k in ('k1', 'k2', 'xs')):
-            ax.plot(grid, pwl_force(grid, tr[f'{link.name}.k1'], tr[f'{link.name}.k2'],
-                                    tr[f'{link.name}.xs']), 'k-', lw=1.5, label='true')
-        elif f'{link.name}.k' in tr:
-            ax.plot(grid, tr[f'{link.name}.k'] * grid, 'k-', lw=1.5, label='true')
-        if link.is_pwl:
-            eta = grid / est.xd
-            inside = np.abs(eta) <= 1
-            ax.plot(grid[inside], legendre_odd_basis(eta[inside], res.order)
-                    @ est.coefficients, 'b--', lw=1.2,
-                    label=f'Legendre series (p = {res.order}, closed form)')
-        if f'{link.name}.xs' in p:
-            ax.plot(grid, pwl_force(grid, p[f'{link.name}.k1'], p[f'{link.name}.k2'],
-                                    p[f'{link.name}.xs']), 'r-.', lw=1.2, label='identified PWL')
-        elif f'{link.name}.k' in p:
-            ax.plot(grid, p[f'{link.name}.k'] * grid, 'r-.', lw=1.2, label='identified linear')
+        spring = link.type
+        if all(f'{link.name}.{k}' in tr for k in spring.parameters):
+            ax.plot(grid, spring.force(grid, {k: tr[f'{link.name}.{k}']
+                                              for k in spring.parameters}),
+                    'k-', lw=1.5, label='true')
+        if spring.n_knots:                  # the Step-1 series of a spring with knots
+            inside = np.abs(grid) <= est.xd
+            cols = np.empty((int(np.count_nonzero(inside)), len(est.coefficients)))
+            spring.dpe_columns(grid[inside], est.xd, res.order, cols)
+            ax.plot(grid[inside], cols @ est.coefficients, 'b--', lw=1.2,
+                    label=f'Step-1 series (p = {res.order}, closed form)')
+        _, fitted, values = link_models(desc, p)[j]
+        ax.plot(grid, fitted.force(grid, values), 'r-.', lw=1.2,
+                label=f'identified ({fitted.kind})')
         ax.ticklabel_format(axis='both', style='sci', scilimits=(-2, 3))
         lv = verdict.links(desc)[link.name][0] if verdict is not None else 'no verdict'
         ax.set_title(f'link {link.name}: {lv.replace("_", " ")}', fontsize=10)

@@ -25,22 +25,27 @@ import math
 import numpy as np
 
 from .data import IdentificationError
-from .dpe import Problem, solve_scaled
-from .exact import ExactDesign, exact_parameters
+from .exact import (ExactDesign, exact_parameters, knot_tuple, link_force, link_spring,
+                    link_theta)
 from .extraction import LinkStatus
+from .lsq import Problem, link_models, mse_from_ss, residual_ss, sequential_order, solve_scaled
 from .result import IdentificationResult, PolishResult
 
 __all__ = ['polish_knots', 'knot_jacobian']
 
 
 def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
-    """``(dA/dxs_l) beta`` for each knotted link ``l`` in ``order``: shape (rows, len)."""
+    """``(dA/dxs) beta`` for each knotted link ``l`` in ``order``: shape (rows, len) (the
+    spring type's :meth:`~pwl_identifier.springs.SpringType.knot_derivatives`; one knot per
+    link)."""
     desc, n = prob.desc, prob.n
     dofs = fit.dofs or tuple(range(desc.n_dofs))
     G = np.empty((n, len(order))) if prob.sdof else np.zeros((len(dofs) * n, len(order)))
     for j, lk in enumerate(order):
-        dk = fit.value(f'{desc.links[lk].name}.dk')
-        g = dk * np.sign(prob.delta[:, lk]) * (prob.abs_delta[:, lk] > knots[lk])
+        link = desc.links[lk]
+        (g,) = link.type.knot_derivatives(prob.delta[:, lk], prob.abs_delta[:, lk],
+                                          knot_tuple(knots[lk]),
+                                          link_theta(fit, link, link.type))
         for b, i in enumerate(dofs):
             sign = prob.B[lk, i]
             if sign != 0:
@@ -63,7 +68,7 @@ class _Group:
                       None if self.rhs is None else self.rhs[:, ::step])
 
     def mse(self, prob, fit) -> float:
-        """Eq. (26) over the group's equations (the references of :func:`_mse_from_ss`)."""
+        """Eq. (26) over the group's equations (the references of :func:`mse_from_ss`)."""
         ref = 0.0
         for i in self.dofs:
             if prob._forced[i]:
@@ -82,8 +87,9 @@ def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int
     order = sorted(design.knotted)
     knots = dict(knots)
     xd = prob.xd.tolist()
-    lo = {lk: 1e-9 * xd[lk] for lk in order}
-    hi = {lk: (1 - 1e-9) * xd[lk] for lk in order}
+    bounds = {lk: prob.desc.links[lk].type.knot_bounds(xd[lk])[0] for lk in order}
+    lo = {lk: b[0] for lk, b in bounds.items()}
+    hi = {lk: b[1] for lk, b in bounds.items()}
     # Two design buffers take turns: the current fit's and the trials'.
     bufs = [design.buffer(), design.buffer()]
     scratch = design.buffer()
@@ -152,13 +158,8 @@ def knot_profile(prob: Problem, knots: dict, lk: int, candidates, group=None) ->
     group = group or _Group(range(prob.desc.n_dofs), range(len(prob.desc.links)))
     fixed = group.design(prob, set(knots) - {lk})
     Ab = fixed.buffer()
-    fixed_fit_knots = {j: x for j, x in knots.items() if j != lk}
-    for j, col, rows in fixed._clip:
-        xs = fixed_fit_knots[j]
-        cl = np.clip(prob.delta[:, j], -xs, xs)
-        for r, sign in rows:
-            Ab[r, col] = sign * cl
-    # the link's own clip column is added below; its k column is there already (k2)
+    fixed._fill({j: x for j, x in knots.items() if j != lk}, Ab)
+    # the link's own knot column is added below; its k column is there already (k2)
     A, b = Ab[:, :-1], Ab[:, -1]
     scale = np.sqrt(np.add.reduce(A * A, axis=0))
     scale[scale == 0] = 1.0
@@ -166,7 +167,7 @@ def knot_profile(prob: Problem, knots: dict, lk: int, candidates, group=None) ->
     r = b - Q @ (Q.T @ b)
     cand = np.asarray(candidates, dtype=float)
     n = prob.n
-    C1 = np.clip(prob.delta[:, lk][:, None], -cand, cand)           # (n, G)
+    C1 = prob.desc.links[lk].type.profile_columns(prob.delta[:, lk], cand)     # (n, G)
     C = np.zeros((len(group.dofs) * n, cand.shape[0]))
     for b, i in enumerate(group.dofs):
         sign = prob.B[lk, i]
@@ -215,25 +216,26 @@ def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 160,
 
 def _support(prob: Problem, lk: int, xs: float) -> tuple[int, int]:
     """Samples beyond and inside the knot ``xs`` of link ``lk``."""
-    beyond = int(np.count_nonzero(prob.abs_delta[:, lk] > xs))
-    return beyond, prob.n - beyond
+    return prob.desc.links[lk].type.knot_support(prob.abs_delta[:, lk], knot_tuple(xs))
 
 
-def _knot_significant(fit, lk_name: str, rtol: float, z: float):
+def _knot_significant(fit, link, rtol: float, z: float):
     """Does a link's knot explain the data beyond a linear spring? ``(bool, t)``.
 
-    Wald test of ``dk = k1 - k2 = 0`` (no kink: a linear spring) from the fit's covariance,
-    ``|dk| > z se(dk)``; and ``|dk| > rtol max(|k1|, |k2|)`` (noise-free linear data, where
-    ``dk`` and its standard error are both rounding noise).
+    Wald test of the spring type's knot change (:meth:`~pwl_identifier.springs.SpringType.
+    knot_change`; PWL: ``dk = k1 - k2 = 0``, no kink: a linear spring) from the fit's
+    covariance, ``|dk| > z se(dk)``; and ``|dk| > rtol scale`` (PWL: ``max(|k1|, |k2|)``;
+    noise-free linear data, where ``dk`` and its standard error are both rounding noise).
     """
-    j = fit.index[f'{lk_name}.dk']
+    theta = link_theta(fit, link, link.type)
+    jt, scale = link.type.knot_change(theta)
+    j = fit.index[f'{link.name}.{link.type.exact_terms()[jt]}']
     N, p = fit.A.shape
     s2 = fit.rss / max(N - p - 1, 1)
     dk = float(fit.beta[j])
-    k2 = float(fit.beta[fit.index[f'{lk_name}.k2']])
     se = math.sqrt(max(float(fit.cov_unit[j, j]) * s2, 0.0))
     t = abs(dk) / se if se > 0 else math.inf
-    return bool(t > z and abs(dk) > rtol * max(abs(k2 + dk), abs(k2))), t
+    return bool(t > z and abs(dk) > rtol * scale), t
 
 
 def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
@@ -277,20 +279,20 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     -------
     PolishResult
     """
-    from .dpe import _mse_from_ss, _pwl_residual_ss, _sequential_order
     desc = prob.desc
     closed = {}
     quiet = set()           # the series shows no nonlinearity (a3 insignificant)
     for lk, link in enumerate(desc.links):
         est = start.links[link.name]
-        if est.extraction is not None and est.extraction.ok:
-            closed[lk] = float(est.extraction.xs)
+        seed = link.type.closed_form_knots(est)
+        if seed is not None:
+            closed[lk] = seed[0] if len(seed) == 1 else seed
         elif est.status is LinkStatus.A3_INSIGNIFICANT:
             quiet.add(lk)
     hints = {}
     for lk, link in enumerate(desc.links):
         x = (hint or {}).get(link.name)
-        if link.is_pwl and x is not None and 0 < x < prob.xd[lk]:
+        if link.type.n_knots and x is not None and 0 < x < prob.xd[lk]:
             hints[lk] = float(x)
     opts = dict(max_iter=max_iter, xtol=xtol, min_beyond=min_beyond, search=search,
                 rtol=rtol, z=z, quiet=quiet, hints=hints)
@@ -311,7 +313,7 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     else:
         parts = []
         known = {}
-        for i, unknown in _sequential_order(desc):
+        for i, unknown in sequential_order(desc):
             rhs = prob.u[:, i].copy()
             for lk, f in known.items():
                 if prob.B[lk, i] != 0:
@@ -328,14 +330,7 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
             its += it
             converged = converged and conv
             for lk in unknown:
-                name = desc.links[lk].name
-                force = fit.value(f'{name}.c') * prob.ddelta[:, lk]
-                if lk in kn:
-                    force = force + fit.value(f'{name}.k2') * prob.delta[:, lk] \
-                        + fit.value(f'{name}.dk') * np.clip(prob.delta[:, lk], -kn[lk], kn[lk])
-                else:
-                    force = force + fit.value(f'{name}.k') * prob.delta[:, lk]
-                known[lk] = force
+                known[lk] = link_force(prob, lk, fit, kn)
     for group, gfit, kn in parts:
         params.update(exact_parameters(prob, gfit, kn))
         se, cond = _std_errors(prob, gfit, kn, sorted(kn))
@@ -344,21 +339,12 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     # order of to_dict(): masses, then per link
     keys = [f'{d}.m' for d in desc.dofs]
     for lk, link in enumerate(desc.links):
-        keys += [f'{link.name}.c'] + ([f'{link.name}.{k}' for k in ('k1', 'k2', 'xs')]
-                                      if lk in knots else [f'{link.name}.k'])
+        keys += link_spring(link, lk in knots).names(link.name)
     params = {k: params[k] for k in keys}
     std = {k: std[k] for k in keys}
     masses = [params[f'{d}.m'] for d in desc.dofs]
-    link_params = []
-    for lk, link in enumerate(desc.links):
-        nm = link.name
-        if lk in knots:
-            link_params.append((params[f'{nm}.c'], params[f'{nm}.k1'], params[f'{nm}.k2'],
-                                knots[lk]))
-        else:
-            link_params.append((params[f'{nm}.c'], params[f'{nm}.k'], params[f'{nm}.k'], None))
-    ss = _pwl_residual_ss(prob, masses, link_params)
-    mse, _ = _mse_from_ss(prob, ss, masses, by_dof=False)
+    ss = residual_ss(prob, masses, link_models(desc, params))
+    mse, _ = mse_from_ss(prob, ss, masses, by_dof=False)
     support = {desc.links[lk].name: _support(prob, lk, knots[lk]) for lk in sorted(knots)}
     n_unknowns = sum(g.A.shape[1] + len(k) for _, g, k in parts)
     return PolishResult(params, std, its, converged, mse,
@@ -376,7 +362,7 @@ def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond,
     """Seed, refine, check one group's knots; ``(fit, knots, dropped, seeded, iterations,
     converged)`` (``dropped``: {link index: why})."""
     desc = prob.desc
-    pwl = [lk for lk in group.links if desc.links[lk].is_pwl]
+    pwl = [lk for lk in group.links if desc.links[lk].type.n_knots]
     seeds = dict(seeds)
     seeded = {lk: 'closed_form' for lk in seeds}
     if search:
@@ -443,7 +429,7 @@ def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond,
             elif inside < min_n:
                 bad = (lk, f'knot not identified: {inside} sample(s) inside the refined knot')
             else:
-                sig, t = _knot_significant(fit, desc.links[lk].name, rtol, z)
+                sig, t = _knot_significant(fit, desc.links[lk], rtol, z)
                 if not sig:
                     bad = (lk, f'knot not significant: k1 - k2 is {t:.3g} standard errors '
                                f'from zero')
@@ -518,27 +504,34 @@ def _std_errors(prob, fit, knots, order):
         cov[np.diag_indices(p)] += floor * floor
     except IdentificationError:
         cov = np.full((p, p), np.nan)
-    idx = dict(fit.index)
-    for j, lk in enumerate(order):
-        idx[f'{desc.links[lk].name}.xs'] = fit.A.shape[1] + j
-    var = np.diag(cov)
+    return _physical_std_errors(desc, fit, knots, order, cov), cond
 
-    def se(name):
-        v = var[idx[name]]
+
+def _physical_std_errors(desc, fit, knots, order, cov):
+    """Standard errors (``to_dict`` keys) from the covariance ``cov`` of ``[theta, knots]``
+    (the knots of the links ``order`` last), by the delta method of every spring type's
+    :meth:`~pwl_identifier.springs.SpringType.exact_jacobian`."""
+    def se(v):
         return float(math.sqrt(v)) if v >= 0 else math.nan
 
+    knot_col = {lk: fit.A.shape[1] + j for j, lk in enumerate(order)}
     dofs = fit.dofs or tuple(range(desc.n_dofs))
     links = fit.links or tuple(range(len(desc.links)))
-    out = {f'{desc.dofs[i]}.m': se(f'{desc.dofs[i]}.m') for i in dofs}
+    out = {}
+    for i in dofs:
+        j = fit.index[f'{desc.dofs[i]}.m']
+        out[f'{desc.dofs[i]}.m'] = se(cov[j, j])
     for lk in links:
         link = desc.links[lk]
-        out[f'{link.name}.c'] = se(f'{link.name}.c')
-        if lk in knots:
-            i2, idk = idx[f'{link.name}.k2'], idx[f'{link.name}.dk']
-            v1 = cov[i2, i2] + cov[idk, idk] + 2 * cov[i2, idk]
-            out[f'{link.name}.k1'] = float(math.sqrt(v1)) if v1 >= 0 else math.nan
-            out[f'{link.name}.k2'] = se(f'{link.name}.k2')
-            out[f'{link.name}.xs'] = se(f'{link.name}.xs')
-        else:
-            out[f'{link.name}.k'] = se(f'{link.name}.k')
-    return out, cond
+        spring = link_spring(link, lk in knots)
+        j = fit.index[f'{link.name}.c']
+        out[f'{link.name}.c'] = se(cov[j, j])
+        idx = [fit.index[f'{link.name}.{t}'] for t in spring.exact_terms()]
+        kn = knot_tuple(knots[lk]) if lk in knots else ()
+        if kn:
+            idx.append(knot_col[lk])
+        for name, grad in spring.exact_jacobian(link_theta(fit, link, spring), kn).items():
+            nz = [(i, g) for i, g in zip(idx, grad) if g != 0]
+            v = sum(ga * gb * cov[ia, ib] for ia, ga in nz for ib, gb in nz)
+            out[f'{link.name}.{name}'] = se(v)
+    return out

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ['pwl_force', 'normalize', 'denormalize']
+__all__ = ['pwl_force', 'clip_knot', 'normalize', 'denormalize']
 
 
 def pwl_force(x, k1, k2, xs):
@@ -31,8 +31,19 @@ def pwl_force(x, k1, k2, xs):
         Force, N, broadcast over the inputs.
     """
     x = np.asarray(x, dtype=float)
-    xs = np.asarray(xs, dtype=float)
-    return k2 * x + (k1 - k2) * np.minimum(np.maximum(x, -xs), xs)
+    return k2 * x + (k1 - k2) * clip_knot(x, xs)
+
+
+def clip_knot(x, xs, out=None):
+    """``clip(x, -xs, xs)``, the knot term of Eq. (1) (the one place it is written).
+
+    ``x`` and ``xs`` broadcast (arrays or floats); ``out`` receives the result when given.
+    """
+    xs = np.asarray(xs, dtype=float) if not isinstance(xs, float) else xs
+    if out is None:
+        return np.minimum(np.maximum(x, -xs), xs)
+    np.maximum(x, -xs, out=out)
+    return np.minimum(out, xs, out=out)
 
 
 def normalize(k1, k2, xs, xd):

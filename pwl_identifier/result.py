@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .extraction import LinkStatus, PwlExtraction
+from .springs import spring_type
 from .system import SystemDescription
 
 __all__ = ['LinkEstimate', 'IdentificationResult', 'PolishResult']
@@ -34,6 +35,10 @@ class LinkEstimate:
     fitness : float
         FI of Eq. (15) between the identified series and the extracted PWL function (NaN when
         not identified).
+    values, value_std_errors : dict
+        Physical parameters (short keys) and their standard errors, for spring types that
+        report them this way (the built-in types derive them from the fields above; see
+        :meth:`pwl_identifier.springs.SpringType.values`).
     """
 
     name: str
@@ -50,6 +55,8 @@ class LinkEstimate:
     k: float = math.nan
     k_se: float = math.nan
     fitness: float = math.nan
+    values: dict = field(default_factory=dict)
+    value_std_errors: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.extraction is not None and math.isnan(self.k):
@@ -60,23 +67,17 @@ class LinkEstimate:
         return LinkStatus.LINEAR if self.extraction is None else self.extraction.status
 
     def parameters(self) -> dict[str, float]:
-        """``<link>.c`` plus ``<link>.k1/.k2/.xs`` (knot identified) or ``<link>.k``."""
+        """``<link>.c`` plus the parameters its spring type reports (a PWL link:
+        ``<link>.k1/.k2/.xs`` when its knot is identified, else ``<link>.k``)."""
         p = {f'{self.name}.c': self.c}
-        if self.extraction is not None and self.extraction.ok:
-            ex = self.extraction
-            p.update({f'{self.name}.k1': ex.k1, f'{self.name}.k2': ex.k2,
-                      f'{self.name}.xs': ex.xs})
-        else:
-            p[f'{self.name}.k'] = self.k
+        p.update({f'{self.name}.{k}': v
+                  for k, v in spring_type(self.spring).values(self).items()})
         return p
 
     def std_errors(self) -> dict[str, float]:
         p = {f'{self.name}.c': self.c_se}
-        if self.extraction is not None and self.extraction.ok:
-            p.update({f'{self.name}.k1': self.k1_se, f'{self.name}.k2': self.k2_se,
-                      f'{self.name}.xs': self.xs_se})
-        else:
-            p[f'{self.name}.k'] = self.k_se
+        p.update({f'{self.name}.{k}': v
+                  for k, v in spring_type(self.spring).std_errors(self).items()})
         return p
 
 

@@ -72,7 +72,7 @@ def number_of_unknowns(desc: SystemDescription, order: int) -> int:
     """Unknowns of the DPE least squares (Eqs. 22-24): masses, dampers, spring coefficients."""
     n = desc.n_dofs
     for link in desc.links:
-        n += 1 + ((order + 1) // 2 if link.is_pwl else 1)
+        n += 1 + len(link.type.dpe_terms(order))
     return n
 
 

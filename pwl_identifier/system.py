@@ -2,9 +2,11 @@
 
 A system is a set of degrees of freedom (DOFs, each a point mass moving along one axis) and a
 set of links. Every link joins two DOFs, or a DOF and the ground, with a spring and a linear
-viscous damper in parallel (Eq. 22 of Cao et al.). A spring is either symmetric piecewise linear
-(Eq. 1: primary stiffness ``k1`` inside ``|delta| <= xs``, secondary stiffness ``k2`` outside) or
-linear (stiffness ``k``). External forces act, and are measured, at the ``forced`` DOFs.
+viscous damper in parallel (Eq. 22 of Cao et al.). The spring is one of the registered spring
+types (:mod:`pwl_identifier.springs`): by default symmetric piecewise linear (``pwl``, Eq. 1:
+primary stiffness ``k1`` inside ``|delta| <= xs``, secondary stiffness ``k2`` outside), or
+linear (``linear``, stiffness ``k``). External forces act, and are measured, at the ``forced``
+DOFs.
 
 The description is kept in a ROS 2 parameters YAML file, so that the nodes read the very same
 file with ``--ros-args --params-file``::
@@ -23,8 +25,9 @@ Sign convention: a link ``between: [a, b]`` has the relative displacement
 with a plus sign and on ``b`` with a minus sign in ``m_i * a_i + sum(...) = u_i``. This is
 Eq. (27): ``f(x1)`` between ground and x1, ``g(x2 - x1)`` between x1 and x2.
 
-True values (``<dof>.m``, ``<link>.c``, ``<link>.k1``, ``<link>.k2``, ``<link>.xs``,
-``<link>.k``) may sit in the same file; the simulator uses them, the identifier ignores them.
+True values (``<dof>.m``, ``<link>.c`` and the parameters of the link's spring type, e.g.
+``<link>.k1``, ``<link>.k2``, ``<link>.xs`` or ``<link>.k``) may sit in the
+same file; the simulator uses them, the identifier ignores them.
 Units are SI: kg, N s/m, N/m, m.
 """
 from __future__ import annotations
@@ -37,16 +40,15 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .springs import DEFAULT_KIND, SpringType, spring_kinds, spring_type
+
 __all__ = [
-    'GROUND', 'SPRING_KINDS', 'DescriptionError', 'Link', 'SystemDescription',
+    'GROUND', 'DescriptionError', 'Link', 'SystemDescription',
     'load_description', 'load_parameters_file', 'flatten_parameters',
 ]
 
 #: The name of the fixed reference a link may attach to.
 GROUND = 'ground'
-#: Spring kinds a link may have.
-SPRING_KINDS = ('pwl', 'linear')
-
 _RESERVED = {GROUND, 'dofs', 'links', 'forced'}
 
 
@@ -64,8 +66,9 @@ class Link:
         Link name, the prefix of its parameter names (``<name>.c``, ``<name>.k1`` ...).
     between : tuple of str
         ``(a, b)``; the relative displacement is ``x_b - x_a`` with ``x_ground = 0``.
-    spring : {'pwl', 'linear'}
-        Symmetric piecewise-linear (Eq. 1) or linear spring.
+    spring : str
+        Kind of spring, a registered spring type (:func:`pwl_identifier.springs.spring_kinds`:
+        ``'pwl'``, symmetric piecewise linear, Eq. 1; ``'linear'`` ...).
     """
 
     name: str
@@ -73,14 +76,13 @@ class Link:
     spring: str
 
     @property
-    def is_pwl(self) -> bool:
-        return self.spring == 'pwl'
+    def type(self) -> SpringType:
+        """The link's spring type (:mod:`pwl_identifier.springs`)."""
+        return spring_type(self.spring)
 
     def parameter_names(self) -> list[str]:
         """Physical parameter names of this link, in the project's fixed order."""
-        if self.is_pwl:
-            return [f'{self.name}.c', f'{self.name}.k1', f'{self.name}.k2', f'{self.name}.xs']
-        return [f'{self.name}.c', f'{self.name}.k']
+        return self.type.names(self.name)
 
 
 @dataclass(frozen=True)
@@ -153,9 +155,9 @@ class SystemDescription:
                         f"'{link.name}.between': unknown DOF {end!r} (DOFs: {list(self.dofs)})")
             if link.between[0] == link.between[1]:
                 raise DescriptionError(f"'{link.name}.between': both ends are {link.between[0]!r}")
-            if link.spring not in SPRING_KINDS:
+            if link.spring not in spring_kinds():
                 raise DescriptionError(
-                    f"'{link.name}.spring' must be one of {SPRING_KINDS}, got {link.spring!r}")
+                    f"'{link.name}.spring' must be one of {spring_kinds()}, got {link.spring!r}")
         for d in self.dofs:
             if not any(d in link.between for link in self.links):
                 raise DescriptionError(f"DOF {d!r} has no link ('links' must attach every DOF)")
@@ -164,18 +166,26 @@ class SystemDescription:
                 raise DescriptionError(f"'forced': unknown DOF {d!r} (DOFs: {list(self.dofs)})")
         if len(set(self.forced)) != len(self.forced):
             raise DescriptionError("'forced' lists a DOF twice")
+        self._validate_truth()
+
+    def _validate_truth(self):
+        names = set(self.parameter_names())
+        types = {link.name: link.type for link in self.links}
         for key, value in self.truth.items():
-            if key not in self.parameter_names():
+            if key not in names:
                 raise DescriptionError(f"true value {key!r} names no parameter of this system")
             if not isinstance(value, (int, float)) or isinstance(value, bool) \
                     or not math.isfinite(value):
                 raise DescriptionError(f"'{key}' must be a finite number, got {value!r}")
-            if key.endswith('.m') and value <= 0:
-                raise DescriptionError(f"'{key}' must be positive, got {value!r}")
-            if key.endswith(('.c', '.k1', '.k2', '.k')) and value < 0:
-                raise DescriptionError(f"'{key}' must not be negative, got {value!r}")
-            if key.endswith('.xs') and value <= 0:
-                raise DescriptionError(f"'{key}' must be positive, got {value!r}")
+            owner, short = key.split('.', 1)
+            if short == 'm':
+                why = None if value > 0 else 'must be positive'
+            elif short == 'c':
+                why = None if value >= 0 else 'must not be negative'
+            else:
+                why = types[owner].check_value(short, value)
+            if why:
+                raise DescriptionError(f"'{key}' {why}, got {value!r}")
 
     # ------------------------------------------------------------------ queries
     @property
@@ -245,7 +255,7 @@ class SystemDescription:
             if between_key not in flat:
                 raise DescriptionError(f'missing key {between_key!r}')
             between = _string_list(flat, between_key)
-            spring = flat.get(spring_key, 'pwl')
+            spring = flat.get(spring_key, DEFAULT_KIND)
             if not isinstance(spring, str):
                 raise DescriptionError(f"{spring_key!r} must be a string, got {spring!r}")
             links.append(Link(name, tuple(between), spring))
@@ -254,18 +264,7 @@ class SystemDescription:
             if isinstance(d, str) and f'{d}.m' in flat:
                 truth[f'{d}.m'] = flat[f'{d}.m']
         for link in links:
-            keys = ('c', 'k1', 'k2', 'xs') if link.spring == 'pwl' else ('c', 'k')
-            for k in keys:
-                if f'{link.name}.{k}' in flat:
-                    truth[f'{link.name}.{k}'] = flat[f'{link.name}.{k}']
-            if link.spring == 'pwl' and f'{link.name}.k' in flat:
-                raise DescriptionError(
-                    f"'{link.name}.k' given for a pwl link (use k1, k2, xs or spring: linear)")
-            if link.spring == 'linear':
-                for k in ('k1', 'k2', 'xs'):
-                    if f'{link.name}.{k}' in flat:
-                        raise DescriptionError(
-                            f"'{link.name}.{k}' given for a linear link (use k or spring: pwl)")
+            truth.update(_link_truth(flat, link))
         for key, value in truth.items():
             if isinstance(value, int) and not isinstance(value, bool):
                 truth[key] = float(value)
@@ -281,6 +280,22 @@ class SystemDescription:
         if with_truth:
             out.update(self.truth)
         return out
+
+
+def _link_truth(flat: Mapping[str, Any], link: Link) -> dict:
+    """The true values of ``link`` in ``flat``; a parameter of another spring type is an
+    error that names the type it belongs to."""
+    if link.spring not in spring_kinds():
+        return {}                      # _validate names the kind
+    own = ('c',) + link.type.parameters
+    out = {f'{link.name}.{k}': flat[f'{link.name}.{k}'] for k in own if f'{link.name}.{k}' in flat}
+    for kind in spring_kinds():
+        for k in spring_type(kind).parameters:
+            if k not in own and f'{link.name}.{k}' in flat:
+                raise DescriptionError(
+                    f"'{link.name}.{k}' given for a {link.spring} link (use "
+                    f"{', '.join(own[1:])} or spring: {kind})")
+    return out
 
 
 def _string_list(flat: Mapping[str, Any], key: str) -> list[str]:

@@ -5,8 +5,10 @@ fixed step ``h = 1 / (rate_hz * substeps)``. The external force is given on the 
 spacing ``h/2`` (``2 * substeps + 1`` values per sample interval, the first being the force at
 the sample), so that every stage uses a defined force value.
 
-Knots (default ``locate_knots=True``): inside one *branch region* (every PWL link on one branch
-of Eq. 1: ``delta < -xs``, ``|delta| <= xs`` or ``delta > xs``) the right-hand side is a smooth
+Knots (default ``locate_knots=True``): inside one *branch region* (every link with knots on one
+piece of its force, between two of its breakpoints: its spring type's
+:meth:`~pwl_identifier.springs.SpringType.pieces`; a PWL link of Eq. 1 has three,
+``delta < -xs``, ``|delta| <= xs`` and ``delta > xs``) the right-hand side is a smooth
 (affine) field, and RK4 is applied to that field. A substep in which the motion crosses a knot is
 split there: the crossing time is found on the cubic Hermite interpolant of the substep (an error
 ``e`` in it costs only ``O(e^2)``, the two branches' fields agreeing on the knot), RK4 steps to
@@ -65,6 +67,7 @@ time (the previous scheme, about 0.1 ms per crossing: 40-63x; 3.6-3.9x slower si
 from __future__ import annotations
 
 import math
+from bisect import bisect_left, bisect_right
 from collections import OrderedDict
 
 import numpy as np
@@ -177,10 +180,12 @@ class RK4Integrator:
         # ... and the composite check uses the Hermite cubics' control values (see _hull_rows)
         self._hull = self._direct and self.locate_knots
         self._composite_after = math.ceil(_COMPOSITE_AFTER_PER_DOF2 * n * n)
-        self._pwl_idx = np.flatnonzero(model.pwl)
+        # the links with breakpoints (knots), their breakpoints and pieces
+        self._pwl_idx = np.array([j for j, b in enumerate(model.breaks) if b], dtype=int)
         self._Bp = model.B[self._pwl_idx]
-        self._xs_p = model.xs[self._pwl_idx]
-        self._xs_list = self._xs_p.tolist()
+        self._breaks = [model.breaks[j] for j in self._pwl_idx.tolist()]
+        self._kr0 = np.array([s[0] for s in model.slopes])
+        self._br0 = np.array([o[0] for o in model.offsets])
         Lp = self._pwl_idx.size
         # the PWL links' deltas and their rates from a state: [Bp x; Bp v]
         self._P2 = np.zeros((2 * Lp, 2 * n))
@@ -188,8 +193,7 @@ class RK4Integrator:
         self._P2[Lp:, n:] = self._Bp
         self._minv = 1.0 / model.m
         self._B, self._nB = model.B, -model.B
-        self._k2, self._dk, self._c = model.k2, model.k1 - model.k2, model.c
-        self._xs, self._nxs = model.xs, -model.xs
+        self._c = model.c
         self._forced = model.forced
         # affine pieces shared by every region
         self._C_mat = model.B.T @ (model.c[:, None] * model.B)
@@ -229,13 +233,14 @@ class RK4Integrator:
 
     # ------------------------------------------------------------------ regions
     def region_of(self, x) -> np.ndarray:
-        """Branch of every PWL link at displacement ``x``: -1, 0 (``|delta| <= xs``) or +1."""
-        d = self._Bp @ x
-        return ((d > self._xs_p).astype(np.int8) - (d < -self._xs_p).astype(np.int8))
+        """Piece of every link with knots at displacement ``x`` (index between its
+        breakpoints; PWL: 0 below ``-xs``, 1 for ``|delta| <= xs``, 2 above ``xs``)."""
+        return np.array(self._region_key(x), dtype=np.int8)
 
     def _region_key(self, x) -> tuple:
-        return tuple(1 if d > s else (-1 if d < -s else 0)
-                     for d, s in zip((self._Bp @ x).tolist(), self._xs_list))
+        # on a breakpoint: the piece nearer to zero (PWL: |delta| <= xs is inside)
+        return tuple(bisect_left(b, d) if d > 0 else bisect_right(b, d)
+                     for d, b in zip((self._Bp @ x).tolist(), self._breaks))
 
     def _region_maps(self, key: tuple) -> _RegionMaps:
         maps = self._maps.get(key)
@@ -319,14 +324,12 @@ class RK4Integrator:
         """The region's field ``y' = A y + g + G u`` (A, g)."""
         mdl, n = self.model, self.n
         N = 2 * n
-        r = np.array(key, dtype=np.int8)
-        # spring of every link in this region: f = kr * delta + br
-        kr = mdl.k1.copy()
-        br = np.zeros(mdl.n_links)
-        out = r != 0
-        idx = self._pwl_idx[out]
-        kr[idx] = mdl.k2[idx]
-        br[idx] = r[out] * (mdl.k1 - mdl.k2)[idx] * mdl.xs[idx]
+        # spring of every link in this region: f = kr * delta + br (its piece's)
+        kr = self._kr0.copy()
+        br = self._br0.copy()
+        for lk, r in zip(self._pwl_idx.tolist(), key):
+            kr[lk] = mdl.slopes[lk][r]
+            br[lk] = mdl.offsets[lk][r]
         K = mdl.B.T @ (kr[:, None] * mdl.B)
         A = np.zeros((N, N))
         A[:n, n:] = np.eye(n)
@@ -337,21 +340,22 @@ class RK4Integrator:
         return A, g
 
     def _bounds_of(self, key):
-        """The region's bounds: link, sign, limit and the branch a crossing leads to (lists;
-        ``sign * delta <= limit`` inside)."""
+        """The region's bounds: link, sign, limit and the piece a crossing leads to (lists;
+        ``sign * delta <= limit`` inside): the breakpoint above the link's piece first, then
+        the one below."""
         sel_rows, sel_sign, bounds, flip_to = [], [], [], []
         for j, reg in enumerate(key):
-            xs = self._xs_list[j]
-            if reg == 0:
-                sel_rows += [j, j]
-                sel_sign += [1.0, -1.0]
-                bounds += [xs, xs]
-                flip_to += [1, -1]
-            else:
+            breaks = self._breaks[j]
+            if reg < len(breaks):
                 sel_rows.append(j)
-                sel_sign.append(-float(reg))
-                bounds.append(-xs)
-                flip_to.append(0)
+                sel_sign.append(1.0)
+                bounds.append(breaks[reg])
+                flip_to.append(reg + 1)
+            if reg > 0:
+                sel_rows.append(j)
+                sel_sign.append(-1.0)
+                bounds.append(-breaks[reg - 1])
+                flip_to.append(reg - 1)
         return sel_rows, sel_sign, bounds, flip_to
 
     def _build(self, key: tuple) -> _RegionMaps:
@@ -504,8 +508,7 @@ class RK4Integrator:
     # ------------------------------------------------------------------ explicit step
     def _accel(self, x, v, u):
         d = self._B @ x
-        f = self._k2 * d + self._dk * np.minimum(np.maximum(d, self._nxs), self._xs) \
-            + self._c * (self._B @ v)
+        f = self.model.spring_force(d) + self._c * (self._B @ v)
         a = f @ self._nB
         if self.nf:
             a[self._forced] += u

@@ -5,11 +5,12 @@ DOF, zero at unforced DOFs), with the signed incidence matrix ``B`` (links x DOF
 :meth:`pwl_identifier.system.SystemDescription.incidence`::
 
     delta = B @ x,   delta_dot = B @ v                      (link relative motion, m, m/s)
-    f_link = f_spring(delta) + c * delta_dot                (N; f_spring from Eq. 1 or k * delta)
+    f_link = f_spring(delta) + c * delta_dot                (N; f_spring of the link's type)
     M a = u - B.T @ f_link                                  (Eq. 22 / Eq. 27 of Cao et al.)
 
-A linear link of stiffness ``k`` is stored as a PWL link with ``k1 = k2 = k`` (and ``xs = 0``),
-for which Eq. (1) reduces to ``k * delta``.
+Every spring is asked of its type (:mod:`pwl_identifier.springs`): its force ``f(delta)`` (Eq. 1
+for a PWL spring) and its pieces, the force as a piecewise-affine function (breakpoints, and a
+slope and an offset per piece), from which the integrator builds its branch regions.
 """
 from __future__ import annotations
 
@@ -17,7 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pwl_identifier.pwl import pwl_force
 from pwl_identifier.system import SystemDescription
 
 __all__ = ['Model', 'potential_energy']
@@ -33,23 +33,27 @@ class Model:
         Masses, kg.
     B : ndarray, shape (L, n)
         Signed incidence matrix (``delta = B @ x``).
-    c, k1, k2, xs : ndarray, shape (L,)
-        Damping (N s/m), primary / secondary stiffness (N/m) and knot (m) of each link
-        (linear links: ``k1 = k2 = k``, ``xs = 0``).
-    pwl : ndarray of bool, shape (L,)
-        Which links are piecewise linear (the others are linear).
+    c : ndarray, shape (L,)
+        Damping of each link, N s/m.
     forced : ndarray of int, shape (n_forced,)
         DOF index of each forced DOF, in ``desc.forced`` order.
+    breaks, slopes, offsets : tuple of tuples, one per link
+        Each link's force as a piecewise-affine function (its spring type's
+        :meth:`~pwl_identifier.springs.SpringType.pieces`): ascending breakpoints (m), and
+        ``f = slopes[j] delta + offsets[j]`` on piece ``j`` (N/m, N).
+    groups : tuple
+        ``(spring type, link indices, parameters)`` per spring type: the force of its links,
+        vectorised (parameters as arrays over the links).
     """
 
     m: np.ndarray
     B: np.ndarray
     c: np.ndarray
-    k1: np.ndarray
-    k2: np.ndarray
-    xs: np.ndarray
-    pwl: np.ndarray
     forced: np.ndarray
+    breaks: tuple
+    slopes: tuple
+    offsets: tuple
+    groups: tuple
 
     @classmethod
     def from_description(cls, desc: SystemDescription) -> 'Model':
@@ -62,21 +66,20 @@ class Model:
         """
         truth = desc.require_truth('the simulator')
         m = np.array([truth[f'{d}.m'] for d in desc.dofs], dtype=float)
-        c, k1, k2, xs, pwl = [], [], [], [], []
-        for link in desc.links:
-            c.append(truth[f'{link.name}.c'])
-            if link.is_pwl:
-                k1.append(truth[f'{link.name}.k1'])
-                k2.append(truth[f'{link.name}.k2'])
-                xs.append(truth[f'{link.name}.xs'])
-            else:
-                k1.append(truth[f'{link.name}.k'])
-                k2.append(truth[f'{link.name}.k'])
-                xs.append(0.0)
-            pwl.append(link.is_pwl)
+        c = np.array([truth[f'{link.name}.c'] for link in desc.links], dtype=float)
+        params = [{k: float(truth[f'{link.name}.{k}']) for k in link.type.parameters}
+                  for link in desc.links]
+        pieces = [tuple(tuple(float(v) for v in part) for part in link.type.pieces(p))
+                  for link, p in zip(desc.links, params)]
+        groups = []
+        for kind in dict.fromkeys(link.spring for link in desc.links):
+            idx = [j for j, link in enumerate(desc.links) if link.spring == kind]
+            spring = desc.links[idx[0]].type
+            values = {k: np.array([params[j][k] for j in idx]) for k in spring.parameters}
+            groups.append((spring, np.array(idx), values))
         forced = np.array([desc.dof_index(d) for d in desc.forced], dtype=int)
-        return cls(m, desc.incidence(), np.array(c, float), np.array(k1, float),
-                   np.array(k2, float), np.array(xs, float), np.array(pwl, bool), forced)
+        return cls(m, desc.incidence(), c, forced, tuple(p[0] for p in pieces),
+                   tuple(p[1] for p in pieces), tuple(p[2] for p in pieces), tuple(groups))
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -94,7 +97,14 @@ class Model:
     # ------------------------------------------------------------------ forces
     def spring_force(self, delta):
         """Spring force of every link, N, for relative displacements ``delta`` (..., L)."""
-        return pwl_force(delta, self.k1, self.k2, self.xs)
+        delta = np.asarray(delta, float)
+        if len(self.groups) == 1:
+            spring, _, values = self.groups[0]
+            return spring.force(delta, values)
+        out = np.empty(delta.shape)
+        for spring, idx, values in self.groups:
+            out[..., idx] = spring.force(delta[..., idx], values)
+        return out
 
     def link_force(self, x, v):
         """Spring plus damper force of every link, N, shape (..., L)."""
@@ -126,16 +136,23 @@ class Model:
         x = np.asarray(x, float)
         v = np.asarray(v, float)
         kinetic = 0.5 * np.sum(self.m * v * v, axis=-1)
-        return kinetic + np.sum(potential_energy(x @ self.B.T, self.k1, self.k2, self.xs), axis=-1)
+        delta = x @ self.B.T
+        potential = np.zeros(delta.shape[:-1])
+        for spring, idx, values in self.groups:
+            for j, lk in enumerate(idx.tolist()):
+                p = {k: float(v[j]) for k, v in values.items()}
+                potential = potential + spring.energy(delta[..., lk], p)
+        return kinetic + potential
 
     # ------------------------------------------------------------------ frequencies
     def max_natural_frequency(self) -> float:
         """Highest undamped natural frequency over all spring branches, rad/s.
 
         The stiffness matrix ``B.T diag(k) B`` grows with every ``k``, so the largest eigenvalue of
-        ``M^-1 K`` over all branch combinations is the one with ``k = max(k1, k2)`` per link.
+        ``M^-1 K`` over all branch combinations is the one with the largest slope of every
+        link's force (PWL: ``max(k1, k2)``).
         """
-        k = np.maximum(self.k1, self.k2)
+        k = np.array([max(s) for s in self.slopes])
         K = self.B.T @ (k[:, None] * self.B)
         s = 1.0 / np.sqrt(self.m)
         lam = np.linalg.eigvalsh(s[:, None] * K * s[None, :])
@@ -143,13 +160,7 @@ class Model:
 
 
 def potential_energy(delta, k1, k2, xs):
-    """Potential energy of a symmetric PWL spring (integral of Eq. 1), J.
-
-    ``k1 delta^2 / 2`` inside ``|delta| <= xs``; outside
-    ``k1 xs^2 / 2 + k1 xs (|delta| - xs) + k2 (|delta| - xs)^2 / 2``.
-    """
-    delta = np.asarray(delta, float)
-    a = np.abs(delta)
-    inner = np.minimum(a, xs)
-    outer = a - inner
-    return 0.5 * k1 * inner ** 2 + k1 * inner * outer + 0.5 * k2 * outer ** 2
+    """Potential energy of a symmetric PWL spring (integral of Eq. 1), J (its spring type's
+    :meth:`~pwl_identifier.springs.PwlSpring.energy`)."""
+    from pwl_identifier.springs import spring_type
+    return spring_type('pwl').energy(delta, {'k1': k1, 'k2': k2, 'xs': xs})

@@ -10,20 +10,24 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from pwl_identifier import SampleData, SystemDescription, load_description, pwl_force
+from pwl_identifier import SampleData, SystemDescription, load_description
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
 def _truth_arrays(desc: SystemDescription):
-    """Masses, dampers, k1, k2, knots (inf for a linear link) as arrays, from the truth."""
+    """Masses and dampers as arrays, the spring force of every link (its spring type's
+    ``f(delta)`` at its true parameters) and its pieces (breakpoints, slopes, offsets), from
+    the truth."""
     tr = desc.require_truth()
     m = np.array([tr[f'{d}.m'] for d in desc.dofs])
     c = np.array([tr[f'{lk.name}.c'] for lk in desc.links])
-    k1 = np.array([tr[f'{lk.name}.k1'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
-    k2 = np.array([tr[f'{lk.name}.k2'] if lk.is_pwl else tr[f'{lk.name}.k'] for lk in desc.links])
-    xs = np.array([tr[f'{lk.name}.xs'] if lk.is_pwl else np.inf for lk in desc.links])
-    return m, c, k1, k2, xs
+    springs = [(lk.type, {k: tr[f'{lk.name}.{k}'] for k in lk.type.parameters})
+               for lk in desc.links]
+
+    def spring_force(delta):
+        return np.stack([s.force(d, p) for d, (s, p) in zip(delta, springs)])
+    return m, c, spring_force, [s.pieces(p) for s, p in springs]
 
 
 def simulate_reference(desc: SystemDescription, duration, rate_hz, amplitude, frequency,
@@ -32,14 +36,14 @@ def simulate_reference(desc: SystemDescription, duration, rate_hz, amplitude, fr
     (or ``force(t)``, N, when given); steps of at most ``max_step`` (default a quarter
     sample)."""
     B, D = desc.incidence(), desc.n_dofs
-    m, c, k1, k2, xs = _truth_arrays(desc)
+    m, c, spring_force, _ = _truth_arrays(desc)
     fi = desc.dof_index(desc.forced[0])
     if force is None:
         def force(t):
             return amplitude * np.sin(2 * np.pi * frequency * t)
 
     def acc(t, x, v):
-        f = c[:, None] * (B @ v) + pwl_force(B @ x, k1[:, None], k2[:, None], xs[:, None])
+        f = c[:, None] * (B @ v) + spring_force(B @ x)
         u = np.zeros_like(x)
         u[fi] = force(t)
         return (u - B.T @ f) / m[:, None]
@@ -95,7 +99,7 @@ def simulate_located(desc: SystemDescription, duration, rate_hz, forces, rtol=1e
     ``desc.forced``); the acceleration comes from the equation of motion at every sample.
     """
     B, D = desc.incidence(), desc.n_dofs
-    m, c, k1, k2, xs = _truth_arrays(desc)
+    m, c, spring_force, pieces = _truth_arrays(desc)
     fidx = [desc.dof_index(d) for d in forces]
     ffun = list(forces.values())
 
@@ -107,19 +111,19 @@ def simulate_located(desc: SystemDescription, duration, rate_hz, forces, rtol=1e
         return u
 
     def spring_region(delta, region):
-        # region: -1 below -xs, 0 inside, +1 above xs (per link): the branch's linear force
-        inner = k1 * delta
-        outer = k2 * delta + (k1 - k2) * xs * region
-        return np.where(region == 0, inner, outer)
+        # region: the piece of every link's force (between its breakpoints): its affine force
+        return np.array([pieces[j][1][r] * d + pieces[j][2][r]
+                         for j, (d, r) in enumerate(zip(delta, region))])
 
     def region_of(delta, ddelta):
-        r = np.zeros(len(desc.links))
-        r[delta > xs] = 1
-        r[delta < -xs] = -1
-        # on a knot, the branch the motion enters
-        on = np.isclose(np.abs(delta), xs, rtol=1e-12, atol=0)
-        r[on & (delta > 0)] = np.where(ddelta[on & (delta > 0)] > 0, 1, 0)
-        r[on & (delta < 0)] = np.where(ddelta[on & (delta < 0)] < 0, -1, 0)
+        r = []
+        for (breaks, _, _), d, dd in zip(pieces, delta.tolist(), ddelta.tolist()):
+            i = int(np.searchsorted(breaks, d, side='left'))
+            # on a breakpoint, the piece the motion enters
+            for j, b in enumerate(breaks):
+                if np.isclose(d, b, rtol=1e-12, atol=0):
+                    i = j + 1 if dd > 0 else j
+            r.append(i)
         return r
 
     t_eval = np.arange(int(round(duration * rate_hz))) / rate_hz
@@ -127,7 +131,7 @@ def simulate_located(desc: SystemDescription, duration, rate_hz, forces, rtol=1e
     t0 = 0.0
     Y = np.empty((2 * D, t_eval.shape[0]))
     done = 0
-    knotted = [lk for lk in range(len(desc.links)) if np.isfinite(xs[lk])]
+
     while done < t_eval.shape[0]:
         d0, dd0 = B @ y[:D], B @ y[D:]
         region = region_of(d0, dd0)
@@ -138,10 +142,10 @@ def simulate_located(desc: SystemDescription, duration, rate_hz, forces, rtol=1e
             return np.concatenate([v, (u_at(t) - B.T @ f) / m])
 
         events = []
-        for lk in knotted:
-            for s in (1.0, -1.0):
-                def ev(t, yy, lk=lk, s=s):
-                    return (B[lk] @ yy[:D]) - s * xs[lk]
+        for lk, (breaks, _, _) in enumerate(pieces):
+            for b in breaks:
+                def ev(t, yy, lk=lk, b=b):
+                    return (B[lk] @ yy[:D]) - b
                 ev.terminal = True
                 events.append(ev)
         te = t_eval[done:]
@@ -166,7 +170,7 @@ def simulate_located(desc: SystemDescription, duration, rate_hz, forces, rtol=1e
             t0 = t1
     X, V = Y[:D], Y[D:]
     delta = B @ X
-    f = c[:, None] * (B @ V) + pwl_force(delta, k1[:, None], k2[:, None], xs[:, None])
+    f = c[:, None] * (B @ V) + spring_force(delta)
     U = u_at(t_eval)
     A = (U - B.T @ f) / m[:, None]
     forced = [desc.dof_index(d) for d in desc.forced]

@@ -67,14 +67,14 @@ def test_hull_check_clear_means_no_located_crossing_in_any_substep():
     n2, nf, S, h = integ.n_state, integ.nf, integ.S, integ.h
     clear = flagged = crossed = 0
     for _ in range(300):
-        key = tuple(int(k) for k in rng.integers(-1, 2, n))
+        key = tuple(int(k) for k in rng.integers(0, 3, n))    # the pieces of the PWL links
         maps = integ._region_maps(key)
         z = np.zeros(integ.nz)
         z[0] = 1.0
         # link deltas in the region's branches, within 10 % of a knot; rates ~0.05 m/s (a
         # link moves about 2.5 % of its knot per interval)
-        k = np.array(key)
-        xs = integ._xs_p
+        k = np.array(key) - 1                           # -1 below -xs, 0 inside, +1 above xs
+        xs = np.array([b[1] for b in integ._breaks])
         side = np.where(k == 0, rng.choice([-1.0, 1.0], n), k)
         d = side * np.where(k == 0, rng.uniform(0.9, 1.0, n), rng.uniform(1.0, 1.1, n)) * xs
         z[1:1 + n] = np.linalg.solve(integ._Bp, d)

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from pwl_identifier.pwl import pwl_force
 from pwl_identifier.system import SystemDescription, load_description, load_parameters_file
 from pwl_sim import Excitation, Model, Simulator, excitation_from_parameters, simulate
 from pwl_sim.integrate import RK4Integrator, rk4_reference
@@ -34,10 +33,7 @@ def eom_residual(desc, sim):
         va = 0.0 if a == 'ground' else sim.velocity[:, desc.dof_index(a)]
         vb = 0.0 if b == 'ground' else sim.velocity[:, desc.dof_index(b)]
         d, dd = xb - xa, vb - va
-        if link.is_pwl:
-            f = pwl_force(d, t[f'{link.name}.k1'], t[f'{link.name}.k2'], t[f'{link.name}.xs'])
-        else:
-            f = t[f'{link.name}.k'] * d
+        f = link.type.force(d, {k: t[f'{link.name}.{k}'] for k in link.type.parameters})
         f = f + t[f'{link.name}.c'] * dd
         if a != 'ground':
             res[:, desc.dof_index(a)] -= f
@@ -204,24 +200,27 @@ def event_reference(desc, exc, duration, rate, rtol=1e-12):
     n, B = desc.n_dofs, model.B
     srcs = [ForceSource(exc[d].checked('', rate, duration), rate, 0, i)
             for i, d in enumerate(desc.forced)]
-    pwl_links = np.flatnonzero(model.pwl)
+    knotted = [j for j, b in enumerate(model.breaks) if b]
 
     def u_full(t):
         return model.full_force(np.array([s.at_times(t) for s in srcs]))
 
     def make(r):
-        kr = np.where(r != 0, model.k2, model.k1)
-        br = r * (model.k1 - model.k2) * model.xs
+        # every link on piece r[j] of its force (the spring type's pieces)
+        kr = np.array([s[p] for s, p in zip(model.slopes, r)])
+        br = np.array([o[p] for o, p in zip(model.offsets, r)])
 
         def f(t, y):
             fl = kr * (B @ y[:n]) + br + model.c * (B @ y[n:])
             return np.concatenate([y[n:], (u_full(t) - fl @ B) / model.m])
         events, flips = [], []
-        for j in pwl_links:
-            bounds = [(+1, 1, 1), (-1, -1, -1)] if r[j] == 0 else [(r[j], -r[j], 0)]
-            for sign, direction, new in bounds:
-                def ev(t, y, j=j, sign=sign):
-                    return (B @ y[:n])[j] - sign * model.xs[j]
+        for j in knotted:
+            b = model.breaks[j]
+            bounds = ([(b[r[j]], 1, r[j] + 1)] if r[j] < len(b) else []) \
+                + ([(b[r[j] - 1], -1, r[j] - 1)] if r[j] > 0 else [])
+            for level, direction, new in bounds:
+                def ev(t, y, j=j, level=level):
+                    return (B @ y[:n])[j] - level
                 ev.terminal, ev.direction = True, direction
                 events.append(ev)
                 flips.append((j, new))
@@ -231,7 +230,8 @@ def event_reference(desc, exc, duration, rate, rtol=1e-12):
     out = np.zeros((t_eval.size, 2 * n))
     t0, y0 = 0.0, np.zeros(2 * n)
     d0 = B @ y0[:n]
-    r = np.where(model.pwl, (d0 > model.xs).astype(int) - (d0 < -model.xs), 0)
+    r = [int(np.searchsorted(b, d, 'left' if d > 0 else 'right'))
+         for b, d in zip(model.breaks, d0.tolist())]
     while True:
         f, events, flips = make(r)
         # max_step: events are sign changes between steps, so a brief excursion past a knot
