@@ -1,26 +1,30 @@
 """Asymmetric piecewise-linear springs: forces, full Legendre series and Step 2 in closed form.
 
-Two spring types beyond the paper's symmetric one (Eq. 1), and a constant force per DOF:
+Two spring types beyond the paper's symmetric one (Eq. 1), and a constant force per DOF. Each
+spring's force is the integral of its piecewise-constant stiffness from ``delta = 0``, so that
+``f(0) = 0`` wherever the knots lie:
 
-``bilinear`` (one knot ``xs``, anywhere; a one-sided stop at ``+g`` or ``-g``, a cracked
-beam at ``0``)::
+``bilinear`` (one knot ``xs``, anywhere: a one-sided stop at ``+g`` or ``-g``, a cracked beam
+at ``0``): stiffness ``k1`` below the knot, ``k2`` above it::
 
-    side = +1:  f = k1 delta                    delta <= xs,   k2 slope above the knot
-    side = -1:  f = k1 delta                    delta >= xs,   k2 slope below the knot
+    f = k2 delta + (k1 - k2) (min(delta, xs) - min(0, xs))
 
-    f = k1 delta + (k2 - k1) s relu(s (delta - xs)),   s = side, relu(z) = max(z, 0)
+(a stop at ``+g``: ``k1`` free, ``k2`` the stop; a stop at ``-g``: ``k1`` the stop, ``k2``
+free).
 
-``asymmetric`` (two knots ``xs_neg < xs_pos``; ``k1`` between them, ``k2_neg`` below,
+``asymmetric`` (two knots ``xs_neg < xs_pos``: ``k1`` between them, ``k2_neg`` below,
 ``k2_pos`` above; a gap whose sides differ, or whose centre ``x0 = (xs_neg + xs_pos) / 2`` is
 not at the sensor's zero)::
 
-    f = k1 delta + (k2_pos - k1) relu(delta - xs_pos) - (k2_neg - k1) relu(xs_neg - delta)
+    f = k1 delta + (k2_pos - k1) (relu(delta - xs_pos) - relu(-xs_pos))
+                 + (k2_neg - k1) (min(delta, xs_neg) - min(0, xs_neg)),    relu(z) = max(z, 0)
 
-Both are zero at ``delta = 0`` when the knots lie on their usual sides; a static preload,
-gravity or a displacement-sensor offset is the constant force ``f0`` of a DOF equation
-(``m a + ... = u + f0``: an applied force, N, positive along the DOF). A symmetric clearance
-of half-gap ``g`` read by a sensor offset by ``x0`` is an ``asymmetric`` spring with
-``xs_neg = x0 - g``, ``xs_pos = x0 + g``, ``k2_neg = k2_pos`` and ``f0 = k1 x0`` (SDOF).
+which, for ``xs_neg < 0 < xs_pos``, is ``k1 delta + (k2_pos - k1) relu(delta - xs_pos)
+- (k2_neg - k1) relu(xs_neg - delta)``. A static preload, gravity or a displacement-sensor
+offset is the constant force ``f0`` of a DOF equation (``m a + ... = u + f0``: an applied
+force, N, positive along the DOF). A symmetric clearance of half-gap ``g`` read by a sensor
+offset by ``x0`` (``0 < |x0| < g``) is an ``asymmetric`` spring with ``xs_neg = x0 - g``,
+``xs_pos = x0 + g``, ``k2_neg = k2_pos`` and ``f0 = k1 x0`` (SDOF).
 
 Reductions (tested): ``bilinear`` with ``k1 = k2`` or a knot beyond the motion is ``linear``;
 ``asymmetric`` with ``xs_neg = -xs_pos`` and ``k2_neg = k2_pos`` is ``pwl``
@@ -59,7 +63,7 @@ Step 2, one knot (closed form; :func:`extract_bilinear`)
 
     e = 5 a_3 / (7 a_2),    E = 16 a_2 / (5 (1 - e^2)^2),    B = a_1 - E R_1(e),
 
-the slope below the knot is ``B``, above ``B + E`` (N; divide by ``xh`` for N/m), and the
+the slope below the knot is ``B`` (``k1 = B / xh``), above ``B + E`` (``k2``), and the
 knot is ``xs = xc + xh e``. The even coefficient ``a_2`` carries the kink: a symmetric spring
 has ``a_2 = 0`` and a bilinear spring has ``a_2 != 0`` whenever ``k1 != k2``.
 
@@ -112,41 +116,32 @@ def _relu(z):
     return np.maximum(z, 0.0)
 
 
-def bilinear_force(x, k1, k2, xs, side=1):
-    """Force of a one-knot bilinear spring, N.
+def bilinear_force(x, k1, k2, xs):
+    """Force of a one-knot bilinear spring, N (module docstring).
 
     Parameters
     ----------
     x : array_like
         Relative displacement, m.
-    k1, k2 : float
-        Stiffness on the primary side of the knot and beyond it, N/m.
-    xs : float
+    k1, k2 : float or array_like
+        Stiffness below and above the knot, N/m.
+    xs : float or array_like
         Knot, m (any sign; ``0``: a cracked beam).
-    side : {1, -1}
-        ``1``: ``k2`` above the knot (a stop at ``+g``); ``-1``: below it.
     """
-    s = _side(side)
     x = np.asarray(x, dtype=float)
-    return k1 * x + (k2 - k1) * s * _relu(s * (x - xs))
+    return k2 * x + (k1 - k2) * (np.minimum(x, xs) - np.minimum(0.0, xs))
 
 
 def asymmetric_force(x, k1, k2_neg, k2_pos, xs_neg, xs_pos):
-    """Force of a two-sided asymmetric clearance, N: ``k1`` for ``xs_neg <= x <= xs_pos``,
-    ``k2_neg`` below ``xs_neg`` and ``k2_pos`` above ``xs_pos`` (N/m, m; ``xs_neg <= xs_pos``).
-    """
+    """Force of a two-sided asymmetric clearance, N: stiffness ``k1`` for
+    ``xs_neg <= x <= xs_pos``, ``k2_neg`` below ``xs_neg`` and ``k2_pos`` above ``xs_pos``
+    (N/m, m; ``xs_neg <= xs_pos``); ``f(0) = 0``."""
     x = np.asarray(x, dtype=float)
-    return (k1 * x + (k2_pos - k1) * _relu(x - xs_pos)
-            - (k2_neg - k1) * _relu(xs_neg - x))
+    return (k1 * x + (k2_pos - k1) * (_relu(x - xs_pos) - _relu(-xs_pos))
+            + (k2_neg - k1) * (np.minimum(x, xs_neg) - np.minimum(0.0, xs_neg)))
 
 
-def _side(side) -> int:
-    if side in (1, -1, '+', '-', 'positive', 'negative'):
-        return 1 if side in (1, '+', 'positive') else -1
-    raise ValueError(f"side must be 1 ('positive') or -1 ('negative'), got {side!r}")
-
-
-def hinge_form(kind: str, params: dict, side=1):
+def hinge_form(kind: str, params: dict):
     """``(alpha, beta, [(d_j, D_j), ...])`` with ``f = alpha + beta delta + sum D_j
     relu(delta - d_j)`` (N, N/m, m), for a spring ``kind`` of :data:`SPRING_TYPES` with the
     parameters ``params`` (keys without the link prefix)."""
@@ -159,14 +154,13 @@ def hinge_form(kind: str, params: dict, side=1):
             return 0.0, float(p['k2']), []
         return -d * p['xs'], float(p['k2']), [(-p['xs'], d), (p['xs'], -d)]
     if kind == 'bilinear':
-        if _side(side) == 1:
-            return 0.0, float(p['k1']), [(p['xs'], p['k2'] - p['k1'])]
-        return (p['k1'] - p['k2']) * p['xs'], float(p['k2']), [(p['xs'], p['k1'] - p['k2'])]
+        D = p['k2'] - p['k1']
+        return -D * max(-p['xs'], 0.0), float(p['k1']), [(p['xs'], D)]
     if kind == 'asymmetric':
         if not p['xs_neg'] <= p['xs_pos']:
             raise ValueError('xs_neg must not exceed xs_pos')
-        return (-(p['k2_neg'] - p['k1']) * p['xs_neg'], float(p['k2_neg']),
-                [(p['xs_neg'], p['k1'] - p['k2_neg']), (p['xs_pos'], p['k2_pos'] - p['k1'])])
+        hinges = [(p['xs_neg'], p['k1'] - p['k2_neg']), (p['xs_pos'], p['k2_pos'] - p['k1'])]
+        return (-sum(D * max(-d, 0.0) for d, D in hinges), float(p['k2_neg']), hinges)
     raise ValueError(f'unknown spring type {kind!r}; known: {", ".join(SPRING_TYPES)}')
 
 
@@ -230,11 +224,11 @@ def full_coefficients(alpha, beta, hinges, xc, xh, order: int) -> np.ndarray:
     return a
 
 
-def spring_coefficients(kind: str, params: dict, xc: float, xh: float, order: int,
-                        side=1) -> np.ndarray:
+def spring_coefficients(kind: str, params: dict, xc: float, xh: float,
+                        order: int) -> np.ndarray:
     """Exact ``a_0 .. a_order`` of a spring of type ``kind`` seen through the window
     normalisation ``(xc, xh)`` (m)."""
-    return full_coefficients(*hinge_form(kind, params, side), xc, xh, order)
+    return full_coefficients(*hinge_form(kind, params), xc, xh, order)
 
 
 def legendre_full_basis(eta, order: int) -> np.ndarray:
@@ -307,23 +301,22 @@ def _check(a, n, xc, xh):
     return a
 
 
-def extract_bilinear(a, xc: float, xh: float, side=1, *, se_a2=None, z=3.0,
+def extract_bilinear(a, xc: float, xh: float, *, se_a2=None, z=3.0,
                      rtol=1e-6) -> KnotExtraction:
     """Knot and both stiffnesses of a ``bilinear`` spring from ``a_1, a_2, a_3`` (N) of the
     full series in ``eta = (delta - xc) / xh`` (module docstring, "one knot").
 
     ``a`` holds ``a_1, a_2, a_3, ...`` (``a_0`` excluded). ``se_a2``: standard error of
-    ``a_2``; with it the kink must exceed ``z`` standard errors. Returns ``k1`` on the side
-    ``side`` says, ``k2`` beyond.
+    ``a_2``; with it the kink must exceed ``z`` standard errors. Returns ``k1`` (below the
+    knot), ``k2`` (above) and ``xs``.
     """
     a1, a2, a3 = _check(a, 3, xc, xh)
     one = _one_knot(a1, a2, a3, rtol, se_a2, z)
     if one is None:
         return KnotExtraction({'k': a1 / xh}, 'knot not excited', {'knot': 'not excited'})
     e, B, E = one
-    below, above = B / xh, (B + E) / xh
-    k1, k2 = (below, above) if _side(side) == 1 else (above, below)
-    return KnotExtraction({'k1': k1, 'k2': k2, 'xs': xc + xh * e}, 'ok', {'knot': 'ok'}, (e,))
+    return KnotExtraction({'k1': B / xh, 'k2': (B + E) / xh, 'xs': xc + xh * e}, 'ok',
+                          {'knot': 'ok'}, (e,))
 
 
 def extract_asymmetric(a, xc: float, xh: float, *, se=None, z=3.0,

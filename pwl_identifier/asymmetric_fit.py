@@ -12,15 +12,14 @@ unknown, so the least squares problem reduces to the knots (variable projection,
 Pereyra; Kaufman's Jacobian ``-(I - P) (dA/dtheta) beta``), one knot per ``pwl`` or
 ``bilinear`` link, two per ``asymmetric`` link, solved by Gauss-Newton with step halving from
 the closed-form knots (a one-dimensional knot search on the exact basis where the closed form
-gives none). The exact columns of a link (all zero at ``delta = 0`` for knots on their usual
-sides) are::
+gives none). The exact columns of a link (each zero at ``delta = 0``;
+``below(x) = min(delta, x) - min(0, x)``, ``above(x) = relu(delta - x) - relu(-x)``) and their
+unknowns are::
 
     linear      delta                                         (k)
     pwl         delta, clip(delta, -xs, xs)                   (k2, k1 - k2)
-    bilinear    delta, relu(delta - xs)  (xs >= 0)            (slope below, jump of slope)
-                delta, -relu(xs - delta) (xs < 0)             (slope above, jump of slope)
-    asymmetric  delta, relu(delta - xs_pos), -relu(xs_neg - delta)
-                                                              (k1, k2_pos - k1, k2_neg - k1)
+    bilinear    delta, below(xs)                              (k2, k1 - k2)
+    asymmetric  delta, above(xs_pos), below(xs_neg)           (k1, k2_pos - k1, k2_neg - k1)
 
 A knot that fewer than ``max(3, min_beyond n)`` samples pass, or whose jump of slope is not
 ``z`` standard errors from zero, is dropped, with a status per knot (``'positive knot not
@@ -33,8 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .asymmetric import (_side, centre_scale, extract_asymmetric, extract_bilinear,
-                         legendre_full_basis)
+from .asymmetric import centre_scale, extract_asymmetric, extract_bilinear, legendre_full_basis
 from .data import IdentificationError, SampleData
 from .dpe import Problem, solve_scaled
 from .extraction import extract_pwl
@@ -175,8 +173,7 @@ def series_fit(data, desc, *, kinds=None, order: int = 9, f0=(), z: float = 3.0,
             out = ({'k1': ex.k1, 'k2': ex.k2, 'xs': ex.xs} if ex.ok else {'k': ex.k})
             st, kn = ex.status.value, {'knot': 'ok' if ex.ok else ex.status.value}
         elif kind == 'bilinear':
-            side = _link_side(link)
-            ex = extract_bilinear(a, *info, side, se_a2=sa[1], z=z, rtol=rtol)
+            ex = extract_bilinear(a, *info, se_a2=sa[1], z=z, rtol=rtol)
             out, st, kn = ex.params, ex.status, ex.knots
         else:
             ex = extract_asymmetric(a, *info, se=sa, z=z, rtol=rtol)
@@ -186,10 +183,6 @@ def series_fit(data, desc, *, kinds=None, order: int = 9, f0=(), z: float = 3.0,
     for i in sorted(const):
         params[f'{desc.dofs[i]}.f0'] = float(beta[names.index(f'{desc.dofs[i]}.f0')])
     return SpringFit(params, {}, kinds, knots, float(rss), N, p, status)
-
-
-def _link_side(link) -> int:
-    return _side(getattr(link, 'side', 1))
 
 
 def _signed(prob, lk, col):
@@ -202,11 +195,19 @@ def _signed(prob, lk, col):
 
 
 # ----------------------------------------------------------------------------- exact basis
+def _below(d, x):
+    """``min(delta, x) - min(0, x)`` and its derivative in ``x``."""
+    return np.minimum(d, x) - min(0.0, x), (d > x).astype(float) - float(x < 0)
+
+
+def _above(d, x):
+    """``relu(delta - x) - relu(-x)`` and its derivative in ``x``."""
+    return np.maximum(d - x, 0.0) - max(-x, 0.0), -(d > x).astype(float) + float(x < 0)
+
+
 def _spring_block(kind, d, knots):
     """Exact columns of one link for its knots: ``(cols (n, q), names, [(col, dcol/dknot)])``.
     ``bilinear_pos`` / ``bilinear_neg``: an asymmetric spring with one knot left."""
-    if kind.startswith('bilinear_'):
-        kind = 'bilinear'
     if kind == 'linear':
         return d[:, None], ['k'], []
     if kind == 'pwl':
@@ -214,16 +215,19 @@ def _spring_block(kind, d, knots):
         clip = np.clip(d, -x, x)
         return (np.column_stack([d, clip]), ['k2', 'dk'],
                 [(1, np.sign(d) * (np.abs(d) > x))])
-    if kind == 'bilinear':
-        (x,) = knots
-        if x >= 0:
-            return (np.column_stack([d, np.maximum(d - x, 0.0)]), ['k', 'dk'],
-                    [(1, -(d > x).astype(float))])
-        return (np.column_stack([d, -np.maximum(x - d, 0.0)]), ['k', 'dk'],
-                [(1, -(d < x).astype(float))])
+    if kind == 'bilinear':               # k2 delta + (k1 - k2) (min(delta, xs) - min(0, xs))
+        col, der = _below(d, knots[0])
+        return np.column_stack([d, col]), ['k2', 'dk'], [(1, der)]
+    if kind == 'bilinear_pos':           # k1 delta + (k2_pos - k1) (relu(delta - xp) - ...)
+        col, der = _above(d, knots[0])
+        return np.column_stack([d, col]), ['k1', 'dkp'], [(1, der)]
+    if kind == 'bilinear_neg':
+        col, der = _below(d, knots[0])
+        return np.column_stack([d, col]), ['k1', 'dkn'], [(1, der)]
     xn, xp = knots
-    return (np.column_stack([d, np.maximum(d - xp, 0.0), -np.maximum(xn - d, 0.0)]),
-            ['k1', 'dkp', 'dkn'], [(2, -(d < xn).astype(float)), (1, -(d > xp).astype(float))])
+    cn, dn = _below(d, xn)
+    cp, dp = _above(d, xp)
+    return np.column_stack([d, cp, cn]), ['k1', 'dkp', 'dkn'], [(2, dn), (1, dp)]
 
 
 class _Design:
@@ -417,8 +421,8 @@ def exact_fit(data, desc, *, kinds=None, f0=(), order: int = 9, start: SpringFit
     f0 = _f0_dofs(desc, f0)
     if start is None and any(KNOT_COUNT[k] for k in kinds.values()):
         try:
-            start = series_fit(prob, desc, kinds=kinds, order=order, f0=[desc.dofs[i]
-                                                                          for i in f0])
+            start = series_fit(prob, desc, kinds=kinds, order=order,
+                               f0=[desc.dofs[i] for i in f0])
         except IdentificationError:
             start = None
     min_n = max(3, min_beyond * prob.n)
@@ -459,8 +463,7 @@ def _weak_knot(prob, design, fit, min_n, z, rtol, bounds=None):
         x = fit['theta'][k]
         kind = design.kinds[prob.desc.links[lk].name]
         d = prob.abs_delta[:, lk] if kind == 'pwl' else prob.delta[:, lk]
-        below_side = (kind == 'asymmetric' and j == 0) or (kind.startswith('bilinear') and x < 0)
-        beyond = int(np.count_nonzero(d < x if below_side else d > x))
+        beyond = min(int(np.count_nonzero(d < x)), int(np.count_nonzero(d > x)))
         col = fit['dcols'][k][0]
         if beyond < min_n:
             return lk, j, f'not excited ({beyond} samples beyond)'
@@ -491,7 +494,6 @@ def _start_without(start, name, j):
 
 
 def _result(prob, design, fit, kinds, dropped, its):
-    desc = prob.desc
     N, pA = fit['A'].shape
     theta = fit['theta']
     K = theta.size
@@ -544,31 +546,20 @@ def _result(prob, design, fit, kinds, dropped, its):
             put(p + 'xs', th[0], kv[0])
             out_kinds[name], st = 'pwl', {'knot': 'ok'}
         elif kind == 'bilinear':
-            inner, outer = (p + 'k',), (p + 'k', p + 'dk')
-            lower, upper = (inner, outer) if th[0] >= 0 else (outer, inner)
-            one, two = (lower, upper) if _link_side(desc.links[lk]) == 1 else (upper, lower)
-            put(p + 'k1', sum(val[t] for t in one), var(*one))
-            put(p + 'k2', sum(val[t] for t in two), var(*two))
+            put(p + 'k1', val[p + 'k2'] + val[p + 'dk'], var(p + 'k2', p + 'dk'))
+            put(p + 'k2', val[p + 'k2'], var(p + 'k2'))
             put(p + 'xs', th[0], kv[0])
             out_kinds[name], st = 'bilinear', {'knot': 'ok'}
-        elif kind == 'asymmetric':
+        else:       # asymmetric, or an asymmetric spring with one knot left
             put(p + 'k1', val[p + 'k1'], var(p + 'k1'))
-            put(p + 'k2_neg', val[p + 'k1'] + val[p + 'dkn'], var(p + 'k1', p + 'dkn'))
-            put(p + 'k2_pos', val[p + 'k1'] + val[p + 'dkp'], var(p + 'k1', p + 'dkp'))
-            put(p + 'xs_neg', th[0], kv[0])
-            put(p + 'xs_pos', th[1], kv[1])
-            out_kinds[name], st = 'asymmetric', {'negative': 'ok', 'positive': 'ok'}
-        else:       # an asymmetric spring with one knot left
-            side = 'pos' if kind == 'bilinear_pos' else 'neg'
-            inner, outer = (p + 'k',), (p + 'k', p + 'dk')
-            if th[0] < 0:
-                inner, outer = outer, inner
-            k1, k2 = (inner, outer) if side == 'pos' else (outer, inner)
-            put(p + 'k1', sum(val[t] for t in k1), var(*k1))
-            put(p + f'k2_{side}', sum(val[t] for t in k2), var(*k2))
-            put(p + f'xs_{side}', th[0], kv[0])
+            for side, label, j in (('neg', 'negative', 'dkn'), ('pos', 'positive', 'dkp')):
+                if p + j in val:
+                    put(p + f'k2_{side}', val[p + 'k1'] + val[p + j], var(p + 'k1', p + j))
+            names_ = _KNOT_NAMES[kind]
+            for j, kn in enumerate(names_):
+                put(p + kn, th[j], kv[j])
             out_kinds[name] = 'asymmetric'
-            st = {'negative' if side == 'neg' else 'positive': 'ok'}
+            st = {'negative' if kn == 'xs_neg' else 'positive': 'ok' for kn in names_}
         st.update(dropped.get(name, {}))
         knots[name] = st
     status = {}

@@ -154,9 +154,10 @@ def compare_springs(data, desc, links=None, *, candidates=CANDIDATES, f0=True, o
         Types of the links not compared (default: the description's).
     min_beyond : float
         Knots closer than ``EDGE_NOISE`` displacement-noise levels to the extremes of the
-        motion are not candidates either. Fraction of the samples that must lie beyond every knot of a candidate (default 5 %:
-        a hinge at the very edge of the motion, with a handful of samples beyond it, fits
-        noise; the search over its position makes that fit look significant).
+        motion are not candidates either. Fraction of the samples that must lie beyond every
+        knot of a candidate (default 5 %: a hinge at the very edge of the motion, with a
+        handful of samples beyond it, fits noise; the search over its position makes that
+        fit look significant).
 
     Returns
     -------

@@ -190,7 +190,7 @@ def simulate_hinged(desc: SystemDescription, springs, duration, rate_hz, forces,
     crossings the vector field is linear. Returns ``(t, X, V, A, U)`` as
     :func:`simulate_located`.
     """
-    B, D, L = desc.incidence(), desc.n_dofs, len(desc.links)
+    B, D = desc.incidence(), desc.n_dofs
     tr = dict(desc.truth)
     tr.update(truth or {})
     m = np.array([tr[f'{d}.m'] for d in desc.dofs])
