@@ -582,3 +582,57 @@ def identify_springs(data: SampleData, desc, *, kinds=None, f0=(), order: int = 
     if refine:
         return exact_fit(data, desc, kinds=kinds, f0=f0, order=order)
     return series_fit(data, desc, kinds=kinds, f0=f0, order=order)
+
+
+def polish_result(prob, start, *, min_beyond: float = 0.01, z: float = 4.0,
+                  rtol: float = 1e-6):
+    """:func:`exact_fit` in the form of :func:`pwl_identifier.polish.polish_knots`
+    (:class:`~pwl_identifier.result.PolishResult`), for a window with a ``bilinear`` or
+    ``asymmetric`` link (the registry's polish keeps one positive knot per link).
+
+    Seeds are the knots of ``start`` (an :class:`IdentificationResult`). The parameters keep
+    the keys of the described types: a link whose knots were all dropped reports ``k``; an
+    asymmetric link with one knot dropped reports the window's equivalent, its unexcited side's
+    ``k2_*`` equal to ``k1`` and its knot at the edge of the motion (with NaN standard errors;
+    ``dropped`` says which knot and why).
+    """
+    from .lsq import link_models, mse_from_ss, residual_ss
+    from .result import PolishResult
+    desc = prob.desc
+    seed = SpringFit(start.to_dict(), {}, {}, {}, math.nan, 0, 0)
+    fit = exact_fit(prob, desc, start=seed, min_beyond=min_beyond, z=z, rtol=rtol)
+    params, std = {}, {}
+    for d in desc.dofs:
+        params[f'{d}.m'], std[f'{d}.m'] = fit.params[f'{d}.m'], fit.std[f'{d}.m']
+    knots, dropped, support = {}, {}, {}
+    for lk, link in enumerate(desc.links):
+        name, p = link.name, f'{link.name}.'
+        got = {k[len(p):]: v for k, v in fit.params.items() if k.startswith(p)}
+        se = {k[len(p):]: v for k, v in fit.std.items() if k.startswith(p)}
+        kind = link.spring
+        if kind == 'asymmetric' and 'k' not in got and len(got) < 6:
+            side = 'neg' if 'xs_neg' not in got else 'pos'
+            d = prob.delta[:, lk]
+            got[f'k2_{side}'] = got['k1']
+            got[f'xs_{side}'] = float(d.min() if side == 'neg' else d.max())
+            se[f'k2_{side}'] = se[f'xs_{side}'] = math.nan
+        names = ['c'] + (['k'] if 'k' in got else list(link.type.parameters))
+        for k in names:
+            params[p + k], std[p + k] = float(got[k]), float(se.get(k, math.nan))
+        kn = tuple(got[k] for k in link.type.knots) if 'k' not in got else ()
+        if kn:
+            knots[lk] = kn[0] if len(kn) == 1 else kn
+            d = prob.delta[:, lk] if kind != 'pwl' else prob.abs_delta[:, lk]
+            beyond = min(min(int(np.count_nonzero(d > x)), int(np.count_nonzero(d < x)))
+                         for x in kn)
+            support[name] = (beyond, prob.n - beyond)
+        if fit.status.get(name, 'ok') != 'ok':
+            dropped[name] = fit.status[name]
+    masses = [params[f'{d}.m'] for d in desc.dofs]
+    ss = residual_ss(prob, masses, link_models(desc, params))
+    mse, _ = mse_from_ss(prob, ss, masses, by_dof=False)
+    return PolishResult(params, std, fit.iterations, True, mse,
+                        seeds={desc.links[lk].name: 'closed_form' for lk in knots},
+                        dropped=dropped, support=support, rss=float(sum(ss)),
+                        n_equations=fit.n_equations, n_unknowns=fit.n_unknowns, fit=None,
+                        knots=knots)

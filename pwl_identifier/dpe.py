@@ -359,8 +359,10 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
         # sqrt(max(v, 0)) of every variance (NaN stays NaN)
         se = [math.sqrt(v) if v > 0 else (0.0 if v <= 0 else math.nan)
               for v in cov.diagonal().tolist()]
+        # (a type whose series is centred on the window's motion also needs the signed delta)
+        extra = {'delta': prob.delta[:, lk]} if getattr(link.type, 'needs_delta', False) else {}
         fields = link.type.step2(b[1:], se[1:], cov[1:, 1:], xd[lk], prob.abs_delta[:, lk],
-                                 z=z, rtol=rtol, min_beyond=min_beyond)    # Step 2
+                                 z=z, rtol=rtol, min_beyond=min_beyond, **extra)    # Step 2
         links[link.name] = LinkEstimate(name=link.name, spring=link.spring, c=b[0],
                                         c_se=se[0], xd=xd[lk], **fields)
     params = {}

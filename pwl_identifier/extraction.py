@@ -44,6 +44,9 @@ class LinkStatus(str, Enum):
     KNOT_OUTSIDE_WINDOW = 'knot_outside_window'
     KNOT_NOT_EXCITED = 'knot_not_excited'
     NOT_FINITE = 'not_finite'
+    NEGATIVE_KNOT_NOT_EXCITED = 'negative_knot_not_excited'
+    POSITIVE_KNOT_NOT_EXCITED = 'positive_knot_not_excited'
+    KNOTS_NOT_IDENTIFIABLE = 'knots_not_identifiable'
 
     @property
     def ok(self) -> bool:
@@ -75,6 +78,12 @@ _REASONS = {
     LinkStatus.KNOT_NOT_EXCITED:
         'knot not excited: too few samples beyond the identified knot',
     LinkStatus.NOT_FINITE: 'knot not identifiable: non-finite Legendre coefficients',
+    LinkStatus.NEGATIVE_KNOT_NOT_EXCITED:
+        'negative knot not excited: the series shows one knot only (asymmetric spring)',
+    LinkStatus.POSITIVE_KNOT_NOT_EXCITED:
+        'positive knot not excited: the series shows one knot only (asymmetric spring)',
+    LinkStatus.KNOTS_NOT_IDENTIFIABLE:
+        'knots not identifiable: no two-point solution of a2..a5 inside the window',
 }
 
 

@@ -280,6 +280,10 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     PolishResult
     """
     desc = prob.desc
+    if any(getattr(link.type, 'needs_delta', False) for link in desc.links):
+        # bilinear / asymmetric links: knots of any sign, two per link (issue 13)
+        from .asymmetric_fit import polish_result
+        return polish_result(prob, start, min_beyond=min_beyond, z=z, rtol=rtol)
     closed = {}
     quiet = set()           # the series shows no nonlinearity (a3 insignificant)
     for lk, link in enumerate(desc.links):

@@ -500,3 +500,7 @@ def resolve(kind: str, keys) -> SpringType:
 
 register(PwlSpring)
 register(LinearSpring)
+
+from .asymmetric_springs import AsymmetricSpring, BilinearSpring  # noqa: E402  (issue 13)
+register(BilinearSpring)
+register(AsymmetricSpring)

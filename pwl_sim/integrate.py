@@ -184,6 +184,10 @@ class RK4Integrator:
         self._pwl_idx = np.array([j for j, b in enumerate(model.breaks) if b], dtype=int)
         self._Bp = model.B[self._pwl_idx]
         self._breaks = [model.breaks[j] for j in self._pwl_idx.tolist()]
+        # the length that scales the slack and band of a break at zero (a cracked beam's
+        # knot), where |break| gives none: 1e-3 of the largest break, or 1 um
+        nonzero = [abs(b) for bs in self._breaks for b in bs if b != 0]
+        self._zero_scale = 1e-3 * max(nonzero) if nonzero else 1e-6
         self._kr0 = np.array([s[0] for s in model.slopes])
         self._br0 = np.array([o[0] for o in model.offsets])
         Lp = self._pwl_idx.size
@@ -230,6 +234,11 @@ class RK4Integrator:
         self._ws = self._w.copy()           # the substep-wise path's [1, y, u0, uh, u1]
         self.regions_built = 0
         self.fields_built = 0
+
+    def _scale_of(self, bound: float) -> float:
+        """Length scale of a bound's slack and band: ``|bound|``, or for a bound at zero
+        ``_zero_scale`` (without it a crossing of zero is never "on" the knot)."""
+        return abs(bound) if bound != 0 else self._zero_scale
 
     # ------------------------------------------------------------------ regions
     def region_of(self, x) -> np.ndarray:
@@ -315,8 +324,8 @@ class RK4Integrator:
         Wh[N + 2 * nr:N + 3 * nr] = Rx1 - (h / 3.0) * (R @ W1[n:])
         lim = np.concatenate((bnd - GRAZE_MARGIN * np.abs(bnd),) * 4)
         return _RegionMaps(Wh=Wh, lim=lim, stepped=0, sign=sel_sign, bnd=bounds,
-                           tol=[1e-10 * max(abs(x), 1e-300) for x in bounds],
-                           band=[_START_BAND * abs(x) for x in bounds],
+                           tol=[1e-10 * self._scale_of(x) for x in bounds],
+                           band=[_START_BAND * self._scale_of(x) for x in bounds],
                            F3=None, flip_link=sel_rows, flip_to=flip_to, region=tuple(key),
                            nr=nr, A=A, g=g, nbytes=Wh.nbytes + A.nbytes + lim.nbytes)
 
@@ -442,8 +451,8 @@ class RK4Integrator:
                            b_hi=(b + band).tolist(), cut=cut,
                            row_sub=row_sub, row_first=row_first, sign=sel_sign, bnd=bounds,
                            # slack of each bound: crossings by less than this are none (m)
-                           tol=[1e-10 * max(abs(x), 1e-300) for x in bounds],
-                           band=[_START_BAND * abs(x) for x in bounds],
+                           tol=[1e-10 * self._scale_of(x) for x in bounds],
+                           band=[_START_BAND * self._scale_of(x) for x in bounds],
                            F3=F3, flip_link=sel_rows,
                            flip_to=flip_to, region=tuple(key), nr=nr, A=A, g=g,
                            nbytes=Ys.nbytes + 2 * C.nbytes + 3 * b.nbytes

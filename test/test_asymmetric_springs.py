@@ -1,0 +1,130 @@
+"""The bilinear and asymmetric spring types in the registry: the system description, pwl_sim
+(against the independent DOP853 reference with located hinge crossings; fourth order, a knot
+at zero included) and identify() (closed form and the exact-basis refinement)."""
+import numpy as np
+import pytest
+
+from pwl_identifier import DescriptionError, SampleData, SystemDescription, identify
+from pwl_identifier.asymmetric import hinge_form
+from pwl_identifier.springs import spring_kinds, spring_type
+from pwl_sim import Excitation, simulate
+
+from asymmetric_cases import CHAIN, SDOF, chain_run, chain_window, sdof_window
+from reference_sim import simulate_hinged
+
+
+def _sdof_desc(kind, p, m=2.0, c=10.0):
+    params = {'dofs': ['x'], 'links': ['f'], 'forced': ['x'], 'x.m': m,
+              'f.between': ['ground', 'x'], 'f.spring': kind, 'f.c': c}
+    params.update({f'f.{k}': v for k, v in p.items()})
+    return SystemDescription.from_parameters(params)
+
+
+def test_types_are_registered_and_validated():
+    assert {'bilinear', 'asymmetric'} <= set(spring_kinds())
+    desc = _sdof_desc('asymmetric', SDOF['asymmetric_gap'][1])
+    assert desc.parameter_names() == ['x.m', 'f.c', 'f.k1', 'f.k2_neg', 'f.k2_pos',
+                                      'f.xs_neg', 'f.xs_pos']
+    with pytest.raises(DescriptionError):
+        _sdof_desc('bilinear', dict(k1=-1.0, k2=2e5, xs=1e-3))
+    with pytest.raises(DescriptionError):
+        _sdof_desc('bilinear', dict(k1=2e4, k2=2e5)).require_truth()      # no knot
+
+
+@pytest.mark.parametrize('kind,p', [
+    ('bilinear', dict(k1=2e4, k2=2e5, xs=5e-4)), ('bilinear', dict(k1=2e5, k2=2e4, xs=-3e-4)),
+    ('bilinear', dict(k1=2e4, k2=3e4, xs=0.0)),
+    ('asymmetric', dict(k1=2e4, k2_neg=1e5, k2_pos=2e5, xs_neg=-8e-4, xs_pos=5e-4))])
+def test_pieces_are_the_force(kind, p):
+    t = spring_type(kind)
+    breaks, slopes, offsets = t.pieces(p)
+    x = np.linspace(-5e-3, 5e-3, 1001)
+    j = np.searchsorted(breaks, x)
+    np.testing.assert_allclose(np.take(slopes, j) * x + np.take(offsets, j), t.force(x, p),
+                               rtol=1e-12, atol=1e-12)
+    assert t.force(0.0, p) == 0.0
+
+
+@pytest.mark.parametrize('name', ['one_sided_stop', 'cracked_beam', 'asymmetric_gap'])
+def test_pwl_sim_against_the_reference_and_fourth_order(name):
+    kind, p, amp, freq, _ = SDOF[name]
+    desc = _sdof_desc(kind, p)
+    exc = {'x': Excitation('harmonic', amplitude=amp, frequency=freq)}
+    _, X, _, _, _ = simulate_hinged(desc, {'f': hinge_form(kind, p)}, 2.0, 1000.0,
+                                    {'x': lambda t: amp * np.sin(2 * np.pi * freq * t)})
+    x = {S: simulate(desc, 2.0, 1000.0, exc, substeps=S).displacement for S in (1, 2, 4, 8)}
+    scale = np.abs(X).max()
+    err = {S: np.abs(x[S] - X).max() / scale for S in x}
+    assert err[8] < 1e-6
+    # fourth order: 16x per halving (a break at zero, the cracked beam, gave ~3.6 before the
+    # integrator gave bounds at zero a length scale)
+    assert err[1] / err[2] > 10 and err[2] / err[4] > 10
+
+
+def _chain_desc(with_truth=True):
+    params = {'dofs': ['x1', 'x2', 'x3'], 'links': ['f', 'g', 'h'], 'forced': ['x3']}
+    if with_truth:
+        params.update({'x1.m': 1.0, 'x2.m': 1.5, 'x3.m': 2.0})
+    for (name, (kind, p)), ends, c in zip(CHAIN.items(), (['ground', 'x1'], ['x1', 'x2'],
+                                                          ['x2', 'x3']), (6.0, 4.0, 3.0)):
+        params.update({f'{name}.between': ends, f'{name}.spring': kind})
+        if with_truth:
+            params[f'{name}.c'] = c
+            params.update({f'{name}.{k}': v for k, v in p.items()})
+    return SystemDescription.from_parameters(params)
+
+
+def test_pwl_sim_chain_mixing_types_against_the_reference():
+    _, (t, X, V, A, U) = chain_run()
+    # the reference's multisine (asymmetric_cases.chain_run) as pwl_sim's excitation
+    f = np.arange(3.0, 40.0, 1.0)
+    phases = np.random.default_rng(3).uniform(0, 2 * np.pi, f.shape[0])
+    exc = {'x3': Excitation('multisine', amplitude=30.0 * np.sqrt(2.0 / f.shape[0]),
+                            frequencies=f.tolist(), phases=phases.tolist())}
+    err = {}
+    for S in (8, 16):
+        sim = simulate(_chain_desc(), 4.0, 1000.0, exc, substeps=S)
+        np.testing.assert_allclose(sim.force[:, 0], U[:, 0], rtol=0, atol=1e-9)
+        err[S] = np.abs(sim.displacement - X).max() / np.abs(X).max()
+    # (measured: 4.1e-6 at 8 substeps, the stiff chain's step error; 2.7e-7 at 16)
+    assert err[8] < 1e-5 and err[16] < 1e-6 and err[8] / err[16] > 10
+
+
+@pytest.mark.parametrize('name', ['one_sided_stop', 'cracked_beam', 'asymmetric_gap',
+                                  'symmetric'])
+def test_identify_through_the_registry_on_reference_data(name):
+    kind, p, _, _, _ = SDOF[name]
+    desc = _sdof_desc(kind, p)
+    _, data = sdof_window(name)
+    r = identify(data, desc, order=9, polish=False)
+    assert r.ok, r.status
+    est = r.to_dict()
+    for k, v in p.items():
+        assert abs(est[f'f.{k}'] - v) <= 0.03 * (abs(v) if v else 1e-3), (k, est)
+    r = identify(data, desc, order=9, polish=True)
+    pol = r.polish.parameters
+    for k, v in p.items():
+        assert abs(pol[f'f.{k}'] - v) <= 1e-6 * (abs(v) if v else 1e-3), (k, pol)
+    assert pol['x.m'] == pytest.approx(2.0, rel=1e-6) and not r.polish.dropped
+
+
+def test_identify_chain_mixing_types_refined():
+    _, data = chain_window()
+    r = identify(data, _chain_desc(with_truth=False), order=9, polish=True)
+    pol = r.polish.parameters
+    for name, (_, p) in CHAIN.items():
+        for k, v in p.items():
+            assert pol[f'{name}.{k}'] == pytest.approx(v, rel=1e-6), (name, k)
+
+
+def test_partially_excited_asymmetric_link_reports_which_knot():
+    _, data = sdof_window('one_sided_stop')
+    desc = _sdof_desc('asymmetric', dict(k1=2e4, k2_neg=2e5, k2_pos=2e5, xs_neg=-5e-3,
+                                          xs_pos=5e-4))
+    r = identify(SampleData(data.acceleration, data.velocity, data.displacement, data.force),
+                 desc, order=9, polish=True)
+    pol = r.polish.parameters
+    assert 'negative knot not' in r.polish.dropped['f']
+    assert pol['f.xs_pos'] == pytest.approx(5e-4, rel=1e-6)
+    assert pol['f.k2_pos'] == pytest.approx(2e5, rel=1e-6)
+    assert np.isnan(r.polish.std_errors['f.xs_neg'])
