@@ -119,8 +119,8 @@ def test_identify_chain_mixing_types_refined():
 
 def test_partially_excited_asymmetric_link_reports_which_knot():
     _, data = sdof_window('one_sided_stop')
-    desc = _sdof_desc('asymmetric', dict(k1=2e4, k2_neg=2e5, k2_pos=2e5, xs_neg=-5e-3,
-                                          xs_pos=5e-4))
+    truth = dict(k1=2e4, k2_neg=2e5, k2_pos=2e5, xs_neg=-5e-3, xs_pos=5e-4)
+    desc = _sdof_desc('asymmetric', truth)
     r = identify(SampleData(data.acceleration, data.velocity, data.displacement, data.force),
                  desc, order=9, polish=True)
     pol = r.polish.parameters
