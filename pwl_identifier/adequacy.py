@@ -254,8 +254,9 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
             continue
         name = lk.name
         if name in knots:
-            a = prob.abs_delta[:, lk_i]
-            for side, mask in (('beyond', a > knots[name]), ('inside', a <= knots[name])):
+            masks = lk.type.side_masks(prob.delta[:, lk_i], prob.abs_delta[:, lk_i],
+                                       knots[name])
+            for side, mask in masks.items():
                 share = float(np.count_nonzero(mask)) / prob.n
                 exc = _excursions(mask)
                 v.values[f'{name}.share_{side}'] = share

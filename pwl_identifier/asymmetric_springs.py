@@ -62,6 +62,24 @@ class KnotsExtraction:
         return self.params.get('xs')
 
 
+def _delta_method(extract, a, cov, names) -> dict:
+    """Standard errors of the closed form's parameters from the covariance of the
+    coefficients it uses (central differences of the closed form; NaN where a perturbed
+    extraction fails)."""
+    a = np.asarray(a, dtype=float)
+    J = np.full((len(names), a.shape[0]), np.nan)
+    for j in range(a.shape[0]):
+        h = 1e-6 * max(abs(a[j]), 1e-3 * float(np.max(np.abs(a))))
+        up, dn = a.copy(), a.copy()
+        up[j] += h
+        dn[j] -= h
+        eu, ed = extract(up), extract(dn)
+        if eu.ok and ed.ok:
+            J[:, j] = [(eu.params[k] - ed.params[k]) / (2 * h) for k in names]
+    var = np.einsum('ij,jk,ik->i', J, cov, J)
+    return {k: float(math.sqrt(v)) if v >= 0 else math.nan for k, v in zip(names, var)}
+
+
 def _pieces_of(force, breaks, slopes):
     """Offsets of a continuous piecewise-affine force from the force itself."""
     edges = [-math.inf] + list(breaks) + [math.inf]
@@ -88,12 +106,17 @@ class _FullSeries(SpringType):
         out[:, 0] = 1.0
         out[:, 1:] = legendre_full_basis((delta - xc) / xh, order)
 
-    def _fields(self, ex, beta, se, xh):
+    def _fields(self, ex, beta, se, xh, cov=None, extract=None, n_used=0):
         status = _STATUS.get(ex.status, LinkStatus.NOT_FINITE)
         params = dict(ex.params) if status is LinkStatus.OK else {}
+        value_se = {}
+        if params and extract is not None and cov is not None:
+            value_se = _delta_method(extract, beta[1:1 + n_used],
+                                     np.asarray(cov)[1:1 + n_used, 1:1 + n_used],
+                                     self.parameters)
         return dict(coefficients=np.array(beta), coefficient_std_errors=np.array(se),
                     extraction=KnotsExtraction(status, beta[1] / xh, params, dict(ex.knots)),
-                    k_se=se[1] / xh)
+                    k_se=se[1] / xh, value_std_errors=value_se)
 
     def values(self, est):
         ex = est.extraction
@@ -104,7 +127,7 @@ class _FullSeries(SpringType):
     def std_errors(self, est):
         ex = est.extraction
         if ex is not None and ex.ok:
-            return {k: math.nan for k in self.parameters}
+            return {k: est.value_std_errors.get(k, math.nan) for k in self.parameters}
         return {'k': est.k_se}
 
     def closed_form_knots(self, est):
@@ -137,13 +160,21 @@ class BilinearSpring(_FullSeries):
     knots = ('xs',)
     knot_columns = (1,)
     roles = {'k1': 'stiffness', 'k2': 'stiffness', 'xs': 'knot'}
-    sides = {'beyond': ('k2', 'xs'), 'inside': ('k1', 'xs')}
+    sides = {'above': ('k2', 'xs'), 'below': ('k1', 'xs')}
 
     def force(self, delta, p):
         return bilinear_force(delta, p['k1'], p['k2'], p['xs'])
 
+    def side_masks(self, delta, abs_delta, knots):
+        xs = knots[0] if isinstance(knots, tuple) else knots
+        return {'above': delta > xs, 'below': delta <= xs}
+
     def step2(self, beta, se, cov, xd, abs_delta, *, z, rtol, min_beyond, delta=None):
         xc, xh = centre_scale(delta)
+        n_used = 3
+
+        def extract(a):
+            return extract_bilinear(a, xc, xh)
         ex = extract_bilinear(beta[1:], xc, xh, se_a2=se[2] if len(se) > 2 else None, z=z,
                               rtol=rtol)
         if ex.ok:
@@ -152,7 +183,7 @@ class BilinearSpring(_FullSeries):
             if n_beyond < max(3, min_beyond * abs_delta.shape[0]):
                 ex = type(ex)({'k': beta[1] / xh}, 'knot not excited',
                               {'knot': 'not excited'})
-        return self._fields(ex, beta, se, xh)
+        return self._fields(ex, beta, se, xh, cov, extract, n_used)
 
     # exact basis: f = k2 delta + dk (min(delta, xs) - min(0, xs)), dk = k1 - k2
     def exact_terms(self):
@@ -202,8 +233,13 @@ class AsymmetricSpring(_FullSeries):
     knot_columns = (1, 2)
     roles = {'k1': 'stiffness', 'k2_neg': 'stiffness', 'k2_pos': 'stiffness',
              'xs_neg': 'knot', 'xs_pos': 'knot'}
-    sides = {'beyond': ('k2_neg', 'k2_pos', 'xs_neg', 'xs_pos'),
-             'inside': ('k1', 'xs_neg', 'xs_pos')}
+    sides = {'below': ('k2_neg', 'xs_neg'), 'between': ('k1', 'xs_neg', 'xs_pos'),
+             'above': ('k2_pos', 'xs_pos')}
+
+    def side_masks(self, delta, abs_delta, knots):
+        xn, xp = knots
+        return {'below': delta < xn, 'between': (delta >= xn) & (delta <= xp),
+                'above': delta > xp}
 
     def force(self, delta, p):
         return asymmetric_force(delta, p['k1'], p['k2_neg'], p['k2_pos'], p['xs_neg'],
@@ -211,9 +247,13 @@ class AsymmetricSpring(_FullSeries):
 
     def step2(self, beta, se, cov, xd, abs_delta, *, z, rtol, min_beyond, delta=None):
         xc, xh = centre_scale(delta)
+        n_used = 5
+
+        def extract(a):
+            return extract_asymmetric(a, xc, xh)
         ex = extract_asymmetric(beta[1:], xc, xh, se=se[1:] if len(se) > 5 else None, z=z,
                                 rtol=rtol)
-        return self._fields(ex, beta, se, xh)
+        return self._fields(ex, beta, se, xh, cov, extract, n_used)
 
     # exact basis: k1 delta + dkp above(xs_pos) + dkn below(xs_neg)
     def exact_terms(self):

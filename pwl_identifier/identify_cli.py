@@ -98,6 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--json', action='store_true', help='print JSON instead of a table')
     p.add_argument('--plot', metavar='OUT.png', help='draw force-displacement curves and '
                    'parameter tracks into this image')
+    p.add_argument('--compare-springs', action='store_true',
+                   help='also compare linear / pwl / bilinear / asymmetric springs for every '
+                   'link on the exact basis (BIC; pwl_identifier.spring_choice) and report '
+                   'which type each window supports and how strongly')
     p.add_argument('--timing', action='store_true',
                    help='print where the time went (stderr)')
     p.add_argument('--blas-threads', type=int, default=DEFAULT_BLAS_THREADS, metavar='N',
@@ -505,6 +509,11 @@ def run(argv=None) -> int:
                                             count=args.count, namespace=args.namespace,
                                             timing=timing)
     truth = samples.truth or (dict(desc.truth) if desc.truth else None)
+    choice = None
+    if args.compare_springs:
+        from .spring_choice import compare_runs, choice_json, choice_table
+        choice = compare_runs(runs, desc, s['window'], s['hop'], start=args.start,
+                              count=args.count, order=s['order'])
     if args.json:
         keys = ('window', 'hop', 'order', 'scheme', 'estimator', 'lowpass_hz', 'denoise')
         doc = {'bag': args.bag, 'settings': {k: s[k] for k in keys},
@@ -512,9 +521,13 @@ def run(argv=None) -> int:
                'windows': windows_json(estimates)}
         if args.start is not None:
             doc['settings'].update(window=args.count, hop=args.count, start=args.start)
+        if choice is not None:
+            doc['spring_choice'] = choice_json(choice)
         print(json.dumps(doc, indent=1, allow_nan=False))
     else:
         print(table(estimates, truth))
+        if choice is not None:
+            print(choice_table(choice))
     if args.plot:
         t1 = time.perf_counter()
         plot(args.plot, estimates, runs, desc, truth, bag=args.bag)

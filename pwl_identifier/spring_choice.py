@@ -246,3 +246,70 @@ def _choose(name, fits, N, floor) -> SpringComparison:
         se = math.hypot(sd.get('k2_neg', 0.0), sd.get('k2_pos', 0.0))
         comp.symmetric_about_offset = bool(diff <= 3 * se or diff <= 1e-6 * abs(prm['k2_pos']))
     return comp
+
+
+def compare_runs(runs, desc, window: int, hop: int, *, start=None, count=None,
+                 order: int = 9, max_windows: int = 50) -> list:
+    """:func:`compare_springs` on the windows of aligned runs (``pwl_identify
+    --compare-springs``): ``[(window index, t_end_ns, {link: SpringComparison} or error
+    string), ...]``; ``start``/``count``: one window of the concatenated runs. At most
+    ``max_windows`` windows, evenly spread."""
+    from .data import SampleData
+    fields = ('acceleration', 'velocity', 'displacement', 'force')
+    spans = []
+    if start is not None:
+        cat = [r for r in runs if len(r)]
+        arr = [np.concatenate([getattr(r, f) for r in cat]) for f in fields]
+        t = np.concatenate([r.t_ns for r in cat])
+        spans.append((arr, t, slice(start, start + count)))
+    else:
+        for r in runs:
+            arr = [getattr(r, f) for f in fields]
+            for i in range(0, len(r) - window + 1, hop):
+                spans.append((arr, r.t_ns, slice(i, i + window)))
+    if len(spans) > max_windows:
+        spans = [spans[int(j)] for j in np.linspace(0, len(spans) - 1, max_windows)]
+    out = []
+    for k, (arr, t, sl) in enumerate(spans):
+        data = SampleData(*(a[sl] for a in arr))
+        try:
+            res = compare_springs(data, desc, order=order)
+        except (IdentificationError, ValueError) as e:
+            res = str(e)
+        out.append((k, int(t[sl][-1]), res))
+    return out
+
+
+def _finite(v):
+    return v if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+
+def choice_json(choice) -> list:
+    """JSON-safe form of :func:`compare_runs`'s result."""
+    out = []
+    for k, t_end, res in choice:
+        if isinstance(res, str):
+            out.append({'window': k, 't_end_ns': t_end, 'error': res})
+            continue
+        links = {}
+        for name, c in res.items():
+            d = c.to_dict()
+            d['delta_bic'] = _finite(d['delta_bic'])
+            for cand in d['candidates']:
+                cand['bic'] = _finite(cand['bic'])
+                cand['params'] = {p: _finite(v) for p, v in cand['params'].items()}
+            links[name] = d
+        out.append({'window': k, 't_end_ns': t_end, 'links': links})
+    return out
+
+
+def choice_table(choice) -> str:
+    """One line per window and link: the type the window supports, how strongly."""
+    lines = ['spring type supported by each window (BIC on the exact basis):']
+    for k, t_end, res in choice:
+        if isinstance(res, str):
+            lines.append(f'  window {k} (ends {t_end * 1e-9:.3f} s): not compared: {res}')
+            continue
+        for c in res.values():
+            lines.append(f'  window {k} (ends {t_end * 1e-9:.3f} s): {c.summary}')
+    return '\n'.join(lines)

@@ -189,6 +189,13 @@ class SpringType:
         beyond = int(np.count_nonzero(abs_delta > knots[0]))
         return beyond, abs_delta.shape[0] - beyond
 
+    def side_masks(self, delta: np.ndarray, abs_delta: np.ndarray, knots) -> dict:
+        """``{side: samples on that side}`` for every key of :attr:`sides` (the adequacy
+        check of a barely excited knot); ``knots``: a knot or a tuple of them. Default: a
+        symmetric knot, ``'beyond'`` ``|delta| > xs``, ``'inside'`` ``|delta| <= xs``."""
+        xs = knots[0] if isinstance(knots, tuple) else knots
+        return {'beyond': abs_delta > xs, 'inside': abs_delta <= xs}
+
     def knot_change(self, theta: Sequence[float]) -> tuple:
         """``(j, scale)``: the index into ``theta`` of the unknown that vanishes when the
         knots do not matter, and the scale it is compared with (the polish's and the

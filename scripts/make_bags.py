@@ -34,6 +34,8 @@ SIMULATED = {
     'sdof_paper_noise5': ('sdof_paper.yaml', ['--noise', '0.05', '--seed', '1']),
     'mdof3_paper': ('mdof3_paper.yaml', []),
     'mdof3_paper_noise5': ('mdof3_paper.yaml', ['--noise', '0.05', '--seed', '1']),
+    'one_sided_stop': ('one_sided_stop.yaml', []),
+    'cracked_beam': ('cracked_beam.yaml', []),
 }
 LIVE = 'sdof_live'
 

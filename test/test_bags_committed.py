@@ -43,7 +43,7 @@ def installed_command(name: str, module: str) -> list:
 PWL_IDENTIFY = installed_command('pwl_identify', 'pwl_identifier.identify_cli')
 
 COMMITTED = ['sdof_paper', 'sdof_paper_noise5', 'mdof3_paper', 'mdof3_paper_noise5',
-             'sdof_live']
+             'sdof_live', 'one_sided_stop', 'cracked_beam']
 
 
 def identify(bag, cfg, *args):
