@@ -80,6 +80,8 @@ class SpringFit:
     iterations: int = 0
     #: links whose knots were (partly) dropped: the simpler type fitted instead
     reduced: dict = field(default_factory=dict)
+    #: residuals of the exact fit, shape (n_dofs, n) (None for the series)
+    resid: np.ndarray | None = field(default=None, repr=False)
 
 
 def _problem(data, desc):
@@ -434,7 +436,9 @@ def exact_fit(data, desc, *, kinds=None, f0=(), order: int = 9, start: SpringFit
         theta, missing = _seed(prob, design, start, lo, hi)
         fit, it = _gauss_newton(design, theta, lo, hi)
         its += it
-        if search and theta.size:
+        if search and theta.size and (missing or _worse_than_series(fit, start)):
+            # a wrong basin (the refined model fits worse than the series): one coordinate
+            # sweep of knot searches from the refined knots, refined again
             alt = fit['theta'].copy()
             for k in range(alt.size):
                 alt[k] = _search(design, alt, k, lo, hi)
@@ -452,6 +456,15 @@ def exact_fit(data, desc, *, kinds=None, f0=(), order: int = 9, start: SpringFit
         kinds[name] = _without_knot(kinds[name], j)
         start = _start_without(start, name, j)
     return _result(prob, design, fit, kinds, dropped, its)
+
+
+def _worse_than_series(fit, start) -> bool:
+    """The residual variance (per degree of freedom) of the exact fit above the series'."""
+    if start is None or not start.n_equations or not math.isfinite(start.rss):
+        return True
+    N, p = fit['A'].shape
+    s2 = fit['rss'] / max(N - p - fit['theta'].size, 1)
+    return s2 > start.rss / max(start.n_equations - start.n_unknowns, 1)
 
 
 def _weak_knot(prob, design, fit, min_n, z, rtol, bounds=None):
@@ -505,9 +518,13 @@ def _result(prob, design, fit, kinds, dropped, its):
     try:
         scale = np.sqrt(np.einsum('ij,ij->j', J, J))
         scale[scale == 0] = 1
-        cov = np.linalg.pinv((J / scale).T @ (J / scale)) / np.outer(scale, scale) * s2
+        # one QR and one small SVD of the column-scaled Jacobian: covariance and condition
+        R = np.linalg.qr(J / scale, mode='r')
+        _, S, Vt = np.linalg.svd(R)
+        inv = np.where(S > S[0] * 1e-14, 1.0 / np.maximum(S, 1e-300), 0.0)
+        cov = (Vt.T * inv * inv) @ Vt / np.outer(scale, scale) * s2
         # rounding floor (noise-free data): eps times the condition number
-        cond = np.linalg.cond(J / scale)
+        cond = S[0] / S[-1] if S[-1] > 0 else np.inf
         theta_all = np.concatenate([fit['beta'], theta])
         floor = np.finfo(float).eps * cond * np.linalg.norm(theta_all * scale) / scale
         cov[np.diag_indices_from(cov)] += floor * floor
@@ -573,7 +590,8 @@ def _result(prob, design, fit, kinds, dropped, its):
             reduced[name] = 'bilinear'
         elif name in dropped and kind == 'linear':
             reduced[name] = 'linear'
-    return SpringFit(params, std, out_kinds, knots, fit['rss'], N, pA + K, status, its, reduced)
+    return SpringFit(params, std, out_kinds, knots, fit['rss'], N, pA + K, status, its, reduced,
+                     fit['resid'].reshape(prob.desc.n_dofs, prob.n))
 
 
 def identify_springs(data: SampleData, desc, *, kinds=None, f0=(), order: int = 9,
@@ -599,7 +617,14 @@ def polish_result(prob, start, *, min_beyond: float = 0.01, z: float = 4.0,
     from .lsq import link_models, mse_from_ss, residual_ss
     from .result import PolishResult
     desc = prob.desc
-    seed = SpringFit(start.to_dict(), {}, {}, {}, math.nan, 0, 0)
+    # the series' residual (Eq. 26 undone) and unknowns: the wrong-basin test of exact_fit
+    masses = [start.masses[d] for d in desc.dofs]
+    vsum = sum(vu if f else m * m * va for f, vu, m, va in
+               zip(prob._forced, prob._var_u, masses, prob._var_acc))
+    n_series = desc.n_dofs + sum(1 + len(link.type.dpe_terms(start.order))
+                                 for link in desc.links)
+    seed = SpringFit(start.to_dict(), {}, {}, {}, start.mse_percent / 100 * prob.n * vsum,
+                     desc.n_dofs * prob.n, n_series)
     fit = exact_fit(prob, desc, start=seed, min_beyond=min_beyond, z=z, rtol=rtol)
     params, std = {}, {}
     for d in desc.dofs:

@@ -8,8 +8,12 @@ equation residuals::
     BIC = N log(RSS_eff / N) + q log N,      RSS_eff = max(RSS, N s_floor^2)
 
 over ``N`` equations with ``q`` unknowns (masses, dampers, stiffnesses, knots, constant
-forces). ``s_floor`` is the residual that rounding alone leaves (``1e-8`` of the RMS of the
-measured forces) or, where the caller gives one (e.g. from :mod:`pwl_identifier.noise`), the
+forces). A noisy window is compared twice: on the measured channels and on the fused ones
+(:mod:`pwl_identifier.fusion`), whose residuals the smoother correlates, so that there ``N``
+is the effective number of independent samples of the most general candidate's residuals
+(:func:`effective_samples`); an extra knot only one of the two views supports is not
+reported (:func:`_agree`). ``s_floor`` is the residual that rounding alone leaves (``1e-8``
+of the RMS of the measured forces) or, where the caller gives one (``noise_rms``), the
 residual that the measurement noise alone leaves; without the floor, noise-free windows would
 reward the extra unknowns of a larger model for fitting rounding. The lowest BIC wins; a
 tie goes to the simpler type. How strongly: ``delta_bic`` to the runner-up (Kass and
@@ -35,6 +39,7 @@ from scipy import stats
 
 from .asymmetric_fit import exact_fit, series_fit
 from .data import IdentificationError
+from .data import SampleData
 from .dpe import Problem
 from .noise import DIFF_ORDER, difference_noise
 
@@ -99,6 +104,8 @@ class SpringComparison:
     offset: float | None = None
     half_gap: float | None = None
     symmetric_about_offset: bool | None = None
+    #: noisy window: the type the other view of the data (measured or fused channels) chose
+    disagreement: str | None = None
 
     @property
     def summary(self) -> str:
@@ -106,6 +113,9 @@ class SpringComparison:
         if self.offset is not None:
             what += f' (offset x0 = {self.offset:.6g} m, half-gap {self.half_gap:.6g} m'
             what += ', symmetric about x0)' if self.symmetric_about_offset else ')'
+        if self.disagreement:
+            return (f'{self.link}: {what}; weak (measured and fused channels disagree: '
+                    f'{self.disagreement} on the other view)')
         return (f'{self.link}: {what}; {self.strength} (delta BIC {self.delta_bic:.3g}'
                 + (f', F-test p = {self.p_value:.3g}' if self.p_value is not None else '')
                 + ')')
@@ -114,6 +124,7 @@ class SpringComparison:
         return {'link': self.link, 'chosen': self.chosen, 'delta_bic': self.delta_bic,
                 'strength': self.strength, 'p_value': self.p_value, 'offset': self.offset,
                 'half_gap': self.half_gap, 'symmetric_about_offset': self.symmetric_about_offset,
+                'disagreement': self.disagreement,
                 'summary': self.summary,
                 'candidates': [{'kind': c.kind, 'rss': c.rss, 'n_unknowns': c.n_unknowns,
                                 'bic': c.bic, 'weight': c.weight, 'status': c.status,
@@ -132,7 +143,7 @@ def _strength(d: float) -> str:
 
 def compare_springs(data, desc, links=None, *, candidates=CANDIDATES, f0=True, order: int = 9,
                     noise_rms: float | None = None, kinds=None,
-                    min_beyond: float = 0.05) -> dict:
+                    min_beyond: float = 0.05, denoise: str = 'auto') -> dict:
     """Compare spring types for each link on the exact basis (module docstring).
 
     Parameters
@@ -152,6 +163,12 @@ def compare_springs(data, desc, links=None, *, candidates=CANDIDATES, f0=True, o
         residual floor of the criterion (default: rounding only).
     kinds : dict, optional
         Types of the links not compared (default: the description's).
+    denoise : {'auto', 'off'}
+        ``'auto'``: when the window's kinematic channels are noisy
+        (:func:`pwl_identifier.denoise.is_noisy`; needs uniform stamps ``data.t``), the
+        candidates are fitted on the fused displacement, velocity and acceleration
+        (:func:`pwl_identifier.fusion.fuse_kinematics`; the force stays the measured one):
+        noisy regressors bias every candidate (errors in variables) and blur the kinks.
     min_beyond : float
         Knots closer than ``EDGE_NOISE`` displacement-noise levels to the extremes of the
         motion are not candidates either. Fraction of the samples that must lie beyond every
@@ -164,7 +181,14 @@ def compare_springs(data, desc, links=None, *, candidates=CANDIDATES, f0=True, o
     dict
         ``{link: SpringComparison}``.
     """
+    if denoise not in ('auto', 'off'):
+        raise ValueError(f"denoise must be 'auto' or 'off', got {denoise!r}")
     prob = data if isinstance(data, Problem) else Problem(data, desc)
+    views = [prob]
+    if denoise == 'auto' and not isinstance(data, Problem):
+        fused = _fused(prob, data)
+        if fused is not None:
+            views.append(Problem(fused, desc))
     names = [lk.name for lk in desc.links] if links is None else list(links)
     base = {lk.name: getattr(lk, 'spring', 'linear') for lk in desc.links}
     base.update(kinds or {})
@@ -183,30 +207,103 @@ def compare_springs(data, desc, links=None, *, candidates=CANDIDATES, f0=True, o
     for name in names:
         if name not in base:
             raise ValueError(f'unknown link {name!r}')
-        fits = []
-        for kind in cands:
-            ks = dict(base, **{name: kind})
-            try:
-                start = series_fit(prob, desc, kinds=ks, order=order, f0=f0)
-            except IdentificationError:
-                start = None
-            try:
-                fit = exact_fit(prob, desc, kinds=ks, f0=f0, order=order, start=start,
-                                min_beyond=min_beyond, margin=margin)
-            except IdentificationError:
-                continue
-            fits.append((kind, fit))
-        out[name] = _choose(name, fits, N, floor)
+        comps = []
+        for view in views:
+            fits = []
+            for kind in cands:
+                ks = dict(base, **{name: kind})
+                try:
+                    start = series_fit(view, desc, kinds=ks, order=order, f0=f0)
+                except IdentificationError:
+                    start = None
+                try:
+                    fit = exact_fit(view, desc, kinds=ks, f0=f0, order=order, start=start,
+                                    min_beyond=min_beyond, margin=margin)
+                except IdentificationError:
+                    continue
+                fits.append((kind, fit))
+            comps.append(_choose(name, fits, N, floor, correlated=view is not prob))
+        out[name] = comps[0] if len(comps) == 1 else _agree(*comps)
     return out
 
 
-def _choose(name, fits, N, floor) -> SpringComparison:
+def _agree(raw: SpringComparison, fused: SpringComparison) -> SpringComparison:
+    """Noisy window: the choice on the measured channels, unless the fused channels choose a
+    type it nests (an extra knot only one view of the data supports is not reported; the
+    strength is then ``weak``). Measured regressors bias every candidate (errors in
+    variables: a spurious knot in a steady-state window); the fused ones blur impacts (a
+    spurious knot beside a stop)."""
+    if raw.chosen == fused.chosen:
+        return raw
+    simpler = None
+    if fused.chosen in _NESTS[raw.chosen]:
+        simpler = fused.chosen
+    elif raw.chosen in _NESTS[fused.chosen]:
+        simpler = raw.chosen
+    if simpler is None or simpler == raw.chosen:
+        raw.strength = 'weak'
+        raw.disagreement = fused.chosen
+        return raw
+    # rebuild the report around the simpler type, from the measured channels' candidates
+    order = [c for c in raw.candidates if c.kind == simpler] + \
+        [c for c in raw.candidates if c.kind != simpler]
+    out = SpringComparison(raw.link, simpler, 0.0, 'weak', None, order)
+    out.disagreement = raw.chosen
+    return out
+
+
+def _fused(prob, data):
+    """The window with fused kinematic channels when they are noisy, else None."""
+    from .denoise import is_noisy, sample_interval, window_noise
+    from .fusion import fuse_kinematics
+    levels = window_noise(prob, data)
+    if levels is None or not is_noisy(levels):
+        return None
+    f = fuse_kinematics(prob.disp, prob.vel, prob.acc, sample_interval(data),
+                        levels.displacement, levels.velocity, levels.acceleration,
+                        covariance=False)
+    return SampleData(f.acceleration, f.velocity, f.displacement, data.force, data.t)
+
+
+def effective_samples(resid: np.ndarray) -> float:
+    """Samples worth of independent information in correlated residuals, per equation:
+    ``n / tau`` with the integrated autocorrelation time ``tau = 1 + 2 sum rho_k`` over the
+    lags up to the first whose autocorrelation drops below 0.05 (at most ``n / 10``), the
+    largest over the DOF equations (an equation without residual counts fully)."""
+    resid = np.atleast_2d(resid)
+    n = resid.shape[1]
+    tau = 1.0
+    for r in resid:
+        r = r - r.mean()
+        f = np.fft.rfft(r, 2 * n)
+        acf = np.fft.irfft(f * np.conj(f))[:n]
+        if not acf[0] > 0:
+            continue
+        rho = acf / acf[0]
+        t = 1.0
+        for k in range(1, max(2, n // 10)):
+            if rho[k] < 0.05:
+                break
+            t += 2 * rho[k]
+        tau = max(tau, t)
+    return n / tau
+
+
+def _choose(name, fits, N, floor, correlated=False) -> SpringComparison:
     if not fits:
         raise IdentificationError(f'link {name!r}: no candidate spring type could be fitted')
     rows = []
+    # fused channels: the smoother correlates the residuals, which then carry fewer
+    # independent samples: the likelihood and the penalty count effective samples (those of
+    # the most general fit's residuals)
+    n_eff = float(N)
+    general = max(fits, key=lambda kf: kf[1].n_unknowns)[1]
+    if correlated and general.resid is not None:
+        n_eq = max(1, N // max(general.resid.shape[0], 1))
+        n_eff = max(N * min(effective_samples(general.resid) / n_eq, 1.0), 1.0)
     for kind, fit in fits:
         rss_eff = max(fit.rss, floor)
-        bic = N * math.log(rss_eff / N) + fit.n_unknowns * math.log(N)
+        bic = n_eff * math.log(rss_eff / N) + fit.n_unknowns * math.log(n_eff)
         p = f'{name}.'
         rows.append([kind, fit, bic, rss_eff, {k[len(p):]: v for k, v in fit.params.items()
                                                if k.startswith(p)},
@@ -254,7 +351,6 @@ def compare_runs(runs, desc, window: int, hop: int, *, start=None, count=None,
     --compare-springs``): ``[(window index, t_end_ns, {link: SpringComparison} or error
     string), ...]``; ``start``/``count``: one window of the concatenated runs. At most
     ``max_windows`` windows, evenly spread."""
-    from .data import SampleData
     fields = ('acceleration', 'velocity', 'displacement', 'force')
     spans = []
     if start is not None:
@@ -271,7 +367,7 @@ def compare_runs(runs, desc, window: int, hop: int, *, start=None, count=None,
         spans = [spans[int(j)] for j in np.linspace(0, len(spans) - 1, max_windows)]
     out = []
     for k, (arr, t, sl) in enumerate(spans):
-        data = SampleData(*(a[sl] for a in arr))
+        data = SampleData(*(a[sl] for a in arr), t[sl] * 1e-9)
         try:
             res = compare_springs(data, desc, order=order)
         except (IdentificationError, ValueError) as e:
