@@ -42,6 +42,9 @@ CASES = {
     'sdof': ('sdof_paper.yaml', 'SDOF, paper Sec. 5.1 (1 kHz, 4 s)', '/sdof'),
     'mdof3': ('mdof3_paper.yaml', '3DOF chain, paper Sec. 5.2 (500 Hz, 10 s, sequential)',
               '/mdof3'),
+    # not in 'all' (the quick start's demo): --case one_sided_stop
+    'one_sided_stop': ('one_sided_stop.yaml', 'SDOF one-sided stop (bilinear spring, 1 kHz, '
+                       '4 s)', '/one_sided_stop'),
 }
 
 
@@ -342,7 +345,8 @@ def _parser():
     p = argparse.ArgumentParser(
         prog='pwl_demo', description='Simulator + identifier nodes on a local ROS graph: the '
         "paper's SDOF case, then its 3DOF case, truth vs estimate as the estimates arrive.")
-    p.add_argument('--case', choices=['sdof', 'mdof3', 'all'], default='all')
+    p.add_argument('--case', choices=[*CASES, 'all'], default='all',
+                   help="'all': sdof and mdof3")
     p.add_argument('--estimator', choices=('exact', 'two_step'), default='exact',
                    help="the identifier's estimate: 'exact' (default, the exact-basis estimate) "
                         "or 'two_step' (the paper's closed form alone)")
