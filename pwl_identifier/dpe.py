@@ -35,9 +35,10 @@ import numpy as np
 
 from .data import IdentificationError, SampleData
 from .legendre import _check_order
-from .lsq import Problem, link_models, mse_from_ss, residual_ss, sequential_order, solve_scaled
+from .lsq import Problem, mse_from_ss, residual_ss, sequential_order, solve_scaled
 from .result import IdentificationResult, LinkEstimate
 from .springs import extraction_std_errors as _extraction_std_errors  # noqa: F401 (tests)
+from .springs import resolve
 from .system import SystemDescription
 
 __all__ = ['identify', 'order_sensitivity', 'SCHEMES', 'ESTIMATORS', 'Problem', 'solve_scaled']
@@ -351,7 +352,7 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
     mass, mass_var = est.mass, est.mass_var
     mse_total, mse_by_dof = mse_from_ss(prob, ss, mass)
 
-    links = {}
+    links, models = {}, []
     xd = prob.xd.tolist()
     for lk, link in enumerate(desc.links):
         beta, cov = est.link[lk], est.link_cov[lk]
@@ -361,13 +362,11 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
               for v in cov.diagonal().tolist()]
         fields = link.type.step2(b[1:], se[1:], cov[1:, 1:], xd[lk], prob.abs_delta[:, lk],
                                  z=z, rtol=rtol, min_beyond=min_beyond)    # Step 2
-        links[link.name] = LinkEstimate(name=link.name, spring=link.spring, c=b[0],
-                                        c_se=se[0], xd=xd[lk], **fields)
-    params = {}
-    for est_l in links.values():
-        params.update(est_l.parameters())
-    mse_pwl, _ = mse_from_ss(prob, residual_ss(prob, est.mass, link_models(desc, params)),
-                             mass, by_dof=False)
+        links[link.name] = est_l = LinkEstimate(name=link.name, spring=link.spring, c=b[0],
+                                                c_se=se[0], xd=xd[lk], **fields)
+        values = link.type.values(est_l)
+        models.append((b[0], resolve(link.spring, values), values))
+    mse_pwl, _ = mse_from_ss(prob, residual_ss(prob, est.mass, models), mass, by_dof=False)
     return IdentificationResult(
         description=desc, order=order, scheme=scheme, n_samples=prob.n,
         masses=dict(zip(desc.dofs, mass)),

@@ -105,7 +105,8 @@ class _Designs:
 
     def fill(self, knots):
         raw, inst = self.raw, self.inst
-        for (lk, cols, rows, spring), (_, zcols, zrows, _) in zip(self.dA._clip, self.dZ._clip):
+        pairs = zip(self.dA._clip, self.dZ._clip)
+        for (lk, cols, rows, spring, *_), (_, zcols, zrows, *_) in pairs:
             c = np.empty((raw.n, len(cols)), order='F')
             cz = np.empty_like(c)
             spring.noisy_knot_columns(raw.delta[:, lk], inst.delta[:, lk],

@@ -25,7 +25,7 @@ __all__ = ['ExactFit', 'ExactDesign', 'exact_fit', 'exact_parameters', 'exact_ms
 
 def knot_tuple(x) -> tuple:
     """A link's knots as a tuple (the estimators keep a one-knot link's knot as a float)."""
-    return tuple(x) if isinstance(x, (tuple, list)) else (x,)
+    return x if type(x) is tuple else (x,)
 
 
 def link_spring(link, knotted: bool):
@@ -63,6 +63,8 @@ class ExactFit:
     cond: float
     dofs: tuple = ()
     links: tuple = ()
+    #: per link index: the slice of ``beta`` of its exact-basis unknowns (``c`` excluded)
+    slices: dict = None
 
     def value(self, name):
         return float(self.beta[self.index[name]])
@@ -93,36 +95,20 @@ class ExactDesign:
         self.knotted = frozenset(knotted)
         names = [f'{desc.dofs[i]}.m' for i in self.dofs]
         springs = {lk: link_spring(desc.links[lk], lk in self.knotted) for lk in self.links}
-        starts = {}
+        starts, self.slices = {}, {}
         for lk in self.links:
             starts[lk] = len(names)
             names.append(f'{desc.links[lk].name}.c')
             names.extend(f'{desc.links[lk].name}.{t}' for t in springs[lk].exact_terms())
+            self.slices[lk] = slice(starts[lk] + 1, len(names))
         self.names = names
         self.index = {k: j for j, k in enumerate(names)}
         #: per knotted link: its spring type, its knot-dependent columns and the (row block,
         #: sign) of every DOF it acts on
         self._clip = []
         Ab = np.zeros((D * n, len(names) + 1), order='F')
-        width = 1
         for lk in self.links:
-            spring, start = springs[lk], starts[lk]
-            kcols = spring.knot_columns if lk in self.knotted else ()
-            cols = np.empty((n, len(spring.exact_terms())), order='F')
-            spring.exact_fixed_columns(prob.delta[:, lk], cols)
-            rows = []
-            for b, i in enumerate(self.dofs):
-                sign = prob.B[lk, i]
-                if sign != 0:
-                    r = slice(b * n, (b + 1) * n)
-                    Ab[r, start] = sign * prob.ddelta[:, lk]
-                    for j in range(cols.shape[1]):
-                        if j not in kcols:
-                            Ab[r, start + 1 + j] = sign * cols[:, j]
-                    rows.append((r, sign))
-            if kcols:
-                self._clip.append((lk, [start + 1 + j for j in kcols], rows, spring))
-                width = max(width, len(kcols))
+            self._link_columns(Ab, lk, springs[lk], starts[lk])
         for b, i in enumerate(self.dofs):
             Ab[b * n:(b + 1) * n, b] = prob.acc[:, i]
         if rhs is None:
@@ -130,20 +116,41 @@ class ExactDesign:
         else:
             Ab[:, -1] = np.asarray(rhs, dtype=float).reshape(-1)
         self._template = Ab
-        self._buf = np.empty((n, width), order='F')
+
+    def _link_columns(self, Ab, lk, spring, start) -> int:
+        """Write link ``lk``'s damper and knot-independent columns into the template ``Ab``
+        (columns from ``start``); note its knot-dependent ones. Returns their number."""
+        prob, n = self.prob, self.prob.n
+        kcols = spring.knot_columns if lk in self.knotted else ()
+        cols = np.empty((n, len(spring.exact_terms())), order='F')
+        spring.exact_fixed_columns(prob.delta[:, lk], cols)
+        fixed = [j for j in range(cols.shape[1]) if j not in kcols]
+        rows = []
+        for b, i in enumerate(self.dofs):
+            sign = prob.B[lk, i]
+            if sign != 0:
+                r = slice(b * n, (b + 1) * n)
+                Ab[r, start] = sign * prob.ddelta[:, lk]
+                for j in fixed:
+                    Ab[r, start + 1 + j] = sign * cols[:, j]
+                rows.append((r, sign))
+        if kcols:
+            buf = np.empty((n, len(kcols)), order='F')
+            self._clip.append((lk, [start + 1 + j for j in kcols], rows, spring, buf,
+                               [buf[:, j] for j in range(len(kcols))], prob.delta[:, lk]))
+        return len(kcols)
 
     def buffer(self) -> np.ndarray:
         """A copy of the design with its knot-independent columns, for :meth:`fit`."""
         return self._template.copy(order='F')
 
     def _fill(self, knots, Ab):
-        prob = self.prob
-        for lk, cols, rows, spring in self._clip:
-            buf = self._buf[:, :len(cols)]
-            spring.exact_knot_columns(prob.delta[:, lk], knot_tuple(knots[lk]), buf)
-            for j, col in enumerate(cols):
+        for lk, cols, rows, spring, buf, bcols, delta in self._clip:
+            kn = knots[lk]
+            spring.exact_knot_columns(delta, kn if type(kn) is tuple else knot_tuple(kn), buf)
+            for col, bc in zip(cols, bcols):
                 for r, sign in rows:
-                    np.multiply(buf[:, j], sign, out=Ab[r, col])
+                    np.multiply(bc, sign, out=Ab[r, col])
 
     def rss(self, knots: dict, into: np.ndarray) -> float:
         """The residual sum of squares only (one QR of ``into``, which it overwrites; N^2):
@@ -167,7 +174,7 @@ class ExactDesign:
         resid = Ab[:, -1] - A @ beta
         return ExactFit(beta, list(self.names), self.index, float(resid @ resid),
                         resid.reshape(len(self.dofs), prob.n), A, cov_unit, cond, self.dofs,
-                        self.links)
+                        self.links, self.slices)
 
 
 def exact_fit(prob: Problem, knots: dict) -> ExactFit:
@@ -176,9 +183,9 @@ def exact_fit(prob: Problem, knots: dict) -> ExactFit:
     return design.fit(knots, into=design._template)
 
 
-def link_theta(fit, link, spring) -> list:
-    """The exact-basis unknowns of ``link`` (fitted as ``spring``) in an :class:`ExactFit`."""
-    return [fit.value(f'{link.name}.{t}') for t in spring.exact_terms()]
+def link_theta(fit, lk: int) -> list:
+    """The exact-basis unknowns of link ``lk`` in an :class:`ExactFit` (floats)."""
+    return fit.beta[fit.slices[lk]].tolist()
 
 
 def link_force(prob: Problem, lk: int, fit, knots: dict) -> np.ndarray:
@@ -194,7 +201,7 @@ def link_force(prob: Problem, lk: int, fit, knots: dict) -> np.ndarray:
         for j, col in enumerate(spring.knot_columns):
             cols[:, col] = kc[:, j]
     force = fit.value(f'{link.name}.c') * prob.ddelta[:, lk]
-    for j, theta in enumerate(link_theta(fit, link, spring)):
+    for j, theta in enumerate(link_theta(fit, lk)):
         force = force + theta * cols[:, j]
     return force
 
@@ -209,7 +216,7 @@ def exact_parameters(prob: Problem, fit: ExactFit, knots: dict):
         knotted = knots.get(lk) is not None
         spring = link_spring(link, knotted)
         out[f'{link.name}.c'] = fit.value(f'{link.name}.c')
-        values = spring.exact_values(link_theta(fit, link, spring),
+        values = spring.exact_values(link_theta(fit, lk),
                                      knot_tuple(knots[lk]) if knotted else ())
         out.update({f'{link.name}.{k}': v for k, v in values.items()})
     return out

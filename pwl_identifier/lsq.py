@@ -50,7 +50,9 @@ class Problem:
     """
 
     def __init__(self, data: SampleData, desc: SystemDescription, xd=None):
-        X, sums = _stack_channels(data, desc)
+        # one DOF: scratch columns after [acc, vel, disp] for the residual's exact columns
+        scratch = len(desc.links[0].type.exact_terms()) if desc.n_dofs == 1 else 0
+        X, sums = _stack_channels(data, desc, scratch)
         D, F, L = desc.n_dofs, len(desc.forced), len(desc.links)
         self.desc = desc
         self.n = n = X.shape[0]
@@ -59,6 +61,8 @@ class Problem:
         force = X[:, :F]
         self.acc, self.vel = X[:, F:F + D], X[:, F + D:F + 2 * D]
         self.disp = X[:, F + 2 * D:F + 3 * D]
+        # [acc, vel, disp, scratch] of a single DOF side by side (for the residual)
+        self._work = X[:, F:] if scratch else None
         self._forced = [i in forced for i in range(D)]
         var = _variance(X[:, :F + D], sums[:F + D]).tolist()
         self._var_acc = var[F:]
@@ -111,6 +115,7 @@ class Problem:
         for name in ('acc', 'vel', 'disp', 'u', 'delta', 'ddelta', 'abs_delta'):
             setattr(sub, name, getattr(self, name)[sl])
         sub.n = sub.acc.shape[0]
+        sub._work = None if self._work is None else self._work[sl]
         return sub
 
     @property
@@ -130,9 +135,9 @@ class Problem:
         return self.delta[:, lk] / self.xd[lk]
 
 
-def _stack_channels(data: SampleData, desc: SystemDescription):
-    """The channels side by side, ``[force, acceleration, velocity, displacement]``, and the
-    column sums.
+def _stack_channels(data: SampleData, desc: SystemDescription, scratch: int = 0):
+    """The channels side by side, ``[force, acceleration, velocity, displacement, scratch]``
+    (``scratch`` columns), and the column sums (without the scratch columns).
 
     Regular input (arrays of the right shapes, all finite) costs one copy and one summation
     pass; anything else goes through :meth:`SampleData.validated`, which names the problem.
@@ -145,7 +150,7 @@ def _stack_channels(data: SampleData, desc: SystemDescription):
         v = data.validated(desc)
         arrays = (v.force, v.acceleration, v.velocity, v.displacement)
     n = arrays[1].shape[0]
-    X = np.empty((n, 3 * D + F), order='F')
+    X = np.empty((n, 3 * D + F + scratch), order='F')
     col = 0
     for arr, w in zip(arrays, widths):
         X[:, col:col + w] = arr
@@ -296,14 +301,33 @@ def residual_ss(prob: Problem, masses, links) -> list:
     """
     if prob.sdof:
         ((c, spring, values),) = links
-        r = prob.u[:, 0] - masses[0] * prob.acc[:, 0] - c * prob.ddelta[:, 0] \
-            - spring.force(prob.delta[:, 0], values)
+        work = prob._work
+        theta, knots = spring.exact_start(values)
+        if work is not None and work.shape[1] == 3 + len(theta):
+            # r = u - [a, v, x, exact columns] @ (m, c, 0, theta): one product
+            _exact_columns(spring, prob.delta[:, 0], knots, work[:, 3:])
+            r = prob.u[:, 0] - work @ np.array((masses[0], c, 0.0, *theta))
+        else:
+            r = prob.u[:, 0] - masses[0] * prob.acc[:, 0] - c * prob.ddelta[:, 0] \
+                - spring.force(prob.delta[:, 0], values)
         return [float(r @ r)]
     f = np.empty_like(prob.delta)
     for lk, (c, spring, values) in enumerate(links):
         f[:, lk] = c * prob.ddelta[:, lk] + spring.force(prob.delta[:, lk], values)
     r = prob.u - prob.acc * masses - f @ prob.B
     return np.einsum('ij,ij->j', r, r).tolist()
+
+
+def _exact_columns(spring, delta, knots, out):
+    """A spring type's exact-basis columns at ``knots`` into ``out`` (n, n_terms)."""
+    spring.exact_fixed_columns(delta, out)
+    kc = spring.knot_columns if knots else ()
+    if kc and list(kc) == list(range(kc[0], kc[-1] + 1)):
+        spring.exact_knot_columns(delta, knots, out[:, kc[0]:kc[-1] + 1])
+    elif kc:
+        buf = np.empty((delta.shape[0], len(kc)), order='F')
+        spring.exact_knot_columns(delta, knots, buf)
+        out[:, list(kc)] = buf
 
 
 def link_models(desc: SystemDescription, params) -> list:

@@ -45,7 +45,7 @@ def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
         link = desc.links[lk]
         (g,) = link.type.knot_derivatives(prob.delta[:, lk], prob.abs_delta[:, lk],
                                           knot_tuple(knots[lk]),
-                                          link_theta(fit, link, link.type))
+                                          link_theta(fit, lk))
         for b, i in enumerate(dofs):
             sign = prob.B[lk, i]
             if sign != 0:
@@ -219,7 +219,7 @@ def _support(prob: Problem, lk: int, xs: float) -> tuple[int, int]:
     return prob.desc.links[lk].type.knot_support(prob.abs_delta[:, lk], knot_tuple(xs))
 
 
-def _knot_significant(fit, link, rtol: float, z: float):
+def _knot_significant(fit, lk: int, spring, rtol: float, z: float):
     """Does a link's knot explain the data beyond a linear spring? ``(bool, t)``.
 
     Wald test of the spring type's knot change (:meth:`~pwl_identifier.springs.SpringType.
@@ -227,9 +227,8 @@ def _knot_significant(fit, link, rtol: float, z: float):
     covariance, ``|dk| > z se(dk)``; and ``|dk| > rtol scale`` (PWL: ``max(|k1|, |k2|)``;
     noise-free linear data, where ``dk`` and its standard error are both rounding noise).
     """
-    theta = link_theta(fit, link, link.type)
-    jt, scale = link.type.knot_change(theta)
-    j = fit.index[f'{link.name}.{link.type.exact_terms()[jt]}']
+    jt, scale = spring.knot_change(link_theta(fit, lk))
+    j = fit.slices[lk].start + jt
     N, p = fit.A.shape
     s2 = fit.rss / max(N - p - 1, 1)
     dk = float(fit.beta[j])
@@ -297,40 +296,16 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     opts = dict(max_iter=max_iter, xtol=xtol, min_beyond=min_beyond, search=search,
                 rtol=rtol, z=z, quiet=quiet, hints=hints)
     if start.scheme != 'sequential' or desc.n_dofs == 1:
-        steps = [(_Group(range(desc.n_dofs), range(len(desc.links))), start.mse_percent)]
-    else:
-        steps = None
-    params, std = {}, {}
-    knots, dropped, seeded = {}, {}, {}
-    its, converged, conds = 0, True, []
-    fit = None
-    if steps is not None:
-        group, series = steps[0]
-        fit, kn, dr, sd, it, conv = _refine_group(prob, group, closed, series, **opts)
+        group = _Group(range(desc.n_dofs), range(len(desc.links)))
+        fit, kn, dr, sd, its, converged = _refine_group(prob, group, closed,
+                                                        start.mse_percent, **opts)
         parts = [(group, fit, kn)]
         knots, dropped, seeded = dict(kn), dict(dr), dict(sd)
-        its, converged = it, conv
     else:
-        parts = []
-        known = {}
-        for i, unknown in sequential_order(desc):
-            rhs = prob.u[:, i].copy()
-            for lk, f in known.items():
-                if prob.B[lk, i] != 0:
-                    rhs -= prob.B[lk, i] * f
-            group = _Group([i], unknown, rhs[None, :])
-            series = (start.mse_by_dof or {}).get(desc.dofs[i], math.inf)
-            fit, kn, dr, sd, it, conv = _refine_group(
-                prob, group, {lk: x for lk, x in closed.items() if lk in unknown}, series,
-                **opts)
-            parts.append((group, fit, kn))
-            knots.update(kn)
-            dropped.update(dr)
-            seeded.update(sd)
-            its += it
-            converged = converged and conv
-            for lk in unknown:
-                known[lk] = link_force(prob, lk, fit, kn)
+        parts, knots, dropped, seeded, its, converged = _refine_sequential(prob, start, closed,
+                                                                           opts)
+        fit = parts[-1][1]
+    params, std, conds = {}, {}, []
     for group, gfit, kn in parts:
         params.update(exact_parameters(prob, gfit, kn))
         se, cond = _std_errors(prob, gfit, kn, sorted(kn))
@@ -355,6 +330,34 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
                         n_equations=desc.n_dofs * prob.n, n_unknowns=n_unknowns,
                         fit=fit if len(parts) == 1 else None, knots=dict(knots),
                         condition_number=max(conds) if conds else math.nan)
+
+
+def _refine_sequential(prob, start, closed, opts):
+    """:func:`_refine_group` on the equations in the order of the sequential scheme, each
+    with the link forces refined before it moved to its right-hand side; ``(parts, knots,
+    dropped, seeded, iterations, converged)``."""
+    desc = prob.desc
+    parts, knots, dropped, seeded = [], {}, {}, {}
+    its, converged = 0, True
+    known = {}
+    for i, unknown in sequential_order(desc):
+        rhs = prob.u[:, i].copy()
+        for lk, f in known.items():
+            if prob.B[lk, i] != 0:
+                rhs -= prob.B[lk, i] * f
+        group = _Group([i], unknown, rhs[None, :])
+        series = (start.mse_by_dof or {}).get(desc.dofs[i], math.inf)
+        fit, kn, dr, sd, it, conv = _refine_group(
+            prob, group, {lk: x for lk, x in closed.items() if lk in unknown}, series, **opts)
+        parts.append((group, fit, kn))
+        knots.update(kn)
+        dropped.update(dr)
+        seeded.update(sd)
+        its += it
+        converged = converged and conv
+        for lk in unknown:
+            known[lk] = link_force(prob, lk, fit, kn)
+    return parts, knots, dropped, seeded, its, converged
 
 
 def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond, search,
@@ -429,7 +432,7 @@ def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond,
             elif inside < min_n:
                 bad = (lk, f'knot not identified: {inside} sample(s) inside the refined knot')
             else:
-                sig, t = _knot_significant(fit, desc.links[lk], rtol, z)
+                sig, t = _knot_significant(fit, lk, desc.links[lk].type, rtol, z)
                 if not sig:
                     bad = (lk, f'knot not significant: k1 - k2 is {t:.3g} standard errors '
                                f'from zero')
@@ -530,7 +533,7 @@ def _physical_std_errors(desc, fit, knots, order, cov):
         kn = knot_tuple(knots[lk]) if lk in knots else ()
         if kn:
             idx.append(knot_col[lk])
-        for name, grad in spring.exact_jacobian(link_theta(fit, link, spring), kn).items():
+        for name, grad in spring.exact_jacobian(link_theta(fit, lk), kn).items():
             nz = [(i, g) for i, g in zip(idx, grad) if g != 0]
             v = sum(ga * gb * cov[ia, ib] for ia, ga in nz for ib, gb in nz)
             out[f'{link.name}.{name}'] = se(v)

@@ -31,7 +31,7 @@ def pwl_force(x, k1, k2, xs):
         Force, N, broadcast over the inputs.
     """
     x = np.asarray(x, dtype=float)
-    return k2 * x + (k1 - k2) * clip_knot(x, xs)
+    return k2 * x + (k1 - k2) * clip_knot(x, np.asarray(xs, dtype=float))
 
 
 def clip_knot(x, xs, out=None):
@@ -39,7 +39,6 @@ def clip_knot(x, xs, out=None):
 
     ``x`` and ``xs`` broadcast (arrays or floats); ``out`` receives the result when given.
     """
-    xs = np.asarray(xs, dtype=float) if not isinstance(xs, float) else xs
     if out is None:
         return np.minimum(np.maximum(x, -xs), xs)
     np.maximum(x, -xs, out=out)

@@ -28,6 +28,7 @@ the link; :meth:`SpringType.names` gives the full ``<link>.<key>`` names.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -313,7 +314,7 @@ class PwlSpring(SpringType):
 
     # Step 1 ---------------------------------------------------------------
     def dpe_terms(self, order):
-        return tuple(f'a{k}' for k in range(1, order + 1, 2))
+        return _odd_terms(order)
 
     def dpe_columns(self, delta, xd, order, out):
         _odd_basis(delta, xd, order, out)                       # P_k(delta / xd)
@@ -416,6 +417,12 @@ class PwlSpring(SpringType):
         return 0.5 * k1 * inner ** 2 + k1 * inner * outer + 0.5 * k2 * outer ** 2
 
 
+@lru_cache(maxsize=None)
+def _odd_terms(order: int) -> tuple:
+    """``('a1', 'a3', ..., 'a<order>')`` (cached: asked for on every design build)."""
+    return tuple(f'a{k}' for k in range(1, order + 1, 2))
+
+
 def extraction_std_errors(ex, a, cov):
     """Delta-method standard errors of (xs, k1, k2) from the covariance of (a1, a3, a5).
 
@@ -465,6 +472,7 @@ def register(spring, replace: bool = False) -> SpringType:
     clash = reserved & (set(inst.parameters) | set(inst.exact_terms()))
     if clash or '.' in ''.join(inst.parameters):
         raise ValueError(f'spring type {inst.kind!r}: invalid parameter names {sorted(clash)}')
+    inst._parameter_set = frozenset(inst.parameters)
     _REGISTRY[inst.kind] = inst
     return spring
 
@@ -490,12 +498,12 @@ def spring_kinds() -> tuple:
 
 
 def resolve(kind: str, keys) -> SpringType:
-    """The type whose parameters ``keys`` (short) are: ``kind`` or the type it reduces to."""
-    spring = spring_type(kind)
-    keys = set(keys) - {'c'}
-    if keys == set(spring.parameters) or spring.reduced is None:
+    """The type whose parameters ``keys`` (a dict, short keys) are: ``kind`` or the type it
+    reduces to."""
+    spring = _REGISTRY[kind] if kind in _REGISTRY else spring_type(kind)
+    if spring.reduced is None or keys.keys() >= spring._parameter_set:
         return spring
-    return spring_type(spring.reduced)
+    return _REGISTRY[spring.reduced]
 
 
 register(PwlSpring)

@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -75,9 +76,9 @@ class Link:
     between: tuple[str, str]
     spring: str
 
-    @property
+    @cached_property
     def type(self) -> SpringType:
-        """The link's spring type (:mod:`pwl_identifier.springs`)."""
+        """The link's spring type (:mod:`pwl_identifier.springs`; looked up once)."""
         return spring_type(self.spring)
 
     def parameter_names(self) -> list[str]:

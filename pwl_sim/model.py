@@ -71,15 +71,10 @@ class Model:
                   for link in desc.links]
         pieces = [tuple(tuple(float(v) for v in part) for part in link.type.pieces(p))
                   for link, p in zip(desc.links, params)]
-        groups = []
-        for kind in dict.fromkeys(link.spring for link in desc.links):
-            idx = [j for j, link in enumerate(desc.links) if link.spring == kind]
-            spring = desc.links[idx[0]].type
-            values = {k: np.array([params[j][k] for j in idx]) for k in spring.parameters}
-            groups.append((spring, np.array(idx), values))
         forced = np.array([desc.dof_index(d) for d in desc.forced], dtype=int)
         return cls(m, desc.incidence(), c, forced, tuple(p[0] for p in pieces),
-                   tuple(p[1] for p in pieces), tuple(p[2] for p in pieces), tuple(groups))
+                   tuple(p[1] for p in pieces), tuple(p[2] for p in pieces),
+                   _groups(desc, params))
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -157,6 +152,17 @@ class Model:
         s = 1.0 / np.sqrt(self.m)
         lam = np.linalg.eigvalsh(s[:, None] * K * s[None, :])
         return float(np.sqrt(max(lam.max(), 0.0)))
+
+
+def _groups(desc: SystemDescription, params: list) -> tuple:
+    """``(spring type, link indices, parameters as arrays over them)`` per spring type."""
+    groups = []
+    for kind in dict.fromkeys(link.spring for link in desc.links):
+        idx = [j for j, link in enumerate(desc.links) if link.spring == kind]
+        spring = desc.links[idx[0]].type
+        values = {k: np.array([params[j][k] for j in idx]) for k in spring.parameters}
+        groups.append((spring, np.array(idx), values))
+    return tuple(groups)
 
 
 def potential_energy(delta, k1, k2, xs):
