@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .exact import exact_fit, exact_mse
+
 __all__ = ['OK', 'WARN', 'NOT_IDENTIFIED', 'LEVELS', 'Verdict', 'assess']
 
 OK, WARN, NOT_IDENTIFIED = 'ok', 'warn', 'not_identified'
@@ -180,8 +182,6 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
     max_condition : float
         Condition number of the (scaled) least squares above which the window warns.
     """
-    from .exact import exact_fit, exact_mse
-
     desc = prob.desc
     v = Verdict()
     params = result.parameters()

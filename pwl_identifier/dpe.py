@@ -33,9 +33,12 @@ from functools import lru_cache
 
 import numpy as np
 
+from .adequacy import assess
 from .data import IdentificationError, SampleData
+from .denoise import is_noisy, noise_aware_estimate, window_noise
 from .legendre import _check_order
 from .lsq import Problem, mse_from_ss, residual_ss, sequential_order, solve_scaled
+from .polish import polish_knots
 from .result import IdentificationResult, LinkEstimate
 from .springs import extraction_std_errors as _extraction_std_errors  # noqa: F401 (tests)
 from .springs import resolve
@@ -287,10 +290,9 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     prob = Problem(data, desc, xd)
     levels = None
     if noise == 'auto':
-        from . import denoise
-        levels = denoise.window_noise(prob, data, sample_rate_hz)
-        if levels is not None and denoise.is_noisy(levels):
-            result = denoise.noise_aware_estimate(
+        levels = window_noise(prob, data, sample_rate_hz)
+        if levels is not None and is_noisy(levels):
+            result = noise_aware_estimate(
                 prob, data, desc, levels, identify=identify, order=order, scheme=scheme, z=z,
                 rtol=rtol, order_check=order_check, xd=xd, noise='off')
             # the IV fit on the exact basis is the exact-basis estimate of noisy data, and
@@ -303,7 +305,6 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
                              for lk, lnk in enumerate(desc.links) if lnk.type.knots
                              and f'{lnk.name}.{lnk.type.knots[0]}' in pol.parameters}
             if verdict:
-                from .adequacy import assess
                 result.verdict = assess(prob, result, estimator)
             result.fit_time = time.perf_counter() - t0
             return result
@@ -313,7 +314,6 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
             result, _two_step(prob, order + 2, scheme, z, rtol, min_beyond))
     result.estimator = estimator
     if estimator == 'exact':
-        from .polish import polish_knots
         try:
             result.polish = polish_knots(prob, result, min_beyond=min_beyond,
                                          hint=knot_hint)
@@ -323,7 +323,6 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     if levels is not None:
         result.extra['noise'] = dict(levels.to_dict(), applied=False)
     if verdict:
-        from .adequacy import assess
         result.verdict = assess(prob, result, estimator)
     result.fit_time = time.perf_counter() - t0
     return result

@@ -27,30 +27,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import ndtr
 
 from .exact import ExactDesign, knot_tuple, link_spring
 from .lsq import Problem
+from .pwl import expected_clip
 
 __all__ = ['expected_clip', 'iv_exact_fit', 'IVFit']
-
-_SQRT2PI = math.sqrt(2.0 * math.pi)
-
-
-def expected_clip(d, xs, s):
-    """``E[clip(d + e, -xs, xs)]`` for ``e ~ N(0, s^2)``, elementwise (m).
-
-    With ``alpha = (-xs - d)/s``, ``beta = (xs - d)/s``:
-    ``xs (1 - Phi(beta)) - xs Phi(alpha) + d (Phi(beta) - Phi(alpha))
-    + s (phi(alpha) - phi(beta))``.
-    """
-    d = np.asarray(d, dtype=float)
-    if not s > 0:
-        return np.clip(d, -xs, xs)
-    al, be = (-xs - d) / s, (xs - d) / s
-    Pa, Pb = ndtr(al), ndtr(be)
-    pa, pb = np.exp(-0.5 * al * al) / _SQRT2PI, np.exp(-0.5 * be * be) / _SQRT2PI
-    return xs * (1.0 - Pb) - xs * Pa + d * (Pb - Pa) + s * (pa - pb)
 
 
 class IVFit:

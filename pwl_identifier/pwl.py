@@ -5,9 +5,11 @@ Units: displacement in m, force in N, stiffness in N/m. Normalised quantities
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ['pwl_force', 'clip_knot', 'normalize', 'denormalize']
+__all__ = ['pwl_force', 'clip_knot', 'expected_clip', 'normalize', 'denormalize']
 
 
 def pwl_force(x, k1, k2, xs):
@@ -69,3 +71,22 @@ def denormalize(eta_s, r1, r2, xd):
     if not xd > 0:
         raise ValueError(f'xd must be positive, got {xd!r}')
     return eta_s * xd, r1 / xd, r2 / xd
+
+
+def expected_clip(d, xs, s):
+    """``E[clip(d + e, -xs, xs)]`` for ``e ~ N(0, s^2)``, elementwise (m).
+
+    With ``alpha = (-xs - d)/s``, ``beta = (xs - d)/s``:
+    ``xs (1 - Phi(beta)) - xs Phi(alpha) + d (Phi(beta) - Phi(alpha))
+    + s (phi(alpha) - phi(beta))``.
+    """
+    from scipy.special import ndtr
+
+    d = np.asarray(d, dtype=float)
+    if not s > 0:
+        return clip_knot(d, xs)
+    al, be = (-xs - d) / s, (xs - d) / s
+    Pa, Pb = ndtr(al), ndtr(be)
+    root2pi = math.sqrt(2.0 * math.pi)
+    pa, pb = np.exp(-0.5 * al * al) / root2pi, np.exp(-0.5 * be * be) / root2pi
+    return xs * (1.0 - Pb) - xs * Pa + d * (Pb - Pa) + s * (pa - pb)

@@ -35,7 +35,7 @@ import numpy as np
 
 from .extraction import LinkStatus, PwlExtraction, extract_pwl
 from .legendre import _odd_basis, _series_fitness
-from .pwl import clip_knot, pwl_force
+from .pwl import clip_knot, expected_clip, pwl_force
 
 __all__ = ['SpringType', 'PwlSpring', 'LinearSpring', 'register', 'unregister',
            'spring_type', 'spring_kinds', 'DEFAULT_KIND', 'piecewise_affine_energy']
@@ -68,6 +68,8 @@ class SpringType:
     summary: str = ''
     parameters: tuple = ()
     units: dict = {}
+    #: A few words per parameter for help texts (``'primary stiffness'``).
+    descriptions: dict = {}
     positive: tuple = ()
     nonnegative: tuple = ()
     knots: tuple = ()
@@ -248,6 +250,7 @@ class LinearSpring(SpringType):
     summary = 'linear spring, f = k delta'
     parameters = ('k',)
     units = {'k': 'N/m'}
+    descriptions = {'k': 'stiffness'}
     nonnegative = ('k',)
     roles = {'k': 'stiffness'}
 
@@ -301,6 +304,7 @@ class PwlSpring(SpringType):
     summary = 'symmetric piecewise-linear spring (Eq. 1): k1 inside |delta| <= xs, k2 outside'
     parameters = ('k1', 'k2', 'xs')
     units = {'k1': 'N/m', 'k2': 'N/m', 'xs': 'm'}
+    descriptions = {'k1': 'primary stiffness', 'k2': 'secondary stiffness', 'xs': 'knot'}
     nonnegative = ('k1', 'k2')
     positive = ('xs',)
     knots = ('xs',)
@@ -395,7 +399,6 @@ class PwlSpring(SpringType):
         return clip_knot(delta[:, None], candidates)
 
     def noisy_knot_columns(self, delta, delta_inst, knots, s, out, out_inst):
-        from .eiv import expected_clip
         xs = knots[0]
         cz = clip_knot(delta_inst, xs)
         out[:, 0] = clip_knot(delta, xs) - (expected_clip(delta_inst, xs, s) - cz)

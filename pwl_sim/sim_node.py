@@ -52,6 +52,7 @@ from trajectory_msgs.msg import JointTrajectory
 from pwl_identifier.flow import PROGRESS_TOPIC, FlowControl
 from pwl_identifier.node_help import (DESCRIPTION_PARAMETERS, REQUIRED, Text, parameters_help,
                                       wants_help)
+from pwl_identifier.springs import spring_kinds, spring_type
 from pwl_identifier.system import DescriptionError, SystemDescription
 from pwl_identifier.threads import limit_blas_threads
 
@@ -212,12 +213,12 @@ class SimNode(Node):
             self._truth_value(flat, f'{dof}.m', f'mass of {dof}, kg', 1e12)
         for link in flat['links']:
             self._truth_value(flat, f'{link}.c', f'damping of link {link}, N s/m', 1e15)
-            keys = ('k1', 'k2', 'xs') if flat[f'{link}.spring'] == 'pwl' else ('k',)
-            for k in keys:
-                what = {'k1': 'primary stiffness, N/m', 'k2': 'secondary stiffness, N/m',
-                        'xs': 'knot, m', 'k': 'stiffness, N/m'}[k]
+            kind = flat[f'{link}.spring']
+            spring = spring_type(kind) if kind in spring_kinds() else None
+            for k in spring.parameters if spring is not None else ():
+                what = f'{spring.descriptions.get(k, k)}, {spring.units.get(k, "SI")}'
                 self._truth_value(flat, f'{link}.{k}', f'{what} of link {link}',
-                                  1e6 if k == 'xs' else 1e15)
+                                  1e6 if k in spring.knots else 1e15)
         try:
             desc = SystemDescription.from_parameters(flat)
             desc.require_truth('pwl_sim_node')
