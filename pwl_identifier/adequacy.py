@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .exact import exact_fit, exact_mse
+from .exact import exact_fit, exact_mse, knot_tuple
 
 __all__ = ['OK', 'WARN', 'NOT_IDENTIFIED', 'LEVELS', 'Verdict', 'assess']
 
@@ -254,8 +254,9 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
             continue
         name = lk.name
         if name in knots:
-            a = prob.abs_delta[:, lk_i]
-            for side, mask in (('beyond', a > knots[name]), ('inside', a <= knots[name])):
+            out = lk.type.beyond(prob.delta[:, lk_i], prob.abs_delta[:, lk_i],
+                                 knot_tuple(knots[name]))
+            for side, mask in (('beyond', out), ('inside', ~out)):
                 share = float(np.count_nonzero(mask)) / prob.n
                 exc = _excursions(mask)
                 v.values[f'{name}.share_{side}'] = share

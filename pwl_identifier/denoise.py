@@ -94,15 +94,16 @@ def noise_aware_estimate(prob: Problem, data: SampleData, desc, levels: NoiseLev
         seed = link.type.closed_form_knots(res.links[link.name])
         if seed is not None:
             pol = res.polish.knots if res.polish is not None else {}
-            knots[lk] = pol[lk] if lk in pol else seed[0]
+            knots[lk] = pol[lk] if lk in pol else (seed[0] if len(seed) == 1 else seed)
     fit = iv_exact_fit(prob, inst, knots, nl.displacement)
-    abs_fused = np.abs(fr.displacement @ prob.B.T)
+    fused_delta = fr.displacement @ prob.B.T
+    abs_fused = np.abs(fused_delta)
     for _ in range(len(knots)):
         drop = {}
         for lk in sorted(fit.knots):
             t = fit.knot_t_value(lk)
             beyond = desc.links[lk].type.knot_support(
-                abs_fused[:, lk], knot_tuple(fit.knots[lk]))[0] / prob.n
+                fused_delta[:, lk], abs_fused[:, lk], knot_tuple(fit.knots[lk]))[0] / prob.n
             if beyond < min_beyond:
                 drop[lk] = LinkStatus.KNOT_NOT_EXCITED
             elif not t > z:

@@ -301,9 +301,7 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
             estimator = 'exact'
             pol = result.polish
             if pol is not None and not pol.knots:
-                pol.knots = {lk: pol.parameters[f'{lnk.name}.{lnk.type.knots[0]}']
-                             for lk, lnk in enumerate(desc.links) if lnk.type.knots
-                             and f'{lnk.name}.{lnk.type.knots[0]}' in pol.parameters}
+                pol.knots = _knots_of(desc, pol.parameters)
             if verdict:
                 result.verdict = assess(prob, result, estimator)
             result.fit_time = time.perf_counter() - t0
@@ -326,6 +324,17 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
         result.verdict = assess(prob, result, estimator)
     result.fit_time = time.perf_counter() - t0
     return result
+
+
+def _knots_of(desc: SystemDescription, params: dict) -> dict:
+    """``{link index: knots}`` (a float for one knot, else a tuple) of the links whose
+    parameters ``params`` include their knots."""
+    out = {}
+    for lk, link in enumerate(desc.links):
+        names = [f'{link.name}.{k}' for k in link.type.knots]
+        if names and all(n in params for n in names):
+            out[lk] = params[names[0]] if len(names) == 1 else tuple(params[n] for n in names)
+    return out
 
 
 def order_sensitivity(base, higher) -> dict:

@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from .exact import ExactDesign, knot_tuple, link_spring
+from .exact import ExactDesign, KnotVector, knot_tuple, link_spring
 from .lsq import Problem
 from .pwl import expected_clip
 
@@ -102,14 +102,16 @@ class _Designs:
 
 
 def _knot_columns(prob: Problem, theta, index, names, knots, order):
-    """``(dX/dxs_l) theta`` per knotted link (PWL: ``dk sign(delta) [|delta| > xs]``)."""
+    """``(dX/dxs) theta`` per knot of the knotted links (PWL: ``dk sign(delta) [|delta| >
+    xs]``), in the order of :class:`~pwl_identifier.exact.KnotVector`."""
     desc, n = prob.desc, prob.n
-    G = np.zeros((desc.n_dofs * n, len(order)))
-    for j, lk in enumerate(order):
-        link = desc.links[lk]
-        (g,) = link.type.knot_derivatives(
-            prob.delta[:, lk], prob.abs_delta[:, lk], knot_tuple(knots[lk]),
-            [theta[index[f'{link.name}.{t}']] for t in link.type.exact_terms()])
+    cols = [(lk, g) for lk in order
+            for g in desc.links[lk].type.knot_derivatives(
+                prob.delta[:, lk], prob.abs_delta[:, lk], knot_tuple(knots[lk]),
+                [theta[index[f'{desc.links[lk].name}.{t}']]
+                 for t in desc.links[lk].type.exact_terms()])]
+    G = np.zeros((desc.n_dofs * n, len(cols)))
+    for j, (lk, g) in enumerate(cols):
         for i in range(desc.n_dofs):
             sign = prob.B[lk, i]
             if sign != 0:
@@ -151,6 +153,7 @@ def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter:
     xd = raw.xd
     it = 0
     designs = _Designs(raw, inst, order, s_delta)
+    kv = KnotVector(desc, order, xd.tolist())
     dA = designs.dA
     while True:
         X, u, Z = designs.fill(knots)
@@ -167,12 +170,11 @@ def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter:
         except np.linalg.LinAlgError:
             break
         # r = u - X(xs) theta: d r / d xs = -G, so the IV Gauss-Newton step is +step
-        moved = 0.0
-        for j, lk in enumerate(order):
-            new = min(max(knots[lk] + float(step[j]), 1e-3 * xd[lk]), (1 - 1e-3) * xd[lk])
-            moved = max(moved, abs(new - knots[lk]) / xd[lk])
-            knots[lk] = new
-        if moved < xtol:
+        x0 = kv.flat(knots)
+        x = [min(max(a + float(s), 1e-3 * sc), (1 - 1e-3) * sc)
+             for a, s, sc in zip(x0, step, kv.scale)]
+        knots.update(kv.unflat(x))
+        if kv.moved(x, x0) < xtol:
             X, u, Z = designs.fill(knots)
             theta = np.linalg.solve(Z.T @ X, Z.T @ u)
             break
@@ -187,7 +189,7 @@ def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter:
     r = u - X @ theta
     cov = _sandwich(Xf, Zf, r, desc.n_dofs, raw.n)
     index = {nm: j for j, nm in enumerate(names)}
-    full = np.concatenate([theta, [knots[lk] for lk in order]])
+    full = np.concatenate([theta, kv.flat(knots)])
     params, se = _physical(desc, full, cov, index, knots)
     fit = IVFit(params, se, cov, names, knots, it)
     fit._theta = full

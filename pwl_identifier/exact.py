@@ -20,12 +20,46 @@ from scipy.linalg import lapack
 from .lsq import Problem, mse_percent, solve_scaled
 
 __all__ = ['ExactFit', 'ExactDesign', 'exact_fit', 'exact_parameters', 'exact_mse', 'knot_tuple',
-           'link_spring', 'link_theta', 'link_force']
+           'link_spring', 'link_theta', 'link_force', 'KnotVector']
 
 
 def knot_tuple(x) -> tuple:
     """A link's knots as a tuple (the estimators keep a one-knot link's knot as a float)."""
     return x if type(x) is tuple else (x,)
+
+
+class KnotVector:
+    """The knots of the links ``order`` (indices) as one flat vector, the unknowns of the
+    Gauss-Newton steps: a link of a type with ``n`` knots has ``n`` entries (its knots, float
+    for one knot, else a tuple, in the estimators' ``{link index: knots}``)."""
+
+    def __init__(self, desc, order, xd):
+        self.order = list(order)
+        self.var = [(lk, j) for lk in self.order for j in range(desc.links[lk].type.n_knots)]
+        self.scale = [xd[lk] for lk, _ in self.var]
+        bounds = {lk: desc.links[lk].type.knot_bounds(xd[lk]) for lk in self.order}
+        self.lo = [bounds[lk][j][0] for lk, j in self.var]
+        self.hi = [bounds[lk][j][1] for lk, j in self.var]
+
+    def __len__(self):
+        return len(self.var)
+
+    def flat(self, knots: dict) -> list:
+        return [knot_tuple(knots[lk])[j] for lk, j in self.var]
+
+    def unflat(self, x) -> dict:
+        out: dict = {}
+        for (lk, _), v in zip(self.var, x):
+            out.setdefault(lk, []).append(v)
+        return {lk: v[0] if len(v) == 1 else tuple(v) for lk, v in out.items()}
+
+    def clipped(self, x) -> list:
+        """``x`` within the knots' bounds."""
+        return [min(max(v, lo), hi) for v, lo, hi in zip(x, self.lo, self.hi)]
+
+    def moved(self, a, b) -> float:
+        """Largest move from ``a`` to ``b`` (flat), relative to each link's ``xd``."""
+        return max(abs(p - q) / s for p, q, s in zip(a, b, self.scale))
 
 
 def link_spring(link, knotted: bool):

@@ -25,8 +25,8 @@ import math
 import numpy as np
 
 from .data import IdentificationError
-from .exact import (ExactDesign, exact_parameters, knot_tuple, link_force, link_spring,
-                    link_theta)
+from .exact import (ExactDesign, KnotVector, exact_parameters, knot_tuple, link_force,
+                    link_spring, link_theta)
 from .extraction import LinkStatus
 from .lsq import Problem, link_models, mse_from_ss, residual_ss, sequential_order, solve_scaled
 from .result import IdentificationResult, PolishResult
@@ -35,17 +35,17 @@ __all__ = ['polish_knots', 'knot_jacobian']
 
 
 def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
-    """``(dA/dxs) beta`` for each knotted link ``l`` in ``order``: shape (rows, len) (the
-    spring type's :meth:`~pwl_identifier.springs.SpringType.knot_derivatives`; one knot per
-    link)."""
+    """``(dA/dxs) beta`` for every knot of the knotted links ``order``: shape (rows, knots)
+    (the spring types' :meth:`~pwl_identifier.springs.SpringType.knot_derivatives`, in the
+    order of :class:`~pwl_identifier.exact.KnotVector`)."""
     desc, n = prob.desc, prob.n
     dofs = fit.dofs or tuple(range(desc.n_dofs))
-    G = np.empty((n, len(order))) if prob.sdof else np.zeros((len(dofs) * n, len(order)))
-    for j, lk in enumerate(order):
-        link = desc.links[lk]
-        (g,) = link.type.knot_derivatives(prob.delta[:, lk], prob.abs_delta[:, lk],
-                                          knot_tuple(knots[lk]),
-                                          link_theta(fit, lk))
+    cols = [(lk, g) for lk in order
+            for g in desc.links[lk].type.knot_derivatives(
+                prob.delta[:, lk], prob.abs_delta[:, lk], knot_tuple(knots[lk]),
+                link_theta(fit, lk))]
+    G = np.empty((n, len(cols))) if prob.sdof else np.zeros((len(dofs) * n, len(cols)))
+    for j, (lk, g) in enumerate(cols):
         for b, i in enumerate(dofs):
             sign = prob.B[lk, i]
             if sign != 0:
@@ -85,11 +85,8 @@ def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int
     Returns ``(fit, knots, iterations, converged)``; ``fit`` holds its own design copy.
     """
     order = sorted(design.knotted)
+    kv = KnotVector(prob.desc, order, prob.xd.tolist())
     knots = dict(knots)
-    xd = prob.xd.tolist()
-    bounds = {lk: prob.desc.links[lk].type.knot_bounds(xd[lk])[0] for lk in order}
-    lo = {lk: b[0] for lk, b in bounds.items()}
-    hi = {lk: b[1] for lk, b in bounds.items()}
     # Two design buffers take turns: the current fit's and the trials'.
     bufs = [design.buffer(), design.buffer()]
     scratch = design.buffer()
@@ -101,50 +98,58 @@ def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int
         if fit.rss == 0:
             converged = True
             break
-        G = knot_jacobian(prob, fit, knots, order)
-        # (I - P) G = G - A (A^T A)^-1 A^T G, with (A^T A)^-1 from the fit's QR.
-        PG = G - fit.A @ (fit.cov_unit @ (fit.A.T @ G))
-        r = fit.resid.reshape(-1)
-        # r = b - A beta; dr/dxs ~ -(I - P) G: the Gauss-Newton step solves (I - P) G step = r
-        # in the least-squares sense (normal equations of the few knot unknowns).
-        M, v = PG.T @ PG, PG.T @ r
-        if M.shape == (1, 1):           # one knot: a scalar normal equation
-            if M[0, 0] == 0:
-                break
-            step = v / M[0, 0]
-        else:
-            try:
-                step = np.linalg.solve(M, v)
-            except np.linalg.LinAlgError:
-                break
-        accepted = False
-        # step halving, down to a move of xtol * xd (below it the knot is converged)
-        for _ in range(50):
-            trial = {lk: min(max(knots[lk] + s, lo[lk]), hi[lk])
-                     for lk, s in zip(order, step.tolist())}
-            if max(abs(trial[lk] - knots[lk]) / xd[lk] for lk in order) < xtol:
-                break
-            # the trial's residual first (one QR); the full fit only for an accepted step
-            np.copyto(scratch, design._template)
-            if design.rss(trial, scratch) <= fit.rss:
-                try:
-                    trial_fit = design.fit(trial, into=bufs[1 - cur])
-                except IdentificationError:     # a knot beyond (nearly) every sample
-                    trial_fit = None
-                if trial_fit is not None and trial_fit.rss <= fit.rss:
-                    accepted = True
-                    break
-            step = step / 2
-        if not accepted:
+        step = _gauss_newton_step(fit, knot_jacobian(prob, fit, knots, order))
+        if step is None:
+            break
+        x0 = kv.flat(knots)
+        trial, trial_fit = _step_halving(design, kv, x0, step, fit, bufs[1 - cur], scratch, xtol)
+        if trial_fit is None:
             converged = True   # no descent direction left: a (local) minimum
             break
-        moved = max(abs(trial[lk] - knots[lk]) / xd[lk] for lk in order)
+        moved = kv.moved(kv.flat(trial), x0)
         knots.update(trial)
         fit, cur = trial_fit, 1 - cur
         if moved < xtol:
             converged = True
             break
     return fit, knots, it, converged
+
+
+def _gauss_newton_step(fit, G):
+    """The variable-projection Gauss-Newton step of the knots (None: no step)."""
+    # (I - P) G = G - A (A^T A)^-1 A^T G, with (A^T A)^-1 from the fit's QR.
+    PG = G - fit.A @ (fit.cov_unit @ (fit.A.T @ G))
+    r = fit.resid.reshape(-1)
+    # r = b - A beta; dr/dxs ~ -(I - P) G: the Gauss-Newton step solves (I - P) G step = r
+    # in the least-squares sense (normal equations of the few knot unknowns).
+    M, v = PG.T @ PG, PG.T @ r
+    if M.shape == (1, 1):           # one knot: a scalar normal equation
+        return None if M[0, 0] == 0 else v / M[0, 0]
+    try:
+        return np.linalg.solve(M, v)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def _step_halving(design, kv, x0, step, fit, buf, scratch, xtol):
+    """``(knots, fit)`` of the first halving of ``step`` from ``x0`` that fits no worse;
+    ``(None, None)`` once the move is below ``xtol * xd`` (the knot is converged)."""
+    for _ in range(50):
+        x = kv.clipped([a + s for a, s in zip(x0, step.tolist())])
+        if kv.moved(x, x0) < xtol:
+            break
+        trial = kv.unflat(x)
+        # the trial's residual first (one QR); the full fit only for an accepted step
+        np.copyto(scratch, design._template)
+        if design.rss(trial, scratch) <= fit.rss:
+            try:
+                trial_fit = design.fit(trial, into=buf)
+            except IdentificationError:     # a knot beyond (nearly) every sample
+                trial_fit = None
+            if trial_fit is not None and trial_fit.rss <= fit.rss:
+                return trial, trial_fit
+        step = step / 2
+    return None, None
 
 
 def knot_profile(prob: Problem, knots: dict, lk: int, candidates, group=None) -> np.ndarray:
@@ -191,6 +196,9 @@ def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 160,
     at most ``max_rows`` samples per DOF equation (evenly decimated). Returns the knots (m)
     of up to ``n_best`` local minima of the profile, best first.
     """
+    spring = prob.desc.links[lk].type
+    if spring.n_knots != 1 or len(spring.knot_columns) != 1:
+        return []               # the profile below varies one knot column of one knot
     group = group or _Group(range(prob.desc.n_dofs), range(len(prob.desc.links)))
     step = max(1, -(-prob.n // max_rows))
     sub = prob.subsample(step) if step > 1 else prob
@@ -216,7 +224,8 @@ def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 160,
 
 def _support(prob: Problem, lk: int, xs: float) -> tuple[int, int]:
     """Samples beyond and inside the knot ``xs`` of link ``lk``."""
-    return prob.desc.links[lk].type.knot_support(prob.abs_delta[:, lk], knot_tuple(xs))
+    return prob.desc.links[lk].type.knot_support(prob.delta[:, lk], prob.abs_delta[:, lk],
+                                                 knot_tuple(xs))
 
 
 def _knot_significant(fit, lk: int, spring, rtol: float, z: float):
@@ -291,8 +300,10 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     hints = {}
     for lk, link in enumerate(desc.links):
         x = (hint or {}).get(link.name)
-        if link.type.n_knots and x is not None and 0 < x < prob.xd[lk]:
-            hints[lk] = float(x)
+        if link.type.n_knots and x is not None and len(knot_tuple(x)) == link.type.n_knots \
+                and all(0 < v < prob.xd[lk] for v in knot_tuple(x)):
+            kt = knot_tuple(x)
+            hints[lk] = float(kt[0]) if len(kt) == 1 else tuple(float(v) for v in kt)
     opts = dict(max_iter=max_iter, xtol=xtol, min_beyond=min_beyond, search=search,
                 rtol=rtol, z=z, quiet=quiet, hints=hints)
     if start.scheme != 'sequential' or desc.n_dofs == 1:
@@ -321,7 +332,8 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     ss = residual_ss(prob, masses, link_models(desc, params))
     mse, _ = mse_from_ss(prob, ss, masses, by_dof=False)
     support = {desc.links[lk].name: _support(prob, lk, knots[lk]) for lk in sorted(knots)}
-    n_unknowns = sum(g.A.shape[1] + len(k) for _, g, k in parts)
+    n_unknowns = sum(g.A.shape[1] + sum(len(knot_tuple(x)) for x in k.values())
+                     for _, g, k in parts)
     return PolishResult(params, std, its, converged, mse,
                         seeds={desc.links[lk].name: seeded.get(lk, 'closed_form')
                                for lk in sorted(knots)},
@@ -487,7 +499,8 @@ def _std_errors(prob, fit, knots, order):
     """
     desc = prob.desc
     N, pA = fit.A.shape
-    p = pA + len(order)
+    kv = KnotVector(desc, order, prob.xd.tolist())
+    p = pA + len(kv)
     # [J_f, 0] with J_f = [A, (dA/dxs) beta]; a zero right-hand side (only the covariance).
     Jb = np.empty((N, p + 1), order='F')
     Jb[:, :pA] = fit.A
@@ -498,11 +511,11 @@ def _std_errors(prob, fit, knots, order):
     H = Jb[:, :p] * fit.resid.reshape(-1)[:, None]
     cond = math.nan
     try:
-        _, cov_unit, cond, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in order],
+        _, cov_unit, cond, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in range(len(kv))],
                                             'polish', overwrite=True)
         S = long_run_covariance(H, len(fit.dofs) or desc.n_dofs)
         cov = cov_unit @ S @ cov_unit * (N / max(N - p, 1))
-        theta = np.concatenate([fit.beta, [knots[lk] for lk in order]])
+        theta = np.concatenate([fit.beta, kv.flat(knots)])
         floor = np.finfo(float).eps * cond * float(np.linalg.norm(theta * scale)) / scale
         cov[np.diag_indices(p)] += floor * floor
     except IdentificationError:
@@ -517,7 +530,9 @@ def _physical_std_errors(desc, fit, knots, order, cov):
     def se(v):
         return float(math.sqrt(v)) if v >= 0 else math.nan
 
-    knot_col = {lk: fit.A.shape[1] + j for j, lk in enumerate(order)}
+    knot_col: dict = {}
+    for j, (lk, _) in enumerate(KnotVector(desc, order, [1.0] * len(desc.links)).var):
+        knot_col.setdefault(lk, []).append(fit.A.shape[1] + j)
     dofs = fit.dofs or tuple(range(desc.n_dofs))
     links = fit.links or tuple(range(len(desc.links)))
     out = {}
@@ -532,7 +547,7 @@ def _physical_std_errors(desc, fit, knots, order, cov):
         idx = [fit.index[f'{link.name}.{t}'] for t in spring.exact_terms()]
         kn = knot_tuple(knots[lk]) if lk in knots else ()
         if kn:
-            idx.append(knot_col[lk])
+            idx.extend(knot_col[lk])
         for name, grad in spring.exact_jacobian(link_theta(fit, lk), kn).items():
             nz = [(i, g) for i, g in zip(idx, grad) if g != 0]
             v = sum(ga * gb * cov[ia, ib] for ia, ga in nz for ib, gb in nz)

@@ -187,9 +187,16 @@ class SpringType:
         """``(lo, hi)`` of every knot (m) within a window of normalising displacement ``xd``."""
         return [(1e-9 * xd, (1 - 1e-9) * xd)] * self.n_knots
 
-    def knot_support(self, abs_delta: np.ndarray, knots: Sequence[float]) -> tuple:
+    def beyond(self, delta: np.ndarray, abs_delta: np.ndarray,
+               knots: Sequence[float]) -> np.ndarray:
+        """True at the samples beyond the knots (where a knot's effect shows; default
+        ``|delta| > knots[0]``)."""
+        return abs_delta > knots[0]
+
+    def knot_support(self, delta: np.ndarray, abs_delta: np.ndarray,
+                     knots: Sequence[float]) -> tuple:
         """``(samples beyond, samples inside)`` the knots (the excitation rule)."""
-        beyond = int(np.count_nonzero(abs_delta > knots[0]))
+        beyond = int(np.count_nonzero(self.beyond(delta, abs_delta, knots)))
         return beyond, abs_delta.shape[0] - beyond
 
     def knot_change(self, theta: Sequence[float]) -> tuple:

@@ -196,3 +196,86 @@ def test_identified_noise_free(gap_type, estimator):
         se = res.best_std_errors()
         assert all(math.isfinite(se[n]) for n in truth)
         assert res.polish.knots == {0: p['f.gap']}
+
+
+class AsymmetricGapSpring(GapSpring):
+    """A clearance with two knots: ``f = k (delta - clip(delta, -gn, gp))`` (test only): the
+    estimators' knot vector with two knots on one link. Step 2 is the symmetric closed form
+    (both knots start at its ``xs``); the exact-basis estimate refines each knot."""
+
+    kind = 'asym_gap_test'
+    parameters = ('k', 'gn', 'gp')
+    units = {'k': 'N/m', 'gn': 'm', 'gp': 'm'}
+    positive = ('gn', 'gp')
+    knots = ('gn', 'gp')
+    roles = {'k': 'stiffness', 'gn': 'knot', 'gp': 'knot'}
+    sides = {'beyond': ('k', 'gn', 'gp'), 'inside': ('gn', 'gp')}
+
+    def force(self, delta, p):
+        delta = np.asarray(delta, float)
+        return p['k'] * (delta - np.minimum(np.maximum(delta, -p['gn']), p['gp']))
+
+    def values(self, est):
+        ex = est.extraction
+        return {'k': ex.k2, 'gn': ex.xs, 'gp': ex.xs} if ex.ok else {'k': est.k}
+
+    def std_errors(self, est):
+        return dict.fromkeys(self.parameters, math.nan) if est.extraction.ok \
+            else {'k': est.k_se}
+
+    def closed_form_knots(self, est):
+        return (est.extraction.xs,) * 2 if est.extraction.ok else None
+
+    def exact_knot_columns(self, delta, knots, out):
+        out[:, 0] = delta - np.minimum(np.maximum(delta, -knots[0]), knots[1])
+
+    def knot_derivatives(self, delta, abs_delta, knots, theta):
+        return [theta[0] * (delta < -knots[0]), -theta[0] * (delta > knots[1])]
+
+    def beyond(self, delta, abs_delta, knots):
+        return (delta < -knots[0]) | (delta > knots[1])
+
+    def exact_values(self, theta, knots):
+        return {'k': float(theta[0]), 'gn': float(knots[0]), 'gp': float(knots[1])}
+
+    def exact_jacobian(self, theta, knots):
+        return {'k': [1.0, 0.0, 0.0], 'gn': [0.0, 1.0, 0.0], 'gp': [0.0, 0.0, 1.0]}
+
+    def exact_start(self, values):
+        return (values['k'],), (values['gn'], values['gp'])
+
+    def pieces(self, p):
+        k, gn, gp = p['k'], p['gn'], p['gp']
+        return [-gn, gp], [k, 0.0, k], [k * gn, 0.0, -k * gp]
+
+
+def test_two_knots_on_one_link_simulated_and_identified():
+    register(AsymmetricGapSpring)
+    try:
+        flat = _params()
+        flat['f'] = {'between': ['ground', 'x'], 'spring': 'asym_gap_test', 'c': TRUTH['c'],
+                     'k': TRUTH['k'], 'gn': 3e-4, 'gp': 5e-4}
+        desc = load_description(flat)
+        exc = excitation_from_parameters(flat, desc)
+        # (this motion amplifies differences faster than the symmetric gap's: 0.1 s)
+        sim = simulate(desc, duration=0.1, rate_hz=1000.0, excitation=exc)
+        t, X, V, A, U = simulate_located(
+            desc, 0.1, 1000.0, {'x': lambda t: 600.0 * np.sin(2 * np.pi * 60.0 * t)})
+        assert X.min() < -1.2 * 3e-4 and X.max() > 1.2 * 5e-4      # both knots crossed
+        assert np.abs(sim.displacement - X).max() / np.abs(X).max() < 1e-6
+        sim = simulate(desc, duration=2.0, rate_hz=1000.0, excitation=exc)
+        w = slice(1000, 2000)
+        data = SampleData(sim.acceleration[w], sim.velocity[w], sim.displacement[w],
+                          sim.force[w], sim.t[w])
+        res = identify(data, desc, order=9, estimator='exact', noise='off', verdict=True)
+        p = res.parameters()
+        truth = {'x.m': TRUTH['m'], 'f.c': TRUTH['c'], 'f.k': TRUTH['k'], 'f.gn': 3e-4,
+                 'f.gp': 5e-4}
+        assert set(p) == set(truth), p
+        for name, value in truth.items():
+            assert abs(p[name] / value - 1) < 1e-6, (name, p[name], value)
+        assert res.polish.knots == {0: (p['f.gn'], p['f.gp'])}
+        se = res.best_std_errors()
+        assert all(math.isfinite(se[n]) for n in truth)
+    finally:
+        unregister('asym_gap_test')
