@@ -17,10 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import lapack
 
+from .data import IdentificationError
 from .lsq import Problem, mse_percent, solve_scaled
 
 __all__ = ['ExactFit', 'ExactDesign', 'exact_fit', 'exact_parameters', 'exact_mse', 'knot_tuple',
-           'link_spring', 'link_theta', 'link_force', 'KnotVector']
+           'link_spring', 'link_theta', 'link_force', 'KnotVector', 'knot_jacobian',
+           'long_run_covariance', 'exact_std_errors']
 
 
 def knot_tuple(x) -> tuple:
@@ -259,3 +261,114 @@ def exact_parameters(prob: Problem, fit: ExactFit, knots: dict):
 def exact_mse(prob: Problem, fit: ExactFit) -> float:
     masses = [fit.value(f'{d}.m') for d in prob.desc.dofs]
     return mse_percent(prob, fit.resid, masses)[0]
+
+
+def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
+    """``(dA/dxs) beta`` for every knot of the knotted links ``order``: shape (rows, knots)
+    (the spring types' :meth:`~pwl_identifier.springs.SpringType.knot_derivatives`, in the
+    order of :class:`~pwl_identifier.exact.KnotVector`)."""
+    desc, n = prob.desc, prob.n
+    dofs = fit.dofs or tuple(range(desc.n_dofs))
+    cols = [(lk, g) for lk in order
+            for g in desc.links[lk].type.knot_derivatives(
+                prob.delta[:, lk], prob.abs_delta[:, lk], knot_tuple(knots[lk]),
+                link_theta(fit, lk))]
+    G = np.empty((n, len(cols))) if prob.sdof else np.zeros((len(dofs) * n, len(cols)))
+    for j, (lk, g) in enumerate(cols):
+        for b, i in enumerate(dofs):
+            sign = prob.B[lk, i]
+            if sign != 0:
+                np.multiply(g, sign, out=G[b * n:(b + 1) * n, j])
+    return G
+
+
+def long_run_covariance(H: np.ndarray, n_blocks: int, n_batches: int = 32) -> np.ndarray:
+    """``sum_t sum_s h_t h_s^T`` over correlated rows, by batch means.
+
+    ``H`` (n_blocks * n, p) are the score rows ``r_t J_t`` of ``n_blocks`` stacked equations
+    (each a time series of ``n`` samples). Each block is cut into ``n_batches`` batches of
+    consecutive samples; the sums of the scores over the batches are nearly independent when
+    the residual's correlation is shorter than a batch, so ``S = sum_k g_k g_k^T``. For white
+    residuals this is the usual ``sum_t h_t h_t^T`` on average.
+    """
+    N, p = H.shape
+    n = N // n_blocks
+    b = max(1, n // n_batches)
+    nb = n // b
+    Hb = H.reshape(n_blocks, n, p)
+    g = np.add.reduce(Hb[:, :nb * b].reshape(n_blocks, nb, b, p), axis=2).reshape(-1, p)
+    S = g.T @ g
+    if nb * b < n:
+        rest = np.add.reduce(Hb[:, nb * b:], axis=1)
+        S += rest.T @ rest
+    return S
+
+
+def exact_std_errors(prob, fit, knots, order):
+    """Standard errors of the exact estimate (``to_dict`` keys) and the condition number.
+
+    The covariance is the sandwich ``C S C`` with ``C = (J^T J)^-1`` of the full Jacobian
+    ``J = [A, (dA/dxs) beta]`` and ``S`` the batch-means long-run covariance of the scores
+    (:func:`long_run_covariance`): it stays honest when the residual is not white (a model
+    error, coloured noise). A floor from rounding is added in quadrature: a backward-stable
+    least-squares solution is exact for data perturbed by ``eps`` (relative), so its error
+    in the column-scaled unknowns ``s_j beta_j`` is up to ``eps cond ||s beta||`` (Golub and
+    Van Loan, Sec. 5.3.7); per unknown ``eps cond ||s beta|| / s_j``. On noise-free data the
+    residual is rounding and this floor is the honest standard error.
+    """
+    desc = prob.desc
+    N, pA = fit.A.shape
+    kv = KnotVector(desc, order, prob.xd.tolist())
+    p = pA + len(kv)
+    # [J_f, 0] with J_f = [A, (dA/dxs) beta]; a zero right-hand side (only the covariance).
+    Jb = np.empty((N, p + 1), order='F')
+    Jb[:, :pA] = fit.A
+    if order:
+        Jb[:, pA:p] = knot_jacobian(prob, fit, knots, order)
+    Jb[:, p] = 0.0
+    scale = np.sqrt(np.add.reduce(Jb[:, :p] * Jb[:, :p], axis=0))
+    H = Jb[:, :p] * fit.resid.reshape(-1)[:, None]
+    cond = math.nan
+    try:
+        _, cov_unit, cond, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in range(len(kv))],
+                                            'polish', overwrite=True)
+        S = long_run_covariance(H, len(fit.dofs) or desc.n_dofs)
+        cov = cov_unit @ S @ cov_unit * (N / max(N - p, 1))
+        theta = np.concatenate([fit.beta, kv.flat(knots)])
+        floor = np.finfo(float).eps * cond * float(np.linalg.norm(theta * scale)) / scale
+        cov[np.diag_indices(p)] += floor * floor
+    except IdentificationError:
+        cov = np.full((p, p), np.nan)
+    return _physical_std_errors(desc, fit, knots, order, cov), cond
+
+
+def _physical_std_errors(desc, fit, knots, order, cov):
+    """Standard errors (``to_dict`` keys) from the covariance ``cov`` of ``[theta, knots]``
+    (the knots of the links ``order`` last), by the delta method of every spring type's
+    :meth:`~pwl_identifier.springs.SpringType.exact_jacobian`."""
+    def se(v):
+        return float(math.sqrt(v)) if v >= 0 else math.nan
+
+    knot_col: dict = {}
+    for j, (lk, _) in enumerate(KnotVector(desc, order, [1.0] * len(desc.links)).var):
+        knot_col.setdefault(lk, []).append(fit.A.shape[1] + j)
+    dofs = fit.dofs or tuple(range(desc.n_dofs))
+    links = fit.links or tuple(range(len(desc.links)))
+    out = {}
+    for i in dofs:
+        j = fit.index[f'{desc.dofs[i]}.m']
+        out[f'{desc.dofs[i]}.m'] = se(cov[j, j])
+    for lk in links:
+        link = desc.links[lk]
+        spring = link_spring(link, lk in knots)
+        j = fit.index[f'{link.name}.c']
+        out[f'{link.name}.c'] = se(cov[j, j])
+        idx = [fit.index[f'{link.name}.{t}'] for t in spring.exact_terms()]
+        kn = knot_tuple(knots[lk]) if lk in knots else ()
+        if kn:
+            idx.extend(knot_col[lk])
+        for name, grad in spring.exact_jacobian(link_theta(fit, lk), kn).items():
+            nz = [(i, g) for i, g in zip(idx, grad) if g != 0]
+            v = sum(ga * gb * cov[ia, ib] for ia, ga in nz for ib, gb in nz)
+            out[f'{link.name}.{name}'] = se(v)
+    return out

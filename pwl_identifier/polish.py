@@ -7,7 +7,7 @@ For given knots the exact PWL model is linear in every other unknown
 ``J = -(I - P) (dA/dxs) beta`` and a step-halving safeguard, started at the two-step knots, takes
 a few linear solves; no grid. ``d clip(delta, -xs, xs) / dxs = sign(delta) [|delta| > xs]``.
 
-Standard errors: :func:`_std_errors` (a sandwich on the full Jacobian
+Standard errors: :func:`pwl_identifier.exact.exact_std_errors` (a sandwich on the full Jacobian
 ``J_f = [A, (dA/dxs) beta]``, robust to correlated residuals, with a rounding floor).
 
 The scheme of the closed form is respected: ``'joint'`` refines one least-squares problem over
@@ -25,32 +25,13 @@ import math
 import numpy as np
 
 from .data import IdentificationError
-from .exact import (ExactDesign, KnotVector, exact_parameters, knot_tuple, link_force,
-                    link_spring, link_theta)
+from .exact import (ExactDesign, KnotVector, exact_parameters, exact_std_errors,
+                    knot_jacobian, knot_tuple, link_force, link_spring, link_theta)
 from .extraction import LinkStatus
-from .lsq import Problem, link_models, mse_from_ss, residual_ss, sequential_order, solve_scaled
+from .lsq import Problem, link_models, mse_from_ss, residual_ss, sequential_order
 from .result import IdentificationResult, PolishResult
 
 __all__ = ['polish_knots', 'knot_jacobian']
-
-
-def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
-    """``(dA/dxs) beta`` for every knot of the knotted links ``order``: shape (rows, knots)
-    (the spring types' :meth:`~pwl_identifier.springs.SpringType.knot_derivatives`, in the
-    order of :class:`~pwl_identifier.exact.KnotVector`)."""
-    desc, n = prob.desc, prob.n
-    dofs = fit.dofs or tuple(range(desc.n_dofs))
-    cols = [(lk, g) for lk in order
-            for g in desc.links[lk].type.knot_derivatives(
-                prob.delta[:, lk], prob.abs_delta[:, lk], knot_tuple(knots[lk]),
-                link_theta(fit, lk))]
-    G = np.empty((n, len(cols))) if prob.sdof else np.zeros((len(dofs) * n, len(cols)))
-    for j, (lk, g) in enumerate(cols):
-        for b, i in enumerate(dofs):
-            sign = prob.B[lk, i]
-            if sign != 0:
-                np.multiply(g, sign, out=G[b * n:(b + 1) * n, j])
-    return G
 
 
 class _Group:
@@ -288,24 +269,9 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     PolishResult
     """
     desc = prob.desc
-    closed = {}
-    quiet = set()           # the series shows no nonlinearity (a3 insignificant)
-    for lk, link in enumerate(desc.links):
-        est = start.links[link.name]
-        seed = link.type.closed_form_knots(est)
-        if seed is not None:
-            closed[lk] = seed[0] if len(seed) == 1 else seed
-        elif est.status is LinkStatus.A3_INSIGNIFICANT:
-            quiet.add(lk)
-    hints = {}
-    for lk, link in enumerate(desc.links):
-        x = (hint or {}).get(link.name)
-        if link.type.n_knots and x is not None and len(knot_tuple(x)) == link.type.n_knots \
-                and all(0 < v < prob.xd[lk] for v in knot_tuple(x)):
-            kt = knot_tuple(x)
-            hints[lk] = float(kt[0]) if len(kt) == 1 else tuple(float(v) for v in kt)
+    closed, quiet = _closed_form_seeds(start)
     opts = dict(max_iter=max_iter, xtol=xtol, min_beyond=min_beyond, search=search,
-                rtol=rtol, z=z, quiet=quiet, hints=hints)
+                rtol=rtol, z=z, quiet=quiet, hints=_hints(prob, hint))
     if start.scheme != 'sequential' or desc.n_dofs == 1:
         group = _Group(range(desc.n_dofs), range(len(desc.links)))
         fit, kn, dr, sd, its, converged = _refine_group(prob, group, closed,
@@ -316,32 +282,65 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
         parts, knots, dropped, seeded, its, converged = _refine_sequential(prob, start, closed,
                                                                            opts)
         fit = parts[-1][1]
-    params, std, conds = {}, {}, []
-    for group, gfit, kn in parts:
-        params.update(exact_parameters(prob, gfit, kn))
-        se, cond = _std_errors(prob, gfit, kn, sorted(kn))
-        std.update(se)
-        conds.append(cond)
-    # order of to_dict(): masses, then per link
-    keys = [f'{d}.m' for d in desc.dofs]
-    for lk, link in enumerate(desc.links):
-        keys += link_spring(link, lk in knots).names(link.name)
-    params = {k: params[k] for k in keys}
-    std = {k: std[k] for k in keys}
+    params, std, cond = _estimates(prob, parts, knots)
     masses = [params[f'{d}.m'] for d in desc.dofs]
     ss = residual_ss(prob, masses, link_models(desc, params))
     mse, _ = mse_from_ss(prob, ss, masses, by_dof=False)
-    support = {desc.links[lk].name: _support(prob, lk, knots[lk]) for lk in sorted(knots)}
     n_unknowns = sum(g.A.shape[1] + sum(len(knot_tuple(x)) for x in k.values())
                      for _, g, k in parts)
+    names = [link.name for link in desc.links]
     return PolishResult(params, std, its, converged, mse,
-                        seeds={desc.links[lk].name: seeded.get(lk, 'closed_form')
-                               for lk in sorted(knots)},
-                        dropped={desc.links[lk].name: why for lk, why in dropped.items()},
-                        support=support, rss=float(sum(ss)),
-                        n_equations=desc.n_dofs * prob.n, n_unknowns=n_unknowns,
-                        fit=fit if len(parts) == 1 else None, knots=dict(knots),
-                        condition_number=max(conds) if conds else math.nan)
+                        seeds={names[lk]: seeded.get(lk, 'closed_form') for lk in sorted(knots)},
+                        dropped={names[lk]: why for lk, why in dropped.items()},
+                        support={names[lk]: _support(prob, lk, knots[lk])
+                                 for lk in sorted(knots)},
+                        rss=float(sum(ss)), n_equations=desc.n_dofs * prob.n,
+                        n_unknowns=n_unknowns, fit=fit if len(parts) == 1 else None,
+                        knots=dict(knots), condition_number=cond)
+
+
+def _closed_form_seeds(start):
+    """The closed form's knots ``{link index: knots}`` and the links whose series shows no
+    nonlinearity (``a3`` insignificant)."""
+    closed, quiet = {}, set()
+    for lk, link in enumerate(start.description.links):
+        est = start.links[link.name]
+        seed = link.type.closed_form_knots(est)
+        if seed is not None:
+            closed[lk] = seed[0] if len(seed) == 1 else seed
+        elif est.status is LinkStatus.A3_INSIGNIFICANT:
+            quiet.add(lk)
+    return closed, quiet
+
+
+def _hints(prob, hint) -> dict:
+    """``{link index: knots}`` of the hints (``{link name: knots}``) inside the window."""
+    hints = {}
+    for lk, link in enumerate(prob.desc.links):
+        x = (hint or {}).get(link.name)
+        if not link.type.n_knots or x is None:
+            continue
+        kt = knot_tuple(x)
+        if len(kt) == link.type.n_knots and all(0 < v < prob.xd[lk] for v in kt):
+            hints[lk] = float(kt[0]) if len(kt) == 1 else tuple(float(v) for v in kt)
+    return hints
+
+
+def _estimates(prob, parts, knots):
+    """Parameters and standard errors (``to_dict`` order) of the refined ``parts``, and the
+    largest condition number."""
+    params, std, conds = {}, {}, []
+    for group, gfit, kn in parts:
+        params.update(exact_parameters(prob, gfit, kn))
+        se, cond = exact_std_errors(prob, gfit, kn, sorted(kn))
+        std.update(se)
+        conds.append(cond)
+    # order of to_dict(): masses, then per link
+    keys = [f'{d}.m' for d in prob.desc.dofs]
+    for lk, link in enumerate(prob.desc.links):
+        keys += link_spring(link, lk in knots).names(link.name)
+    return ({k: params[k] for k in keys}, {k: std[k] for k in keys},
+            max(conds) if conds else math.nan)
 
 
 def _refine_sequential(prob, start, closed, opts):
@@ -376,180 +375,122 @@ def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond,
                   rtol, z, quiet=(), hints=None):
     """Seed, refine, check one group's knots; ``(fit, knots, dropped, seeded, iterations,
     converged)`` (``dropped``: {link index: why})."""
-    desc = prob.desc
-    pwl = [lk for lk in group.links if desc.links[lk].type.n_knots]
+    pwl = [lk for lk in group.links if prob.desc.links[lk].type.n_knots]
+    seeds, seeded = _seed(prob, group, seeds, pwl if search else [], quiet)
+    min_n = max(3, min_beyond * prob.n)
+    r = _Refinement(prob, group, max_iter, xtol)
+    r.first(seeds, seeded, min_n)
+    hinted = {lk: x for lk, x in (hints or {}).items() if lk in pwl}
+    if hinted and pwl and group.mse(prob, r.fit) > series_mse:
+        # worse than the series: first the hint (the previous window's knots)
+        old = r.seeded
+        r.try_start({**r.knots, **hinted},
+                    lambda kn: {lk: 'previous_window' if lk in hinted else old.get(lk)
+                                for lk in kn})
+    if search and pwl and group.mse(prob, r.fit) > series_mse:
+        # worse than the series: a wrong basin; search every knot again
+        for st in _search_starts(prob, group, r.knots, pwl):
+            r.try_start(st, lambda kn: {lk: 'knot_search' for lk in kn})
+    dropped = r.drop_bad_knots(min_n, rtol, z)
+    return r.fit, r.knots, dropped, r.seeded, r.its, r.converged
+
+
+class _Refinement:
+    """The best Gauss-Newton refinement of one group's knots so far (:func:`_refine_group`):
+    ``fit``, ``knots``, ``seeded`` (where each knot's start came from), ``its``, ``converged``."""
+
+    def __init__(self, prob, group, max_iter, xtol):
+        self.prob, self.group, self.max_iter, self.xtol = prob, group, max_iter, xtol
+        self.its = 0
+
+    def run(self, start):
+        """Refine from ``start``: ``(fit, knots, converged)``; the iterations are counted."""
+        fit, knots, it, conv = _gauss_newton(self.prob, self.group.design(self.prob, start),
+                                             start, self.max_iter, self.xtol)
+        self.its += it
+        return fit, knots, conv
+
+    def start(self, seeds, seeded):
+        self.fit, self.knots, self.converged = self.run(seeds)
+        self.seeded = seeded
+
+    def first(self, seeds, seeded, min_n):
+        """The first refinement, from ``seeds``."""
+        try:
+            self.start(seeds, seeded)
+        except IdentificationError:
+            # a seed the data barely support makes the design rank deficient: start without
+            # the seeds that fail the excitation rule
+            seeds = {lk: x for lk, x in seeds.items()
+                     if min(_support(self.prob, lk, x)) >= min_n}
+            self.start(seeds, {lk: v for lk, v in seeded.items() if lk in seeds})
+
+    def drop_bad_knots(self, min_n, rtol, z) -> dict:
+        """Drop, one at a time, every knot that fails the excitation rule or the significance
+        test, refining the others again; ``{link index: why}``."""
+        dropped = {}
+        while self.knots:
+            bad = _bad_knot(self.prob, self.fit, self.knots, min_n, rtol, z)
+            if bad is None:
+                break
+            lk, why = bad
+            dropped[lk] = why
+            self.knots.pop(lk)
+            self.seeded.pop(lk, None)
+            fit, knots, conv = self.run(self.knots)
+            self.fit, self.knots, self.converged = fit, knots, self.converged and conv
+        return dropped
+
+    def try_start(self, start, seeded):
+        """Refine from ``start`` and keep the result if it fits better (``seeded(knots)``
+        then says where the starts came from)."""
+        try:
+            fit, knots, conv = self.run(start)
+        except IdentificationError:
+            return
+        if fit.rss < self.fit.rss:
+            self.fit, self.knots, self.converged = fit, knots, conv
+            self.seeded = seeded(knots)
+
+
+def _seed(prob, group, seeds, links, quiet):
+    """The starting knots: ``seeds`` (the closed form's), and a knot search for every link of
+    ``links`` without one; ``(seeds, seeded)``."""
     seeds = dict(seeds)
     seeded = {lk: 'closed_form' for lk in seeds}
-    if search:
-        for lk in pwl:
-            # (a link whose series shows no nonlinearity starts linear; the search below
-            # still runs if the exact model then fits worse than the series)
-            if lk not in seeds and lk not in quiet:
-                found = knot_search(prob, seeds, lk, n_best=1, group=group)
-                if found:
-                    seeds[lk], seeded[lk] = found[0], 'knot_search'
-    min_n = max(3, min_beyond * prob.n)
-    try:
-        fit, knots, its, converged = _gauss_newton(prob, group.design(prob, seeds), seeds,
-                                                   max_iter, xtol)
-    except IdentificationError:
-        # a seed the data barely support makes the design rank deficient: start without
-        # the seeds that fail the excitation rule
-        seeds = {lk: x for lk, x in seeds.items() if min(_support(prob, lk, x)) >= min_n}
-        seeded = {lk: v for lk, v in seeded.items() if lk in seeds}
-        fit, knots, its, converged = _gauss_newton(prob, group.design(prob, seeds), seeds,
-                                                   max_iter, xtol)
-    hinted = {lk: x for lk, x in (hints or {}).items() if lk in pwl}
-    if hinted and pwl and group.mse(prob, fit) > series_mse:
-        # worse than the series: first the hint (the previous window's knots)
-        st = {**knots, **hinted}
-        try:
-            fit2, knots2, it, conv2 = _gauss_newton(prob, group.design(prob, st), st,
-                                                    max_iter, xtol)
-            its += it
-            if fit2.rss < fit.rss:
-                fit, knots, converged = fit2, knots2, conv2
-                seeded = {lk: 'previous_window' if lk in hinted else seeded.get(lk)
-                          for lk in knots}
-        except IdentificationError:
-            pass
-    if search and pwl and group.mse(prob, fit) > series_mse:
-        # worse than the series: a wrong basin; search every knot again
-        # (coordinate search, one sweep from the refined knots; the best few minima of the
-        # last link's profile each start a refinement)
-        alt = dict(knots)
-        starts = []
-        for lk in pwl:
-            found = knot_search(prob, alt, lk, group=group)
-            if found:
-                alt[lk] = found[0]
-                starts = [{**alt, lk: xs} for xs in found]
-        for st in starts:
-            try:
-                fit2, knots2, it, conv2 = _gauss_newton(prob, group.design(prob, st), st,
-                                                        max_iter, xtol)
-            except IdentificationError:
-                continue
-            its += it
-            if fit2.rss < fit.rss:
-                fit, knots, converged = fit2, knots2, conv2
-                seeded = {lk: 'knot_search' for lk in knots}
-    dropped = {}
-    while knots:
-        bad = None
-        for lk in sorted(knots):
-            beyond, inside = _support(prob, lk, knots[lk])
-            if beyond < min_n:
-                bad = (lk, f'knot not excited: {beyond} sample(s) beyond the refined knot')
-            elif inside < min_n:
-                bad = (lk, f'knot not identified: {inside} sample(s) inside the refined knot')
-            else:
-                sig, t = _knot_significant(fit, lk, desc.links[lk].type, rtol, z)
-                if not sig:
-                    bad = (lk, f'knot not significant: k1 - k2 is {t:.3g} standard errors '
-                               f'from zero')
-            if bad:
-                break
-        if bad is None:
-            break
-        lk, why = bad
-        dropped[lk] = why
-        knots.pop(lk)
-        seeded.pop(lk, None)
-        fit, knots, it, conv = _gauss_newton(prob, group.design(prob, knots), knots,
-                                             max_iter, xtol)
-        its += it
-        converged = converged and conv
-    return fit, knots, dropped, seeded, its, converged
-
-
-def long_run_covariance(H: np.ndarray, n_blocks: int, n_batches: int = 32) -> np.ndarray:
-    """``sum_t sum_s h_t h_s^T`` over correlated rows, by batch means.
-
-    ``H`` (n_blocks * n, p) are the score rows ``r_t J_t`` of ``n_blocks`` stacked equations
-    (each a time series of ``n`` samples). Each block is cut into ``n_batches`` batches of
-    consecutive samples; the sums of the scores over the batches are nearly independent when
-    the residual's correlation is shorter than a batch, so ``S = sum_k g_k g_k^T``. For white
-    residuals this is the usual ``sum_t h_t h_t^T`` on average.
-    """
-    N, p = H.shape
-    n = N // n_blocks
-    b = max(1, n // n_batches)
-    nb = n // b
-    Hb = H.reshape(n_blocks, n, p)
-    g = np.add.reduce(Hb[:, :nb * b].reshape(n_blocks, nb, b, p), axis=2).reshape(-1, p)
-    S = g.T @ g
-    if nb * b < n:
-        rest = np.add.reduce(Hb[:, nb * b:], axis=1)
-        S += rest.T @ rest
-    return S
-
-
-def _std_errors(prob, fit, knots, order):
-    """Standard errors of the exact estimate (``to_dict`` keys) and the condition number.
-
-    The covariance is the sandwich ``C S C`` with ``C = (J^T J)^-1`` of the full Jacobian
-    ``J = [A, (dA/dxs) beta]`` and ``S`` the batch-means long-run covariance of the scores
-    (:func:`long_run_covariance`): it stays honest when the residual is not white (a model
-    error, coloured noise). A floor from rounding is added in quadrature: a backward-stable
-    least-squares solution is exact for data perturbed by ``eps`` (relative), so its error
-    in the column-scaled unknowns ``s_j beta_j`` is up to ``eps cond ||s beta||`` (Golub and
-    Van Loan, Sec. 5.3.7); per unknown ``eps cond ||s beta|| / s_j``. On noise-free data the
-    residual is rounding and this floor is the honest standard error.
-    """
-    desc = prob.desc
-    N, pA = fit.A.shape
-    kv = KnotVector(desc, order, prob.xd.tolist())
-    p = pA + len(kv)
-    # [J_f, 0] with J_f = [A, (dA/dxs) beta]; a zero right-hand side (only the covariance).
-    Jb = np.empty((N, p + 1), order='F')
-    Jb[:, :pA] = fit.A
-    if order:
-        Jb[:, pA:p] = knot_jacobian(prob, fit, knots, order)
-    Jb[:, p] = 0.0
-    scale = np.sqrt(np.add.reduce(Jb[:, :p] * Jb[:, :p], axis=0))
-    H = Jb[:, :p] * fit.resid.reshape(-1)[:, None]
-    cond = math.nan
-    try:
-        _, cov_unit, cond, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in range(len(kv))],
-                                            'polish', overwrite=True)
-        S = long_run_covariance(H, len(fit.dofs) or desc.n_dofs)
-        cov = cov_unit @ S @ cov_unit * (N / max(N - p, 1))
-        theta = np.concatenate([fit.beta, kv.flat(knots)])
-        floor = np.finfo(float).eps * cond * float(np.linalg.norm(theta * scale)) / scale
-        cov[np.diag_indices(p)] += floor * floor
-    except IdentificationError:
-        cov = np.full((p, p), np.nan)
-    return _physical_std_errors(desc, fit, knots, order, cov), cond
-
-
-def _physical_std_errors(desc, fit, knots, order, cov):
-    """Standard errors (``to_dict`` keys) from the covariance ``cov`` of ``[theta, knots]``
-    (the knots of the links ``order`` last), by the delta method of every spring type's
-    :meth:`~pwl_identifier.springs.SpringType.exact_jacobian`."""
-    def se(v):
-        return float(math.sqrt(v)) if v >= 0 else math.nan
-
-    knot_col: dict = {}
-    for j, (lk, _) in enumerate(KnotVector(desc, order, [1.0] * len(desc.links)).var):
-        knot_col.setdefault(lk, []).append(fit.A.shape[1] + j)
-    dofs = fit.dofs or tuple(range(desc.n_dofs))
-    links = fit.links or tuple(range(len(desc.links)))
-    out = {}
-    for i in dofs:
-        j = fit.index[f'{desc.dofs[i]}.m']
-        out[f'{desc.dofs[i]}.m'] = se(cov[j, j])
     for lk in links:
-        link = desc.links[lk]
-        spring = link_spring(link, lk in knots)
-        j = fit.index[f'{link.name}.c']
-        out[f'{link.name}.c'] = se(cov[j, j])
-        idx = [fit.index[f'{link.name}.{t}'] for t in spring.exact_terms()]
-        kn = knot_tuple(knots[lk]) if lk in knots else ()
-        if kn:
-            idx.extend(knot_col[lk])
-        for name, grad in spring.exact_jacobian(link_theta(fit, lk), kn).items():
-            nz = [(i, g) for i, g in zip(idx, grad) if g != 0]
-            v = sum(ga * gb * cov[ia, ib] for ia, ga in nz for ib, gb in nz)
-            out[f'{link.name}.{name}'] = se(v)
-    return out
+        # (a link whose series shows no nonlinearity starts linear; the search in
+        # _refine_group still runs if the exact model then fits worse than the series)
+        if lk not in seeds and lk not in quiet:
+            found = knot_search(prob, seeds, lk, n_best=1, group=group)
+            if found:
+                seeds[lk], seeded[lk] = found[0], 'knot_search'
+    return seeds, seeded
+
+
+def _search_starts(prob, group, knots, links) -> list:
+    """Starts for a second try (coordinate search, one sweep from the refined knots; the best
+    few minima of the last link's profile each start a refinement)."""
+    alt = dict(knots)
+    starts = []
+    for lk in links:
+        found = knot_search(prob, alt, lk, group=group)
+        if found:
+            alt[lk] = found[0]
+            starts = [{**alt, lk: xs} for xs in found]
+    return starts
+
+
+def _bad_knot(prob, fit, knots, min_n, rtol, z):
+    """The first knot that fails the excitation rule or the significance test, ``(link
+    index, why)``, or None."""
+    for lk in sorted(knots):
+        beyond, inside = _support(prob, lk, knots[lk])
+        if beyond < min_n:
+            return lk, f'knot not excited: {beyond} sample(s) beyond the refined knot'
+        if inside < min_n:
+            return lk, f'knot not identified: {inside} sample(s) inside the refined knot'
+        sig, t = _knot_significant(fit, lk, prob.desc.links[lk].type, rtol, z)
+        if not sig:
+            return lk, f'knot not significant: k1 - k2 is {t:.3g} standard errors from zero'
+    return None
