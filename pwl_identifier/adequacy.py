@@ -188,107 +188,138 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
     se = result.best_std_errors()
     xd = {lk.name: float(x) for lk, x in zip(desc.links, prob.xd.tolist())}
     role = _roles(desc)
-    series = float(result.mse_percent)
-    v.values['mse_series_percent'] = series
-    exact = estimator == 'exact' and result.polish is not None
+    v.values['mse_series_percent'] = float(result.mse_percent)
     inflate = 1.0
     if estimator == 'exact' and result.polish is None:
         why = result.extra.get('exact_error', 'not computed')
         v.add(WARN, f'exact-basis estimate failed ({why}): closed form reported')
-    if exact:
-        pol = result.polish
-        ratio = pol.mse_percent / series if series > 0 else math.inf
-        v.values['mse_exact_percent'] = pol.mse_percent
-        v.values['model_ratio'] = ratio
-        cond = pol.condition_number
-        if ratio > max_model_ratio and pol.mse_percent > ROUNDING_MSE_PERCENT:
-            v.add(WARN, f'model inadequate: the exact PWL model fits {ratio:.3g} x worse '
-                        f'than the order-{result.order} series')
-        if not pol.converged:
-            v.add(WARN, 'knot refinement did not converge')
-        knots = {desc.links[lk].name: xs for lk, xs in pol.knots.items()}
-        dropped = dict(pol.dropped)
+    if estimator == 'exact' and result.polish is not None:
+        cond, knots, dropped = _judge_exact(v, result, max_model_ratio)
     else:
-        cond = float(result.condition_number)
-        knots = {}
-        for lk in desc.links:
-            seed = lk.type.closed_form_knots(result.links[lk.name])
-            if seed is not None:
-                knots[lk.name] = seed[0] if len(seed) == 1 else seed
-        dropped = {name: est.status.reason for name, est in result.links.items()
-                   if est.extraction is not None and not est.extraction.ok}
-        try:
-            idx = {lk.name: j for j, lk in enumerate(desc.links)}
-            ef = exact_fit(prob, {idx[n]: x for n, x in knots.items()})
-            e_mse = exact_mse(prob, ef)
-            # The series' least-squares standard errors assume white residuals; a
-            # truncation residual is smooth. Inflate them by the effective-sample-size
-            # factor sqrt((1 + rho) / (1 - rho)) of the residual's lag-1 autocorrelation.
-            if e_mse > ROUNDING_MSE_PERCENT:
-                rho = max(_lag1(r) for r in ef.resid)
-                inflate = math.sqrt((1 + rho) / max(1 - rho, 1e-12)) if rho > 0 else 1.0
-                v.values['residual_lag1_autocorrelation'] = rho
-                v.values['standard_error_inflation'] = inflate
-            v.values['mse_exact_at_closed_form_knots_percent'] = e_mse
-            names = list(params)      # damping too: the truncation error leaks into it
-            if series <= ROUNDING_MSE_PERCENT:
-                pass                        # both at rounding: nothing to compare
-            elif e_mse < truncation_ratio * series:
-                v.add(WARN, f'series truncation: the exact PWL basis at these knots fits '
-                            f'{series / max(e_mse, 1e-300):.3g} x better than the '
-                            f'order-{result.order} series (bias beyond the standard errors)',
-                      names)
-            elif e_mse > max_model_ratio * series:
-                v.add(WARN, f'closed form inconsistent: the exact PWL model at these knots '
-                            f'fits {e_mse / series:.3g} x worse than the order-'
-                            f'{result.order} series', names)
-        except ValueError:
-            pass
+        cond, knots, dropped, inflate = _judge_closed_form(v, prob, result, params,
+                                                           truncation_ratio, max_model_ratio)
     v.values['condition_number'] = cond
     if math.isfinite(cond) and cond > max_condition:
         v.add(WARN, f'ill-conditioned: condition number {cond:.3g}')
+    _judge_knots(v, prob, knots, dropped, min_share, min_excursions)
+    _judge_physical(v, params, se, role)
+    _judge_std_errors(v, prob, params, se, inflate, xd, role, warn_rel_se, fail_rel_se)
+    _judge_coupling(v, desc, params, role)
+    return v
 
-    # knots: support, or why a PWL link reports k
-    for lk_i, lk in enumerate(desc.links):
+
+def _judge_exact(v, result, max_model_ratio):
+    """The exact-basis estimate's model checks; ``(condition number, knots by link name,
+    dropped knots by link name)``."""
+    pol, series = result.polish, float(result.mse_percent)
+    ratio = pol.mse_percent / series if series > 0 else math.inf
+    v.values['mse_exact_percent'] = pol.mse_percent
+    v.values['model_ratio'] = ratio
+    if ratio > max_model_ratio and pol.mse_percent > ROUNDING_MSE_PERCENT:
+        v.add(WARN, f'model inadequate: the exact PWL model fits {ratio:.3g} x worse '
+                    f'than the order-{result.order} series')
+    if not pol.converged:
+        v.add(WARN, 'knot refinement did not converge')
+    desc = result.description
+    knots = {desc.links[lk].name: xs for lk, xs in pol.knots.items()}
+    return pol.condition_number, knots, dict(pol.dropped)
+
+
+def _judge_closed_form(v, prob, result, params, truncation_ratio, max_model_ratio):
+    """The closed form's model checks against the exact basis at its knots; ``(condition
+    number, knots, dropped, standard-error inflation)``."""
+    desc, series = prob.desc, float(result.mse_percent)
+    knots = {}
+    for lk in desc.links:
+        seed = lk.type.closed_form_knots(result.links[lk.name])
+        if seed is not None:
+            knots[lk.name] = seed[0] if len(seed) == 1 else seed
+    dropped = {name: est.status.reason for name, est in result.links.items()
+               if est.extraction is not None and not est.extraction.ok}
+    inflate = 1.0
+    try:
+        idx = {lk.name: j for j, lk in enumerate(desc.links)}
+        ef = exact_fit(prob, {idx[n]: x for n, x in knots.items()})
+        e_mse = exact_mse(prob, ef)
+        # The series' least-squares standard errors assume white residuals; a
+        # truncation residual is smooth. Inflate them by the effective-sample-size
+        # factor sqrt((1 + rho) / (1 - rho)) of the residual's lag-1 autocorrelation.
+        if e_mse > ROUNDING_MSE_PERCENT:
+            rho = max(_lag1(r) for r in ef.resid)
+            inflate = math.sqrt((1 + rho) / max(1 - rho, 1e-12)) if rho > 0 else 1.0
+            v.values['residual_lag1_autocorrelation'] = rho
+            v.values['standard_error_inflation'] = inflate
+        v.values['mse_exact_at_closed_form_knots_percent'] = e_mse
+        names = list(params)      # damping too: the truncation error leaks into it
+        if series <= ROUNDING_MSE_PERCENT:
+            pass                        # both at rounding: nothing to compare
+        elif e_mse < truncation_ratio * series:
+            v.add(WARN, f'series truncation: the exact PWL basis at these knots fits '
+                        f'{series / max(e_mse, 1e-300):.3g} x better than the '
+                        f'order-{result.order} series (bias beyond the standard errors)',
+                  names)
+        elif e_mse > max_model_ratio * series:
+            v.add(WARN, f'closed form inconsistent: the exact PWL model at these knots '
+                        f'fits {e_mse / series:.3g} x worse than the order-'
+                        f'{result.order} series', names)
+    except ValueError:
+        pass
+    return float(result.condition_number), knots, dropped, inflate
+
+
+def _judge_knots(v, prob, knots, dropped, min_share, min_excursions):
+    """Knots: their support, or why a link with knots reports its reduced parameters."""
+    for lk_i, lk in enumerate(prob.desc.links):
         if not lk.type.n_knots:
             continue
         name = lk.name
-        if name in knots:
-            out = lk.type.beyond(prob.delta[:, lk_i], prob.abs_delta[:, lk_i],
-                                 knot_tuple(knots[name]))
-            for side, mask in (('beyond', out), ('inside', ~out)):
-                share = float(np.count_nonzero(mask)) / prob.n
-                exc = _excursions(mask)
-                v.values[f'{name}.share_{side}'] = share
-                v.values[f'{name}.excursions_{side}'] = exc
-                if share < min_share or exc < min_excursions:
-                    which = [f'{name}.{p}' for p in lk.type.sides.get(side, ())]
-                    v.add(WARN, f'knot barely excited: {100 * share:.2g} % of the samples '
-                                f'in {exc} excursion(s) {side} the knot', which)
-        else:
+        if name not in knots:
             why = dropped.get(name, 'knot not identified')
             v.add(NOT_IDENTIFIED, why, lk.type.names(name)[1:])
             v.add(OK, f'linear stiffness in this window ({why})',
                   lk.type.without_knots().names(name)[1:])
+            continue
+        out = lk.type.beyond(prob.delta[:, lk_i], prob.abs_delta[:, lk_i],
+                             knot_tuple(knots[name]))
+        for side, mask in (('beyond', out), ('inside', ~out)):
+            share = float(np.count_nonzero(mask)) / prob.n
+            exc = _excursions(mask)
+            v.values[f'{name}.share_{side}'] = share
+            v.values[f'{name}.excursions_{side}'] = exc
+            if share < min_share or exc < min_excursions:
+                which = [f'{name}.{p}' for p in lk.type.sides.get(side, ())]
+                v.add(WARN, f'knot barely excited: {100 * share:.2g} % of the samples '
+                            f'in {exc} excursion(s) {side} the knot', which)
 
-    # separability: standard errors against each parameter's scale
+
+def _steady_dofs(v, prob) -> list:
+    """DOFs whose acceleration and displacement are nearly collinear (steady state)."""
     acc, disp = prob.acc, prob.disp
     steady = []
-    for i, d in enumerate(desc.dofs):
+    for i, d in enumerate(prob.desc.dofs):
         a, x = acc[:, i] - acc[:, i].mean(), disp[:, i] - disp[:, i].mean()
         den = math.sqrt(float(a @ a) * float(x @ x))
         corr = abs(float(a @ x)) / den if den > 0 else 1.0
         v.values[f'{d}.acc_disp_correlation'] = corr
         if corr > 0.99:
             steady.append(d)
+    return steady
+
+
+def _damping_scales(prob, params, role) -> dict:
+    """Per link the damping that matters beside its spring (its scale for the checks)."""
     c_ref = {}
-    for lk_i, lk in enumerate(desc.links):
+    for lk_i, lk in enumerate(prob.desc.links):
         ks = _stiffnesses(params, lk.name, role)
         dd = prob.ddelta[:, lk_i]
         de = prob.delta[:, lk_i]
         rv, rx = math.sqrt(float(dd @ dd)), math.sqrt(float(de @ de))
         c_ref[lk.name] = 1e-3 * max(ks) * rx / rv if rv > 0 else 0.0
-    # physically impossible values: negative mass, stiffness or damping beyond 3 s.e.
+    return c_ref
+
+
+def _judge_physical(v, params, se, role):
+    """Physically impossible values: negative mass, stiffness or damping beyond 3 s.e."""
     bad = [n for n, val in params.items() if role.get(n) in ('mass', 'stiffness', 'damping')
            and val < -3 * se.get(n, 0.0)]
     if bad:
@@ -296,6 +327,12 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
         if any(not n.endswith('.c') for n in bad):
             v.add(WARN, f'non-physical estimate in this window ({", ".join(bad)})',
                   [n for n in params if not n.endswith('.c')])
+
+
+def _judge_std_errors(v, prob, params, se, inflate, xd, role, warn_rel_se, fail_rel_se):
+    """Separability: every standard error against its parameter's scale."""
+    steady = _steady_dofs(v, prob)
+    c_ref = _damping_scales(prob, params, role)
     for name, val in params.items():
         s = se.get(name, math.nan) * inflate
         kind = role.get(name)
@@ -315,8 +352,11 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
             why = (f'near steady state ({", ".join(steady)}): mass and stiffness not '
                    f'separable; {why}')
         v.add(level, why, [name])
-    # Mass and stiffness are separated by the same data (the inertia and spring terms):
-    # one not identified makes the other at the same DOF suspect.
+
+
+def _judge_coupling(v, desc, params, role):
+    """Mass and stiffness are separated by the same data (the inertia and spring terms):
+    one not identified makes the other at the same DOF suspect."""
     coupled = []
     for lk in desc.links:
         ends = [e for e in lk.between if e in desc.dofs]
@@ -331,4 +371,3 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
                 coupled.append(([m], f'coupled to {bad_k[0]}, which is not identified'))
     for names, why in coupled:
         v.add(WARN, why, names)
-    return v

@@ -273,6 +273,32 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
         deficient design matrix; the message names the channel or the problem.
     """
     t0 = time.perf_counter()
+    order, estimator = _checked_arguments(data, order, scheme, noise, estimator, polish)
+    prob = Problem(data, desc, xd)
+    levels = window_noise(prob, data, sample_rate_hz) if noise == 'auto' else None
+    if levels is not None and is_noisy(levels):
+        result = noise_aware_estimate(
+            prob, data, desc, levels, identify=identify, order=order, scheme=scheme, z=z,
+            rtol=rtol, order_check=order_check, xd=xd, noise='off')
+        # the IV fit on the exact basis is the exact-basis estimate of noisy data, and
+        # the best estimate there whichever estimator was asked for (issue 9)
+        result.estimator = estimator = 'exact'
+        pol = result.polish
+        if pol is not None and not pol.knots:
+            pol.knots = _knots_of(desc, pol.parameters)
+    else:
+        result = _estimate(prob, order, scheme, z, rtol, min_beyond, order_check, estimator,
+                           knot_hint)
+        if levels is not None:
+            result.extra['noise'] = dict(levels.to_dict(), applied=False)
+    if verdict:
+        result.verdict = assess(prob, result, estimator)
+    result.fit_time = time.perf_counter() - t0
+    return result
+
+
+def _checked_arguments(data, order, scheme, noise, estimator, polish):
+    """The checked ``(order, estimator)``; :class:`IdentificationError` naming a bad one."""
     try:
         order = _check_order(order)
     except (TypeError, ValueError) as exc:
@@ -287,25 +313,11 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
         raise IdentificationError(f'estimator must be one of {ESTIMATORS}, got {estimator!r}')
     if not isinstance(data, SampleData):
         raise IdentificationError(f'data must be a SampleData, got {type(data).__name__}')
-    prob = Problem(data, desc, xd)
-    levels = None
-    if noise == 'auto':
-        levels = window_noise(prob, data, sample_rate_hz)
-        if levels is not None and is_noisy(levels):
-            result = noise_aware_estimate(
-                prob, data, desc, levels, identify=identify, order=order, scheme=scheme, z=z,
-                rtol=rtol, order_check=order_check, xd=xd, noise='off')
-            # the IV fit on the exact basis is the exact-basis estimate of noisy data, and
-            # the best estimate there whichever estimator was asked for (issue 9)
-            result.estimator = 'exact'
-            estimator = 'exact'
-            pol = result.polish
-            if pol is not None and not pol.knots:
-                pol.knots = _knots_of(desc, pol.parameters)
-            if verdict:
-                result.verdict = assess(prob, result, estimator)
-            result.fit_time = time.perf_counter() - t0
-            return result
+    return order, estimator
+
+
+def _estimate(prob, order, scheme, z, rtol, min_beyond, order_check, estimator, knot_hint):
+    """Steps 1 and 2, the order check and the exact-basis estimate of a plain window."""
     result = _two_step(prob, order, scheme, z, rtol, min_beyond)
     if order_check:
         result.order_sensitivity = order_sensitivity(
@@ -313,16 +325,10 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     result.estimator = estimator
     if estimator == 'exact':
         try:
-            result.polish = polish_knots(prob, result, min_beyond=min_beyond,
-                                         hint=knot_hint)
+            result.polish = polish_knots(prob, result, min_beyond=min_beyond, hint=knot_hint)
         except IdentificationError as exc:
             # never worse than the closed form: report it, and the verdict says why
             result.extra['exact_error'] = str(exc)
-    if levels is not None:
-        result.extra['noise'] = dict(levels.to_dict(), applied=False)
-    if verdict:
-        result.verdict = assess(prob, result, estimator)
-    result.fit_time = time.perf_counter() - t0
     return result
 
 
