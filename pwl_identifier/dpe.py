@@ -35,12 +35,12 @@ import numpy as np
 
 from .adequacy import assess
 from .data import IdentificationError, SampleData
+from .extraction import extraction_std_errors as _extraction_std_errors  # noqa: F401 (tests)
 from .denoise import is_noisy, noise_aware_estimate, window_noise
 from .legendre import _check_order
 from .lsq import Problem, mse_from_ss, residual_ss, sequential_order, solve_scaled
 from .polish import polish_knots
 from .result import IdentificationResult, LinkEstimate
-from .springs import extraction_std_errors as _extraction_std_errors  # noqa: F401 (tests)
 from .springs import resolve
 from .system import SystemDescription
 

@@ -150,34 +150,10 @@ def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter:
     s_delta = np.sqrt((B * B) @ (np.asarray(noise_disp, dtype=float) ** 2))
     knots = dict(knots)
     order = sorted(knots)
-    xd = raw.xd
-    it = 0
     designs = _Designs(raw, inst, order, s_delta)
-    kv = KnotVector(desc, order, xd.tolist())
+    kv = KnotVector(desc, order, raw.xd.tolist())
     dA = designs.dA
-    while True:
-        X, u, Z = designs.fill(knots)
-        theta = np.linalg.solve(Z.T @ X, Z.T @ u)
-        if not order or it >= max_iter:
-            break
-        it += 1
-        G = _knot_columns(raw, theta, dA.index, dA.names, knots, order)
-        GZ = _knot_columns(inst, theta, dA.index, dA.names, knots, order)
-        Xf, Zf = np.hstack([X, G]), np.hstack([Z, GZ])
-        r = u - X @ theta
-        try:
-            step = np.linalg.solve(Zf.T @ Xf, Zf.T @ r)[X.shape[1]:]
-        except np.linalg.LinAlgError:
-            break
-        # r = u - X(xs) theta: d r / d xs = -G, so the IV Gauss-Newton step is +step
-        x0 = kv.flat(knots)
-        x = [min(max(a + float(s), 1e-3 * sc), (1 - 1e-3) * sc)
-             for a, s, sc in zip(x0, step, kv.scale)]
-        knots.update(kv.unflat(x))
-        if kv.moved(x, x0) < xtol:
-            X, u, Z = designs.fill(knots)
-            theta = np.linalg.solve(Z.T @ X, Z.T @ u)
-            break
+    X, u, Z, theta, it = _iv_knot_steps(designs, kv, knots, max_iter, xtol)
     names = list(dA.names)
     if order:
         G = _knot_columns(raw, theta, dA.index, names, knots, order)
@@ -195,6 +171,35 @@ def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter:
     fit._theta = full
     fit._desc = desc
     return fit
+
+
+def _iv_knot_steps(designs, kv, knots, max_iter, xtol):
+    """IV Gauss-Newton steps of the knots (``knots`` updated in place) from the IV solve at
+    the current knots; ``(X, u, Z, theta, iterations)`` at the final knots."""
+    raw, inst, dA, order = designs.raw, designs.inst, designs.dA, kv.order
+    it = 0
+    while True:
+        X, u, Z = designs.fill(knots)
+        theta = np.linalg.solve(Z.T @ X, Z.T @ u)
+        if not order or it >= max_iter:
+            return X, u, Z, theta, it
+        it += 1
+        G = _knot_columns(raw, theta, dA.index, dA.names, knots, order)
+        GZ = _knot_columns(inst, theta, dA.index, dA.names, knots, order)
+        Xf, Zf = np.hstack([X, G]), np.hstack([Z, GZ])
+        r = u - X @ theta
+        try:
+            step = np.linalg.solve(Zf.T @ Xf, Zf.T @ r)[X.shape[1]:]
+        except np.linalg.LinAlgError:
+            return X, u, Z, theta, it
+        # r = u - X(xs) theta: d r / d xs = -G, so the IV Gauss-Newton step is +step
+        x0 = kv.flat(knots)
+        x = [min(max(a + float(s), 1e-3 * sc), (1 - 1e-3) * sc)
+             for a, s, sc in zip(x0, step, kv.scale)]
+        knots.update(kv.unflat(x))
+        if kv.moved(x, x0) < xtol:
+            X, u, Z = designs.fill(knots)
+            return X, u, Z, np.linalg.solve(Z.T @ X, Z.T @ u), it
 
 
 def _sandwich(X, Z, r, D, n):

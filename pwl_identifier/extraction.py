@@ -26,7 +26,8 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
-__all__ = ['LinkStatus', 'PwlExtraction', 'extract_pwl', 'extract_pwl_normalized']
+__all__ = ['LinkStatus', 'PwlExtraction', 'extract_pwl', 'extract_pwl_normalized',
+           'extraction_std_errors']
 
 
 class LinkStatus(str, Enum):
@@ -193,3 +194,34 @@ def extract_pwl(a1, a3, a5, xd, *, se_a3=None, z=3.0, rtol=1e-6) -> PwlExtractio
     if status is not LinkStatus.OK:
         return PwlExtraction(None, k, k, status, k, t_a3=t)
     return PwlExtraction(eta * xd, r1 / xd, r2 / xd, status, k, eta, r1, r2, t)     # Eq. (5)
+
+
+def extraction_std_errors(ex, a, cov):
+    """Delta-method standard errors of (xs, k1, k2) from the covariance of (a1, a3, a5).
+
+    Analytic Jacobian of Eqs. (19)-(21) and (5): with ``q = a5 / a3``,
+    ``d eta/d a5 = 7 / (33 eta a3)``, ``d eta/d a3 = -q d eta/d a5``; ``r1 = a1 - g1(eta) a3``,
+    ``g1' = -(8/7) (eta^2 + 3 eta + 1) / (eta^2 (1 + eta)^3)``; ``r2 = a1 + g2(eta) a3``,
+    ``g2' = (8/7) eta (5 - eta^2) / (1 - eta^2)^3``. Scalar arithmetic; ``cov`` is an array
+    (its leading 3 x 3 block is used) or a 3 x 3 nested list.
+    """
+    e, xd = ex.eta_s, ex.xs / ex.eta_s
+    a3, a5 = float(a[1]), float(a[2])
+    de5 = 7.0 / (33.0 * e * a3)
+    de3 = -(a5 / a3) * de5
+    g1 = 4.0 * (e + 2.0) / (7.0 * e * (1.0 + e) ** 2)
+    g1p = -8.0 / 7.0 * (e * e + 3.0 * e + 1.0) / (e * e * (1.0 + e) ** 3)
+    g2 = 4.0 * (3.0 - e * e) / (7.0 * (1.0 - e * e) ** 2)
+    g2p = 8.0 / 7.0 * e * (5.0 - e * e) / (1.0 - e * e) ** 3
+    J = ((0.0, xd * de3, xd * de5),
+         (1.0 / xd, (-g1 - a3 * g1p * de3) / xd, -a3 * g1p * de5 / xd),
+         (1.0 / xd, (g2 + a3 * g2p * de3) / xd, a3 * g2p * de5 / xd))
+    if not isinstance(cov, list):
+        cov = [[float(c) for c in row[:3]] for row in cov[:3]]
+    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = cov
+    out = []
+    for j0, j1, j2 in J:                                   # diag(J C J^T)
+        v = (j0 * (c00 * j0 + c01 * j1 + c02 * j2) + j1 * (c10 * j0 + c11 * j1 + c12 * j2)
+             + j2 * (c20 * j0 + c21 * j1 + c22 * j2))
+        out.append(math.sqrt(v) if v >= 0 else math.nan)
+    return tuple(out)

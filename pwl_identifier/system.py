@@ -139,26 +139,8 @@ class SystemDescription:
             raise DescriptionError("'links' must list at least one link")
         names = set()
         for link in self.links:
-            if not isinstance(link.name, str) or not link.name or '.' in link.name \
-                    or link.name in _RESERVED:
-                raise DescriptionError(f"'links': invalid link name {link.name!r}")
-            if link.name in names:
-                raise DescriptionError(f"'links': link {link.name!r} is listed twice")
-            if link.name in seen:
-                raise DescriptionError(f"'links': link {link.name!r} has the name of a DOF")
+            self._validate_link(link, seen, names)
             names.add(link.name)
-            if len(link.between) != 2:
-                raise DescriptionError(
-                    f"'{link.name}.between' must name two ends, got {list(link.between)!r}")
-            for end in link.between:
-                if end != GROUND and end not in seen:
-                    raise DescriptionError(
-                        f"'{link.name}.between': unknown DOF {end!r} (DOFs: {list(self.dofs)})")
-            if link.between[0] == link.between[1]:
-                raise DescriptionError(f"'{link.name}.between': both ends are {link.between[0]!r}")
-            if link.spring not in spring_kinds():
-                raise DescriptionError(
-                    f"'{link.name}.spring' must be one of {spring_kinds()}, got {link.spring!r}")
         for d in self.dofs:
             if not any(d in link.between for link in self.links):
                 raise DescriptionError(f"DOF {d!r} has no link ('links' must attach every DOF)")
@@ -168,6 +150,28 @@ class SystemDescription:
         if len(set(self.forced)) != len(self.forced):
             raise DescriptionError("'forced' lists a DOF twice")
         self._validate_truth()
+
+    def _validate_link(self, link, dofs: set, names: set):
+        """``link`` against the DOFs and the link names before it."""
+        if not isinstance(link.name, str) or not link.name or '.' in link.name \
+                or link.name in _RESERVED:
+            raise DescriptionError(f"'links': invalid link name {link.name!r}")
+        if link.name in names:
+            raise DescriptionError(f"'links': link {link.name!r} is listed twice")
+        if link.name in dofs:
+            raise DescriptionError(f"'links': link {link.name!r} has the name of a DOF")
+        if len(link.between) != 2:
+            raise DescriptionError(
+                f"'{link.name}.between' must name two ends, got {list(link.between)!r}")
+        for end in link.between:
+            if end != GROUND and end not in dofs:
+                raise DescriptionError(
+                    f"'{link.name}.between': unknown DOF {end!r} (DOFs: {list(self.dofs)})")
+        if link.between[0] == link.between[1]:
+            raise DescriptionError(f"'{link.name}.between': both ends are {link.between[0]!r}")
+        if link.spring not in spring_kinds():
+            raise DescriptionError(
+                f"'{link.name}.spring' must be one of {spring_kinds()}, got {link.spring!r}")
 
     def _validate_truth(self):
         names = set(self.parameter_names())
