@@ -140,11 +140,6 @@ class _FullSeries(SpringType):
     def knot_bounds(self, xd):
         return [(-(1 - 1e-9) * xd, (1 - 1e-9) * xd)] * self.n_knots
 
-    def knot_support(self, abs_delta, knots):
-        # (the registry passes |delta|: samples whose |delta| passes every knot's |xs|)
-        beyond = min(int(np.count_nonzero(abs_delta > abs(x))) for x in knots)
-        return beyond, abs_delta.shape[0] - beyond
-
 
 class BilinearSpring(_FullSeries):
     """One knot ``xs`` anywhere; stiffness ``k1`` below it, ``k2`` above,
@@ -160,14 +155,13 @@ class BilinearSpring(_FullSeries):
     knots = ('xs',)
     knot_columns = (1,)
     roles = {'k1': 'stiffness', 'k2': 'stiffness', 'xs': 'knot'}
-    sides = {'above': ('k2', 'xs'), 'below': ('k1', 'xs')}
+    sides = {'beyond': ('k2', 'xs'), 'inside': ('k1', 'xs')}
 
     def force(self, delta, p):
         return bilinear_force(delta, p['k1'], p['k2'], p['xs'])
 
-    def side_masks(self, delta, abs_delta, knots):
-        xs = knots[0] if isinstance(knots, tuple) else knots
-        return {'above': delta > xs, 'below': delta <= xs}
+    def beyond(self, delta, abs_delta, knots):
+        return delta > knots[0]             # the k2 side ('inside': the k1 side)
 
     def step2(self, beta, se, cov, xd, abs_delta, *, z, rtol, min_beyond, delta=None):
         xc, xh = centre_scale(delta)
@@ -233,13 +227,11 @@ class AsymmetricSpring(_FullSeries):
     knot_columns = (1, 2)
     roles = {'k1': 'stiffness', 'k2_neg': 'stiffness', 'k2_pos': 'stiffness',
              'xs_neg': 'knot', 'xs_pos': 'knot'}
-    sides = {'below': ('k2_neg', 'xs_neg'), 'between': ('k1', 'xs_neg', 'xs_pos'),
-             'above': ('k2_pos', 'xs_pos')}
+    sides = {'beyond': ('k2_neg', 'k2_pos', 'xs_neg', 'xs_pos'),
+             'inside': ('k1', 'xs_neg', 'xs_pos')}
 
-    def side_masks(self, delta, abs_delta, knots):
-        xn, xp = knots
-        return {'below': delta < xn, 'between': (delta >= xn) & (delta <= xp),
-                'above': delta > xp}
+    def beyond(self, delta, abs_delta, knots):
+        return (delta < knots[0]) | (delta > knots[1])
 
     def force(self, delta, p):
         return asymmetric_force(delta, p['k1'], p['k2_neg'], p['k2_pos'], p['xs_neg'],

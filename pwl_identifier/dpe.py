@@ -33,11 +33,15 @@ from functools import lru_cache
 
 import numpy as np
 
+from .adequacy import assess
 from .data import IdentificationError, SampleData
+from .extraction import extraction_std_errors as _extraction_std_errors  # noqa: F401 (tests)
+from .denoise import is_noisy, noise_aware_estimate, window_noise
 from .legendre import _check_order
-from .lsq import Problem, link_models, mse_from_ss, residual_ss, sequential_order, solve_scaled
+from .lsq import Problem, mse_from_ss, residual_ss, sequential_order, solve_scaled
+from .polish import polish_knots
 from .result import IdentificationResult, LinkEstimate
-from .springs import extraction_std_errors as _extraction_std_errors  # noqa: F401 (tests)
+from .springs import resolve
 from .system import SystemDescription
 
 __all__ = ['identify', 'order_sensitivity', 'SCHEMES', 'ESTIMATORS', 'Problem', 'solve_scaled']
@@ -269,6 +273,32 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
         deficient design matrix; the message names the channel or the problem.
     """
     t0 = time.perf_counter()
+    order, estimator = _checked_arguments(data, order, scheme, noise, estimator, polish)
+    prob = Problem(data, desc, xd)
+    levels = window_noise(prob, data, sample_rate_hz) if noise == 'auto' else None
+    if levels is not None and is_noisy(levels):
+        result = noise_aware_estimate(
+            prob, data, desc, levels, identify=identify, order=order, scheme=scheme, z=z,
+            rtol=rtol, order_check=order_check, xd=xd, noise='off')
+        # the IV fit on the exact basis is the exact-basis estimate of noisy data, and
+        # the best estimate there whichever estimator was asked for (issue 9)
+        result.estimator = estimator = 'exact'
+        pol = result.polish
+        if pol is not None and not pol.knots:
+            pol.knots = _knots_of(desc, pol.parameters)
+    else:
+        result = _estimate(prob, order, scheme, z, rtol, min_beyond, order_check, estimator,
+                           knot_hint)
+        if levels is not None:
+            result.extra['noise'] = dict(levels.to_dict(), applied=False)
+    if verdict:
+        result.verdict = assess(prob, result, estimator)
+    result.fit_time = time.perf_counter() - t0
+    return result
+
+
+def _checked_arguments(data, order, scheme, noise, estimator, polish):
+    """The checked ``(order, estimator)``; :class:`IdentificationError` naming a bad one."""
     try:
         order = _check_order(order)
     except (TypeError, ValueError) as exc:
@@ -283,49 +313,34 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
         raise IdentificationError(f'estimator must be one of {ESTIMATORS}, got {estimator!r}')
     if not isinstance(data, SampleData):
         raise IdentificationError(f'data must be a SampleData, got {type(data).__name__}')
-    prob = Problem(data, desc, xd)
-    levels = None
-    if noise == 'auto':
-        from . import denoise
-        levels = denoise.window_noise(prob, data, sample_rate_hz)
-        if levels is not None and denoise.is_noisy(levels):
-            result = denoise.noise_aware_estimate(
-                prob, data, desc, levels, identify=identify, order=order, scheme=scheme, z=z,
-                rtol=rtol, order_check=order_check, xd=xd, noise='off')
-            # the IV fit on the exact basis is the exact-basis estimate of noisy data, and
-            # the best estimate there whichever estimator was asked for (issue 9)
-            result.estimator = 'exact'
-            estimator = 'exact'
-            pol = result.polish
-            if pol is not None and not pol.knots:
-                pol.knots = {lk: pol.parameters[f'{lnk.name}.{lnk.type.knots[0]}']
-                             for lk, lnk in enumerate(desc.links) if lnk.type.knots
-                             and f'{lnk.name}.{lnk.type.knots[0]}' in pol.parameters}
-            if verdict:
-                from .adequacy import assess
-                result.verdict = assess(prob, result, estimator)
-            result.fit_time = time.perf_counter() - t0
-            return result
+    return order, estimator
+
+
+def _estimate(prob, order, scheme, z, rtol, min_beyond, order_check, estimator, knot_hint):
+    """Steps 1 and 2, the order check and the exact-basis estimate of a plain window."""
     result = _two_step(prob, order, scheme, z, rtol, min_beyond)
     if order_check:
         result.order_sensitivity = order_sensitivity(
             result, _two_step(prob, order + 2, scheme, z, rtol, min_beyond))
     result.estimator = estimator
     if estimator == 'exact':
-        from .polish import polish_knots
         try:
-            result.polish = polish_knots(prob, result, min_beyond=min_beyond,
-                                         hint=knot_hint)
+            result.polish = polish_knots(prob, result, min_beyond=min_beyond, hint=knot_hint)
         except IdentificationError as exc:
             # never worse than the closed form: report it, and the verdict says why
             result.extra['exact_error'] = str(exc)
-    if levels is not None:
-        result.extra['noise'] = dict(levels.to_dict(), applied=False)
-    if verdict:
-        from .adequacy import assess
-        result.verdict = assess(prob, result, estimator)
-    result.fit_time = time.perf_counter() - t0
     return result
+
+
+def _knots_of(desc: SystemDescription, params: dict) -> dict:
+    """``{link index: knots}`` (a float for one knot, else a tuple) of the links whose
+    parameters ``params`` include their knots."""
+    out = {}
+    for lk, link in enumerate(desc.links):
+        names = [f'{link.name}.{k}' for k in link.type.knots]
+        if names and all(n in params for n in names):
+            out[lk] = params[names[0]] if len(names) == 1 else tuple(params[n] for n in names)
+    return out
 
 
 def order_sensitivity(base, higher) -> dict:
@@ -351,7 +366,7 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
     mass, mass_var = est.mass, est.mass_var
     mse_total, mse_by_dof = mse_from_ss(prob, ss, mass)
 
-    links = {}
+    links, models = {}, []
     xd = prob.xd.tolist()
     for lk, link in enumerate(desc.links):
         beta, cov = est.link[lk], est.link_cov[lk]
@@ -363,13 +378,11 @@ def _two_step(prob: Problem, order: int, scheme: str, z: float, rtol: float,
         extra = {'delta': prob.delta[:, lk]} if getattr(link.type, 'needs_delta', False) else {}
         fields = link.type.step2(b[1:], se[1:], cov[1:, 1:], xd[lk], prob.abs_delta[:, lk],
                                  z=z, rtol=rtol, min_beyond=min_beyond, **extra)    # Step 2
-        links[link.name] = LinkEstimate(name=link.name, spring=link.spring, c=b[0],
-                                        c_se=se[0], xd=xd[lk], **fields)
-    params = {}
-    for est_l in links.values():
-        params.update(est_l.parameters())
-    mse_pwl, _ = mse_from_ss(prob, residual_ss(prob, est.mass, link_models(desc, params)),
-                             mass, by_dof=False)
+        links[link.name] = est_l = LinkEstimate(name=link.name, spring=link.spring, c=b[0],
+                                                c_se=se[0], xd=xd[lk], **fields)
+        values = link.type.values(est_l)
+        models.append((b[0], resolve(link.spring, values), values))
+    mse_pwl, _ = mse_from_ss(prob, residual_ss(prob, est.mass, models), mass, by_dof=False)
     return IdentificationResult(
         description=desc, order=order, scheme=scheme, n_samples=prob.n,
         masses=dict(zip(desc.dofs, mass)),

@@ -27,30 +27,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import ndtr
 
-from .exact import ExactDesign, knot_tuple, link_spring
+from .exact import ExactDesign, KnotVector, knot_tuple, link_spring
 from .lsq import Problem
+from .pwl import expected_clip
 
 __all__ = ['expected_clip', 'iv_exact_fit', 'IVFit']
-
-_SQRT2PI = math.sqrt(2.0 * math.pi)
-
-
-def expected_clip(d, xs, s):
-    """``E[clip(d + e, -xs, xs)]`` for ``e ~ N(0, s^2)``, elementwise (m).
-
-    With ``alpha = (-xs - d)/s``, ``beta = (xs - d)/s``:
-    ``xs (1 - Phi(beta)) - xs Phi(alpha) + d (Phi(beta) - Phi(alpha))
-    + s (phi(alpha) - phi(beta))``.
-    """
-    d = np.asarray(d, dtype=float)
-    if not s > 0:
-        return np.clip(d, -xs, xs)
-    al, be = (-xs - d) / s, (xs - d) / s
-    Pa, Pb = ndtr(al), ndtr(be)
-    pa, pb = np.exp(-0.5 * al * al) / _SQRT2PI, np.exp(-0.5 * be * be) / _SQRT2PI
-    return xs * (1.0 - Pb) - xs * Pa + d * (Pb - Pa) + s * (pa - pb)
 
 
 class IVFit:
@@ -105,7 +87,8 @@ class _Designs:
 
     def fill(self, knots):
         raw, inst = self.raw, self.inst
-        for (lk, cols, rows, spring), (_, zcols, zrows, _) in zip(self.dA._clip, self.dZ._clip):
+        pairs = zip(self.dA._clip, self.dZ._clip)
+        for (lk, cols, rows, spring, *_), (_, zcols, zrows, *_) in pairs:
             c = np.empty((raw.n, len(cols)), order='F')
             cz = np.empty_like(c)
             spring.noisy_knot_columns(raw.delta[:, lk], inst.delta[:, lk],
@@ -119,14 +102,16 @@ class _Designs:
 
 
 def _knot_columns(prob: Problem, theta, index, names, knots, order):
-    """``(dX/dxs_l) theta`` per knotted link (PWL: ``dk sign(delta) [|delta| > xs]``)."""
+    """``(dX/dxs) theta`` per knot of the knotted links (PWL: ``dk sign(delta) [|delta| >
+    xs]``), in the order of :class:`~pwl_identifier.exact.KnotVector`."""
     desc, n = prob.desc, prob.n
-    G = np.zeros((desc.n_dofs * n, len(order)))
-    for j, lk in enumerate(order):
-        link = desc.links[lk]
-        (g,) = link.type.knot_derivatives(
-            prob.delta[:, lk], prob.abs_delta[:, lk], knot_tuple(knots[lk]),
-            [theta[index[f'{link.name}.{t}']] for t in link.type.exact_terms()])
+    cols = [(lk, g) for lk in order
+            for g in desc.links[lk].type.knot_derivatives(
+                prob.delta[:, lk], prob.abs_delta[:, lk], knot_tuple(knots[lk]),
+                [theta[index[f'{desc.links[lk].name}.{t}']]
+                 for t in desc.links[lk].type.exact_terms()])]
+    G = np.zeros((desc.n_dofs * n, len(cols)))
+    for j, (lk, g) in enumerate(cols):
         for i in range(desc.n_dofs):
             sign = prob.B[lk, i]
             if sign != 0:
@@ -165,34 +150,10 @@ def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter:
     s_delta = np.sqrt((B * B) @ (np.asarray(noise_disp, dtype=float) ** 2))
     knots = dict(knots)
     order = sorted(knots)
-    xd = raw.xd
-    it = 0
     designs = _Designs(raw, inst, order, s_delta)
+    kv = KnotVector(desc, order, raw.xd.tolist())
     dA = designs.dA
-    while True:
-        X, u, Z = designs.fill(knots)
-        theta = np.linalg.solve(Z.T @ X, Z.T @ u)
-        if not order or it >= max_iter:
-            break
-        it += 1
-        G = _knot_columns(raw, theta, dA.index, dA.names, knots, order)
-        GZ = _knot_columns(inst, theta, dA.index, dA.names, knots, order)
-        Xf, Zf = np.hstack([X, G]), np.hstack([Z, GZ])
-        r = u - X @ theta
-        try:
-            step = np.linalg.solve(Zf.T @ Xf, Zf.T @ r)[X.shape[1]:]
-        except np.linalg.LinAlgError:
-            break
-        # r = u - X(xs) theta: d r / d xs = -G, so the IV Gauss-Newton step is +step
-        moved = 0.0
-        for j, lk in enumerate(order):
-            new = min(max(knots[lk] + float(step[j]), 1e-3 * xd[lk]), (1 - 1e-3) * xd[lk])
-            moved = max(moved, abs(new - knots[lk]) / xd[lk])
-            knots[lk] = new
-        if moved < xtol:
-            X, u, Z = designs.fill(knots)
-            theta = np.linalg.solve(Z.T @ X, Z.T @ u)
-            break
+    X, u, Z, theta, it = _iv_knot_steps(designs, kv, knots, max_iter, xtol)
     names = list(dA.names)
     if order:
         G = _knot_columns(raw, theta, dA.index, names, knots, order)
@@ -204,12 +165,41 @@ def iv_exact_fit(raw: Problem, inst: Problem, knots: dict, noise_disp, max_iter:
     r = u - X @ theta
     cov = _sandwich(Xf, Zf, r, desc.n_dofs, raw.n)
     index = {nm: j for j, nm in enumerate(names)}
-    full = np.concatenate([theta, [knots[lk] for lk in order]])
+    full = np.concatenate([theta, kv.flat(knots)])
     params, se = _physical(desc, full, cov, index, knots)
     fit = IVFit(params, se, cov, names, knots, it)
     fit._theta = full
     fit._desc = desc
     return fit
+
+
+def _iv_knot_steps(designs, kv, knots, max_iter, xtol):
+    """IV Gauss-Newton steps of the knots (``knots`` updated in place) from the IV solve at
+    the current knots; ``(X, u, Z, theta, iterations)`` at the final knots."""
+    raw, inst, dA, order = designs.raw, designs.inst, designs.dA, kv.order
+    it = 0
+    while True:
+        X, u, Z = designs.fill(knots)
+        theta = np.linalg.solve(Z.T @ X, Z.T @ u)
+        if not order or it >= max_iter:
+            return X, u, Z, theta, it
+        it += 1
+        G = _knot_columns(raw, theta, dA.index, dA.names, knots, order)
+        GZ = _knot_columns(inst, theta, dA.index, dA.names, knots, order)
+        Xf, Zf = np.hstack([X, G]), np.hstack([Z, GZ])
+        r = u - X @ theta
+        try:
+            step = np.linalg.solve(Zf.T @ Xf, Zf.T @ r)[X.shape[1]:]
+        except np.linalg.LinAlgError:
+            return X, u, Z, theta, it
+        # r = u - X(xs) theta: d r / d xs = -G, so the IV Gauss-Newton step is +step
+        x0 = kv.flat(knots)
+        x = [min(max(a + float(s), 1e-3 * sc), (1 - 1e-3) * sc)
+             for a, s, sc in zip(x0, step, kv.scale)]
+        knots.update(kv.unflat(x))
+        if kv.moved(x, x0) < xtol:
+            X, u, Z = designs.fill(knots)
+            return X, u, Z, np.linalg.solve(Z.T @ X, Z.T @ u), it
 
 
 def _sandwich(X, Z, r, D, n):

@@ -17,15 +17,51 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import lapack
 
+from .data import IdentificationError
 from .lsq import Problem, mse_percent, solve_scaled
 
 __all__ = ['ExactFit', 'ExactDesign', 'exact_fit', 'exact_parameters', 'exact_mse', 'knot_tuple',
-           'link_spring', 'link_theta', 'link_force']
+           'link_spring', 'link_theta', 'link_force', 'KnotVector', 'knot_jacobian',
+           'long_run_covariance', 'exact_std_errors']
 
 
 def knot_tuple(x) -> tuple:
     """A link's knots as a tuple (the estimators keep a one-knot link's knot as a float)."""
-    return tuple(x) if isinstance(x, (tuple, list)) else (x,)
+    return x if type(x) is tuple else (x,)
+
+
+class KnotVector:
+    """The knots of the links ``order`` (indices) as one flat vector, the unknowns of the
+    Gauss-Newton steps: a link of a type with ``n`` knots has ``n`` entries (its knots, float
+    for one knot, else a tuple, in the estimators' ``{link index: knots}``)."""
+
+    def __init__(self, desc, order, xd):
+        self.order = list(order)
+        self.var = [(lk, j) for lk in self.order for j in range(desc.links[lk].type.n_knots)]
+        self.scale = [xd[lk] for lk, _ in self.var]
+        bounds = {lk: desc.links[lk].type.knot_bounds(xd[lk]) for lk in self.order}
+        self.lo = [bounds[lk][j][0] for lk, j in self.var]
+        self.hi = [bounds[lk][j][1] for lk, j in self.var]
+
+    def __len__(self):
+        return len(self.var)
+
+    def flat(self, knots: dict) -> list:
+        return [knot_tuple(knots[lk])[j] for lk, j in self.var]
+
+    def unflat(self, x) -> dict:
+        out: dict = {}
+        for (lk, _), v in zip(self.var, x):
+            out.setdefault(lk, []).append(v)
+        return {lk: v[0] if len(v) == 1 else tuple(v) for lk, v in out.items()}
+
+    def clipped(self, x) -> list:
+        """``x`` within the knots' bounds."""
+        return [min(max(v, lo), hi) for v, lo, hi in zip(x, self.lo, self.hi)]
+
+    def moved(self, a, b) -> float:
+        """Largest move from ``a`` to ``b`` (flat), relative to each link's ``xd``."""
+        return max(abs(p - q) / s for p, q, s in zip(a, b, self.scale))
 
 
 def link_spring(link, knotted: bool):
@@ -63,6 +99,8 @@ class ExactFit:
     cond: float
     dofs: tuple = ()
     links: tuple = ()
+    #: per link index: the slice of ``beta`` of its exact-basis unknowns (``c`` excluded)
+    slices: dict = None
 
     def value(self, name):
         return float(self.beta[self.index[name]])
@@ -93,36 +131,20 @@ class ExactDesign:
         self.knotted = frozenset(knotted)
         names = [f'{desc.dofs[i]}.m' for i in self.dofs]
         springs = {lk: link_spring(desc.links[lk], lk in self.knotted) for lk in self.links}
-        starts = {}
+        starts, self.slices = {}, {}
         for lk in self.links:
             starts[lk] = len(names)
             names.append(f'{desc.links[lk].name}.c')
             names.extend(f'{desc.links[lk].name}.{t}' for t in springs[lk].exact_terms())
+            self.slices[lk] = slice(starts[lk] + 1, len(names))
         self.names = names
         self.index = {k: j for j, k in enumerate(names)}
         #: per knotted link: its spring type, its knot-dependent columns and the (row block,
         #: sign) of every DOF it acts on
         self._clip = []
         Ab = np.zeros((D * n, len(names) + 1), order='F')
-        width = 1
         for lk in self.links:
-            spring, start = springs[lk], starts[lk]
-            kcols = spring.knot_columns if lk in self.knotted else ()
-            cols = np.empty((n, len(spring.exact_terms())), order='F')
-            spring.exact_fixed_columns(prob.delta[:, lk], cols)
-            rows = []
-            for b, i in enumerate(self.dofs):
-                sign = prob.B[lk, i]
-                if sign != 0:
-                    r = slice(b * n, (b + 1) * n)
-                    Ab[r, start] = sign * prob.ddelta[:, lk]
-                    for j in range(cols.shape[1]):
-                        if j not in kcols:
-                            Ab[r, start + 1 + j] = sign * cols[:, j]
-                    rows.append((r, sign))
-            if kcols:
-                self._clip.append((lk, [start + 1 + j for j in kcols], rows, spring))
-                width = max(width, len(kcols))
+            self._link_columns(Ab, lk, springs[lk], starts[lk])
         for b, i in enumerate(self.dofs):
             Ab[b * n:(b + 1) * n, b] = prob.acc[:, i]
         if rhs is None:
@@ -130,20 +152,41 @@ class ExactDesign:
         else:
             Ab[:, -1] = np.asarray(rhs, dtype=float).reshape(-1)
         self._template = Ab
-        self._buf = np.empty((n, width), order='F')
+
+    def _link_columns(self, Ab, lk, spring, start) -> int:
+        """Write link ``lk``'s damper and knot-independent columns into the template ``Ab``
+        (columns from ``start``); note its knot-dependent ones. Returns their number."""
+        prob, n = self.prob, self.prob.n
+        kcols = spring.knot_columns if lk in self.knotted else ()
+        cols = np.empty((n, len(spring.exact_terms())), order='F')
+        spring.exact_fixed_columns(prob.delta[:, lk], cols)
+        fixed = [j for j in range(cols.shape[1]) if j not in kcols]
+        rows = []
+        for b, i in enumerate(self.dofs):
+            sign = prob.B[lk, i]
+            if sign != 0:
+                r = slice(b * n, (b + 1) * n)
+                Ab[r, start] = sign * prob.ddelta[:, lk]
+                for j in fixed:
+                    Ab[r, start + 1 + j] = sign * cols[:, j]
+                rows.append((r, sign))
+        if kcols:
+            buf = np.empty((n, len(kcols)), order='F')
+            self._clip.append((lk, [start + 1 + j for j in kcols], rows, spring, buf,
+                               [buf[:, j] for j in range(len(kcols))], prob.delta[:, lk]))
+        return len(kcols)
 
     def buffer(self) -> np.ndarray:
         """A copy of the design with its knot-independent columns, for :meth:`fit`."""
         return self._template.copy(order='F')
 
     def _fill(self, knots, Ab):
-        prob = self.prob
-        for lk, cols, rows, spring in self._clip:
-            buf = self._buf[:, :len(cols)]
-            spring.exact_knot_columns(prob.delta[:, lk], knot_tuple(knots[lk]), buf)
-            for j, col in enumerate(cols):
+        for lk, cols, rows, spring, buf, bcols, delta in self._clip:
+            kn = knots[lk]
+            spring.exact_knot_columns(delta, kn if type(kn) is tuple else knot_tuple(kn), buf)
+            for col, bc in zip(cols, bcols):
                 for r, sign in rows:
-                    np.multiply(buf[:, j], sign, out=Ab[r, col])
+                    np.multiply(bc, sign, out=Ab[r, col])
 
     def rss(self, knots: dict, into: np.ndarray) -> float:
         """The residual sum of squares only (one QR of ``into``, which it overwrites; N^2):
@@ -167,7 +210,7 @@ class ExactDesign:
         resid = Ab[:, -1] - A @ beta
         return ExactFit(beta, list(self.names), self.index, float(resid @ resid),
                         resid.reshape(len(self.dofs), prob.n), A, cov_unit, cond, self.dofs,
-                        self.links)
+                        self.links, self.slices)
 
 
 def exact_fit(prob: Problem, knots: dict) -> ExactFit:
@@ -176,9 +219,9 @@ def exact_fit(prob: Problem, knots: dict) -> ExactFit:
     return design.fit(knots, into=design._template)
 
 
-def link_theta(fit, link, spring) -> list:
-    """The exact-basis unknowns of ``link`` (fitted as ``spring``) in an :class:`ExactFit`."""
-    return [fit.value(f'{link.name}.{t}') for t in spring.exact_terms()]
+def link_theta(fit, lk: int) -> list:
+    """The exact-basis unknowns of link ``lk`` in an :class:`ExactFit` (floats)."""
+    return fit.beta[fit.slices[lk]].tolist()
 
 
 def link_force(prob: Problem, lk: int, fit, knots: dict) -> np.ndarray:
@@ -194,7 +237,7 @@ def link_force(prob: Problem, lk: int, fit, knots: dict) -> np.ndarray:
         for j, col in enumerate(spring.knot_columns):
             cols[:, col] = kc[:, j]
     force = fit.value(f'{link.name}.c') * prob.ddelta[:, lk]
-    for j, theta in enumerate(link_theta(fit, link, spring)):
+    for j, theta in enumerate(link_theta(fit, lk)):
         force = force + theta * cols[:, j]
     return force
 
@@ -209,7 +252,7 @@ def exact_parameters(prob: Problem, fit: ExactFit, knots: dict):
         knotted = knots.get(lk) is not None
         spring = link_spring(link, knotted)
         out[f'{link.name}.c'] = fit.value(f'{link.name}.c')
-        values = spring.exact_values(link_theta(fit, link, spring),
+        values = spring.exact_values(link_theta(fit, lk),
                                      knot_tuple(knots[lk]) if knotted else ())
         out.update({f'{link.name}.{k}': v for k, v in values.items()})
     return out
@@ -218,3 +261,114 @@ def exact_parameters(prob: Problem, fit: ExactFit, knots: dict):
 def exact_mse(prob: Problem, fit: ExactFit) -> float:
     masses = [fit.value(f'{d}.m') for d in prob.desc.dofs]
     return mse_percent(prob, fit.resid, masses)[0]
+
+
+def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
+    """``(dA/dxs) beta`` for every knot of the knotted links ``order``: shape (rows, knots)
+    (the spring types' :meth:`~pwl_identifier.springs.SpringType.knot_derivatives`, in the
+    order of :class:`~pwl_identifier.exact.KnotVector`)."""
+    desc, n = prob.desc, prob.n
+    dofs = fit.dofs or tuple(range(desc.n_dofs))
+    cols = [(lk, g) for lk in order
+            for g in desc.links[lk].type.knot_derivatives(
+                prob.delta[:, lk], prob.abs_delta[:, lk], knot_tuple(knots[lk]),
+                link_theta(fit, lk))]
+    G = np.empty((n, len(cols))) if prob.sdof else np.zeros((len(dofs) * n, len(cols)))
+    for j, (lk, g) in enumerate(cols):
+        for b, i in enumerate(dofs):
+            sign = prob.B[lk, i]
+            if sign != 0:
+                np.multiply(g, sign, out=G[b * n:(b + 1) * n, j])
+    return G
+
+
+def long_run_covariance(H: np.ndarray, n_blocks: int, n_batches: int = 32) -> np.ndarray:
+    """``sum_t sum_s h_t h_s^T`` over correlated rows, by batch means.
+
+    ``H`` (n_blocks * n, p) are the score rows ``r_t J_t`` of ``n_blocks`` stacked equations
+    (each a time series of ``n`` samples). Each block is cut into ``n_batches`` batches of
+    consecutive samples; the sums of the scores over the batches are nearly independent when
+    the residual's correlation is shorter than a batch, so ``S = sum_k g_k g_k^T``. For white
+    residuals this is the usual ``sum_t h_t h_t^T`` on average.
+    """
+    N, p = H.shape
+    n = N // n_blocks
+    b = max(1, n // n_batches)
+    nb = n // b
+    Hb = H.reshape(n_blocks, n, p)
+    g = np.add.reduce(Hb[:, :nb * b].reshape(n_blocks, nb, b, p), axis=2).reshape(-1, p)
+    S = g.T @ g
+    if nb * b < n:
+        rest = np.add.reduce(Hb[:, nb * b:], axis=1)
+        S += rest.T @ rest
+    return S
+
+
+def exact_std_errors(prob, fit, knots, order):
+    """Standard errors of the exact estimate (``to_dict`` keys) and the condition number.
+
+    The covariance is the sandwich ``C S C`` with ``C = (J^T J)^-1`` of the full Jacobian
+    ``J = [A, (dA/dxs) beta]`` and ``S`` the batch-means long-run covariance of the scores
+    (:func:`long_run_covariance`): it stays honest when the residual is not white (a model
+    error, coloured noise). A floor from rounding is added in quadrature: a backward-stable
+    least-squares solution is exact for data perturbed by ``eps`` (relative), so its error
+    in the column-scaled unknowns ``s_j beta_j`` is up to ``eps cond ||s beta||`` (Golub and
+    Van Loan, Sec. 5.3.7); per unknown ``eps cond ||s beta|| / s_j``. On noise-free data the
+    residual is rounding and this floor is the honest standard error.
+    """
+    desc = prob.desc
+    N, pA = fit.A.shape
+    kv = KnotVector(desc, order, prob.xd.tolist())
+    p = pA + len(kv)
+    # [J_f, 0] with J_f = [A, (dA/dxs) beta]; a zero right-hand side (only the covariance).
+    Jb = np.empty((N, p + 1), order='F')
+    Jb[:, :pA] = fit.A
+    if order:
+        Jb[:, pA:p] = knot_jacobian(prob, fit, knots, order)
+    Jb[:, p] = 0.0
+    scale = np.sqrt(np.add.reduce(Jb[:, :p] * Jb[:, :p], axis=0))
+    H = Jb[:, :p] * fit.resid.reshape(-1)[:, None]
+    cond = math.nan
+    try:
+        _, cov_unit, cond, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in range(len(kv))],
+                                            'polish', overwrite=True)
+        S = long_run_covariance(H, len(fit.dofs) or desc.n_dofs)
+        cov = cov_unit @ S @ cov_unit * (N / max(N - p, 1))
+        theta = np.concatenate([fit.beta, kv.flat(knots)])
+        floor = np.finfo(float).eps * cond * float(np.linalg.norm(theta * scale)) / scale
+        cov[np.diag_indices(p)] += floor * floor
+    except IdentificationError:
+        cov = np.full((p, p), np.nan)
+    return _physical_std_errors(desc, fit, knots, order, cov), cond
+
+
+def _physical_std_errors(desc, fit, knots, order, cov):
+    """Standard errors (``to_dict`` keys) from the covariance ``cov`` of ``[theta, knots]``
+    (the knots of the links ``order`` last), by the delta method of every spring type's
+    :meth:`~pwl_identifier.springs.SpringType.exact_jacobian`."""
+    def se(v):
+        return float(math.sqrt(v)) if v >= 0 else math.nan
+
+    knot_col: dict = {}
+    for j, (lk, _) in enumerate(KnotVector(desc, order, [1.0] * len(desc.links)).var):
+        knot_col.setdefault(lk, []).append(fit.A.shape[1] + j)
+    dofs = fit.dofs or tuple(range(desc.n_dofs))
+    links = fit.links or tuple(range(len(desc.links)))
+    out = {}
+    for i in dofs:
+        j = fit.index[f'{desc.dofs[i]}.m']
+        out[f'{desc.dofs[i]}.m'] = se(cov[j, j])
+    for lk in links:
+        link = desc.links[lk]
+        spring = link_spring(link, lk in knots)
+        j = fit.index[f'{link.name}.c']
+        out[f'{link.name}.c'] = se(cov[j, j])
+        idx = [fit.index[f'{link.name}.{t}'] for t in spring.exact_terms()]
+        kn = knot_tuple(knots[lk]) if lk in knots else ()
+        if kn:
+            idx.extend(knot_col[lk])
+        for name, grad in spring.exact_jacobian(link_theta(fit, lk), kn).items():
+            nz = [(i, g) for i, g in zip(idx, grad) if g != 0]
+            v = sum(ga * gb * cov[ia, ib] for ia, ga in nz for ib, gb in nz)
+            out[f'{link.name}.{name}'] = se(v)
+    return out

@@ -7,7 +7,7 @@ For given knots the exact PWL model is linear in every other unknown
 ``J = -(I - P) (dA/dxs) beta`` and a step-halving safeguard, started at the two-step knots, takes
 a few linear solves; no grid. ``d clip(delta, -xs, xs) / dxs = sign(delta) [|delta| > xs]``.
 
-Standard errors: :func:`_std_errors` (a sandwich on the full Jacobian
+Standard errors: :func:`pwl_identifier.exact.exact_std_errors` (a sandwich on the full Jacobian
 ``J_f = [A, (dA/dxs) beta]``, robust to correlated residuals, with a rounding floor).
 
 The scheme of the closed form is respected: ``'joint'`` refines one least-squares problem over
@@ -25,32 +25,13 @@ import math
 import numpy as np
 
 from .data import IdentificationError
-from .exact import (ExactDesign, exact_parameters, knot_tuple, link_force, link_spring,
-                    link_theta)
+from .exact import (ExactDesign, KnotVector, exact_parameters, exact_std_errors,
+                    knot_jacobian, knot_tuple, link_force, link_spring, link_theta)
 from .extraction import LinkStatus
-from .lsq import Problem, link_models, mse_from_ss, residual_ss, sequential_order, solve_scaled
+from .lsq import Problem, link_models, mse_from_ss, residual_ss, sequential_order
 from .result import IdentificationResult, PolishResult
 
 __all__ = ['polish_knots', 'knot_jacobian']
-
-
-def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
-    """``(dA/dxs) beta`` for each knotted link ``l`` in ``order``: shape (rows, len) (the
-    spring type's :meth:`~pwl_identifier.springs.SpringType.knot_derivatives`; one knot per
-    link)."""
-    desc, n = prob.desc, prob.n
-    dofs = fit.dofs or tuple(range(desc.n_dofs))
-    G = np.empty((n, len(order))) if prob.sdof else np.zeros((len(dofs) * n, len(order)))
-    for j, lk in enumerate(order):
-        link = desc.links[lk]
-        (g,) = link.type.knot_derivatives(prob.delta[:, lk], prob.abs_delta[:, lk],
-                                          knot_tuple(knots[lk]),
-                                          link_theta(fit, link, link.type))
-        for b, i in enumerate(dofs):
-            sign = prob.B[lk, i]
-            if sign != 0:
-                np.multiply(g, sign, out=G[b * n:(b + 1) * n, j])
-    return G
 
 
 class _Group:
@@ -85,11 +66,8 @@ def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int
     Returns ``(fit, knots, iterations, converged)``; ``fit`` holds its own design copy.
     """
     order = sorted(design.knotted)
+    kv = KnotVector(prob.desc, order, prob.xd.tolist())
     knots = dict(knots)
-    xd = prob.xd.tolist()
-    bounds = {lk: prob.desc.links[lk].type.knot_bounds(xd[lk])[0] for lk in order}
-    lo = {lk: b[0] for lk, b in bounds.items()}
-    hi = {lk: b[1] for lk, b in bounds.items()}
     # Two design buffers take turns: the current fit's and the trials'.
     bufs = [design.buffer(), design.buffer()]
     scratch = design.buffer()
@@ -101,50 +79,58 @@ def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int
         if fit.rss == 0:
             converged = True
             break
-        G = knot_jacobian(prob, fit, knots, order)
-        # (I - P) G = G - A (A^T A)^-1 A^T G, with (A^T A)^-1 from the fit's QR.
-        PG = G - fit.A @ (fit.cov_unit @ (fit.A.T @ G))
-        r = fit.resid.reshape(-1)
-        # r = b - A beta; dr/dxs ~ -(I - P) G: the Gauss-Newton step solves (I - P) G step = r
-        # in the least-squares sense (normal equations of the few knot unknowns).
-        M, v = PG.T @ PG, PG.T @ r
-        if M.shape == (1, 1):           # one knot: a scalar normal equation
-            if M[0, 0] == 0:
-                break
-            step = v / M[0, 0]
-        else:
-            try:
-                step = np.linalg.solve(M, v)
-            except np.linalg.LinAlgError:
-                break
-        accepted = False
-        # step halving, down to a move of xtol * xd (below it the knot is converged)
-        for _ in range(50):
-            trial = {lk: min(max(knots[lk] + s, lo[lk]), hi[lk])
-                     for lk, s in zip(order, step.tolist())}
-            if max(abs(trial[lk] - knots[lk]) / xd[lk] for lk in order) < xtol:
-                break
-            # the trial's residual first (one QR); the full fit only for an accepted step
-            np.copyto(scratch, design._template)
-            if design.rss(trial, scratch) <= fit.rss:
-                try:
-                    trial_fit = design.fit(trial, into=bufs[1 - cur])
-                except IdentificationError:     # a knot beyond (nearly) every sample
-                    trial_fit = None
-                if trial_fit is not None and trial_fit.rss <= fit.rss:
-                    accepted = True
-                    break
-            step = step / 2
-        if not accepted:
+        step = _gauss_newton_step(fit, knot_jacobian(prob, fit, knots, order))
+        if step is None:
+            break
+        x0 = kv.flat(knots)
+        trial, trial_fit = _step_halving(design, kv, x0, step, fit, bufs[1 - cur], scratch, xtol)
+        if trial_fit is None:
             converged = True   # no descent direction left: a (local) minimum
             break
-        moved = max(abs(trial[lk] - knots[lk]) / xd[lk] for lk in order)
+        moved = kv.moved(kv.flat(trial), x0)
         knots.update(trial)
         fit, cur = trial_fit, 1 - cur
         if moved < xtol:
             converged = True
             break
     return fit, knots, it, converged
+
+
+def _gauss_newton_step(fit, G):
+    """The variable-projection Gauss-Newton step of the knots (None: no step)."""
+    # (I - P) G = G - A (A^T A)^-1 A^T G, with (A^T A)^-1 from the fit's QR.
+    PG = G - fit.A @ (fit.cov_unit @ (fit.A.T @ G))
+    r = fit.resid.reshape(-1)
+    # r = b - A beta; dr/dxs ~ -(I - P) G: the Gauss-Newton step solves (I - P) G step = r
+    # in the least-squares sense (normal equations of the few knot unknowns).
+    M, v = PG.T @ PG, PG.T @ r
+    if M.shape == (1, 1):           # one knot: a scalar normal equation
+        return None if M[0, 0] == 0 else v / M[0, 0]
+    try:
+        return np.linalg.solve(M, v)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def _step_halving(design, kv, x0, step, fit, buf, scratch, xtol):
+    """``(knots, fit)`` of the first halving of ``step`` from ``x0`` that fits no worse;
+    ``(None, None)`` once the move is below ``xtol * xd`` (the knot is converged)."""
+    for _ in range(50):
+        x = kv.clipped([a + s for a, s in zip(x0, step.tolist())])
+        if kv.moved(x, x0) < xtol:
+            break
+        trial = kv.unflat(x)
+        # the trial's residual first (one QR); the full fit only for an accepted step
+        np.copyto(scratch, design._template)
+        if design.rss(trial, scratch) <= fit.rss:
+            try:
+                trial_fit = design.fit(trial, into=buf)
+            except IdentificationError:     # a knot beyond (nearly) every sample
+                trial_fit = None
+            if trial_fit is not None and trial_fit.rss <= fit.rss:
+                return trial, trial_fit
+        step = step / 2
+    return None, None
 
 
 def knot_profile(prob: Problem, knots: dict, lk: int, candidates, group=None) -> np.ndarray:
@@ -191,6 +177,9 @@ def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 160,
     at most ``max_rows`` samples per DOF equation (evenly decimated). Returns the knots (m)
     of up to ``n_best`` local minima of the profile, best first.
     """
+    spring = prob.desc.links[lk].type
+    if spring.n_knots != 1 or len(spring.knot_columns) != 1:
+        return []               # the profile below varies one knot column of one knot
     group = group or _Group(range(prob.desc.n_dofs), range(len(prob.desc.links)))
     step = max(1, -(-prob.n // max_rows))
     sub = prob.subsample(step) if step > 1 else prob
@@ -216,10 +205,11 @@ def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 160,
 
 def _support(prob: Problem, lk: int, xs: float) -> tuple[int, int]:
     """Samples beyond and inside the knot ``xs`` of link ``lk``."""
-    return prob.desc.links[lk].type.knot_support(prob.abs_delta[:, lk], knot_tuple(xs))
+    return prob.desc.links[lk].type.knot_support(prob.delta[:, lk], prob.abs_delta[:, lk],
+                                                 knot_tuple(xs))
 
 
-def _knot_significant(fit, link, rtol: float, z: float):
+def _knot_significant(fit, lk: int, spring, rtol: float, z: float):
     """Does a link's knot explain the data beyond a linear spring? ``(bool, t)``.
 
     Wald test of the spring type's knot change (:meth:`~pwl_identifier.springs.SpringType.
@@ -227,9 +217,8 @@ def _knot_significant(fit, link, rtol: float, z: float):
     covariance, ``|dk| > z se(dk)``; and ``|dk| > rtol scale`` (PWL: ``max(|k1|, |k2|)``;
     noise-free linear data, where ``dk`` and its standard error are both rounding noise).
     """
-    theta = link_theta(fit, link, link.type)
-    jt, scale = link.type.knot_change(theta)
-    j = fit.index[f'{link.name}.{link.type.exact_terms()[jt]}']
+    jt, scale = spring.knot_change(link_theta(fit, lk))
+    j = fit.slices[lk].start + jt
     N, p = fit.A.shape
     s2 = fit.rss / max(N - p - 1, 1)
     dk = float(fit.beta[j])
@@ -284,258 +273,228 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
         # bilinear / asymmetric links: knots of any sign, two per link (issue 13)
         from .asymmetric_fit import polish_result
         return polish_result(prob, start, min_beyond=min_beyond, z=z, rtol=rtol)
-    closed = {}
-    quiet = set()           # the series shows no nonlinearity (a3 insignificant)
-    for lk, link in enumerate(desc.links):
+    closed, quiet = _closed_form_seeds(start)
+    opts = dict(max_iter=max_iter, xtol=xtol, min_beyond=min_beyond, search=search,
+                rtol=rtol, z=z, quiet=quiet, hints=_hints(prob, hint))
+    if start.scheme != 'sequential' or desc.n_dofs == 1:
+        group = _Group(range(desc.n_dofs), range(len(desc.links)))
+        fit, kn, dr, sd, its, converged = _refine_group(prob, group, closed,
+                                                        start.mse_percent, **opts)
+        parts = [(group, fit, kn)]
+        knots, dropped, seeded = dict(kn), dict(dr), dict(sd)
+    else:
+        parts, knots, dropped, seeded, its, converged = _refine_sequential(prob, start, closed,
+                                                                           opts)
+        fit = parts[-1][1]
+    params, std, cond = _estimates(prob, parts, knots)
+    masses = [params[f'{d}.m'] for d in desc.dofs]
+    ss = residual_ss(prob, masses, link_models(desc, params))
+    mse, _ = mse_from_ss(prob, ss, masses, by_dof=False)
+    n_unknowns = sum(g.A.shape[1] + sum(len(knot_tuple(x)) for x in k.values())
+                     for _, g, k in parts)
+    names = [link.name for link in desc.links]
+    return PolishResult(params, std, its, converged, mse,
+                        seeds={names[lk]: seeded.get(lk, 'closed_form') for lk in sorted(knots)},
+                        dropped={names[lk]: why for lk, why in dropped.items()},
+                        support={names[lk]: _support(prob, lk, knots[lk])
+                                 for lk in sorted(knots)},
+                        rss=float(sum(ss)), n_equations=desc.n_dofs * prob.n,
+                        n_unknowns=n_unknowns, fit=fit if len(parts) == 1 else None,
+                        knots=dict(knots), condition_number=cond)
+
+
+def _closed_form_seeds(start):
+    """The closed form's knots ``{link index: knots}`` and the links whose series shows no
+    nonlinearity (``a3`` insignificant)."""
+    closed, quiet = {}, set()
+    for lk, link in enumerate(start.description.links):
         est = start.links[link.name]
         seed = link.type.closed_form_knots(est)
         if seed is not None:
             closed[lk] = seed[0] if len(seed) == 1 else seed
         elif est.status is LinkStatus.A3_INSIGNIFICANT:
             quiet.add(lk)
+    return closed, quiet
+
+
+def _hints(prob, hint) -> dict:
+    """``{link index: knots}`` of the hints (``{link name: knots}``) inside the window."""
     hints = {}
-    for lk, link in enumerate(desc.links):
+    for lk, link in enumerate(prob.desc.links):
         x = (hint or {}).get(link.name)
-        if link.type.n_knots and x is not None and 0 < x < prob.xd[lk]:
-            hints[lk] = float(x)
-    opts = dict(max_iter=max_iter, xtol=xtol, min_beyond=min_beyond, search=search,
-                rtol=rtol, z=z, quiet=quiet, hints=hints)
-    if start.scheme != 'sequential' or desc.n_dofs == 1:
-        steps = [(_Group(range(desc.n_dofs), range(len(desc.links))), start.mse_percent)]
-    else:
-        steps = None
-    params, std = {}, {}
-    knots, dropped, seeded = {}, {}, {}
-    its, converged, conds = 0, True, []
-    fit = None
-    if steps is not None:
-        group, series = steps[0]
-        fit, kn, dr, sd, it, conv = _refine_group(prob, group, closed, series, **opts)
-        parts = [(group, fit, kn)]
-        knots, dropped, seeded = dict(kn), dict(dr), dict(sd)
-        its, converged = it, conv
-    else:
-        parts = []
-        known = {}
-        for i, unknown in sequential_order(desc):
-            rhs = prob.u[:, i].copy()
-            for lk, f in known.items():
-                if prob.B[lk, i] != 0:
-                    rhs -= prob.B[lk, i] * f
-            group = _Group([i], unknown, rhs[None, :])
-            series = (start.mse_by_dof or {}).get(desc.dofs[i], math.inf)
-            fit, kn, dr, sd, it, conv = _refine_group(
-                prob, group, {lk: x for lk, x in closed.items() if lk in unknown}, series,
-                **opts)
-            parts.append((group, fit, kn))
-            knots.update(kn)
-            dropped.update(dr)
-            seeded.update(sd)
-            its += it
-            converged = converged and conv
-            for lk in unknown:
-                known[lk] = link_force(prob, lk, fit, kn)
+        if not link.type.n_knots or x is None:
+            continue
+        kt = knot_tuple(x)
+        if len(kt) == link.type.n_knots and all(0 < v < prob.xd[lk] for v in kt):
+            hints[lk] = float(kt[0]) if len(kt) == 1 else tuple(float(v) for v in kt)
+    return hints
+
+
+def _estimates(prob, parts, knots):
+    """Parameters and standard errors (``to_dict`` order) of the refined ``parts``, and the
+    largest condition number."""
+    params, std, conds = {}, {}, []
     for group, gfit, kn in parts:
         params.update(exact_parameters(prob, gfit, kn))
-        se, cond = _std_errors(prob, gfit, kn, sorted(kn))
+        se, cond = exact_std_errors(prob, gfit, kn, sorted(kn))
         std.update(se)
         conds.append(cond)
     # order of to_dict(): masses, then per link
-    keys = [f'{d}.m' for d in desc.dofs]
-    for lk, link in enumerate(desc.links):
+    keys = [f'{d}.m' for d in prob.desc.dofs]
+    for lk, link in enumerate(prob.desc.links):
         keys += link_spring(link, lk in knots).names(link.name)
-    params = {k: params[k] for k in keys}
-    std = {k: std[k] for k in keys}
-    masses = [params[f'{d}.m'] for d in desc.dofs]
-    ss = residual_ss(prob, masses, link_models(desc, params))
-    mse, _ = mse_from_ss(prob, ss, masses, by_dof=False)
-    support = {desc.links[lk].name: _support(prob, lk, knots[lk]) for lk in sorted(knots)}
-    n_unknowns = sum(g.A.shape[1] + len(k) for _, g, k in parts)
-    return PolishResult(params, std, its, converged, mse,
-                        seeds={desc.links[lk].name: seeded.get(lk, 'closed_form')
-                               for lk in sorted(knots)},
-                        dropped={desc.links[lk].name: why for lk, why in dropped.items()},
-                        support=support, rss=float(sum(ss)),
-                        n_equations=desc.n_dofs * prob.n, n_unknowns=n_unknowns,
-                        fit=fit if len(parts) == 1 else None, knots=dict(knots),
-                        condition_number=max(conds) if conds else math.nan)
+    return ({k: params[k] for k in keys}, {k: std[k] for k in keys},
+            max(conds) if conds else math.nan)
+
+
+def _refine_sequential(prob, start, closed, opts):
+    """:func:`_refine_group` on the equations in the order of the sequential scheme, each
+    with the link forces refined before it moved to its right-hand side; ``(parts, knots,
+    dropped, seeded, iterations, converged)``."""
+    desc = prob.desc
+    parts, knots, dropped, seeded = [], {}, {}, {}
+    its, converged = 0, True
+    known = {}
+    for i, unknown in sequential_order(desc):
+        rhs = prob.u[:, i].copy()
+        for lk, f in known.items():
+            if prob.B[lk, i] != 0:
+                rhs -= prob.B[lk, i] * f
+        group = _Group([i], unknown, rhs[None, :])
+        series = (start.mse_by_dof or {}).get(desc.dofs[i], math.inf)
+        fit, kn, dr, sd, it, conv = _refine_group(
+            prob, group, {lk: x for lk, x in closed.items() if lk in unknown}, series, **opts)
+        parts.append((group, fit, kn))
+        knots.update(kn)
+        dropped.update(dr)
+        seeded.update(sd)
+        its += it
+        converged = converged and conv
+        for lk in unknown:
+            known[lk] = link_force(prob, lk, fit, kn)
+    return parts, knots, dropped, seeded, its, converged
 
 
 def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond, search,
                   rtol, z, quiet=(), hints=None):
     """Seed, refine, check one group's knots; ``(fit, knots, dropped, seeded, iterations,
     converged)`` (``dropped``: {link index: why})."""
-    desc = prob.desc
-    pwl = [lk for lk in group.links if desc.links[lk].type.n_knots]
+    pwl = [lk for lk in group.links if prob.desc.links[lk].type.n_knots]
+    seeds, seeded = _seed(prob, group, seeds, pwl if search else [], quiet)
+    min_n = max(3, min_beyond * prob.n)
+    r = _Refinement(prob, group, max_iter, xtol)
+    r.first(seeds, seeded, min_n)
+    hinted = {lk: x for lk, x in (hints or {}).items() if lk in pwl}
+    if hinted and pwl and group.mse(prob, r.fit) > series_mse:
+        # worse than the series: first the hint (the previous window's knots)
+        old = r.seeded
+        r.try_start({**r.knots, **hinted},
+                    lambda kn: {lk: 'previous_window' if lk in hinted else old.get(lk)
+                                for lk in kn})
+    if search and pwl and group.mse(prob, r.fit) > series_mse:
+        # worse than the series: a wrong basin; search every knot again
+        for st in _search_starts(prob, group, r.knots, pwl):
+            r.try_start(st, lambda kn: {lk: 'knot_search' for lk in kn})
+    dropped = r.drop_bad_knots(min_n, rtol, z)
+    return r.fit, r.knots, dropped, r.seeded, r.its, r.converged
+
+
+class _Refinement:
+    """The best Gauss-Newton refinement of one group's knots so far (:func:`_refine_group`):
+    ``fit``, ``knots``, ``seeded`` (where each knot's start came from), ``its``, ``converged``."""
+
+    def __init__(self, prob, group, max_iter, xtol):
+        self.prob, self.group, self.max_iter, self.xtol = prob, group, max_iter, xtol
+        self.its = 0
+
+    def run(self, start):
+        """Refine from ``start``: ``(fit, knots, converged)``; the iterations are counted."""
+        fit, knots, it, conv = _gauss_newton(self.prob, self.group.design(self.prob, start),
+                                             start, self.max_iter, self.xtol)
+        self.its += it
+        return fit, knots, conv
+
+    def start(self, seeds, seeded):
+        self.fit, self.knots, self.converged = self.run(seeds)
+        self.seeded = seeded
+
+    def first(self, seeds, seeded, min_n):
+        """The first refinement, from ``seeds``."""
+        try:
+            self.start(seeds, seeded)
+        except IdentificationError:
+            # a seed the data barely support makes the design rank deficient: start without
+            # the seeds that fail the excitation rule
+            seeds = {lk: x for lk, x in seeds.items()
+                     if min(_support(self.prob, lk, x)) >= min_n}
+            self.start(seeds, {lk: v for lk, v in seeded.items() if lk in seeds})
+
+    def drop_bad_knots(self, min_n, rtol, z) -> dict:
+        """Drop, one at a time, every knot that fails the excitation rule or the significance
+        test, refining the others again; ``{link index: why}``."""
+        dropped = {}
+        while self.knots:
+            bad = _bad_knot(self.prob, self.fit, self.knots, min_n, rtol, z)
+            if bad is None:
+                break
+            lk, why = bad
+            dropped[lk] = why
+            self.knots.pop(lk)
+            self.seeded.pop(lk, None)
+            fit, knots, conv = self.run(self.knots)
+            self.fit, self.knots, self.converged = fit, knots, self.converged and conv
+        return dropped
+
+    def try_start(self, start, seeded):
+        """Refine from ``start`` and keep the result if it fits better (``seeded(knots)``
+        then says where the starts came from)."""
+        try:
+            fit, knots, conv = self.run(start)
+        except IdentificationError:
+            return
+        if fit.rss < self.fit.rss:
+            self.fit, self.knots, self.converged = fit, knots, conv
+            self.seeded = seeded(knots)
+
+
+def _seed(prob, group, seeds, links, quiet):
+    """The starting knots: ``seeds`` (the closed form's), and a knot search for every link of
+    ``links`` without one; ``(seeds, seeded)``."""
     seeds = dict(seeds)
     seeded = {lk: 'closed_form' for lk in seeds}
-    if search:
-        for lk in pwl:
-            # (a link whose series shows no nonlinearity starts linear; the search below
-            # still runs if the exact model then fits worse than the series)
-            if lk not in seeds and lk not in quiet:
-                found = knot_search(prob, seeds, lk, n_best=1, group=group)
-                if found:
-                    seeds[lk], seeded[lk] = found[0], 'knot_search'
-    min_n = max(3, min_beyond * prob.n)
-    try:
-        fit, knots, its, converged = _gauss_newton(prob, group.design(prob, seeds), seeds,
-                                                   max_iter, xtol)
-    except IdentificationError:
-        # a seed the data barely support makes the design rank deficient: start without
-        # the seeds that fail the excitation rule
-        seeds = {lk: x for lk, x in seeds.items() if min(_support(prob, lk, x)) >= min_n}
-        seeded = {lk: v for lk, v in seeded.items() if lk in seeds}
-        fit, knots, its, converged = _gauss_newton(prob, group.design(prob, seeds), seeds,
-                                                   max_iter, xtol)
-    hinted = {lk: x for lk, x in (hints or {}).items() if lk in pwl}
-    if hinted and pwl and group.mse(prob, fit) > series_mse:
-        # worse than the series: first the hint (the previous window's knots)
-        st = {**knots, **hinted}
-        try:
-            fit2, knots2, it, conv2 = _gauss_newton(prob, group.design(prob, st), st,
-                                                    max_iter, xtol)
-            its += it
-            if fit2.rss < fit.rss:
-                fit, knots, converged = fit2, knots2, conv2
-                seeded = {lk: 'previous_window' if lk in hinted else seeded.get(lk)
-                          for lk in knots}
-        except IdentificationError:
-            pass
-    if search and pwl and group.mse(prob, fit) > series_mse:
-        # worse than the series: a wrong basin; search every knot again
-        # (coordinate search, one sweep from the refined knots; the best few minima of the
-        # last link's profile each start a refinement)
-        alt = dict(knots)
-        starts = []
-        for lk in pwl:
-            found = knot_search(prob, alt, lk, group=group)
-            if found:
-                alt[lk] = found[0]
-                starts = [{**alt, lk: xs} for xs in found]
-        for st in starts:
-            try:
-                fit2, knots2, it, conv2 = _gauss_newton(prob, group.design(prob, st), st,
-                                                        max_iter, xtol)
-            except IdentificationError:
-                continue
-            its += it
-            if fit2.rss < fit.rss:
-                fit, knots, converged = fit2, knots2, conv2
-                seeded = {lk: 'knot_search' for lk in knots}
-    dropped = {}
-    while knots:
-        bad = None
-        for lk in sorted(knots):
-            beyond, inside = _support(prob, lk, knots[lk])
-            if beyond < min_n:
-                bad = (lk, f'knot not excited: {beyond} sample(s) beyond the refined knot')
-            elif inside < min_n:
-                bad = (lk, f'knot not identified: {inside} sample(s) inside the refined knot')
-            else:
-                sig, t = _knot_significant(fit, desc.links[lk], rtol, z)
-                if not sig:
-                    bad = (lk, f'knot not significant: k1 - k2 is {t:.3g} standard errors '
-                               f'from zero')
-            if bad:
-                break
-        if bad is None:
-            break
-        lk, why = bad
-        dropped[lk] = why
-        knots.pop(lk)
-        seeded.pop(lk, None)
-        fit, knots, it, conv = _gauss_newton(prob, group.design(prob, knots), knots,
-                                             max_iter, xtol)
-        its += it
-        converged = converged and conv
-    return fit, knots, dropped, seeded, its, converged
-
-
-def long_run_covariance(H: np.ndarray, n_blocks: int, n_batches: int = 32) -> np.ndarray:
-    """``sum_t sum_s h_t h_s^T`` over correlated rows, by batch means.
-
-    ``H`` (n_blocks * n, p) are the score rows ``r_t J_t`` of ``n_blocks`` stacked equations
-    (each a time series of ``n`` samples). Each block is cut into ``n_batches`` batches of
-    consecutive samples; the sums of the scores over the batches are nearly independent when
-    the residual's correlation is shorter than a batch, so ``S = sum_k g_k g_k^T``. For white
-    residuals this is the usual ``sum_t h_t h_t^T`` on average.
-    """
-    N, p = H.shape
-    n = N // n_blocks
-    b = max(1, n // n_batches)
-    nb = n // b
-    Hb = H.reshape(n_blocks, n, p)
-    g = np.add.reduce(Hb[:, :nb * b].reshape(n_blocks, nb, b, p), axis=2).reshape(-1, p)
-    S = g.T @ g
-    if nb * b < n:
-        rest = np.add.reduce(Hb[:, nb * b:], axis=1)
-        S += rest.T @ rest
-    return S
-
-
-def _std_errors(prob, fit, knots, order):
-    """Standard errors of the exact estimate (``to_dict`` keys) and the condition number.
-
-    The covariance is the sandwich ``C S C`` with ``C = (J^T J)^-1`` of the full Jacobian
-    ``J = [A, (dA/dxs) beta]`` and ``S`` the batch-means long-run covariance of the scores
-    (:func:`long_run_covariance`): it stays honest when the residual is not white (a model
-    error, coloured noise). A floor from rounding is added in quadrature: a backward-stable
-    least-squares solution is exact for data perturbed by ``eps`` (relative), so its error
-    in the column-scaled unknowns ``s_j beta_j`` is up to ``eps cond ||s beta||`` (Golub and
-    Van Loan, Sec. 5.3.7); per unknown ``eps cond ||s beta|| / s_j``. On noise-free data the
-    residual is rounding and this floor is the honest standard error.
-    """
-    desc = prob.desc
-    N, pA = fit.A.shape
-    p = pA + len(order)
-    # [J_f, 0] with J_f = [A, (dA/dxs) beta]; a zero right-hand side (only the covariance).
-    Jb = np.empty((N, p + 1), order='F')
-    Jb[:, :pA] = fit.A
-    if order:
-        Jb[:, pA:p] = knot_jacobian(prob, fit, knots, order)
-    Jb[:, p] = 0.0
-    scale = np.sqrt(np.add.reduce(Jb[:, :p] * Jb[:, :p], axis=0))
-    H = Jb[:, :p] * fit.resid.reshape(-1)[:, None]
-    cond = math.nan
-    try:
-        _, cov_unit, cond, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in order],
-                                            'polish', overwrite=True)
-        S = long_run_covariance(H, len(fit.dofs) or desc.n_dofs)
-        cov = cov_unit @ S @ cov_unit * (N / max(N - p, 1))
-        theta = np.concatenate([fit.beta, [knots[lk] for lk in order]])
-        floor = np.finfo(float).eps * cond * float(np.linalg.norm(theta * scale)) / scale
-        cov[np.diag_indices(p)] += floor * floor
-    except IdentificationError:
-        cov = np.full((p, p), np.nan)
-    return _physical_std_errors(desc, fit, knots, order, cov), cond
-
-
-def _physical_std_errors(desc, fit, knots, order, cov):
-    """Standard errors (``to_dict`` keys) from the covariance ``cov`` of ``[theta, knots]``
-    (the knots of the links ``order`` last), by the delta method of every spring type's
-    :meth:`~pwl_identifier.springs.SpringType.exact_jacobian`."""
-    def se(v):
-        return float(math.sqrt(v)) if v >= 0 else math.nan
-
-    knot_col = {lk: fit.A.shape[1] + j for j, lk in enumerate(order)}
-    dofs = fit.dofs or tuple(range(desc.n_dofs))
-    links = fit.links or tuple(range(len(desc.links)))
-    out = {}
-    for i in dofs:
-        j = fit.index[f'{desc.dofs[i]}.m']
-        out[f'{desc.dofs[i]}.m'] = se(cov[j, j])
     for lk in links:
-        link = desc.links[lk]
-        spring = link_spring(link, lk in knots)
-        j = fit.index[f'{link.name}.c']
-        out[f'{link.name}.c'] = se(cov[j, j])
-        idx = [fit.index[f'{link.name}.{t}'] for t in spring.exact_terms()]
-        kn = knot_tuple(knots[lk]) if lk in knots else ()
-        if kn:
-            idx.append(knot_col[lk])
-        for name, grad in spring.exact_jacobian(link_theta(fit, link, spring), kn).items():
-            nz = [(i, g) for i, g in zip(idx, grad) if g != 0]
-            v = sum(ga * gb * cov[ia, ib] for ia, ga in nz for ib, gb in nz)
-            out[f'{link.name}.{name}'] = se(v)
-    return out
+        # (a link whose series shows no nonlinearity starts linear; the search in
+        # _refine_group still runs if the exact model then fits worse than the series)
+        if lk not in seeds and lk not in quiet:
+            found = knot_search(prob, seeds, lk, n_best=1, group=group)
+            if found:
+                seeds[lk], seeded[lk] = found[0], 'knot_search'
+    return seeds, seeded
+
+
+def _search_starts(prob, group, knots, links) -> list:
+    """Starts for a second try (coordinate search, one sweep from the refined knots; the best
+    few minima of the last link's profile each start a refinement)."""
+    alt = dict(knots)
+    starts = []
+    for lk in links:
+        found = knot_search(prob, alt, lk, group=group)
+        if found:
+            alt[lk] = found[0]
+            starts = [{**alt, lk: xs} for xs in found]
+    return starts
+
+
+def _bad_knot(prob, fit, knots, min_n, rtol, z):
+    """The first knot that fails the excitation rule or the significance test, ``(link
+    index, why)``, or None."""
+    for lk in sorted(knots):
+        beyond, inside = _support(prob, lk, knots[lk])
+        if beyond < min_n:
+            return lk, f'knot not excited: {beyond} sample(s) beyond the refined knot'
+        if inside < min_n:
+            return lk, f'knot not identified: {inside} sample(s) inside the refined knot'
+        sig, t = _knot_significant(fit, lk, prob.desc.links[lk].type, rtol, z)
+        if not sig:
+            return lk, f'knot not significant: k1 - k2 is {t:.3g} standard errors from zero'
+    return None

@@ -28,13 +28,14 @@ the link; :meth:`SpringType.names` gives the full ``<link>.<key>`` names.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import Mapping, Sequence
 
 import numpy as np
 
-from .extraction import LinkStatus, PwlExtraction, extract_pwl
+from .extraction import LinkStatus, PwlExtraction, extract_pwl, extraction_std_errors
 from .legendre import _odd_basis, _series_fitness
-from .pwl import clip_knot, pwl_force
+from .pwl import clip_knot, expected_clip, pwl_force
 
 __all__ = ['SpringType', 'PwlSpring', 'LinearSpring', 'register', 'unregister',
            'spring_type', 'spring_kinds', 'DEFAULT_KIND', 'piecewise_affine_energy']
@@ -67,6 +68,8 @@ class SpringType:
     summary: str = ''
     parameters: tuple = ()
     units: dict = {}
+    #: A few words per parameter for help texts (``'primary stiffness'``).
+    descriptions: dict = {}
     positive: tuple = ()
     nonnegative: tuple = ()
     knots: tuple = ()
@@ -184,17 +187,17 @@ class SpringType:
         """``(lo, hi)`` of every knot (m) within a window of normalising displacement ``xd``."""
         return [(1e-9 * xd, (1 - 1e-9) * xd)] * self.n_knots
 
-    def knot_support(self, abs_delta: np.ndarray, knots: Sequence[float]) -> tuple:
-        """``(samples beyond, samples inside)`` the knots (the excitation rule)."""
-        beyond = int(np.count_nonzero(abs_delta > knots[0]))
-        return beyond, abs_delta.shape[0] - beyond
+    def beyond(self, delta: np.ndarray, abs_delta: np.ndarray,
+               knots: Sequence[float]) -> np.ndarray:
+        """True at the samples beyond the knots (where a knot's effect shows; default
+        ``|delta| > knots[0]``)."""
+        return abs_delta > knots[0]
 
-    def side_masks(self, delta: np.ndarray, abs_delta: np.ndarray, knots) -> dict:
-        """``{side: samples on that side}`` for every key of :attr:`sides` (the adequacy
-        check of a barely excited knot); ``knots``: a knot or a tuple of them. Default: a
-        symmetric knot, ``'beyond'`` ``|delta| > xs``, ``'inside'`` ``|delta| <= xs``."""
-        xs = knots[0] if isinstance(knots, tuple) else knots
-        return {'beyond': abs_delta > xs, 'inside': abs_delta <= xs}
+    def knot_support(self, delta: np.ndarray, abs_delta: np.ndarray,
+                     knots: Sequence[float]) -> tuple:
+        """``(samples beyond, samples inside)`` the knots (the excitation rule)."""
+        beyond = int(np.count_nonzero(self.beyond(delta, abs_delta, knots)))
+        return beyond, abs_delta.shape[0] - beyond
 
     def knot_change(self, theta: Sequence[float]) -> tuple:
         """``(j, scale)``: the index into ``theta`` of the unknown that vanishes when the
@@ -254,6 +257,7 @@ class LinearSpring(SpringType):
     summary = 'linear spring, f = k delta'
     parameters = ('k',)
     units = {'k': 'N/m'}
+    descriptions = {'k': 'stiffness'}
     nonnegative = ('k',)
     roles = {'k': 'stiffness'}
 
@@ -307,6 +311,7 @@ class PwlSpring(SpringType):
     summary = 'symmetric piecewise-linear spring (Eq. 1): k1 inside |delta| <= xs, k2 outside'
     parameters = ('k1', 'k2', 'xs')
     units = {'k1': 'N/m', 'k2': 'N/m', 'xs': 'm'}
+    descriptions = {'k1': 'primary stiffness', 'k2': 'secondary stiffness', 'xs': 'knot'}
     nonnegative = ('k1', 'k2')
     positive = ('xs',)
     knots = ('xs',)
@@ -320,7 +325,7 @@ class PwlSpring(SpringType):
 
     # Step 1 ---------------------------------------------------------------
     def dpe_terms(self, order):
-        return tuple(f'a{k}' for k in range(1, order + 1, 2))
+        return _odd_terms(order)
 
     def dpe_columns(self, delta, xd, order, out):
         _odd_basis(delta, xd, order, out)                       # P_k(delta / xd)
@@ -401,7 +406,6 @@ class PwlSpring(SpringType):
         return clip_knot(delta[:, None], candidates)
 
     def noisy_knot_columns(self, delta, delta_inst, knots, s, out, out_inst):
-        from .eiv import expected_clip
         xs = knots[0]
         cz = clip_knot(delta_inst, xs)
         out[:, 0] = clip_knot(delta, xs) - (expected_clip(delta_inst, xs, s) - cz)
@@ -423,35 +427,10 @@ class PwlSpring(SpringType):
         return 0.5 * k1 * inner ** 2 + k1 * inner * outer + 0.5 * k2 * outer ** 2
 
 
-def extraction_std_errors(ex, a, cov):
-    """Delta-method standard errors of (xs, k1, k2) from the covariance of (a1, a3, a5).
-
-    Analytic Jacobian of Eqs. (19)-(21) and (5): with ``q = a5 / a3``,
-    ``d eta/d a5 = 7 / (33 eta a3)``, ``d eta/d a3 = -q d eta/d a5``; ``r1 = a1 - g1(eta) a3``,
-    ``g1' = -(8/7) (eta^2 + 3 eta + 1) / (eta^2 (1 + eta)^3)``; ``r2 = a1 + g2(eta) a3``,
-    ``g2' = (8/7) eta (5 - eta^2) / (1 - eta^2)^3``. Scalar arithmetic; ``cov`` is an array
-    (its leading 3 x 3 block is used) or a 3 x 3 nested list.
-    """
-    e, xd = ex.eta_s, ex.xs / ex.eta_s
-    a3, a5 = float(a[1]), float(a[2])
-    de5 = 7.0 / (33.0 * e * a3)
-    de3 = -(a5 / a3) * de5
-    g1 = 4.0 * (e + 2.0) / (7.0 * e * (1.0 + e) ** 2)
-    g1p = -8.0 / 7.0 * (e * e + 3.0 * e + 1.0) / (e * e * (1.0 + e) ** 3)
-    g2 = 4.0 * (3.0 - e * e) / (7.0 * (1.0 - e * e) ** 2)
-    g2p = 8.0 / 7.0 * e * (5.0 - e * e) / (1.0 - e * e) ** 3
-    J = ((0.0, xd * de3, xd * de5),
-         (1.0 / xd, (-g1 - a3 * g1p * de3) / xd, -a3 * g1p * de5 / xd),
-         (1.0 / xd, (g2 + a3 * g2p * de3) / xd, a3 * g2p * de5 / xd))
-    if not isinstance(cov, list):
-        cov = np.asarray(cov, dtype=float)[:3, :3].tolist()
-    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = cov
-    out = []
-    for j0, j1, j2 in J:                                   # diag(J C J^T)
-        v = (j0 * (c00 * j0 + c01 * j1 + c02 * j2) + j1 * (c10 * j0 + c11 * j1 + c12 * j2)
-             + j2 * (c20 * j0 + c21 * j1 + c22 * j2))
-        out.append(math.sqrt(v) if v >= 0 else math.nan)
-    return tuple(out)
+@lru_cache(maxsize=None)
+def _odd_terms(order: int) -> tuple:
+    """``('a1', 'a3', ..., 'a<order>')`` (cached: asked for on every design build)."""
+    return tuple(f'a{k}' for k in range(1, order + 1, 2))
 
 
 #: The kind of a link whose description names none.
@@ -472,6 +451,7 @@ def register(spring, replace: bool = False) -> SpringType:
     clash = reserved & (set(inst.parameters) | set(inst.exact_terms()))
     if clash or '.' in ''.join(inst.parameters):
         raise ValueError(f'spring type {inst.kind!r}: invalid parameter names {sorted(clash)}')
+    inst._parameter_set = frozenset(inst.parameters)
     _REGISTRY[inst.kind] = inst
     return spring
 
@@ -497,12 +477,12 @@ def spring_kinds() -> tuple:
 
 
 def resolve(kind: str, keys) -> SpringType:
-    """The type whose parameters ``keys`` (short) are: ``kind`` or the type it reduces to."""
-    spring = spring_type(kind)
-    keys = set(keys) - {'c'}
-    if keys == set(spring.parameters) or spring.reduced is None:
+    """The type whose parameters ``keys`` (a dict, short keys) are: ``kind`` or the type it
+    reduces to."""
+    spring = _REGISTRY[kind] if kind in _REGISTRY else spring_type(kind)
+    if spring.reduced is None or keys.keys() >= spring._parameter_set:
         return spring
-    return spring_type(spring.reduced)
+    return _REGISTRY[spring.reduced]
 
 
 register(PwlSpring)
