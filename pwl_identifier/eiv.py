@@ -28,6 +28,7 @@ import math
 
 import numpy as np
 
+from .data import IdentificationError
 from .exact import ExactDesign, KnotVector, knot_tuple, link_spring
 from .lsq import Problem
 from .pwl import expected_clip
@@ -180,7 +181,11 @@ def _iv_knot_steps(designs, kv, knots, max_iter, xtol):
     it = 0
     while True:
         X, u, Z = designs.fill(knots)
-        theta = np.linalg.solve(Z.T @ X, Z.T @ u)
+        try:
+            theta = np.linalg.solve(Z.T @ X, Z.T @ u)
+        except np.linalg.LinAlgError:
+            raise IdentificationError('instrumental-variable fit: singular at the knots '
+                                      f'{kv.flat(knots)}') from None
         if not order or it >= max_iter:
             return X, u, Z, theta, it
         it += 1
@@ -194,8 +199,11 @@ def _iv_knot_steps(designs, kv, knots, max_iter, xtol):
             return X, u, Z, theta, it
         # r = u - X(xs) theta: d r / d xs = -G, so the IV Gauss-Newton step is +step
         x0 = kv.flat(knots)
-        x = [min(max(a + float(s), 1e-3 * sc), (1 - 1e-3) * sc)
-             for a, s, sc in zip(x0, step, kv.scale)]
+        # within the type's knot bounds, 0.1 % of xd inside them (a knot of either sign:
+        # the bilinear and asymmetric types)
+        x = [min(max(a + float(s), max(lo, 1e-3 * sc) if lo >= 0 else lo + 1e-3 * sc),
+                 min(hi, (1 - 1e-3) * sc))
+             for a, s, sc, lo, hi in zip(x0, step, kv.scale, kv.lo, kv.hi)]
         knots.update(kv.unflat(x))
         if kv.moved(x, x0) < xtol:
             X, u, Z = designs.fill(knots)

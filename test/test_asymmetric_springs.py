@@ -3,6 +3,7 @@
 at zero included) and identify() (closed form and the exact-basis refinement)."""
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from pwl_identifier import DescriptionError, SampleData, SystemDescription, identify
 from pwl_identifier.asymmetric import hinge_form
@@ -128,3 +129,43 @@ def test_partially_excited_asymmetric_link_reports_which_knot():
     assert pol['f.xs_pos'] == pytest.approx(5e-4, rel=1e-6)
     assert pol['f.k2_pos'] == pytest.approx(2e5, rel=1e-6)
     assert np.isnan(r.polish.std_errors['f.xs_neg'])
+
+
+@settings(max_examples=5, deadline=None)
+@given(st.sampled_from(['bilinear', 'asymmetric']), st.integers(0, 2**32 - 1))
+def test_located_rk4_converges_on_random_asymmetric_springs(kind, seed):
+    """Random SDOF bilinear / asymmetric springs (knots of either sign inside the motion), a
+    harmonic force: against the DOP853 reference the default integrator is accurate and
+    fourth order (16x smaller error at half the step)."""
+    rng = np.random.default_rng(seed)
+    k1 = float(rng.uniform(5e3, 5e4))
+    if kind == 'bilinear':
+        p = dict(k1=k1, k2=float(rng.uniform(5e3, 5e5)), xs=float(rng.uniform(-5e-4, 5e-4)))
+    else:
+        p = dict(k1=k1, k2_neg=float(rng.uniform(5e3, 5e5)), k2_pos=float(rng.uniform(5e3, 5e5)),
+                 xs_neg=float(rng.uniform(-8e-4, -1e-4)), xs_pos=float(rng.uniform(1e-4, 8e-4)))
+    desc = _sdof_desc(kind, p)
+    amp = float(rng.uniform(1.5, 4.0)) * k1 * 1e-3
+    freq = float(rng.uniform(0.5, 1.2)) * np.sqrt(k1 / 2.0) / (2 * np.pi)
+    exc = {'x': Excitation('harmonic', amplitude=amp, frequency=freq)}
+    _, X, _, _, _ = simulate_hinged(desc, {'f': hinge_form(kind, p)}, 1.0, 1000.0,
+                                    {'x': lambda t: amp * np.sin(2 * np.pi * freq * t)})
+    scale = np.abs(X).max()
+    err = {S: np.abs(simulate(desc, 1.0, 1000.0, exc, substeps=S).displacement - X).max() / scale
+           for S in (4, 8)}
+    assert err[8] < 1e-5
+    assert err[8] < max(err[4] / 8, 1e-11)
+
+
+@pytest.mark.parametrize('name', ['one_sided_stop', 'asymmetric_gap'])
+def test_noise_aware_estimate_of_the_new_types_at_5_percent(name):
+    """The noise-aware path (fused channels, IV fit) with knots of either sign: it crashed on
+    the asymmetric gap (its negative knot clamped positive: a singular IV system)."""
+    kind, p, *_ = SDOF[name]
+    desc = _sdof_desc(kind, p)
+    _, data = sdof_window(name, noise=0.05, seed=0)
+    r = identify(data, desc, order=9, polish=True)
+    assert r.extra['noise']['applied']
+    pol = r.polish.parameters
+    for k, v in p.items():
+        assert pol[f'f.{k}'] == pytest.approx(v, rel=0.06), k
