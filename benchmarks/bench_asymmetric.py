@@ -55,7 +55,8 @@ def _rel(est, truth, scale):
 def sdof_cases(starts, noises, seeds):
     rows = []
     for name, (kind, p, _, _, f0) in SDOF.items():
-        cf, ex, ok, n, off = [], [], 0, 0, []
+        cf, ex, off = [], [], []
+        ok, n = dict.fromkeys(noises, 0), dict.fromkeys(noises, 0)
         f0d = ['x'] if f0 else ()
         for start in starts:
             desc, data = sdof_window(name, start=start)
@@ -69,8 +70,8 @@ def sdof_cases(starts, noises, seeds):
             for noise in noises:
                 for seed in (seeds if noise else (0,)):
                     c = compare_springs(_noisy(data, noise, seed), desc)['f']
-                    n += 1
-                    ok += c.chosen == TRUE[name]
+                    n[noise] += 1
+                    ok[noise] += c.chosen == TRUE[name]
                     if name == 'offset_clearance' and c.offset is not None:
                         off.append((noise, abs(c.offset / 1e-4 - 1)))
         rows.append((name, cf, ex, ok, n, off))
@@ -81,15 +82,15 @@ def paper_sdof(starts, noises, seeds):
     desc = load_description(ROOT / 'config' / 'sdof_paper.yaml')
     t, X, V, A, U = simulate_located(desc, 6.0, 1000.0,
                                      {'x': lambda t: 600.0 * np.sin(2 * np.pi * 60.0 * t)})
-    ok = n = 0
+    ok, n = dict.fromkeys(noises, 0), dict.fromkeys(noises, 0)
     for start in starts:
         w = slice(start, start + 1000)
         data = SampleData(A[w], V[w], X[w], U[w], t[w])
         for noise in noises:
             for seed in (seeds if noise else (0,)):
                 c = compare_springs(_noisy(data, noise, seed), desc)['f']
-                n += 1
-                ok += c.chosen == 'pwl'
+                n[noise] += 1
+                ok[noise] += c.chosen == 'pwl'
     return ok, n
 
 
@@ -97,7 +98,7 @@ def paper_mdof3(starts, noises, seeds):
     desc = load_description(ROOT / 'config' / 'mdof3_paper.yaml')
     t, X, V, A, U = simulate_located(desc, 10.0, 500.0,
                                      {'x3': lambda t: 40.0 * np.sin(2 * np.pi * 2.5 * t)})
-    ok = n = 0
+    ok, n = dict.fromkeys(noises, 0), dict.fromkeys(noises, 0)
     for start in starts:
         w = slice(start, start + 1000)
         if w.stop > t.shape[0]:
@@ -107,8 +108,8 @@ def paper_mdof3(starts, noises, seeds):
             for seed in (seeds if noise else (0,)):
                 res = compare_springs(_noisy(data, noise, seed), desc)
                 for c in res.values():
-                    n += 1
-                    ok += c.chosen == 'pwl'
+                    n[noise] += 1
+                    ok[noise] += c.chosen == 'pwl'
     return ok, n
 
 
@@ -155,27 +156,29 @@ def main():
     starts = range(1000, 5000, 1500) if args.quick else range(1000, 5000, 500)
     noises, seeds = (0.0, 0.02), (1, 2)
     print('SDOF cases (windows of 1000 samples from', list(starts), ')')
-    print(f'{"case":18s} {"closed p=9 max":>14s} {"refined max":>12s} {"choice ok":>10s}')
-    total_ok = total_n = 0
+    print(f'{"case":18s} {"closed p=9 max":>14s} {"refined max":>12s} '
+          + ' '.join(f'{"choice @" + format(nz, ".0%"):>12s}' for nz in noises))
+    total_ok, total_n = dict.fromkeys(noises, 0), dict.fromkeys(noises, 0)
+
+    def add(label, ok, n, cf='', ex=''):
+        for nz in noises:
+            total_ok[nz] += ok[nz]
+            total_n[nz] += n[nz]
+        print(f'{label:18s} {cf:>14s} {ex:>12s} '
+              + ' '.join(f'{str(ok[nz]) + "/" + str(n[nz]):>12s}' for nz in noises))
     for name, cf, ex, ok, n, off in sdof_cases(starts, noises, seeds):
-        total_ok += ok
-        total_n += n
-        print(f'{name:18s} {max(cf):14.2e} {max(ex):12.2e} {ok:4d}/{n:<4d}')
+        add(name, ok, n, f'{max(cf):.2e}', f'{max(ex):.2e}')
         for noise in noises:
             e = [v for nz, v in off if nz == noise]
             if e:
                 print(f'{"":18s} offset x0 error at {noise:.0%} noise: median {np.median(e):.2e},'
                       f' max {max(e):.2e} ({len(e)} windows)')
-    ok, n = paper_sdof(starts, noises, seeds)
-    total_ok += ok
-    total_n += n
-    print(f'{"paper SDOF (pwl)":18s} {"":14s} {"":12s} {ok:4d}/{n:<4d}')
-    ok, n = paper_mdof3(range(500, 4500, 500) if not args.quick else range(500, 4500, 2000),
-                        noises, seeds)
-    total_ok += ok
-    total_n += n
-    print(f'{"paper 3-DOF links":18s} {"":14s} {"":12s} {ok:4d}/{n:<4d}')
-    print(f'model choice correct: {total_ok}/{total_n} = {total_ok / total_n:.1%}')
+    add('paper SDOF (pwl)', *paper_sdof(starts, noises, seeds))
+    add('paper 3-DOF links', *paper_mdof3(range(500, 4500, 500) if not args.quick
+                                          else range(500, 4500, 2000), noises, seeds))
+    for nz in noises:
+        print(f'model choice correct at {nz:.0%} noise: {total_ok[nz]}/{total_n[nz]} = '
+              f'{total_ok[nz] / total_n[nz]:.1%}')
     print('3-DOF chain mixing types (closed form p = 9, refined; max relative error):')
     for name, (c, e) in chain().items():
         print(f'  {name} ({CHAIN[name][0]}): closed {c:.2e}, refined {e:.2e}')

@@ -99,6 +99,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .legendre import _legendre_at
+
 __all__ = ['SPRING_TYPES', 'bilinear_force', 'asymmetric_force', 'hinge_form', 'hinge_force',
            'ramp_coefficients', 'full_coefficients', 'spring_coefficients', 'centre_scale',
            'legendre_full_basis', 'extract_bilinear', 'extract_asymmetric', 'KnotExtraction']
@@ -171,13 +173,6 @@ def hinge_force(x, alpha, beta, hinges):
     for d, D in hinges:
         f = f + D * _relu(x - d)
     return f
-
-
-def _legendre_at(x: float, n_max: int) -> list:
-    p = [1.0, x]
-    for n in range(1, n_max):
-        p.append(((2 * n + 1) * x * p[n] - n * p[n - 1]) / (n + 1))
-    return p[:n_max + 1]
 
 
 def ramp_coefficients(e: float, order: int) -> np.ndarray:

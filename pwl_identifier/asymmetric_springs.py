@@ -28,7 +28,7 @@ import numpy as np
 from .asymmetric import asymmetric_force, bilinear_force, extract_asymmetric, extract_bilinear
 from .asymmetric import centre_scale, legendre_full_basis
 from .extraction import LinkStatus
-from .springs import SpringType
+from .springs import PwlSpring, SpringType
 
 __all__ = ['BilinearSpring', 'AsymmetricSpring', 'KnotsExtraction']
 
@@ -194,19 +194,11 @@ class BilinearSpring(_FullSeries):
         x = knots[0]
         return [theta[1] * ((delta > x).astype(float) - float(x < 0))]
 
-    def exact_values(self, theta, knots):
-        k2 = float(theta[0])
-        return {'k1': k2 + float(theta[1]), 'k2': k2, 'xs': float(knots[0])}
-
-    def exact_jacobian(self, theta, knots):
-        return {'k1': [1.0, 1.0, 0.0], 'k2': [1.0, 0.0, 0.0], 'xs': [0.0, 0.0, 1.0]}
-
-    def exact_start(self, values):
-        return (values['k2'], values['k1'] - values['k2']), (values['xs'],)
-
-    def knot_change(self, theta):
-        k2, dk = float(theta[0]), float(theta[1])
-        return 1, max(abs(k2 + dk), abs(k2))
+    # the unknowns (k2, k1 - k2) and the knot as the symmetric spring's
+    exact_values = PwlSpring.exact_values
+    exact_jacobian = PwlSpring.exact_jacobian
+    exact_start = PwlSpring.exact_start
+    knot_change = PwlSpring.knot_change
 
     def pieces(self, p):
         return _pieces_of(lambda x: self.force(x, p), [p['xs']], [p['k1'], p['k2']])
