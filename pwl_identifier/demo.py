@@ -24,7 +24,6 @@ starts the nodes itself).
 """
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import queue
@@ -34,6 +33,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from .errors import ArgumentParser, run_cli
 
 __all__ = ['CASES', 'main', 'converged', 'config_dir', 'stop_process_group']
 
@@ -339,7 +340,7 @@ def _run_case(case, args, env, out=print):
 
 
 def _parser():
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog='pwl_demo', description='Simulator + identifier nodes on a local ROS graph: the '
         "paper's SDOF case, then its 3DOF case, truth vs estimate as the estimates arrive.")
     p.add_argument('--case', choices=['sdof', 'mdof3', 'all'], default='all')
@@ -369,9 +370,12 @@ def _parser():
 
 
 def main(argv=None) -> int:
-    """Console script ``pwl_demo``; returns the exit code."""
-    if argv is None:
-        argv = sys.argv[1:]
+    """Console script ``pwl_demo``: 0 when every case converged, 1 when one did not, 2 for bad
+    input, 130 when interrupted (an internal error: one line and 1; see `errors`)."""
+    return run_cli('pwl_demo', _main, argv)
+
+
+def _main(argv: list) -> int:
     try:            # launch_ros appends --ros-args ... to every executable it starts
         from rclpy.utilities import remove_ros_args
         argv = remove_ros_args(['pwl_demo', *argv])[1:]

@@ -19,6 +19,7 @@ import json
 import math
 import sys
 
+from .errors import ArgumentParser, run_cli
 from .fleet import FleetError, fleet_settings, identify_fleet, table_columns
 from .stream import ESTIMATORS
 from .system import DescriptionError, SystemDescription, load_parameters_file
@@ -27,14 +28,10 @@ from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS
 PROG = 'pwl_fleet'
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        self.exit(2, f'{self.prog}: {message}\n')
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description='Identify a fleet of MCAP bags (one system description) '
-                'window by window, in parallel on a Dask cluster, and write one table.')
+    p = ArgumentParser(prog=PROG, description='Identify a fleet of MCAP bags (one system '
+                       'description) window by window, in parallel on a Dask cluster, and write '
+                       'one table.')
     p.add_argument('bags', nargs='+', metavar='BAG', help='the .mcap bags')
     p.add_argument('--params', required=True, metavar='DESCRIPTION.yaml',
                    help='ROS 2 parameters file with the system description (and optionally '
@@ -128,19 +125,8 @@ def run(argv=None) -> int:
 
 
 def main(argv=None) -> int:
-    """Console script ``pwl_fleet``."""
-    try:
-        return run(argv)
-    except FleetError as exc:
-        print(f'{PROG}: {exc}', file=sys.stderr)
-        return 2
-    except BrokenPipeError:
-        return 0
-    except KeyboardInterrupt:
-        return 130
-    except OSError as exc:
-        print(f'{PROG}: {exc}', file=sys.stderr)
-        return 2
+    """Console script ``pwl_fleet`` (exit 2: bad input, 1: internal error; see `errors`)."""
+    return run_cli(PROG, run, argv, input_errors=(FleetError, OSError))
 
 
 if __name__ == '__main__':

@@ -41,13 +41,11 @@ import time
 from collections import deque
 from functools import partial
 
-import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException, ParameterUninitializedException)
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSPolicyKind, QoSProfile,
@@ -64,8 +62,10 @@ from .diagnostics import ERROR, estimate_report, input_report, load_report
 from .stream import (DEFAULT_ESTIMATOR, DEFAULT_MAX_MSE_RATIO, ProblemLog, SampleAligner,
                      SettingsError, WindowedIdentifier, validate_settings)
 from .dpe import order_sensitivity
+from .errors import StartupError
 from .flow import PROGRESS_PERIOD_S, PROGRESS_TOPIC, ProgressReport
-from .node_help import DESCRIPTION_PARAMETERS, Text, parameters_help, wants_help
+from .node_help import DESCRIPTION_PARAMETERS, Text, parameters_help
+from .node_runner import run_node
 from .system import DescriptionError, SystemDescription
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
 
@@ -159,10 +159,6 @@ _SETTINGS = {
 _REBUILD_WINDOW = {'window', 'hop', 'order', 'scheme', 'estimator', 'lowpass_hz',
                    'sample_rate_hz', 'order_check', 'max_mse_ratio', 'denoise'}
 _REBUILD_ALIGNER = {'sample_rate_hz', 'align_tolerance', 'max_pending'}
-
-
-class StartupError(Exception):
-    """An invalid parameter at start; the message names it."""
 
 
 class PwlIdentifierNode(Node):
@@ -724,31 +720,9 @@ def help_text() -> str:
         'parameters file (--ros-args --params-file config/sdof_paper.yaml).', parameters())
 
 
-def main(args=None):
-    """Console script ``pwl_identifier_node``."""
-    if wants_help(sys.argv[1:] if args is None else args):
-        print(help_text(), end='')
-        return 0
-    try:
-        rclpy.init(args=args)
-    except Exception as exc:  # noqa: BLE001 - e.g. a malformed --ros-args rule
-        print(f'{NODE_NAME}: cannot start: {exc}', file=sys.stderr)
-        return 2
-    node = None
-    code = 0
-    try:
-        node = PwlIdentifierNode()
-        rclpy.spin(node)
-    except StartupError as exc:
-        print(f'{NODE_NAME}: {exc}', file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+def main(args=None) -> int:
+    """Console script ``pwl_identifier_node``; returns the exit status (2: invalid parameter)."""
+    return run_node(NODE_NAME, PwlIdentifierNode, args, help_text=help_text)
 
 
 if __name__ == '__main__':

@@ -45,6 +45,7 @@ import time
 import numpy as np
 
 from .bag import BagError, read_samples
+from .errors import ArgumentParser, run_cli
 from .stream import (CHANNELS, DEFAULT_ESTIMATOR, ESTIMATORS, SampleAligner,
                      SettingsError, WindowedIdentifier, validate_settings)
 from .system import DescriptionError, SystemDescription, load_parameters_file
@@ -63,14 +64,10 @@ class CliError(Exception):
     """A one-line user error."""
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        self.exit(2, f'{self.prog}: {message}\n')
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description='Identify a PWL system from a recorded MCAP bag, window '
-                'by window, as the pwl_identifier_node would (no ROS graph needed).')
+    p = ArgumentParser(prog=PROG, description='Identify a PWL system from a recorded MCAP bag, '
+                       'window by window, as the pwl_identifier_node would (no ROS graph '
+                       'needed).')
     p.add_argument('bag', metavar='BAG', help='the bag: an .mcap file or a rosbag2 directory '
                    '(metadata.yaml + *.mcap, split files read in order); the four sample topics')
     p.add_argument('--params', required=True, metavar='DESCRIPTION.yaml',
@@ -546,19 +543,8 @@ def _nothing_identified(estimates, n_aligned: int, window: int) -> str:
 
 
 def main(argv=None) -> int:
-    """Console script ``pwl_identify``."""
-    try:
-        return run(argv)
-    except (CliError, BagError) as e:
-        print(f'{PROG}: {e}', file=sys.stderr)
-        return 2
-    except BrokenPipeError:
-        return 0
-    except KeyboardInterrupt:
-        return 130
-    except Exception as e:  # noqa: BLE001 - one line, never a traceback
-        print(f'{PROG}: internal error: {e.__class__.__name__}: {e}', file=sys.stderr)
-        return 1
+    """Console script ``pwl_identify`` (exit 2: bad input, 1: internal error; see `errors`)."""
+    return run_cli(PROG, run, argv, input_errors=(CliError, BagError))
 
 
 if __name__ == '__main__':

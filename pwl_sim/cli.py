@@ -19,6 +19,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from pwl_identifier.errors import ArgumentParser, run_cli
 from pwl_identifier.system import DescriptionError, load_description, load_parameters_file
 from pwl_identifier.threads import BLAS_THREADS_HELP, limit_blas_threads
 
@@ -38,7 +39,7 @@ class CliError(Exception):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog=PROG,
         description='Simulate a lumped system with piecewise-linear springs (RK4) and write the '
                     "samples as pwl_sim_node would publish them: to an MCAP bag (rosbag2 "
@@ -172,18 +173,9 @@ def _save_npz(chunks, path) -> None:
 
 
 def main(argv=None) -> int:
-    """Console script ``pwl_simulate``."""
-    try:
-        return run(argv)
-    except CliError as exc:
-        print(f'{PROG}: error: {exc}', file=sys.stderr)
-        return 2
-    except Exception as exc:  # noqa: BLE001 - a bag error etc.: one line, no traceback
-        name = type(exc).__name__
-        if name in ('BagError',) or isinstance(exc, OSError):
-            print(f'{PROG}: error: {exc}', file=sys.stderr)
-            return 2
-        raise
+    """Console script ``pwl_simulate`` (exit 2: bad input, 1: internal error; see `errors`)."""
+    from pwl_identifier.bag import BagError
+    return run_cli(PROG, run, argv, input_errors=(CliError, BagError, OSError))
 
 
 if __name__ == '__main__':

@@ -36,22 +36,21 @@ import sys
 import time
 from collections import deque
 
-import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.duration import Duration
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from pwl_identifier.errors import StartupError
 from pwl_identifier.flow import PROGRESS_TOPIC, FlowControl
-from pwl_identifier.node_help import (DESCRIPTION_PARAMETERS, REQUIRED, Text, parameters_help,
-                                      wants_help)
+from pwl_identifier.node_runner import run_node
+from pwl_identifier.node_help import DESCRIPTION_PARAMETERS, REQUIRED, Text, parameters_help
 from pwl_identifier.system import DescriptionError, SystemDescription
 from pwl_identifier.threads import limit_blas_threads
 
@@ -67,10 +66,6 @@ _FINAL_ACK_TIMEOUT_S = 10.0
 _PROGRESS_GRACE_S = 1.0      # fast mode: wait this long for the readers' progress publishers
 _BATCH_SECONDS = 0.05        # simulate this much at a time (then split into messages)
 _LIST_KEYS = {'frequencies', 'phases'}
-
-
-class ConfigError(Exception):
-    """An invalid parameter; the message names it."""
 
 
 class SimulationDone(Exception):
@@ -104,7 +99,7 @@ class SimNode(Node):
         try:
             self.sim = simulator_from_parameters(flat, desc, settings)
         except (DescriptionError, ExcitationError, SimulationError) as exc:
-            raise ConfigError(str(exc)) from None
+            raise StartupError(str(exc)) from None
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         depth = settings.qos_depth
@@ -173,18 +168,18 @@ class SimNode(Node):
                     Parameter.Type.DOUBLE_ARRAY: 'a list of doubles'}
             kind = value if isinstance(value, Parameter.Type) \
                 else Parameter.Type.from_parameter_value(value)
-            raise ConfigError(f"parameter '{name}' must be {want.get(kind, kind.name)}: "
-                              f'{exc}') from None
+            raise StartupError(f"parameter '{name}' must be {want.get(kind, kind.name)}: "
+                               f'{exc}') from None
         except InvalidParameterValueException:
             rng = list(descriptor.floating_point_range) + list(descriptor.integer_range)
             given = self._parameter_overrides.get(name)
             got = given.value if given is not None else value
             if rng:
-                raise ConfigError(f"parameter '{name}' must be in [{rng[0].from_value:g}, "
-                                  f'{rng[0].to_value:g}], got {got!r}') from None
-            raise ConfigError(f"parameter '{name}': invalid value {got!r}") from None
+                raise StartupError(f"parameter '{name}' must be in [{rng[0].from_value:g}, "
+                                   f'{rng[0].to_value:g}], got {got!r}') from None
+            raise StartupError(f"parameter '{name}': invalid value {got!r}") from None
         except (ParameterException, TypeError, ValueError) as exc:
-            raise ConfigError(f"parameter '{name}': {exc}") from None
+            raise StartupError(f"parameter '{name}': {exc}") from None
         self._declared.append(name)
         return p.value
 
@@ -196,15 +191,15 @@ class SimNode(Node):
                 description={'dofs': 'degree-of-freedom names', 'links': 'link names',
                              'forced': 'DOFs where a force acts and is measured'}[key]))
             if v is None and key != 'forced':
-                raise ConfigError(f"parameter '{key}' is missing (give the system description "
-                                  'with --params-file)')
+                raise StartupError(f"parameter '{key}' is missing (give the system description "
+                                   'with --params-file)')
             flat[key] = list(v) if v is not None else []
         for link in flat['links']:
             v = self._declare(f'{link}.between', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
                 description=f'the two ends of link {link} (a DOF or ground); '
                             'delta = x_b - x_a'))
             if v is None:
-                raise ConfigError(f"parameter '{link}.between' is missing")
+                raise StartupError(f"parameter '{link}.between' is missing")
             flat[f'{link}.between'] = list(v)
             flat[f'{link}.spring'] = self._declare(f'{link}.spring', 'pwl', ParameterDescriptor(
                 description=f"spring of link {link}: 'pwl' (Eq. 1) or 'linear'"))
@@ -222,7 +217,7 @@ class SimNode(Node):
             desc = SystemDescription.from_parameters(flat)
             desc.require_truth('pwl_sim_node')
         except DescriptionError as exc:
-            raise ConfigError(str(exc)) from None
+            raise StartupError(str(exc)) from None
 
         values = {}
         for s in SETTINGS:
@@ -239,7 +234,7 @@ class SimNode(Node):
             try:
                 values[s.name] = check_setting(s.name, v)
             except SimulationError as exc:
-                raise ConfigError(str(exc)) from None
+                raise StartupError(str(exc)) from None
         settings = SimSettings(**values)
         flat.update(values)
 
@@ -248,11 +243,11 @@ class SimNode(Node):
             kind = self._declare(prefix + 'type', Parameter.Type.STRING, ParameterDescriptor(
                 description=f"excitation of {dof}: one of {sorted(KINDS)}"))
             if kind is None:
-                raise ConfigError(f"parameter '{prefix}type' is missing (every forced DOF needs "
-                                  'an excitation; use type: none for no force)')
+                raise StartupError(f"parameter '{prefix}type' is missing (every forced DOF needs "
+                                   'an excitation; use type: none for no force)')
             flat[prefix + 'type'] = kind
             if kind not in KINDS:
-                raise ConfigError(f"'{prefix}type' must be one of {sorted(KINDS)}, got {kind!r}")
+                raise StartupError(f"'{prefix}type' must be one of {sorted(KINDS)}, got {kind!r}")
             required, optional = KINDS[kind]
             for key in required + optional:
                 if key in _LIST_KEYS:
@@ -278,8 +273,8 @@ class SimNode(Node):
         for name in overrides:
             if (name.startswith('excitation.') or name.startswith('initial.')) \
                     and name not in self._declared:
-                raise ConfigError(f"parameter '{name}' is not used by {NODE_NAME} (check the "
-                                  'excitation kind and DOF names)')
+                raise StartupError(f"parameter '{name}' is not used by {NODE_NAME} (check the "
+                                   'excitation kind and DOF names)')
         return flat, desc, settings
 
     def _truth_value(self, flat, name, description, hi):
@@ -487,28 +482,8 @@ def help_text() -> str:
 
 def main(args=None) -> int:
     """Console script ``pwl_sim_node``; returns the exit code (2 for an invalid parameter)."""
-    if wants_help(sys.argv[1:] if args is None else args):
-        print(help_text(), end='')
-        return 0
-    try:
-        rclpy.init(args=args)
-    except Exception as exc:  # noqa: BLE001 - rcl's argument parser: one line, no traceback
-        print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
-        return 2
-    node = None
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except ConfigError as exc:
-        print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException, SimulationDone):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NODE_NAME, SimNode, args, help_text=help_text,
+                    finished=(SimulationDone,))
 
 
 if __name__ == '__main__':

@@ -121,7 +121,8 @@ def test_errors_are_one_line(args, match, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert err.count('\n') == 1 and match in err and err.startswith('pwl_simulate: error:')
+    assert err.count('\n') == 1 and match in err and err.startswith('pwl_simulate: ')
+    assert 'Traceback' not in err
 
 
 def test_bad_excitation_in_yaml(tmp_path, capsys):

@@ -21,20 +21,19 @@ import argparse
 import json
 import sys
 
+from ..errors import ArgumentParser, run_cli
+
 __all__ = ['main', 'build_parser']
 
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        self.exit(2, f'{self.prog}: {message}\n')
+COMMANDS = ('record', 'play', 'info', 'recover')
 
 
 def build_parser() -> argparse.ArgumentParser:
     from .record import DEFAULT_TOPICS
 
-    p = _Parser(prog='pwl_bag', description='Record, play, inspect and recover rosbag2 MCAP '
-                'bags (they play with `ros2 bag play` and open in Foxglove).')
-    sub = p.add_subparsers(dest='command', metavar='COMMAND', parser_class=_Parser)
+    p = ArgumentParser(prog='pwl_bag', description='Record, play, inspect and recover rosbag2 '
+                       'MCAP bags (they play with `ros2 bag play` and open in Foxglove).')
+    sub = p.add_subparsers(dest='command', metavar='COMMAND', parser_class=ArgumentParser)
     sub.required = True
 
     r = sub.add_parser('record', help='record topics into a bag (a ROS 2 node)',
@@ -104,14 +103,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Console script ``pwl_bag``."""
+    """Console script ``pwl_bag`` (exit 2: bad input, 1: internal error; see `errors`)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     stop = None
     if argv[:1] == ['record']:     # before the slow imports: a signal now is a clean stop
         from .stop import StopRequest
         stop = StopRequest().install()
+    from .format import BagError
+    prog = f'pwl_bag {argv[0]}' if argv[:1] and argv[0] in COMMANDS else 'pwl_bag'
     try:
-        return _main(argv, stop)
+        return run_cli(prog, lambda a: _main(a, stop), argv, input_errors=(BagError,))
     finally:
         if stop is not None:
             stop.restore()
@@ -125,64 +126,52 @@ def _main(argv: list, stop) -> int:
         k = argv.index('--ros-args')
         argv, ros_args = argv[:k], argv[k:]
     args = build_parser().parse_args(argv)
-    try:
-        if args.command == 'info':
-            from .info import bag_info, format_info
-            info = bag_info(args.bag)
-            print(json.dumps(info, indent=2) if args.json else format_info(info))
-            return 0
-        if args.command == 'recover':
-            from .recover import recover
-            rep = recover(args.input, args.output)
-            print(rep.summary())
-            for problem in rep.problems:
-                print(f'  skipped: {problem}')
-            return 0
-        if args.command == 'record':
-            from .record import main as record_main
-            if args.flush_period is not None and not args.flush_period > 0:
-                raise BagError('--flush-period must be > 0')
-            if args.chunk_size is not None and args.chunk_size < 1024:
-                raise BagError('--chunk-size must be >= 1024')
-            if (args.max_bag_size or args.max_bag_duration) and args.storage_layout != 'dir':
-                raise BagError('--max-bag-size/--max-bag-duration need --storage-layout dir')
-            if (args.max_bag_size or 0) < 0 or (args.max_bag_duration or 0) < 0:
-                raise BagError('--max-bag-size and --max-bag-duration must be >= 0')
-            return record_main(['pwl_bag'] + ros_args, output=args.output, topics=args.topics,
-                               chunk_size=args.chunk_size, compression=args.compression,
-                               flush_period=args.flush_period, stop=stop,
-                               storage_layout=args.storage_layout,
-                               max_bag_size=args.max_bag_size,
-                               max_bag_duration=args.max_bag_duration)
-        if args.command == 'play':
-            from .play import main as play_main
-            if args.rate is not None and not args.rate > 0:
-                raise BagError('--rate must be > 0')
-            if args.burst is not None and args.burst < 1:
-                raise BagError('--burst must be >= 1')
-            if args.max_rate is not None and not args.max_rate >= 1:
-                raise BagError('--max-rate must be >= 1')
-            if args.clock is not None and not 0 < args.clock <= 1e4:
-                raise BagError('--clock must be in (0, 10000] Hz')
-            if args.depth is not None and not 1 <= args.depth <= 1_000_000:
-                raise BagError('--depth must be in 1..1000000')
-            return play_main(['pwl_bag'] + ros_args, bag=args.bag, rate=args.rate,
-                             fast=args.fast or None, loop=args.loop or None, topics=args.topics,
-                             wait_for=args.wait_for, wait_timeout=args.wait_timeout,
-                             burst=args.burst, max_rate=args.max_rate, clock=args.clock,
-                             depth=args.depth)
-    except BagError as e:
-        print(f'pwl_bag {args.command}: {e}', file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
-    except BrokenPipeError:      # e.g. `pwl_bag info BAG | head`
+    if args.command == 'info':
+        from .info import bag_info, format_info
+        info = bag_info(args.bag)
+        print(json.dumps(info, indent=2) if args.json else format_info(info))
         return 0
-    except Exception as e:  # noqa: BLE001 - one line, never a traceback
-        print(f'pwl_bag {args.command}: internal error: {e.__class__.__name__}: {e}',
-              file=sys.stderr)
-        return 1
-    return 2
+    if args.command == 'recover':
+        from .recover import recover
+        rep = recover(args.input, args.output)
+        print(rep.summary())
+        for problem in rep.problems:
+            print(f'  skipped: {problem}')
+        return 0
+    if args.command == 'record':
+        from .record import main as record_main
+        if args.flush_period is not None and not args.flush_period > 0:
+            raise BagError('--flush-period must be > 0')
+        if args.chunk_size is not None and args.chunk_size < 1024:
+            raise BagError('--chunk-size must be >= 1024')
+        if (args.max_bag_size or args.max_bag_duration) and args.storage_layout != 'dir':
+            raise BagError('--max-bag-size/--max-bag-duration need --storage-layout dir')
+        if (args.max_bag_size or 0) < 0 or (args.max_bag_duration or 0) < 0:
+            raise BagError('--max-bag-size and --max-bag-duration must be >= 0')
+        return record_main(['pwl_bag'] + ros_args, output=args.output, topics=args.topics,
+                           chunk_size=args.chunk_size, compression=args.compression,
+                           flush_period=args.flush_period, stop=stop,
+                           storage_layout=args.storage_layout,
+                           max_bag_size=args.max_bag_size,
+                           max_bag_duration=args.max_bag_duration)
+    if args.command == 'play':
+        from .play import main as play_main
+        if args.rate is not None and not args.rate > 0:
+            raise BagError('--rate must be > 0')
+        if args.burst is not None and args.burst < 1:
+            raise BagError('--burst must be >= 1')
+        if args.max_rate is not None and not args.max_rate >= 1:
+            raise BagError('--max-rate must be >= 1')
+        if args.clock is not None and not 0 < args.clock <= 1e4:
+            raise BagError('--clock must be in (0, 10000] Hz')
+        if args.depth is not None and not 1 <= args.depth <= 1_000_000:
+            raise BagError('--depth must be in 1..1000000')
+        return play_main(['pwl_bag'] + ros_args, bag=args.bag, rate=args.rate,
+                         fast=args.fast or None, loop=args.loop or None, topics=args.topics,
+                         wait_for=args.wait_for, wait_timeout=args.wait_timeout,
+                         burst=args.burst, max_rate=args.max_rate, clock=args.clock,
+                         depth=args.depth)
+    return 2  # argparse requires a command
 
 
 if __name__ == '__main__':

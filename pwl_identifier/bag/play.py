@@ -30,21 +30,21 @@ Run: ``pwl_bag play BAG [--rate R | --fast] [--loop] [--topics ...]``.
 from __future__ import annotations
 
 import os
-import sys
 import tempfile
 import time
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from .. import cdr
+from ..errors import StartupError
 from ..flow import PROGRESS_TOPIC, FlowControl
+from ..node_runner import run_node
 from .format import SAMPLE_TOPICS, BagError
 from .reader import BagReader, match_topic, open_bag
 from .record import message_class
@@ -52,10 +52,6 @@ from .record import message_class
 __all__ = ['BagPlayerNode', 'NODE_NAME', 'main']
 
 NODE_NAME = 'pwl_bag_player'
-
-
-class StartupError(RuntimeError):
-    """A bad parameter or an unreadable bag; the message names it."""
 
 
 class BagPlayerNode(Node):
@@ -395,13 +391,6 @@ def main(args=None, **params) -> int:
 
 
 def _main(args=None, **params) -> int:
-    try:
-        rclpy.init(args=args)
-    except Exception as exc:  # noqa: BLE001 - e.g. a malformed --ros-args rule: bad input
-        print(f'pwl_bag play: cannot start: {exc}', file=sys.stderr)
-        return 2
-    node = None
-    code = 0
     overrides = []
     for k, v in params.items():
         if v is None:
@@ -410,19 +399,12 @@ def _main(args=None, **params) -> int:
             overrides.append(Parameter(k, Parameter.Type.STRING_ARRAY, list(v)))
         else:
             overrides.append(Parameter(k, value=v))
-    try:
-        node = BagPlayerNode(parameter_overrides=overrides)
-        node.play()
-        lost = getattr(node, 'not_delivered', 0)
-        node.get_logger().info(f'published {node.published} messages'
-                               + (f', {lost} not delivered' if lost else ''))
-    except StartupError as exc:
-        print(f'pwl_bag play: {exc}', file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node('pwl_bag play', lambda: BagPlayerNode(parameter_overrides=overrides), args,
+                    run=_play)
+
+
+def _play(node) -> None:
+    node.play()
+    lost = getattr(node, 'not_delivered', 0)
+    node.get_logger().info(f'published {node.published} messages'
+                           + (f', {lost} not delivered' if lost else ''))

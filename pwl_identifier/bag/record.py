@@ -31,12 +31,14 @@ import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType)
 from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from rclpy.signals import SignalHandlerOptions
 
+from ..errors import StartupError
+from ..node_runner import run_node
 from .format import BagError, QosProfile, expected_type
 from .stop import StopRequest
 from .writer import BagDirectoryWriter, BagWriter
@@ -49,10 +51,6 @@ QUEUE_DEPTH = 1000
 #: What ``pwl_bag record`` records by default (relative names resolve in the node's namespace).
 DEFAULT_TOPICS = ('acceleration', 'velocity', 'displacement', 'force',
                   'pwl_identifier_node/estimate', 'pwl_sim_node/truth', '/diagnostics')
-
-
-class StartupError(RuntimeError):
-    """A bad parameter or an unwritable output; the message names it."""
 
 
 def message_class(type_name: str):
@@ -376,14 +374,6 @@ def _run(args, output, topics, stop: StopRequest, params) -> int:
         print(f'pwl_bag record: stopped before recording started (signal {stop.signal})',
               file=sys.stderr)
         return 0
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: BLE001 - e.g. a malformed --ros-args rule: bad input
-        print(f'pwl_bag record: cannot start: {exc}', file=sys.stderr)
-        return 2
-    node = None
-    executor = None
-    code = 0
     overrides = []
     if output is not None:
         overrides.append(Parameter('output', Parameter.Type.STRING, output))
@@ -392,23 +382,17 @@ def _run(args, output, topics, stop: StopRequest, params) -> int:
     for k, v in params.items():
         if v is not None:
             overrides.append(Parameter(k, value=v))
-    try:
-        node = BagRecorderNode(parameter_overrides=overrides)
+
+    def record(node) -> None:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-            node.take_pending()
-        node.drain()
-    except StartupError as exc:
-        print(f'pwl_bag record: {exc}', file=sys.stderr)
-        code = 2
-    except ExternalShutdownException:
-        pass
-    finally:
-        if executor is not None:
+        try:
+            while not stop and rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
+                node.take_pending()
+            node.drain()
+        finally:
             executor.shutdown(timeout_sec=0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+
+    return run_node('pwl_bag record', lambda: BagRecorderNode(parameter_overrides=overrides),
+                    args, run=record, signal_handler_options=SignalHandlerOptions.NO)
