@@ -47,6 +47,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from pwl_identifier.dds_profile import writer_heartbeat_profile
 from pwl_identifier.errors import StartupError
 from pwl_identifier.flow import PROGRESS_TOPIC, FlowControl
 from pwl_identifier.node_runner import run_node
@@ -482,8 +483,9 @@ def help_text() -> str:
 
 def main(args=None) -> int:
     """Console script ``pwl_sim_node``; returns the exit code (2 for an invalid parameter)."""
-    return run_node(NODE_NAME, SimNode, args, help_text=help_text,
-                    finished=(SimulationDone,))
+    with writer_heartbeat_profile():     # lost messages repaired within ms (dds_profile)
+        return run_node(NODE_NAME, SimNode, args, help_text=help_text,
+                        finished=(SimulationDone,))
 
 
 if __name__ == '__main__':

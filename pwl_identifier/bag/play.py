@@ -29,8 +29,6 @@ Run: ``pwl_bag play BAG [--rate R | --fast] [--loop] [--topics ...]``.
 """
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 
 import rclpy
@@ -42,6 +40,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 
 from .. import cdr
+from ..dds_profile import writer_heartbeat_profile
 from ..errors import StartupError
 from ..flow import PROGRESS_TOPIC, FlowControl
 from ..node_runner import run_node
@@ -354,40 +353,10 @@ class BagPlayerNode(Node):
         return super().destroy_node()
 
 
-_FAST_HEARTBEAT_XML = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <publisher profile_name="pwl_bag_player_writer" is_default_profile="true">
-    <times><heartbeatPeriod><sec>0</sec><nanosec>5000000</nanosec></heartbeatPeriod></times>
-  </publisher>
-</profiles>
-"""
-
-
-def _fast_heartbeat_profile():
-    """With Fast DDS and no user profile: a temporary profile with a 5 ms writer heartbeat."""
-    rmw = os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
-    if not rmw.startswith('rmw_fastrtps') or os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') \
-            or os.environ.get('FASTDDS_DEFAULT_PROFILES_FILE'):
-        return None
-    fd, path = tempfile.mkstemp(prefix='pwl_bag_player_', suffix='.xml')
-    with os.fdopen(fd, 'w') as f:
-        f.write(_FAST_HEARTBEAT_XML)
-    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
-    return path
-
-
 def main(args=None, **params) -> int:
     """Run the player (``params`` override parameters, as ``pwl_bag play`` passes them)."""
-    profile = _fast_heartbeat_profile()
-    try:
+    with writer_heartbeat_profile():
         return _main(args, **params)
-    finally:
-        if profile is not None:
-            os.environ.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
-            try:
-                os.unlink(profile)
-            except OSError:
-                pass
 
 
 def _main(args=None, **params) -> int:
