@@ -62,9 +62,11 @@ def main() -> int:
             break
     for _ in range(20):       # the diagnostics of the end
         rclpy.spin_once(node, timeout_sec=0.1)
-    json.dump({'estimates': len(got['estimate']), 'untrusted': len(got['estimate_untrusted']),
+    json.dump({'estimates': len(got['estimate']),
+               'untrusted': len(got['estimate_untrusted']),
                'stamps_ns': sorted(got['estimate'] + got['estimate_untrusted']),
-               'lags_s': lags, 'status': status, 'worst': worst, 'seconds': time.monotonic() - start},
+               'lags_s': lags, 'status': status, 'worst': worst,
+               'seconds': time.monotonic() - start},
               sys.stdout)
     node.destroy_node()
     rclpy.try_shutdown()
