@@ -27,8 +27,8 @@ import math
 import os
 from typing import Iterable, Mapping
 
-from .identify_cli import _DEFAULTS, CliError, identify_bag, windows_json
-from .stream import SettingsError, validate_settings
+from .contract import DEFAULTS, TOOL_SETTINGS, SettingsError, validate_settings
+from .identify_cli import CliError, identify_bag, windows_json
 from .system import SystemDescription
 
 __all__ = ['COLUMNS', 'identify_fleet', 'fleet_settings', 'identify_one', 'FleetError']
@@ -45,16 +45,14 @@ class FleetError(ValueError):
 def fleet_settings(desc: SystemDescription, flat: Mapping | None = None, **overrides) -> dict:
     """The identification settings of ``pwl_identify`` from a parameters file's values
     (``flat``) and keyword overrides (None ignored), validated."""
-    s = {k: (flat or {}).get(k, v) for k, v in _DEFAULTS.items()}
+    s = {k: (flat or {}).get(k, DEFAULTS[k]) for k in TOOL_SETTINGS}
     s.update({k: v for k, v in overrides.items() if v is not None})
-    unknown = set(s) - set(_DEFAULTS)
+    unknown = set(s) - set(TOOL_SETTINGS)
     if unknown:
-        raise FleetError(f'unknown setting(s) {sorted(unknown)} (settings: {sorted(_DEFAULTS)})')
+        raise FleetError(f'unknown setting(s) {sorted(unknown)} (settings: '
+                         f'{sorted(TOOL_SETTINGS)})')
     try:
-        validate_settings(desc, window=s['window'], hop=s['hop'], order=s['order'],
-                          scheme=s['scheme'], estimator=s['estimator'],
-                          lowpass_hz=s['lowpass_hz'],
-                          sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'])
+        validate_settings(desc, s)
     except SettingsError as exc:
         raise FleetError(f'invalid setting {exc}') from None
     return s

@@ -20,7 +20,7 @@ import math
 import sys
 
 from .fleet import FleetError, fleet_settings, identify_fleet, table_columns
-from .stream import ESTIMATORS
+from .contract import TOOL_SETTINGS, add_options
 from .system import DescriptionError, SystemDescription, load_parameters_file
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS
 
@@ -44,15 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help='address of a Dask scheduler (tcp://host:8786)')
     where.add_argument('--local', type=int, metavar='N',
                        help='start a local Dask cluster of N worker processes')
-    p.add_argument('--window', type=int, metavar='W', help='samples per window (default 1000)')
-    p.add_argument('--hop', type=int, metavar='H', help='samples between windows (default 500)')
-    p.add_argument('--order', type=int, metavar='p', help='odd Legendre order (default 9)')
-    p.add_argument('--scheme', choices=('joint', 'sequential'), help='least-squares scheme')
-    p.add_argument('--estimator', choices=ESTIMATORS,
-                   help="'exact' (default: the exact-basis estimate) or 'two_step' (the paper's "
-                        "closed form alone)")
-    p.add_argument('--no-order-check', dest='order_check', action='store_false', default=None,
-                   help='skip the order p + 2 fit')
+    add_options(p)          # the identifier settings (pwl_identifier.contract.SETTINGS)
     p.add_argument('--namespace', metavar='NS', help='read the topics of this namespace')
     out = p.add_mutually_exclusive_group()
     out.add_argument('--csv', metavar='OUT.csv', help='write CSV here (default: CSV to stdout)')
@@ -95,9 +87,8 @@ def run(argv=None) -> int:
         desc = SystemDescription.from_parameters(flat)
     except DescriptionError as exc:
         raise FleetError(str(exc)) from None
-    settings = fleet_settings(desc, flat, window=args.window, hop=args.hop, order=args.order,
-                              scheme=args.scheme, estimator=args.estimator,
-                              order_check=args.order_check)
+    settings = fleet_settings(desc, flat, **{k: getattr(args, k) for k in TOOL_SETTINGS
+                                             if hasattr(args, k)})
     if args.window is not None and args.hop is None and 'hop' not in flat:
         settings['hop'] = max(1, args.window // 2)
     cluster = None

@@ -1,12 +1,12 @@
 """ROS 2 node ``pwl_identifier_node``: online two-step identification of a PWL system.
 
-A thin adapter around :mod:`pwl_identifier.stream`:
+A thin adapter around :mod:`pwl_identifier.align` and :mod:`pwl_identifier.windows`:
 
 - subscribes (reliable, keep-last, raw CDR decoded with :mod:`pwl_identifier.cdr`) to the
   relative topics ``acceleration``, ``velocity``, ``displacement`` and ``force``
   (``trajectory_msgs/msg/JointTrajectory``, the sample topics contract);
-- aligns them by sample time (:class:`~pwl_identifier.stream.SampleAligner`), identifies a
-  sliding window every ``hop`` samples (:class:`~pwl_identifier.stream.WindowedIdentifier`);
+- aligns them by sample time (:class:`~pwl_identifier.align.SampleAligner`), identifies a
+  sliding window every ``hop`` samples (:class:`~pwl_identifier.windows.WindowedIdentifier`);
 - publishes the windows whose every parameter has the verdict ``ok``
   (:mod:`pwl_identifier.adequacy`) on ``~/estimate`` and the others on
   ``~/estimate_untrusted`` (unless ``publish_untrusted`` is false), both
@@ -61,8 +61,10 @@ from trajectory_msgs.msg import JointTrajectory
 
 from . import cdr
 from .diagnostics import ERROR, estimate_report, input_report, load_report
-from .stream import (DEFAULT_ESTIMATOR, DEFAULT_MAX_MSE_RATIO, ProblemLog, SampleAligner,
-                     SettingsError, WindowedIdentifier, validate_settings)
+from .align import SampleAligner
+from .contract import DEFAULT_ESTIMATOR, DEFAULT_MAX_MSE_RATIO, SettingsError, validate_settings
+from .problems import ProblemLog
+from .windows import WindowedIdentifier
 from .dpe import order_sensitivity
 from .flow import PROGRESS_PERIOD_S, PROGRESS_TOPIC, ProgressReport
 from .node_help import DESCRIPTION_PARAMETERS, Text, parameters_help, wants_help

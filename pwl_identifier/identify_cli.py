@@ -7,8 +7,8 @@
                  [--estimator exact|two_step] [--noise auto|off] [--json] [--plot OUT.png]
 
 The bag's four sample topics are read with :func:`pwl_identifier.bag.read_samples`, aligned by
-:class:`pwl_identifier.stream.SampleAligner` and identified window by window by
-:class:`pwl_identifier.stream.WindowedIdentifier` -- the classes the identifier node runs -- so
+:class:`pwl_identifier.align.SampleAligner` and identified window by window by
+:class:`pwl_identifier.windows.WindowedIdentifier` -- the classes the identifier node runs -- so
 a bag identified offline gives the windows the node would give on the live graph (all of them:
 offline nothing is skipped). The identifier settings come from the parameters file (the node's
 ``pwl_identifier_node`` section, else ``/**``) and the options override them.
@@ -45,18 +45,17 @@ import time
 import numpy as np
 
 from .bag import BagError, read_samples
-from .stream import (CHANNELS, DEFAULT_ESTIMATOR, ESTIMATORS, SampleAligner,
-                     SettingsError, WindowedIdentifier, validate_settings)
+from .align import SampleAligner
+from .contract import (DEFAULTS, TOOL_SETTINGS, SettingsError, add_options, topics_for,
+                       validate_settings)
 from .system import DescriptionError, SystemDescription, load_parameters_file
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
+from .windows import WindowedIdentifier
 
 __all__ = ['main', 'run', 'build_parser', 'CliError', 'identify_bag']
 
 PROG = 'pwl_identify'
 NODE_NAME = 'pwl_identifier_node'
-_DEFAULTS = {'window': 1000, 'hop': 500, 'order': 9, 'scheme': 'joint',
-             'estimator': DEFAULT_ESTIMATOR, 'lowpass_hz': 0.0, 'sample_rate_hz': 0.0,
-             'align_tolerance': 0.25, 'order_check': True, 'denoise': 'auto'}
 
 
 class CliError(Exception):
@@ -79,21 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--start', type=int, metavar='N',
                    help='one window: first aligned sample (use with --count)')
     p.add_argument('--count', type=int, metavar='M', help='one window: number of samples')
-    p.add_argument('--window', type=int, metavar='W', help='samples per window (default 1000)')
-    p.add_argument('--hop', type=int, metavar='H', help='samples between windows (default 500)')
-    p.add_argument('--order', type=int, metavar='p', help='odd Legendre order (default 9)')
-    p.add_argument('--scheme', choices=('joint', 'sequential'), help='least-squares scheme')
-    p.add_argument('--lowpass', type=float, metavar='HZ',
-                   help='zero-phase low-pass cut-off inside each window, Hz (0 = off)')
-    p.add_argument('--estimator', choices=ESTIMATORS,
-                   help="'exact': the exact-basis estimate seeded by the closed form (default); "
-                        "'two_step': the paper's closed form alone")
-    p.add_argument('--no-order-check', dest='order_check', action='store_false', default=None,
-                   help='skip the order p + 2 fit that reports how much each estimate moves '
-                        '(the truncation-bias check, on by default as in the node)')
-    p.add_argument('--noise', dest='denoise', choices=('auto', 'off'),
-                   help="noisy windows: estimate the noise, fuse the kinematic channels and fit "
-                        "without the errors-in-variables bias ('auto', default) or not ('off')")
+    add_options(p)          # the identifier settings (pwl_identifier.contract.SETTINGS)
     p.add_argument('--namespace', metavar='NS', help='read the topics of this namespace')
     p.add_argument('--json', action='store_true', help='print JSON instead of a table')
     p.add_argument('--plot', metavar='OUT.png', help='draw force-displacement curves and '
@@ -107,11 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ------------------------------------------------------------------------------ pipeline
 def _settings(flat: dict, args) -> dict:
-    s = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
-    for key, opt in (('window', args.window), ('hop', args.hop), ('order', args.order),
-                     ('scheme', args.scheme), ('lowpass_hz', args.lowpass),
-                     ('estimator', args.estimator), ('order_check', args.order_check),
-                     ('denoise', args.denoise)):
+    s = {k: flat.get(k, DEFAULTS[k]) for k in TOOL_SETTINGS}
+    for key in TOOL_SETTINGS:
+        opt = getattr(args, key, None)
         if opt is not None:
             s[key] = opt
     if args.window is not None and args.hop is None and 'hop' not in flat:
@@ -162,11 +145,11 @@ def identify_bag(bag: str, desc: SystemDescription, settings: dict, *, start=Non
                  namespace=None, timing: dict | None = None):
     """Read, align and identify a bag; returns ``(estimates, samples, aligned)``.
 
-    ``estimates`` are :class:`pwl_identifier.stream.WindowEstimate` in window order.
+    ``estimates`` are :class:`pwl_identifier.windows.WindowEstimate` in window order.
     """
     tm = timing if timing is not None else {}
     t0 = time.perf_counter()
-    channels = CHANNELS if desc.forced else CHANNELS[:3]
+    channels = topics_for(desc)
     samples = read_samples(bag, channels, namespace=namespace)
     tm['read_s'] = time.perf_counter() - t0
     tm.update({f'read_{k}': v for k, v in samples.timing.items()})
@@ -491,15 +474,7 @@ def run(argv=None) -> int:
     s = _settings(flat, args)
     try:
         one = args.start is not None
-        validate_settings(desc, window=args.count if one else s['window'],
-                          hop=args.count if one else s['hop'], order=s['order'],
-                          scheme=s['scheme'], estimator=s['estimator'],
-                          lowpass_hz=s['lowpass_hz'],
-                          sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'],
-                          denoise=s['denoise'])
-        if not 0 < s['align_tolerance'] < 0.5:
-            raise SettingsError('align_tolerance', f"must be in (0, 0.5), got "
-                                                   f"{s['align_tolerance']!r}")
+        validate_settings(desc, s, **({'window': args.count, 'hop': args.count} if one else {}))
     except SettingsError as e:
         raise CliError(f'invalid setting {e}') from None
     timing: dict = {}

@@ -6,10 +6,10 @@
 import sys
 import time
 
-from pwl_identifier import identifier_node, stream
+from pwl_identifier import identifier_node, windows
 
 DELAY = float(sys.argv.pop(1))
-_original = stream.WindowedIdentifier.fit
+_original = windows.WindowedIdentifier.fit
 
 
 def _slow_fit(self, pw):
@@ -17,7 +17,7 @@ def _slow_fit(self, pw):
     return _original(self, pw)
 
 
-stream.WindowedIdentifier.fit = _slow_fit
+windows.WindowedIdentifier.fit = _slow_fit
 
 if __name__ == '__main__':
     sys.exit(identifier_node.main())

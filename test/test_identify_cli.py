@@ -8,7 +8,7 @@ import pytest
 from pwl_identifier import SampleData, identify, load_description
 from pwl_identifier.bag import BagWriter, JOINT_STATE_TYPE, TRAJECTORY_TYPE, iter_messages
 from pwl_identifier.identify_cli import main
-from pwl_identifier.stream import WindowedIdentifier
+from pwl_identifier.windows import WindowedIdentifier
 from pwl_sim.cli import main as simulate
 
 ROOT = Path(__file__).resolve().parent.parent

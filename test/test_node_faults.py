@@ -19,7 +19,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from pwl_identifier.diagnostics import WARN, input_report
-from pwl_identifier.stream import (CHANNELS, PendingWindow, SampleAligner, WindowedIdentifier)
+from pwl_identifier.align import SampleAligner
+from pwl_identifier.contract import SAMPLE_TOPICS
+from pwl_identifier.windows import PendingWindow, WindowedIdentifier
 from pwl_identifier.system import Link, SystemDescription
 
 P = 1_000_000                     # 1 kHz
@@ -34,13 +36,13 @@ DROP_COUNTERS = ('nonfinite', 'missing_field', 'duplicates', 'out_of_order', 'st
                  'overflow', 'outliers', 'anchor_unmatched', 'rejected')
 DROP_KINDS = ('nonfinite', 'missing_field', 'duplicates', 'out_of_order', 'stale_generation',
               'overflow', 'outliers', 'unmatched', 'orphans', 'bad_message', 'missing_names')
-SILENT_OK = dict.fromkeys(CHANNELS, 0.01)
+SILENT_OK = dict.fromkeys(SAMPLE_TOPICS, 0.01)
 
 
 def values(ch, t):
     """A traceable value per column at time ``t`` (ns)."""
     x = (np.asarray(t, np.int64) - T0).astype(float) * 1e-9
-    return np.stack([np.sin(7.0 * x + j + CHANNELS.index(ch)) for j in range(len(NAMES[ch]))],
+    return np.stack([np.sin(7.0 * x + j + SAMPLE_TOPICS.index(ch)) for j in range(len(NAMES[ch]))],
                     axis=1)
 
 
@@ -119,7 +121,7 @@ class Stream:
     def good(self, n_blocks, order=None):
         for _ in range(n_blocks):
             t = self.block_times()
-            for ch in (order or CHANNELS):
+            for ch in (order or SAMPLE_TOPICS):
                 self.h.push(ch, t, NAMES[ch], values(ch, t))
 
 
@@ -130,7 +132,7 @@ def faults(draw):
     out = []
     for _ in range(draw(st.integers(1, 4))):
         kind = draw(kinds)
-        ch = draw(st.sampled_from(CHANNELS))
+        ch = draw(st.sampled_from(SAMPLE_TOPICS))
         out.append((kind, ch, draw(st.integers(0, 2**31 - 1)), draw(st.integers(0, 12))))
     return out
 
@@ -158,7 +160,7 @@ def inject(stream: Stream, kind, ch, seed, before):
     elif kind == 'jitter':
         for _ in range(3):
             t = stream.block_times()
-            for c in CHANNELS:
+            for c in SAMPLE_TOPICS:
                 j = rng.integers(-stream.period // 5, stream.period // 5, BLOCK) \
                     if c == ch else 0
                 h.push(c, t + j, NAMES[c], values(c, t))
@@ -166,7 +168,7 @@ def inject(stream: Stream, kind, ch, seed, before):
         off = int(rng.uniform(0.3, 0.49) * stream.period) * int(rng.choice([-1, 1]))
         for _ in range(int(rng.integers(1, 8))):
             t = stream.block_times()
-            for c in CHANNELS:
+            for c in SAMPLE_TOPICS:
                 h.push(c, t + (off if c == ch else 0), NAMES[c], values(c, t))
     elif kind == 'rate':
         stream.period = int(rng.choice([P // 4, P // 2, 2 * P, P]))
@@ -180,14 +182,14 @@ def inject(stream: Stream, kind, ch, seed, before):
             nm = bad[int(rng.integers(len(bad)))]
         else:
             nm = [f'j{i}' for i in range(20000)] + (names if rng.integers(2) else [])
-        for c in CHANNELS:          # the other topics are fine; this one's message is wrong
+        for c in SAMPLE_TOPICS:          # the other topics are fine; this one's message is wrong
             if c == ch:
                 h.push(c, t, nm, np.ones((BLOCK, len(nm))))
             else:
                 h.push(c, t, NAMES[c], values(c, t))
     elif kind == 'nan':
         t = stream.block_times()
-        for c in CHANNELS:
+        for c in SAMPLE_TOPICS:
             v = values(c, t)
             if c == ch:
                 v[rng.integers(0, BLOCK, 3), 0] = [np.nan, np.inf, -np.inf]
@@ -201,12 +203,12 @@ def inject(stream: Stream, kind, ch, seed, before):
     elif kind == 'stuck':                 # a topic whose stamps stop advancing
         for _ in range(3):
             t = stream.block_times()
-            for c in CHANNELS:
+            for c in SAMPLE_TOPICS:
                 h.push(c, np.full(BLOCK, t[0]) if c == ch else t, NAMES[c], values(c, t))
     elif kind == 'silence':               # a topic silent for a while
         for _ in range(int(rng.integers(1, 30))):
             t = stream.block_times()
-            for c in CHANNELS:
+            for c in SAMPLE_TOPICS:
                 if c != ch:
                     h.push(c, t, NAMES[c], values(c, t))
 
@@ -239,7 +241,7 @@ def test_any_faults_are_survived_reported_and_estimation_resumes(fault_list, giv
 
 @pytest.mark.parametrize('kind', ['future', 'past', 'duplicate', 'offset', 'rate', 'names',
                                   'huge_names', 'nan', 'huge', 'loop', 'stuck', 'silence'])
-@pytest.mark.parametrize('ch', CHANNELS)
+@pytest.mark.parametrize('ch', SAMPLE_TOPICS)
 def test_each_fault_alone(kind, ch):
     """Every fault on every topic, deterministically (the hypothesis test mixes them)."""
     for seed in range(4):
@@ -255,7 +257,7 @@ def test_each_fault_alone(kind, ch):
 
 
 @pytest.mark.parametrize('ahead', [3600 * 10**9, -3600 * 10**9])
-@pytest.mark.parametrize('ch', CHANNELS)
+@pytest.mark.parametrize('ch', SAMPLE_TOPICS)
 def test_a_stray_stamp_before_the_period_is_known(ch, ahead):
     """The very first message of a topic stamped an hour off (no period to judge it by yet)."""
     h = Harness()
@@ -279,7 +281,7 @@ def test_faults_keep_memory_bounded_over_a_long_run():
     kinds = ['future', 'past', 'duplicate', 'jitter', 'offset', 'names', 'nan', 'empty',
              'huge', 'stuck', 'silence', 'huge_names']
     for i in range(1000):
-        inject(s, kinds[i % len(kinds)], CHANNELS[int(rng.integers(4))],
+        inject(s, kinds[i % len(kinds)], SAMPLE_TOPICS[int(rng.integers(4))],
                int(rng.integers(2**31)), int(rng.integers(0, 3)))
     h.tick()
     n_before, t_good = len(h.windows), s.t
@@ -354,7 +356,7 @@ def test_node_stray_stamps_huge_names_rate_restart_and_stale_estimate():
             ests = sorted((cdr.decode_joint_state(r) for r in list(est) + list(unt)),
                           key=lambda m: m.stamp_ns)
     assert alive and code == 0 and 'Traceback' not in out, out
-    from pwl_identifier.stream import WindowedIdentifier
+    from pwl_identifier.windows import WindowedIdentifier
     ref = list(WindowedIdentifier(desc, window=300, hop=150).windows(
         t1, s1.acceleration, s1.velocity, s1.displacement, s1.force))
     got1 = [e for e in ests if e.stamp_ns <= t1[-1]]

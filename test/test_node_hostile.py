@@ -19,7 +19,7 @@ def test_hostile_input_is_survived_reported_and_never_corrupts_an_estimate():
     from sensor_msgs.msg import JointState
 
     from pwl_identifier import cdr, load_description
-    from pwl_identifier.stream import WindowedIdentifier
+    from pwl_identifier.windows import WindowedIdentifier
     from pwl_sim import Excitation, simulate
 
     desc = load_description('config/sdof_paper.yaml')

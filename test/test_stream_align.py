@@ -4,7 +4,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from pwl_identifier import cdr
-from pwl_identifier.stream import CHANNELS, AlignedSamples, SampleAligner, SettingsError
+from pwl_identifier.align import AlignedSamples, SampleAligner
+from pwl_identifier.contract import SAMPLE_TOPICS, SettingsError
 from pwl_identifier.system import Link, SystemDescription
 
 P = 1_000_000  # 1 kHz, ns
@@ -61,7 +62,7 @@ def test_all_channels_complete_align_and_are_decided_without_waiting():
     al = SampleAligner(DESC)
     seq = []
     for b in range(5):
-        for ch in CHANNELS:
+        for ch in SAMPLE_TOPICS:
             seq.append((ch, blocks_of(ch, np.arange(10 * b, 10 * b + 10), [10])[0]))
     out = run(al, seq, flush=False)          # no flush: every sample decided on arrival
     assert len(out) == 50
@@ -75,7 +76,7 @@ def test_columns_are_matched_by_name_not_position():
     al = SampleAligner(DESC, sample_period_ns=P)
     idx = np.arange(20)
     seq = []
-    for ch in CHANNELS:
+    for ch in SAMPLE_TOPICS:
         t, names, v = blocks_of(ch, idx, [20])[0]
         if len(names) == 2:
             names, v = names[::-1], v[:, ::-1]
@@ -89,7 +90,7 @@ def test_unknown_names_ignored_missing_names_rejected_and_counted():
     al = SampleAligner(DESC, sample_period_ns=P)
     idx = np.arange(10)
     seq = []
-    for ch in CHANNELS:
+    for ch in SAMPLE_TOPICS:
         t, names, v = blocks_of(ch, idx, [10])[0]
         seq.append((ch, (t, names + ['extra'], np.concatenate([v, np.full((10, 1), 7.)], 1))))
     # a velocity message lacking x2, and one listing x1 twice: rejected, not a crash
@@ -110,7 +111,7 @@ def test_jitter_within_tolerance_aligns_to_the_anchor_time():
     idx = np.arange(30)
     rng = np.random.default_rng(0)
     seq = []
-    for ch in CHANNELS:
+    for ch in SAMPLE_TOPICS:
         jit = None if ch == 'acceleration' else rng.integers(-P // 5, P // 5, idx.size)
         seq += [(ch, b) for b in blocks_of(ch, idx, [7, 7, 7, 9], jitter=jit)]
     out = run(al, seq)
@@ -123,7 +124,7 @@ def test_offsets_beyond_tolerance_do_not_align():
     al = SampleAligner(DESC, sample_period_ns=P, tolerance=0.25)
     idx = np.arange(10)
     seq = [(ch, blocks_of(ch, idx, [10], jitter=(0 if ch != 'force' else P // 3))[0])
-           for ch in CHANNELS]
+           for ch in SAMPLE_TOPICS]
     out = run(al, seq)
     assert len(out) == 0
     assert al.stats.dropped == 20      # 10 instants of the anchor, 10 other instants of force
@@ -133,7 +134,7 @@ def test_nan_inf_and_missing_fields_are_dropped_and_counted():
     al = SampleAligner(DESC, sample_period_ns=P)
     idx = np.arange(40)
     seq = []
-    for ch in CHANNELS:
+    for ch in SAMPLE_TOPICS:
         for t, names, v in blocks_of(ch, idx, [10] * 4):
             v = v.copy()
             if ch == 'velocity':
@@ -154,7 +155,7 @@ def test_decoded_blocks_with_points_lacking_the_field():
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
     al = SampleAligner(DESC, sample_period_ns=P)
     parts = []
-    for ch in CHANNELS:
+    for ch in SAMPLE_TOPICS:
         fld = cdr.TOPIC_FIELD[ch]
         msg = JointTrajectory()
         msg.header.stamp.sec = 5
@@ -178,7 +179,7 @@ def test_decoded_blocks_with_points_lacking_the_field():
 def test_duplicated_blocks_and_rows_are_dropped_and_counted():
     al = SampleAligner(DESC, sample_period_ns=P)
     seq = []
-    for ch in CHANNELS:
+    for ch in SAMPLE_TOPICS:
         bl = blocks_of(ch, np.arange(30), [10, 10, 10])
         seq += [(ch, bl[0]), (ch, bl[1]), (ch, bl[1]), (ch, bl[2])]
     # a block repeating its own last row
@@ -195,19 +196,19 @@ def test_time_going_backwards_resets_once_per_loop():
     """A bag looping: every channel jumps back, at slightly different moments."""
     al = SampleAligner(DESC, sample_period_ns=P, history=32)    # a loop longer than history
     seq = []
-    first = {ch: blocks_of(ch, np.arange(100), [10] * 10) for ch in CHANNELS}
+    first = {ch: blocks_of(ch, np.arange(100), [10] * 10) for ch in SAMPLE_TOPICS}
     for i in range(10):
-        for ch in CHANNELS:
+        for ch in SAMPLE_TOPICS:
             seq.append((ch, first[ch][i]))
     # the loop: acceleration starts again two blocks before the others finish
-    second = {ch: blocks_of(ch, np.arange(50), [10] * 5) for ch in CHANNELS}
+    second = {ch: blocks_of(ch, np.arange(50), [10] * 5) for ch in SAMPLE_TOPICS}
     head = seq[:-8] + [(ch, b) for ch, b in seq[-8:] if ch == 'acceleration']
     tail = [(ch, b) for ch, b in seq[-8:] if ch != 'acceleration']
     parts = [al.push(ch, *b) for ch, b in head]
     parts.append(al.push('acceleration', *second['acceleration'][0]))
     parts += [al.push(ch, *b) for ch, b in tail]            # old run's tail, late channels
     for i in range(5):
-        for ch in CHANNELS:
+        for ch in SAMPLE_TOPICS:
             if ch == 'acceleration' and i == 0:
                 continue
             parts.append(al.push(ch, *second[ch][i]))
@@ -225,7 +226,7 @@ def test_a_single_stale_block_does_not_freeze_the_other_channels():
     al = SampleAligner(DESC, sample_period_ns=P)
     seq = []
     for i in range(10):
-        for ch in CHANNELS:
+        for ch in SAMPLE_TOPICS:
             seq.append((ch, blocks_of(ch, np.arange(10 * i, 10 * i + 10), [10])[0]))
     parts = [al.push(ch, *b) for ch, b in seq[:20]]
     # a glitch: one velocity block stamped 3 s in the past
@@ -241,7 +242,7 @@ def test_a_single_stale_block_does_not_freeze_the_other_channels():
 def test_silent_channel_keeps_memory_bounded():
     al = SampleAligner(DESC, sample_period_ns=P, max_pending=500)
     for i in range(100):
-        for ch in CHANNELS[:3]:                   # force never arrives
+        for ch in SAMPLE_TOPICS[:3]:                   # force never arrives
             al.push(ch, *blocks_of(ch, np.arange(10 * i, 10 * i + 10), [10])[0])
     assert max(al.pending().values()) <= 500
     assert al.stats.overflow >= 500
@@ -250,7 +251,7 @@ def test_silent_channel_keeps_memory_bounded():
 
 def test_period_estimated_from_a_one_sample_per_message_stream():
     al = SampleAligner(DESC)
-    seq = [(ch, b) for i in range(20) for ch in CHANNELS
+    seq = [(ch, b) for i in range(20) for ch in SAMPLE_TOPICS
            for b in blocks_of(ch, [i], [1])]
     out = run(al, seq)
     assert al.period_ns == P
@@ -269,7 +270,7 @@ def streams(draw):
     """Per channel: which of n samples exist, which are NaN, how to split them; an interleaving."""
     n = draw(st.integers(12, 60))
     spec = {}
-    for ch in CHANNELS:
+    for ch in SAMPLE_TOPICS:
         present = np.array(draw(st.lists(st.booleans(), min_size=n, max_size=n)))
         present[:10] = True                       # enough regular samples to estimate a period
         nan = np.array(draw(st.lists(st.booleans(), min_size=n, max_size=n))) & \
@@ -296,9 +297,9 @@ def make_sequence(spec, order_seed, jitter):
             fixed.append((t, names, v))
         per[ch] = fixed
     # a random interleaving that keeps each channel's own order
-    labels = [ch for ch in CHANNELS for _ in per[ch]]
+    labels = [ch for ch in SAMPLE_TOPICS for _ in per[ch]]
     rng.shuffle(labels)
-    pos = {ch: 0 for ch in CHANNELS}
+    pos = {ch: 0 for ch in SAMPLE_TOPICS}
     seq = []
     for ch in labels:
         seq.append((ch, per[ch][pos[ch]]))
@@ -337,11 +338,11 @@ def test_a_loop_under_any_interleaving_resets_once_and_keeps_the_new_run_whole(s
     al = SampleAligner(DESC, history=32)
     per = {ch: (blocks_of(ch, np.arange(100), [10] * 10)
                 + blocks_of(ch, np.arange(60), [10] * 6, t0=2 * 10**9))
-           for ch in CHANNELS}
-    pos = {ch: 0 for ch in CHANNELS}
+           for ch in SAMPLE_TOPICS}
+    pos = {ch: 0 for ch in SAMPLE_TOPICS}
     outs = []
-    while any(pos[c] < 16 for c in CHANNELS):
-        ready = [c for c in CHANNELS if pos[c] < 16 and pos[c] <= min(pos.values()) + lag]
+    while any(pos[c] < 16 for c in SAMPLE_TOPICS):
+        ready = [c for c in SAMPLE_TOPICS if pos[c] < 16 and pos[c] <= min(pos.values()) + lag]
         c = ready[rng.integers(len(ready))]
         outs.append(al.push(c, *per[c][pos[c]]))
         pos[c] += 1
@@ -358,7 +359,7 @@ def good_sequence(lo, hi, size=10, t0=5 * 10**9):
     """Blocks of every channel for sample indices lo..hi-1, channel after channel per block."""
     seq = []
     for s in range(lo, hi, size):
-        for ch in CHANNELS:
+        for ch in SAMPLE_TOPICS:
             seq.append((ch, blocks_of(ch, np.arange(s, min(hi, s + size)), [size], t0=t0)[0]))
     return seq
 
@@ -451,7 +452,7 @@ def test_n4_a_restart_at_another_rate_re_estimates_the_period(restart_t0):
     seq = good_sequence(0, 500)
     q = P // 4
     for s in range(0, 4000, 10):
-        for ch in CHANNELS:
+        for ch in SAMPLE_TOPICS:
             idx = np.arange(s, s + 10)
             seq.append((ch, (restart_t0 + idx.astype(np.int64) * q, list(COLS[ch]),
                              values(ch, idx))))
