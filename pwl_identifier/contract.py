@@ -118,7 +118,7 @@ class Setting:
         A further test of the value and what it asks for.
     read_only : bool
         Fixed at start (a ROS read-only parameter).
-    restarts : {'window', 'aligner', None}
+    restarts : tuple of {'window', 'aligner'}
         What a runtime change rebuilds (the window restarts either way).
     option : str, optional
         The option of ``pwl_identify`` and ``pwl_fleet`` that sets it (a ``bool`` one turns it
@@ -136,7 +136,7 @@ class Setting:
     choices: tuple | None = None
     rule: tuple | None = None
     read_only: bool = False
-    restarts: str | None = None
+    restarts: tuple = ()
     option: str | None = None
     tools: bool = False
     option_help: str | None = None
@@ -155,38 +155,41 @@ class Setting:
         return f'a number in [{self.low:g}, {self.high:g}]'
 
 
+_W, _A = ('window',), ('aligner',)
+
+
 def _ratio_rule(v) -> bool:
     return v == 0 or v > 1
 
 
 SETTINGS = (
     Setting('window', int, 1000, 'Samples per identification window (more than the unknowns).',
-            10, 10_000_000, restarts='window', option='--window', tools=True),
+            10, 10_000_000, restarts=_W, option='--window', tools=True),
     Setting('hop', int, 500, 'New aligned samples between two refits.', 1, 10_000_000,
-            restarts='window', option='--hop', tools=True),
+            restarts=_W, option='--hop', tools=True),
     Setting('order', int, 9, 'Highest odd Legendre order p of each PWL link (Eqs. 22-24).',
-            5, 49, step=2, restarts='window', option='--order', tools=True),
+            5, 49, step=2, restarts=_W, option='--order', tools=True),
     Setting('scheme', str, 'joint', "Least-squares scheme: 'joint' (all equations at once) or "
             "'sequential' (the paper's, for a chain forced at one end).", choices=SCHEMES,
-            restarts='window', option='--scheme', tools=True),
+            restarts=_W, option='--scheme', tools=True),
     Setting('estimator', str, DEFAULT_ESTIMATOR, "Estimate to publish: 'exact' (the "
             "exact-basis estimate, seeded by the closed form) or 'two_step' (the paper's closed "
-            "form alone).", choices=ESTIMATORS, restarts='window', option='--estimator',
+            "form alone).", choices=ESTIMATORS, restarts=_W, option='--estimator',
             tools=True),
     Setting('publish_untrusted', bool, True, 'Publish windows whose verdict is not ok on '
             '~/estimate_untrusted (false: not at all). ~/estimate only ever carries trusted '
             'windows.'),
     Setting('lowpass_hz', float, 0.0, 'Zero-phase low-pass cut-off applied inside each '
-            'window, Hz (0 = off).', 0.0, 1e7, restarts='window', option='--lowpass',
+            'window, Hz (0 = off).', 0.0, 1e7, restarts=_W, option='--lowpass',
             tools=True),
     Setting('denoise', str, 'auto', "Noisy windows: 'auto' estimates each channel's noise, "
             "fuses the kinematic channels and fits without the errors-in-variables bias; 'off' "
-            'does not.', choices=('auto', 'off'), restarts='window', option='--noise',
+            'does not.', choices=('auto', 'off'), restarts=_W, option='--noise',
             tools=True),
     Setting('sample_rate_hz', float, 0.0, 'Sample rate of the input, Hz (0 = estimate from '
-            'the stream).', 0.0, 1e9, restarts='aligner', tools=True),
+            'the stream).', 0.0, 1e9, restarts=_W + _A, tools=True),
     Setting('align_tolerance', float, 0.25, "Channels' samples within this fraction of the "
-            'sample period are one instant.', 0.01, 0.49, restarts='aligner', tools=True),
+            'sample period are one instant.', 0.01, 0.49, restarts=_A, tools=True),
     Setting('stale_timeout', float, 1.0, 'A topic silent for longer than this is reported '
             'stale, s.', 0.01, 3600.0),
     Setting('diagnostics_period', float, 1.0, 'Period of /diagnostics, s.', 0.05, 60.0,
@@ -195,7 +198,7 @@ SETTINGS = (
             'ill-conditioned.', 1.0, 1e300),
     Setting('order_check', bool, True, 'Also fit order p + 2 and warn when the estimates move '
             'by more than max_order_sensitivity: the truncation bias the standard errors miss.',
-            restarts='window', option='--no-order-check', tools=True,
+            restarts=_W, option='--no-order-check', tools=True,
             option_help='skip the order p + 2 fit that reports how much each estimate moves (the '
                         'truncation-bias check, on by default as in the node)'),
     Setting('max_order_sensitivity', float, 0.1, 'Relative change of an estimate from p to '
@@ -204,12 +207,12 @@ SETTINGS = (
     Setting('max_mse_ratio', float, DEFAULT_MAX_MSE_RATIO, 'Data-quality gate: a window whose '
             "residual (MSE) exceeds this many times the median of the recent windows' is "
             'reported not trusted (0 = off).', 0.0, 1e300, rule=(_ratio_rule, '> 1 (0 = off)'),
-            restarts='window'),
+            restarts=_W),
     Setting('max_lag_windows', float, 2.0, "Lag from a sample's stamp to the publication of "
             "its window's estimate (node clock) above which /diagnostics warns that the node "
             'falls behind, in window durations (window / sample rate).', 0.01, 1e6),
     Setting('max_pending', int, 20000, 'Most samples held per topic waiting for the other '
-            'topics.', 100, 100_000_000, restarts='aligner'),
+            'topics.', 100, 100_000_000, restarts=_A),
     Setting('latest_only', bool, False, 'Windows are fitted in a worker thread; while it is '
             'busy, queue every completed window (false; beyond 100 the oldest are skipped) or '
             'keep only the newest (true: lowest latency when fits are slower than the hop).'),

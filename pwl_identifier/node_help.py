@@ -7,7 +7,10 @@ from __future__ import annotations
 import textwrap
 from typing import Iterable, Sequence
 
-__all__ = ['DESCRIPTION_PARAMETERS', 'REQUIRED', 'Text', 'wants_help', 'parameters_help']
+from .contract import DESCRIPTION_PARAMETERS as _DESCRIPTION
+
+__all__ = ['DESCRIPTION_PARAMETERS', 'REQUIRED', 'Text', 'wants_help', 'parameters_help',
+           'settings_help']
 
 #: The default shown for a parameter that has none (it must be given).
 REQUIRED = object()
@@ -17,15 +20,17 @@ class Text(str):
     """A default shown as written (not quoted as a string value)."""
 
 
-#: The system description's parameters, declared by both nodes (``system.SystemDescription``).
-DESCRIPTION_PARAMETERS = (
-    ('dofs', REQUIRED, 'Degrees of freedom, in order (the system description).'),
-    ('links', REQUIRED, 'Links (spring + parallel damper), in order.'),
-    ('forced', [], 'DOFs where a measured external force acts.'),
-    ('<link>.between', REQUIRED, 'The two ends of the link (a DOF or ground); '
-                                 'delta = x_b - x_a.'),
-    ('<link>.spring', 'pwl', "Spring of the link: 'pwl' (symmetric PWL, Eq. 1) or 'linear'."),
-)
+#: The system description's parameters, declared by both nodes
+#: (:data:`pwl_identifier.contract.DESCRIPTION_PARAMETERS`): ``(name, default, description)``.
+DESCRIPTION_PARAMETERS = tuple((p.name, REQUIRED if p.default is None else p.default,
+                                p.description) for p in _DESCRIPTION)
+
+
+def settings_help(settings: Iterable) -> list:
+    """``(name, default, description)`` of settings of a schema
+    (:class:`pwl_identifier.contract.Setting`), read-only ones said so."""
+    return [(s.name, s.default, s.description + (' Read-only.' if s.read_only else ''))
+            for s in settings]
 
 
 def wants_help(argv: Sequence[str]) -> bool:
