@@ -1,7 +1,8 @@
 """The simulator's settings in the shared parameters YAML (block ``# --- pwl_sim_node ---``).
 
-One table, :data:`SETTINGS`, serves the node (parameter declarations with descriptors and ranges)
-and the command-line tool (the same checks on the YAML values). Initial conditions are per DOF:
+One table, :data:`SETTINGS` (of :class:`pwl_identifier.contract.Setting`), serves the node
+(parameter declarations with descriptors and ranges, :mod:`pwl_identifier.ros_parameters`) and
+the command-line tool (the same checks on the YAML values). Initial conditions are per DOF:
 ``initial.<dof>.x`` (m) and ``initial.<dof>.v`` (m/s), default 0 (at rest).
 """
 from __future__ import annotations
@@ -10,6 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from pwl_identifier.contract import Setting
 from pwl_identifier.system import SystemDescription, flatten_parameters
 from pwl_identifier.threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS
 
@@ -23,49 +25,31 @@ __all__ = ['Setting', 'SETTINGS', 'SimSettings', 'check_setting', 'settings_from
 INITIAL_LIMIT = 1e6
 
 
-@dataclass(frozen=True)
-class Setting:
-    """One parameter: name, type (``float``, ``int`` or ``bool``), default, range, description."""
-
-    name: str
-    type: type
-    default: Any
-    lo: float | None
-    hi: float | None
-    description: str
-
-
 SETTINGS = (
-    Setting('rate_hz', float, 1000.0, 1e-3, 1e6, 'sample rate of the four sample topics, Hz'),
-    Setting('duration', float, 10.0, 0.0, 1e9,
-            'simulated time, s; 0 = run until stopped'),
-    Setting('substeps', int, 0, 0, 4096,
-            'RK4 steps per sample interval; 0 = the default (8, chosen by a convergence study)'),
-    Setting('locate_knots', bool, True, None, None,
-            'true: RK4 steps exactly to every knot crossing (fourth order); false: plain RK4 '
-            'through the kinks (about second order, about as fast)'),
-    Setting('noise', float, 0.0, 0.0, 10.0,
-            'measurement noise std as a fraction of each channel RMS (0.05 = 5 %); 0 = none'),
-    Setting('noise_window', float, 0.0, 0.0, 1e9,
-            'seconds of clean response whose RMS sets the noise; 0 = the whole duration up to '
-            '60 s (10 s when the duration is 0)'),
-    Setting('seed', int, 0, 0, 2**31 - 1, 'seed of the random excitation and of the noise'),
-    Setting('samples_per_message', int, 10, 1, 100000,
-            'consecutive samples per message on the sample topics'),
-    Setting('realtime', bool, True, None, None,
-            'true: pace to the wall clock; false: as fast as the subscribers take it, '
-            'without loss'),
-    Setting('wait_for_subscribers', int, -1, -1, 1000,
-            'start publishing once this many subscribers match every sample topic; '
-            '-1 = 0 when realtime, 1 otherwise'),
-    Setting('exit_when_done', bool, True, None, None,
-            'exit (code 0) once the duration is published'),
-    Setting('start_time', float, 0.0, 0.0, 2.0**31 - 1,
-            'header.stamp of sample 0, s (the simulation time base)'),
-    Setting('blas_threads', int, DEFAULT_BLAS_THREADS, 0, 1024, BLAS_THREADS_HELP),
-    Setting('depth', int, 0, 0, 1_000_000,
-            'keep-last depth (writer history) of the sample publishers, messages; a deeper '
-            'history lets a reliable link repair longer outages; 0 = one second of messages'),
+    Setting('rate_hz', float, 1000.0, 'sample rate of the four sample topics, Hz', 1e-3, 1e6),
+    Setting('duration', float, 10.0, 'simulated time, s; 0 = run until stopped', 0.0, 1e9),
+    Setting('substeps', int, 0, 'RK4 steps per sample interval; 0 = the default (8, chosen by '
+            'a convergence study)', 0, 4096),
+    Setting('locate_knots', bool, True, 'true: RK4 steps exactly to every knot crossing (fourth '
+            'order); false: plain RK4 through the kinks (about second order, about as fast)'),
+    Setting('noise', float, 0.0, 'measurement noise std as a fraction of each channel RMS '
+            '(0.05 = 5 %); 0 = none', 0.0, 10.0),
+    Setting('noise_window', float, 0.0, 'seconds of clean response whose RMS sets the noise; '
+            '0 = the whole duration up to 60 s (10 s when the duration is 0)', 0.0, 1e9),
+    Setting('seed', int, 0, 'seed of the random excitation and of the noise', 0, 2**31 - 1),
+    Setting('samples_per_message', int, 10, 'consecutive samples per message on the sample '
+            'topics', 1, 100000),
+    Setting('realtime', bool, True, 'true: pace to the wall clock; false: as fast as the '
+            'subscribers take it, without loss'),
+    Setting('wait_for_subscribers', int, -1, 'start publishing once this many subscribers '
+            'match every sample topic; -1 = 0 when realtime, 1 otherwise', -1, 1000),
+    Setting('exit_when_done', bool, True, 'exit (code 0) once the duration is published'),
+    Setting('start_time', float, 0.0, 'header.stamp of sample 0, s (the simulation time base)',
+            0.0, 2.0**31 - 1),
+    Setting('blas_threads', int, DEFAULT_BLAS_THREADS, BLAS_THREADS_HELP, 0, 1024),
+    Setting('depth', int, 0, 'keep-last depth (writer history) of the sample publishers, '
+            'messages; a deeper history lets a reliable link repair longer outages; 0 = one '
+            'second of messages', 0, 1_000_000),
 )
 _BY_NAME = {s.name: s for s in SETTINGS}
 
@@ -89,8 +73,8 @@ def check_setting(name: str, value: Any) -> Any:
         value = float(value)
         if not math.isfinite(value):
             raise SimulationError(f"'{name}' must be finite, got {value!r}")
-    if (s.lo is not None and value < s.lo) or (s.hi is not None and value > s.hi):
-        raise SimulationError(f"'{name}' must be in [{s.lo:g}, {s.hi:g}], got {value!r}")
+    if (s.low is not None and value < s.low) or (s.high is not None and value > s.high):
+        raise SimulationError(f"'{name}' must be in [{s.low:g}, {s.high:g}], got {value!r}")
     if name == 'rate_hz' and value <= 0:
         raise SimulationError(f"'{name}' must be positive, got {value!r}")
     return value

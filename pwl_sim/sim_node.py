@@ -37,8 +37,7 @@ import time
 from collections import deque
 
 import rclpy
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
@@ -52,6 +51,7 @@ from trajectory_msgs.msg import JointTrajectory
 from pwl_identifier.flow import PROGRESS_TOPIC, FlowControl
 from pwl_identifier.node_help import (DESCRIPTION_PARAMETERS, REQUIRED, Text, parameters_help,
                                       wants_help)
+from pwl_identifier.ros_parameters import declare_description, descriptor
 from pwl_identifier.system import DescriptionError, SystemDescription
 from pwl_identifier.threads import limit_blas_threads
 
@@ -83,12 +83,6 @@ def _float_desc(description, lo=None, hi=None):
         d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi),
                                                      step=0.0)]
     return d
-
-
-def _int_desc(description, lo, hi):
-    return ParameterDescriptor(description=description,
-                               integer_range=[IntegerRange(from_value=int(lo), to_value=int(hi),
-                                                           step=1)])
 
 
 class SimNode(Node):
@@ -190,24 +184,7 @@ class SimNode(Node):
 
     def _read_parameters(self):
         overrides = dict(getattr(self, '_parameter_overrides', {}) or {})
-        flat: dict = {}
-        for key in ('dofs', 'links', 'forced'):
-            v = self._declare(key, Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-                description={'dofs': 'degree-of-freedom names', 'links': 'link names',
-                             'forced': 'DOFs where a force acts and is measured'}[key]))
-            if v is None and key != 'forced':
-                raise ConfigError(f"parameter '{key}' is missing (give the system description "
-                                  'with --params-file)')
-            flat[key] = list(v) if v is not None else []
-        for link in flat['links']:
-            v = self._declare(f'{link}.between', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-                description=f'the two ends of link {link} (a DOF or ground); '
-                            'delta = x_b - x_a'))
-            if v is None:
-                raise ConfigError(f"parameter '{link}.between' is missing")
-            flat[f'{link}.between'] = list(v)
-            flat[f'{link}.spring'] = self._declare(f'{link}.spring', 'pwl', ParameterDescriptor(
-                description=f"spring of link {link}: 'pwl' (Eq. 1) or 'linear'"))
+        flat = declare_description(self._declare, ConfigError)
         for dof in flat['dofs']:
             self._truth_value(flat, f'{dof}.m', f'mass of {dof}, kg', 1e12)
         for link in flat['links']:
@@ -226,16 +203,7 @@ class SimNode(Node):
 
         values = {}
         for s in SETTINGS:
-            if s.type is bool:
-                d = ParameterDescriptor(description=s.description)
-                default = s.default
-            elif s.type is int:
-                d = _int_desc(s.description, s.lo, s.hi)
-                default = int(s.default)
-            else:
-                d = _float_desc(s.description, s.lo, s.hi)
-                default = float(s.default)
-            v = self._declare(s.name, default, d)
+            v = self._declare(s.name, s.default, descriptor(s, read_only=False))
             try:
                 values[s.name] = check_setting(s.name, v)
             except SimulationError as exc:
