@@ -31,8 +31,8 @@ def rclpy_decode(path, minutes):
     from rclpy.serialization import deserialize_message
     from trajectory_msgs.msg import JointTrajectory
 
-    fields = {'/acceleration': 'accelerations', '/velocity': 'velocities',
-              '/displacement': 'positions', '/force': 'effort'}
+    from pwl_identifier.contract import TOPIC_FIELD
+    fields = {f'/{t}': f for t, f in TOPIC_FIELD.items()}
     t0 = time.perf_counter()
     n = 0
     out = {k: [] for k in fields}

@@ -30,6 +30,8 @@ from typing import Sequence
 
 import numpy as np
 
+from .contract import POINT_FIELDS, TOPIC_FIELD
+
 __all__ = [
     'FIELDS', 'TOPIC_FIELD', 'CdrError', 'TrajectoryBlock', 'JointStateData',
     'encode_joint_trajectory', 'decode_joint_trajectory', 'encode_joint_state',
@@ -37,9 +39,9 @@ __all__ = [
     'decode_joint_trajectory_batch', 'header_stamp_ns',
 ]
 
-FIELDS = ('positions', 'velocities', 'accelerations', 'effort')
-TOPIC_FIELD = {'displacement': 'positions', 'velocity': 'velocities',
-               'acceleration': 'accelerations', 'force': 'effort'}
+#: The fields of a JointTrajectoryPoint and the field of each sample topic: the contract's
+#: (:mod:`pwl_identifier.contract`).
+FIELDS = POINT_FIELDS
 
 #: The encapsulation header of XCDR1 little endian (CDR_LE), options 0.
 ENCAPSULATION = b'\x00\x01\x00\x00'

@@ -14,17 +14,16 @@ read-only). Everything else asks these two:
   from :data:`TOPICS`;
 - both nodes declare the system description from :func:`description_parameters`.
 
-No ROS, no scipy: importable by every layer (the command-line tools start fast).
+No ROS, no numpy: importable by every layer (the command-line tools start fast).
 
 Units: time in ns, displacement m, velocity m/s, acceleration m/s^2, force N.
 """
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any, Iterator, Mapping, NamedTuple, Sequence
-
-import numpy as np
 
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS
 
@@ -151,7 +150,7 @@ class Setting:
             return 'a string'
         if self.type is int:
             steps = f' in steps of {self.step}' if self.step and self.step > 1 else ''
-            return f'an integer in {self.low:g}..{self.high:g}{steps}'
+            return f'an integer in {int(self.low)}..{int(self.high)}{steps}'
         return f'a number in [{self.low:g}, {self.high:g}]'
 
 
@@ -237,17 +236,21 @@ DEFAULTS = {s.name: s.default for s in SETTINGS}
 TOOL_SETTINGS = tuple(s.name for s in SETTINGS if s.tools)
 
 
+def _is_bool(v) -> bool:
+    return isinstance(v, bool) or type(v).__name__ in ('bool', 'bool_')     # numpy's too
+
+
 def _is_int(v) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+    return isinstance(v, numbers.Integral) and not _is_bool(v)
 
 
 def _is_num(v) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+    return isinstance(v, numbers.Real) and not _is_bool(v)
 
 
 def _fits(s: Setting, v) -> bool:
     if s.type is bool:
-        return isinstance(v, (bool, np.bool_))
+        return _is_bool(v)
     if s.type is str:
         return isinstance(v, str) and (not s.choices or v in s.choices)
     if s.type is int:
@@ -291,7 +294,7 @@ def validate_settings(desc, settings: Mapping | None = None, /, **more) -> None:
     """
     given = {**(settings or {}), **more}
     polish = given.pop('polish', None)
-    if polish is not None and not isinstance(polish, (bool, np.bool_)):
+    if polish is not None and not _is_bool(polish):
         raise SettingsError('polish', f'must be true or false, got {polish!r}')
     unknown = sorted(set(given) - set(SETTING))
     if unknown:

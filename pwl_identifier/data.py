@@ -9,12 +9,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .contract import TOPIC_UNIT
 from .system import SystemDescription
 
 __all__ = ['SampleData', 'IdentificationError', 'CHANNELS']
 
-#: Channel names, with their unit.
-CHANNELS = {'acceleration': 'm/s^2', 'velocity': 'm/s', 'displacement': 'm', 'force': 'N'}
+#: Channel names (the sample topics, :data:`pwl_identifier.contract.TOPICS`), with their unit.
+CHANNELS = dict(TOPIC_UNIT)
 
 
 class IdentificationError(ValueError):

@@ -10,18 +10,14 @@ from typing import Iterator
 import numpy as np
 
 from pwl_identifier import cdr
+from pwl_identifier.bag.format import JOINT_STATE_TYPE, TRAJECTORY_TYPE
+from pwl_identifier.contract import SAMPLE_TOPICS, TOPIC_FIELD
 from pwl_identifier.system import SystemDescription
 
 from .simulation import Simulation
 
 __all__ = ['SAMPLE_TOPICS', 'TRAJECTORY_TYPE', 'JOINT_STATE_TYPE', 'sample_times_ns',
            'encode_messages', 'encode_truth', 'truth_layout']
-
-#: Relative topic name -> the JointTrajectoryPoint field it fills.
-SAMPLE_TOPICS = {'acceleration': 'accelerations', 'velocity': 'velocities',
-                 'displacement': 'positions', 'force': 'effort'}
-TRAJECTORY_TYPE = 'trajectory_msgs/msg/JointTrajectory'
-JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 
 
 def sample_times_ns(k0: int, n: int, rate_hz: float, start_ns: int = 0) -> np.ndarray:
@@ -54,7 +50,7 @@ def encode_messages(chunk: Simulation, samples_per_message: int,
         stamp = int(t[0])
         offsets = t - stamp
         out = {}
-        for topic, fld in SAMPLE_TOPICS.items():
+        for topic, fld in TOPIC_FIELD.items():
             names = forced if topic == 'force' else dofs
             out[topic] = cdr.encode_joint_trajectory(stamp, names, offsets, fld,
                                                      data[topic][i:i + spm])

@@ -14,6 +14,7 @@ from typing import Mapping
 
 import numpy as np
 
+from pwl_identifier.contract import SAMPLE_TOPICS
 from pwl_identifier.system import SystemDescription
 
 from .excitation import Excitation, ExcitationError, ForceSource
@@ -96,7 +97,7 @@ class Simulation:
     noise_std: dict | None = None
     _clean: 'Simulation | None' = field(default=None, repr=False)
 
-    CHANNELS = ('displacement', 'velocity', 'acceleration', 'force')
+    CHANNELS = SAMPLE_TOPICS     # the sample topics, one channel each
 
     @property
     def clean(self) -> 'Simulation':

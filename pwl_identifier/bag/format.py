@@ -29,6 +29,8 @@ from typing import Any, Mapping
 
 import yaml
 
+from ..contract import SAMPLE_QOS_DEPTH, SAMPLE_TOPICS, SAMPLE_TYPE
+
 __all__ = [
     'BagError', 'PROFILE', 'SCHEMA_ENCODING', 'MESSAGE_ENCODING', 'METADATA_VERSION',
     'TRAJECTORY_TYPE', 'JOINT_STATE_TYPE', 'DIAGNOSTIC_ARRAY_TYPE', 'SAMPLE_TOPICS',
@@ -44,11 +46,10 @@ MESSAGE_ENCODING = 'cdr'
 METADATA_VERSION = 9
 ROS_DISTRO = 'jazzy'
 
-TRAJECTORY_TYPE = 'trajectory_msgs/msg/JointTrajectory'
+TRAJECTORY_TYPE = SAMPLE_TYPE
 JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
 DIAGNOSTIC_ARRAY_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
-#: The four sample topics (relative names), see the sample topics contract.
-SAMPLE_TOPICS = ('acceleration', 'velocity', 'displacement', 'force')
+#: The four sample topics (relative names): :data:`pwl_identifier.contract.SAMPLE_TOPICS`.
 #: The type of each of the project's topics (the README's topic table), by the end of its name.
 TOPIC_TYPES = {**{t: TRAJECTORY_TYPE for t in SAMPLE_TOPICS},
                'pwl_identifier_node/estimate': JOINT_STATE_TYPE,
@@ -276,7 +277,7 @@ class QosProfile:
 
 
 #: The sample topics' QoS (reliable, keep-last; depth >= 1 s of messages at 1 kHz / 10 per msg).
-SAMPLE_QOS = QosProfile(depth=1000)
+SAMPLE_QOS = QosProfile(depth=SAMPLE_QOS_DEPTH)
 #: The truth topic's QoS (transient local, published once).
 TRUTH_QOS = QosProfile(durability='transient_local', depth=1)
 #: Anything else.
