@@ -34,6 +34,7 @@ __all__ = [
     'check_setting', 'validate_settings', 'number_of_unknowns', 'ESTIMATORS', 'SCHEMES',
     'DEFAULT_ESTIMATOR', 'DEFAULT_MAX_MSE_RATIO', 'DescriptionParameter',
     'DESCRIPTION_PARAMETERS', 'description_parameters', 'settings_table', 'add_options',
+    'description_table',
 ]
 
 # ====================================================================== the sample topics
@@ -325,6 +326,8 @@ def _fmt(v) -> str:
         return 'true' if v else 'false'
     if isinstance(v, str):
         return f"'{v}'"
+    if isinstance(v, (list, tuple)):
+        return '[' + ', '.join(_fmt(x) for x in v) + ']'
     return f'{v:g}' if isinstance(v, float) else str(v)
 
 
@@ -352,6 +355,15 @@ def settings_table(settings: Sequence[Setting] = SETTINGS) -> str:
         ro = ' Read-only.' if s.read_only else ''
         allowed = s.allowed() + (f', {s.rule[1]}' if s.rule else '')
         rows.append(f'| `{s.name}` | `{_fmt(s.default)}` | {allowed} | {s.description}{ro} |')
+    return '\n'.join(rows) + '\n'
+
+
+def description_table() -> str:
+    """The README's Markdown table of the system description's parameters."""
+    rows = ['| parameter | default | description |', '| --- | --- | --- |']
+    for p in DESCRIPTION_PARAMETERS:
+        default = 'required' if p.default is None else f'`{_fmt(p.default)}`'
+        rows.append(f'| `{p.name}` | {default} | {p.description} Read-only. |')
     return '\n'.join(rows) + '\n'
 
 
