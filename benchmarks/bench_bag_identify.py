@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pwl_identifier.identify_cli import _DEFAULTS, identify_bag
+from pwl_identifier.contract import TOOL_DEFAULTS
+from pwl_identifier.identify_cli import identify_bag
 from pwl_identifier.system import SystemDescription, load_parameters_file
 from pwl_sim.cli import main as simulate
 
@@ -56,7 +57,7 @@ def settings_and_description():
     """The description and identifier settings of the benchmark (window 1000, hop 1000)."""
     flat = load_parameters_file(PARAMS, 'pwl_identifier_node')
     desc = SystemDescription.from_parameters(flat)
-    settings = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
+    settings = {k: flat.get(k, v) for k, v in TOOL_DEFAULTS.items()}
     settings.update(window=1000, hop=1000)
     return desc, settings
 

@@ -30,7 +30,8 @@ from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS
 __all__ = [
     'SampleTopic', 'TOPICS', 'SAMPLE_TOPICS', 'TOPIC_FIELD', 'TOPIC_UNIT', 'POINT_FIELDS',
     'SAMPLE_TYPE', 'SAMPLE_QOS_DEPTH', 'topics_for',
-    'Setting', 'SETTINGS', 'SETTING', 'DEFAULTS', 'TOOL_SETTINGS', 'SettingsError',
+    'Setting', 'SETTINGS', 'SETTING', 'DEFAULTS', 'TOOL_SETTINGS', 'TOOL_DEFAULTS',
+    'SettingsError',
     'check_setting', 'validate_settings', 'number_of_unknowns', 'ESTIMATORS', 'SCHEMES',
     'DEFAULT_ESTIMATOR', 'DEFAULT_MAX_MSE_RATIO', 'DescriptionParameter',
     'DESCRIPTION_PARAMETERS', 'description_parameters', 'settings_table', 'add_options',
@@ -235,6 +236,8 @@ SETTING = {s.name: s for s in SETTINGS}
 DEFAULTS = {s.name: s.default for s in SETTINGS}
 #: The settings ``pwl_identify`` and ``pwl_fleet`` read (from the parameters file / options).
 TOOL_SETTINGS = tuple(s.name for s in SETTINGS if s.tools)
+#: Their defaults.
+TOOL_DEFAULTS = {k: DEFAULTS[k] for k in TOOL_SETTINGS}
 
 
 def _is_bool(v) -> bool:

@@ -27,7 +27,7 @@ import math
 import os
 from typing import Iterable, Mapping
 
-from .contract import DEFAULTS, TOOL_SETTINGS, SettingsError, validate_settings
+from .contract import TOOL_DEFAULTS, SettingsError, validate_settings
 from .identify_cli import CliError, identify_bag, windows_json
 from .system import SystemDescription
 
@@ -45,12 +45,12 @@ class FleetError(ValueError):
 def fleet_settings(desc: SystemDescription, flat: Mapping | None = None, **overrides) -> dict:
     """The identification settings of ``pwl_identify`` from a parameters file's values
     (``flat``) and keyword overrides (None ignored), validated."""
-    s = {k: (flat or {}).get(k, DEFAULTS[k]) for k in TOOL_SETTINGS}
+    s = {k: (flat or {}).get(k, v) for k, v in TOOL_DEFAULTS.items()}
     s.update({k: v for k, v in overrides.items() if v is not None})
-    unknown = set(s) - set(TOOL_SETTINGS)
+    unknown = set(s) - set(TOOL_DEFAULTS)
     if unknown:
         raise FleetError(f'unknown setting(s) {sorted(unknown)} (settings: '
-                         f'{sorted(TOOL_SETTINGS)})')
+                         f'{sorted(TOOL_DEFAULTS)})')
     try:
         validate_settings(desc, s)
     except SettingsError as exc:

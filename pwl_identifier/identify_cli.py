@@ -46,7 +46,7 @@ import numpy as np
 
 from .bag import BagError, read_samples
 from .align import SampleAligner
-from .contract import (DEFAULTS, TOOL_SETTINGS, SettingsError, add_options, topics_for,
+from .contract import (TOOL_DEFAULTS, SettingsError, add_options, topics_for,
                        validate_settings)
 from .system import DescriptionError, SystemDescription, load_parameters_file
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
@@ -92,8 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ------------------------------------------------------------------------------ pipeline
 def _settings(flat: dict, args) -> dict:
-    s = {k: flat.get(k, DEFAULTS[k]) for k in TOOL_SETTINGS}
-    for key in TOOL_SETTINGS:
+    s = {k: flat.get(k, v) for k, v in TOOL_DEFAULTS.items()}
+    for key in TOOL_DEFAULTS:
         opt = getattr(args, key, None)
         if opt is not None:
             s[key] = opt

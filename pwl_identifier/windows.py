@@ -337,9 +337,10 @@ class WindowedIdentifier:
         try:
             data = self._window_data(pw)[0]
             identify = _identify if self._own_identify else self._identify
-            extra = {'noise': self.denoise} if self.denoise != 'auto' else {}
+            # the window's noise is known: a clean one needs no second noise estimate
+            noisy = (getattr(est.result, 'extra', None) or {}).get('noise', {}).get('applied')
             higher = identify(data, self.desc, order=self.order + 2, scheme=self.scheme,
-                              estimator='two_step', **extra)
+                              estimator='two_step', noise=self.denoise if noisy else 'off')
             sensitivity = order_sensitivity(est.result, higher)
         except Exception:  # noqa: BLE001 - the check is a courtesy: the estimate stands
             return est

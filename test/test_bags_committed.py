@@ -198,8 +198,8 @@ def test_settling_3dof_window_every_surface_tells_the_same_truth(estimator, tmp_
     worst = max(errors(w['parameters'], truth, {'m', 'k1', 'k2', 'xs'}).values())
     flat = load_parameters_file(CONFIG / 'mdof3_paper.yaml', 'pwl_identifier_node')
     desc = SystemDescription.from_parameters(flat)
-    from pwl_identifier.identify_cli import _DEFAULTS
-    settings = {**_DEFAULTS, 'window': 1000, 'hop': 1000, 'scheme': 'sequential',
+    from pwl_identifier.contract import TOOL_DEFAULTS
+    settings = {**TOOL_DEFAULTS, 'window': 1000, 'hop': 1000, 'scheme': 'sequential',
                 'estimator': estimator, 'order_check': False}
     est, samples, runs = identify_bag(str(BAGS / 'mdof3_paper.mcap'), desc, settings,
                                       start=4000, count=1000)
