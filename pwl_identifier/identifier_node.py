@@ -38,13 +38,10 @@ import math
 import sys
 import threading
 import time
-from collections import deque
 from functools import partial
 
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -66,7 +63,7 @@ from .load import LoadMonitor
 from .node_help import (DESCRIPTION_PARAMETERS, Text, parameters_help, settings_help,
                         wants_help)
 from .problems import ProblemLog
-from .ros_parameters import declare_description, descriptor, range_reason
+from .ros_parameters import declare, declare_description, descriptor
 from .system import DescriptionError, SystemDescription
 from .threads import limit_blas_threads
 from .windows import WindowedIdentifier
@@ -118,7 +115,6 @@ class PwlIdentifierNode(Node):
         self._estimate_lock = threading.Lock()  # _last_estimate: the worker and a restart
         self._fitted = self._failed = self._published = self._untrusted = 0
         self._fit_time_max = math.nan
-        self._latency: deque = deque(maxlen=1000)
         self._load = LoadMonitor()              # diagnostics' load status, node clock
         self._worker = FitWorker(self._on_estimate, lambda: self.windowed, self._on_checked,
                                  lambda exc: self._extra_problems.add('internal', f'fit: {exc!r}'))
@@ -165,17 +161,7 @@ class PwlIdentifierNode(Node):
     # ------------------------------------------------------------------ parameters
     def _declare(self, name, default, d):
         """Declare one parameter; rclpy's refusals become a :class:`StartupError`."""
-        try:
-            return self.declare_parameter(name, default, d).value
-        except InvalidParameterTypeException as exc:
-            raise StartupError(f"invalid parameter '{name}': wrong type ({exc})") from None
-        except InvalidParameterValueException as exc:
-            given = getattr(self, '_parameter_overrides', {}).get(name)
-            got = given.value if given is not None else default
-            why = range_reason(d, got) or str(exc)
-            raise StartupError(f"invalid parameter '{name}': {why}") from None
-        except ParameterException as exc:
-            raise StartupError(f"invalid parameter '{name}': {exc}") from None
+        return declare(self, name, default, d, StartupError)
 
     def _declare_description(self) -> SystemDescription:
         flat = declare_description(self._declare, StartupError)
@@ -215,15 +201,9 @@ class PwlIdentifierNode(Node):
 
     def _after_set_parameters(self, params):
         changed = {p.name for p in params if p.name in SETTING}
-        for p in params:
-            if p.name in SETTING:
-                self.settings[p.name] = p.value
-        if changed & _REBUILD_ALIGNER:
-            self.aligner = self._make_aligner(self.settings)
-            self._last_rx = {c: self._last_rx.get(c) for c in self.aligner.channels}
-        if changed & _REBUILD_WINDOW:
-            self.windowed = self._make_windowed(self.settings)
-            self._set_estimate(None)
+        self.settings.update({p.name: p.value for p in params if p.name in SETTING})
+        self._rebuild(aligner=bool(changed & _REBUILD_ALIGNER),
+                      window=bool(changed & _REBUILD_WINDOW))
         if changed:
             self.get_logger().info(f'parameters changed: {sorted(changed)}; window restarted'
                                    if changed & (_REBUILD_WINDOW | _REBUILD_ALIGNER) else
@@ -234,12 +214,18 @@ class PwlIdentifierNode(Node):
                           reliability=ReliabilityPolicy[self.settings['reliability'].upper()],
                           durability=DurabilityPolicy.VOLATILE)
 
+    def _rebuild(self, aligner: bool, window: bool):
+        """A new aligner and/or window from the settings (the window restarts)."""
+        if aligner:
+            self.aligner = self._make_aligner(self.settings)
+            self._last_rx = {c: self._last_rx.get(c) for c in self.aligner.channels}
+        if window:
+            self.windowed = self._make_windowed(self.settings)
+            self._set_estimate(None)
+
     def _restart(self):
         """A new aligner and window (what a change of the window settings does)."""
-        self.aligner = self._make_aligner(self.settings)
-        self._last_rx = {c: self._last_rx.get(c) for c in self.aligner.channels}
-        self.windowed = self._make_windowed(self.settings)
-        self._set_estimate(None)
+        self._rebuild(aligner=True, window=True)
         self._last_stats = None          # the new aligner counts from zero
         self._load.new_run()
 
@@ -338,14 +324,14 @@ class PwlIdentifierNode(Node):
     def _on_checked(self, est, checked):
         """The order check of a published estimate: the checked estimate (a new object)
         replaces it for /diagnostics, unless the window restarted meanwhile."""
-        with self._estimate_lock:
-            if self._last_estimate is est:
-                self._last_estimate = checked
+        self._set_estimate(checked, replaces=est)
 
-    def _set_estimate(self, est):
+    def _set_estimate(self, est, replaces=False):
         with self._estimate_lock:
-            self._last_estimate = est
-        self._last_estimate_at = time.monotonic()
+            if replaces is False or self._last_estimate is replaces:
+                self._last_estimate = est
+        if replaces is False:
+            self._last_estimate_at = time.monotonic()
 
     def _on_estimate(self, est, rx):
         self._set_estimate(est)
@@ -372,7 +358,7 @@ class PwlIdentifierNode(Node):
         # the sample's own stamp -> its estimate published (node clock)
         self._load.published(self.get_clock().now().nanoseconds, est.t_end_ns)
         # receipt of the message completing the window -> estimate published (in this node)
-        self._latency.append(time.monotonic() - rx)
+        self._load.latency(time.monotonic() - rx)
 
     def _publish_estimate(self, est, trusted: bool):
         params = est.parameters()
@@ -419,14 +405,12 @@ class PwlIdentifierNode(Node):
         hw = self.settings['hardware_id'] or name
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
-        for suffix, rep in (('input', rin), ('estimate', rest), ('load', rload)):
-            st = DiagnosticStatus()
-            st.level = bytes([min(max(rep.level, 0), 3)])
-            st.name = f'{name}: {suffix}'
-            st.message = rep.message
-            st.hardware_id = hw
-            st.values = [KeyValue(key=k, value=str(v)) for k, v in rep.values.items()]
-            msg.status.append(st)
+        msg.status = [DiagnosticStatus(level=bytes([min(max(rep.level, 0), 3)]),
+                                       name=f'{name}: {suffix}', message=rep.message,
+                                       hardware_id=hw,
+                                       values=[KeyValue(key=k, value=str(v))
+                                               for k, v in rep.values.items()])
+                      for suffix, rep in (('input', rin), ('estimate', rest), ('load', rload))]
         self._diag_pub.publish(msg)
         for rep in (rest, rload):
             if rep.level == ERROR:
@@ -461,12 +445,7 @@ class PwlIdentifierNode(Node):
                                warnings=self._graph_warnings())
         rest.values['windows_queued'] = str(queued)
         rest.values['windows_untrusted'] = str(self._untrusted)
-        if self._latency:
-            lat = sorted(self._latency)
-            rest.values['node_latency_ms_p50'] = f'{lat[len(lat) // 2] * 1e3:.3f}'
-            rest.values['node_latency_ms_p99'] = \
-                f'{lat[min(len(lat) - 1, int(0.99 * len(lat)))] * 1e3:.3f}'
-            rest.values['node_latency_ms_max'] = f'{lat[-1] * 1e3:.3f}'
+        rest.values.update(self._load.latency_values())
         return rest
 
     def _load_report(self, problems, skipped_since: int):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections import deque
 
 from .diagnostics import Report, load_report
 
@@ -30,6 +31,7 @@ class LoadMonitor:
         self._seq: dict = {}              # topic -> last publication sequence number
         self._seq_gaps: dict = {}         # topic -> messages missing since the last report
         self._gap_wait_ns = 0             # longest reader-queue wait of a message after a gap
+        self._latency: deque = deque(maxlen=1000)    # callback -> estimate published, s
 
     def sequence(self, topic: str, seq, received_ns, now_ns: int) -> None:
         """A message's publication sequence number (None: unknown) and reception time (wall
@@ -62,6 +64,19 @@ class LoadMonitor:
         """An estimate of a window whose newest sample is stamped ``t_end_ns`` went out."""
         with self._lock:
             self._lags.append((now_ns - t_end_ns) * 1e-9)
+
+    def latency(self, seconds: float) -> None:
+        """From the receipt of the message completing a window to its estimate published."""
+        self._latency.append(seconds)
+
+    def latency_values(self) -> dict:
+        """``node_latency_ms_p50/p99/max`` over the last 1000 estimates ({} before one)."""
+        if not self._latency:
+            return {}
+        lat = sorted(self._latency)
+        return {'node_latency_ms_p50': f'{lat[len(lat) // 2] * 1e3:.3f}',
+                'node_latency_ms_p99': f'{lat[min(len(lat) - 1, int(0.99 * len(lat)))] * 1e3:.3f}',
+                'node_latency_ms_max': f'{lat[-1] * 1e3:.3f}'}
 
     def _losses(self, problems, skipped_since: int, several: set) -> dict:
         losses = {}

@@ -5,6 +5,8 @@
 - :func:`declare_description`: declare the system description's parameters
   (:data:`~pwl_identifier.contract.DESCRIPTION_PARAMETERS`) through a node's own ``declare``
   and return them flat, for :meth:`~pwl_identifier.system.SystemDescription.from_parameters`;
+- :func:`declare`: declare one parameter on a node, rclpy's refusals turned into one error
+  that names the parameter and says what it must be;
 - :func:`range_reason`: why a value is outside a descriptor's range, in words.
 """
 from __future__ import annotations
@@ -13,11 +15,13 @@ from typing import Callable
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType)
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
 from rclpy.parameter import Parameter
 
 from .contract import DescriptionParameter, Setting, description_parameters
 
-__all__ = ['descriptor', 'declare_description', 'range_reason']
+__all__ = ['descriptor', 'declare', 'declare_description', 'range_reason']
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
@@ -52,6 +56,30 @@ def range_reason(d: ParameterDescriptor, got) -> str | None:
         r = d.floating_point_range[0]
         return f'must be in [{r.from_value:g}, {r.to_value:g}], got {got!r}'
     return None
+
+
+_WANT = {Parameter.Type.DOUBLE: 'a double (write 4.0, not 4)',
+         Parameter.Type.INTEGER: 'an integer', Parameter.Type.BOOL: 'true or false',
+         Parameter.Type.STRING: 'a string', Parameter.Type.STRING_ARRAY: 'a list of names',
+         Parameter.Type.DOUBLE_ARRAY: 'a list of doubles'}
+
+
+def declare(node, name: str, default, d: ParameterDescriptor, error: type = ValueError):
+    """``node.declare_parameter(name, default, d)``'s value (None: not given and no default);
+    a wrong type or a value outside the range raises ``error`` naming the parameter."""
+    try:
+        return node.declare_parameter(name, default, d).value
+    except InvalidParameterTypeException as exc:
+        kind = default if isinstance(default, Parameter.Type) \
+            else Parameter.Type.from_parameter_value(default)
+        raise error(f"invalid parameter '{name}': must be {_WANT.get(kind, kind.name)} "
+                    f'({exc})') from None
+    except InvalidParameterValueException as exc:
+        given = getattr(node, '_parameter_overrides', {}).get(name)
+        got = given.value if given is not None else default
+        raise error(f"invalid parameter '{name}': {range_reason(d, got) or exc}") from None
+    except (ParameterException, TypeError, ValueError) as exc:
+        raise error(f"invalid parameter '{name}': {exc}") from None
 
 
 def declare_description(declare: Callable, error: type = ValueError) -> dict:

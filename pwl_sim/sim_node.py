@@ -39,8 +39,6 @@ from collections import deque
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -51,7 +49,7 @@ from trajectory_msgs.msg import JointTrajectory
 from pwl_identifier.flow import PROGRESS_TOPIC, FlowControl
 from pwl_identifier.node_help import (DESCRIPTION_PARAMETERS, REQUIRED, Text, parameters_help,
                                       wants_help)
-from pwl_identifier.ros_parameters import declare_description, descriptor
+from pwl_identifier.ros_parameters import declare, declare_description, descriptor
 from pwl_identifier.system import DescriptionError, SystemDescription
 from pwl_identifier.threads import limit_blas_threads
 
@@ -156,31 +154,10 @@ class SimNode(Node):
             + (f', waiting for {self._need} subscriber(s)' if self._need else ''))
 
     # ------------------------------------------------------------------ parameters
-    def _declare(self, name, value, descriptor):
-        try:
-            p = self.declare_parameter(name, value, descriptor)
-        except InvalidParameterTypeException as exc:
-            want = {Parameter.Type.DOUBLE: 'a double (write 4.0, not 4)',
-                    Parameter.Type.INTEGER: 'an integer', Parameter.Type.BOOL: 'true or false',
-                    Parameter.Type.STRING: 'a string',
-                    Parameter.Type.STRING_ARRAY: 'a list of names',
-                    Parameter.Type.DOUBLE_ARRAY: 'a list of doubles'}
-            kind = value if isinstance(value, Parameter.Type) \
-                else Parameter.Type.from_parameter_value(value)
-            raise ConfigError(f"parameter '{name}' must be {want.get(kind, kind.name)}: "
-                              f'{exc}') from None
-        except InvalidParameterValueException:
-            rng = list(descriptor.floating_point_range) + list(descriptor.integer_range)
-            given = self._parameter_overrides.get(name)
-            got = given.value if given is not None else value
-            if rng:
-                raise ConfigError(f"parameter '{name}' must be in [{rng[0].from_value:g}, "
-                                  f'{rng[0].to_value:g}], got {got!r}') from None
-            raise ConfigError(f"parameter '{name}': invalid value {got!r}") from None
-        except (ParameterException, TypeError, ValueError) as exc:
-            raise ConfigError(f"parameter '{name}': {exc}") from None
+    def _declare(self, name, value, d):
+        v = declare(self, name, value, d, ConfigError)
         self._declared.append(name)
-        return p.value
+        return v
 
     def _read_parameters(self):
         overrides = dict(getattr(self, '_parameter_overrides', {}) or {})
