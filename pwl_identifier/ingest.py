@@ -143,6 +143,69 @@ def _period_of_steps(d: np.ndarray) -> tuple[int, float]:
     return int(round(period)), float(r.max())
 
 
+def _count_steps(ch: ChannelState, t, d, dmin: int, dmax: int, last: int, p: int) -> list:
+    """Add the steps of a block (and the one from the previous block, ``last``) to the rate
+    counters of ``ch``: ``[steps, short, agreeing, odd steps (list of arrays)]``."""
+    lo, hi = 0.7 * p, 1.3 * p
+    d0 = int(t[0]) - last if last != NO_TIME else 0
+    head_ok = last == NO_TIME or lo <= d0 <= hi
+    cnt = ch.rate_d
+    if not cnt:
+        cnt.extend([0, 0, 0, []])
+    if head_ok and (not d.size or (dmin >= lo and dmax <= hi)):
+        n = d.size + (last != NO_TIME)
+        cnt[0] += n
+        cnt[2] += n
+        return cnt
+    dd = d if last == NO_TIME else np.concatenate([[d0], d])
+    dd = dd[(dd > 0) & (dd < 100 * p)]
+    agree = (dd >= lo) & (dd <= hi)
+    cnt[0] += int(dd.size)
+    cnt[1] += int((dd < lo).sum())
+    cnt[2] += int(agree.sum())
+    odd = dd[~agree]
+    if odd.size:
+        cnt[3].append(odd[-64:])
+        if len(cnt[3]) > 8:
+            del cnt[3][0]
+    return cnt
+
+
+def _other_rate(cnt: list, p: int) -> int | None:
+    """The spacing, ns, that the counted steps show instead of the period ``p`` (a faster or a
+    slower rate), or None when they agree with it."""
+    steps, n_short, n_agree, odd = cnt
+    odd = np.concatenate(odd) if odd else np.empty(0, np.int64)
+    if n_short > 0.2 * steps and odd.size:
+        return int(np.median(odd[odd < 0.7 * p]))        # a faster rate
+    if n_short + n_agree < 0.2 * steps and odd.size:
+        return int(np.percentile(odd, 20))               # a slower rate
+    return None
+
+
+def _column_map(ch: ChannelState, names: tuple) -> tuple:
+    """``(columns of the description's joints in names, problem kind, message)``: columns
+    None when the message is to be rejected (joint names listed twice, or missing)."""
+    index: dict = {}
+    dup: dict = {}                      # O(n): one pass, no names.count per name
+    for i, n in enumerate(names):
+        if index.setdefault(n, i) != i:
+            dup[n] = None
+    missing = [c for c in ch.columns if c not in index]
+    unknown = [n for n in index if n not in ch.column_set]
+    if dup:
+        return (None, 'bad_message', f'{ch.name}: joint name(s) {short_list(sorted(dup))} '
+                                     f'listed twice')
+    if missing:
+        return (None, 'missing_names', f'{ch.name}: message lacks joint(s) {missing} of the '
+                                       f'description (got {short_list(names)})')
+    cols = np.array([index[c] for c in ch.columns], dtype=np.intp)
+    what = 'joint name(s) not forced in the description' if ch.name == 'force' \
+        else 'unknown joint name(s)'
+    msg = f'{ch.name}: ignored {what} {short_list(unknown)}' if unknown else None
+    return (cols, 'unknown_names' if unknown else None, msg)
+
+
 class ChannelIntake:
     """Base class of :class:`~pwl_identifier.align.SampleAligner`: the intake of one topic's
     samples (see the module docstring). Uses the aligner's state: ``_ch``, ``_period``,
@@ -153,25 +216,7 @@ class ChannelIntake:
     def _columns(self, ch: ChannelState, names: tuple, k: int = 0) -> np.ndarray | None:
         hit = ch.names_cache.get(names)
         if hit is None:
-            index: dict = {}
-            dup: dict = {}                      # O(n): one pass, no names.count per name
-            for i, n in enumerate(names):
-                if index.setdefault(n, i) != i:
-                    dup[n] = None
-            missing = [c for c in ch.columns if c not in index]
-            unknown = [n for n in index if n not in ch.column_set]
-            if dup:
-                hit = (None, 'bad_message', f'{ch.name}: joint name(s) '
-                                            f'{short_list(sorted(dup))} listed twice')
-            elif missing:
-                hit = (None, 'missing_names', f'{ch.name}: message lacks joint(s) {missing} of '
-                                              f'the description (got {short_list(names)})')
-            else:
-                cols = np.array([index[c] for c in ch.columns], dtype=np.intp)
-                what = 'joint name(s) not forced in the description' if ch.name == 'force' \
-                    else 'unknown joint name(s)'
-                msg = f'{ch.name}: ignored {what} {short_list(unknown)}' if unknown else None
-                hit = (cols, 'unknown_names' if unknown else None, msg)
+            hit = _column_map(ch, names)
             if len(ch.names_cache) > 64:
                 ch.names_cache.clear()
             ch.names_cache[names] = hit
@@ -231,42 +276,14 @@ class ChannelIntake:
         last, ch.raw_last = ch.raw_last, int(t[-1])
         if not p:
             return
-        lo, hi = 0.7 * p, 1.3 * p
-        d0 = int(t[0]) - last if last != NO_TIME else 0
-        head_ok = last == NO_TIME or lo <= d0 <= hi
-        cnt = ch.rate_d                       # [steps, short, agreeing, odd steps (list)]
-        if not cnt:
-            cnt.extend([0, 0, 0, []])
-        if head_ok and (not d.size or (dmin >= lo and dmax <= hi)):
-            n = d.size + (last != NO_TIME)
-            cnt[0] += n
-            cnt[2] += n
-        else:
-            dd = d if last == NO_TIME else np.concatenate([[d0], d])
-            dd = dd[(dd > 0) & (dd < 100 * p)]
-            short = dd < lo
-            agree = (dd >= lo) & (dd <= hi)
-            cnt[0] += int(dd.size)
-            cnt[1] += int(short.sum())
-            cnt[2] += int(agree.sum())
-            odd = dd[~agree]
-            if odd.size:
-                cnt[3].append(odd[-64:])
-                if len(cnt[3]) > 8:
-                    del cnt[3][0]
+        cnt = _count_steps(ch, t, d, dmin, dmax, last, p)
         if cnt[0] < 16:
             return
-        steps, n_short, n_agree, odd = cnt
         ch.rate_d = []
-        odd = np.concatenate(odd) if odd else np.empty(0, np.int64)
-        if n_short > 0.2 * steps and odd.size:
-            med = int(np.median(odd[odd < lo]))           # a faster rate
-        elif n_short + n_agree < 0.2 * steps and odd.size:
-            med = int(np.percentile(odd, 20))              # a slower rate
-        else:
-            ch.rate_med = p
+        med = _other_rate(cnt, p)
+        ch.rate_med = p if med is None else med
+        if med is None:
             return
-        ch.rate_med = med
         if self._given_period:
             self._problem('rate', f'{ch.name}: samples {med * 1e-9:.6g} s apart contradict '
                                   f'sample_rate_hz {1e9 / self._given_period:.6g} (period '
@@ -279,8 +296,11 @@ class ChannelIntake:
                                   f'period is {self._period * 1e-9:.6g} s (other topics: '
                                   f'{", ".join(f"{m * 1e-9:.3g} s" for m in meds)})')
             return
-        # every channel agrees on another rate (a restart at another rate): re-estimate
-        new = int(np.median(meds))
+        self._rate_changed(int(np.median(meds)))
+
+    def _rate_changed(self, new: int):
+        """Every channel agrees on another rate (a restart at another rate): re-estimated, and
+        everything pending dropped."""
         old = self._period
         self._period = new
         self.stats.rate_changes += 1
@@ -358,34 +378,56 @@ class ChannelIntake:
     def _ingest_checked(self, ch: ChannelState, t, vals, bad_field, dmin=None):
         """Samples of one non-decreasing part; ``dmin``: their smallest step, if known."""
         tol = self.tolerance_ns
-        st = self.stats
-        if ch.gen < self._gen:
-            # this channel is still on the run before the last reset, unless it has caught up
-            if ch.last_t != NO_TIME and t[0] < ch.last_t - tol and \
-                    (ch.hist.size == 0 or t[0] < ch.hist[0] - tol):
-                ch.clear()                      # its own backward jump: it joins the new run
-                ch.gen = self._gen
-            elif ch.last_t == NO_TIME or t[0] <= self._lead_max + self._jump // 2:
-                ch.clear()                      # its times fit the new run (a glitch elsewhere)
-                ch.gen = self._gen
-            else:
-                n = int(t.shape[0])
-                st.stale_generation += n
-                self._problem('stale_generation', f'{ch.name}: {n} sample(s) of the run before '
-                                                  f'the last reset dropped', n)
-                return
-        elif ch.last_t != NO_TIME and t[0] < ch.last_t - tol and \
-                (ch.hist.size == 0 or t[0] < ch.hist[0] - tol):
-            # time went backwards beyond anything remembered: a new run (bag looping)
-            self._new_run(ch, int(t[0]))
+        if not self._join_run(ch, t, tol):
+            return
         if dmin is None and t.shape[0] > 1:
             dmin = int(np.diff(t).min())
         if (ch.last_t == NO_TIME or t[0] > ch.last_t + tol) and (dmin is None or dmin > tol):
             ch.behind_n = 0
             self._accept(ch, t, vals, bad_field)      # the usual case: all new, in order
             return
+        keep, old = self._new_rows(ch, t, tol)
+        if ch.last_t != NO_TIME and not (keep & ~old).any() and self._resync(ch, t, tol):
+            self._ingest_checked(ch, t, vals, bad_field)
+            return
+        keep = self._drop_old_rows(ch, keep, old)
+        if keep.any():
+            ch.behind_n = 0
+            self._accept(ch, t[keep], vals[keep], bad_field[keep])
+
+    @staticmethod
+    def _went_back(ch: ChannelState, t0, tol: int) -> bool:
+        """Whether ``t0`` is older than the newest sample of ``ch`` and than anything it
+        remembers (time went backwards, not a sample out of order)."""
+        return ch.last_t != NO_TIME and t0 < ch.last_t - tol and \
+            (ch.hist.size == 0 or t0 < ch.hist[0] - tol)
+
+    def _join_run(self, ch: ChannelState, t, tol: int) -> bool:
+        """Put ``ch`` on the current run (a new one when its time went backwards); False when
+        its samples belong to the run before the last reset (dropped and counted)."""
+        if ch.gen < self._gen:
+            # this channel is still on the run before the last reset, unless it has caught up:
+            # its own backward jump, or times that fit the new run (a glitch elsewhere)
+            if self._went_back(ch, t[0], tol) or ch.last_t == NO_TIME or \
+                    t[0] <= self._lead_max + self._jump // 2:
+                ch.clear()
+                ch.gen = self._gen
+                return True
+            n = int(t.shape[0])
+            self.stats.stale_generation += n
+            self._problem('stale_generation', f'{ch.name}: {n} sample(s) of the run before '
+                                              f'the last reset dropped', n)
+            return False
+        if self._went_back(ch, t[0], tol):
+            # time went backwards beyond anything remembered: a new run (bag looping)
+            self._new_run(ch, int(t[0]))
+        return True
+
+    @staticmethod
+    def _new_rows(ch: ChannelState, t, tol: int):
+        """``(keep, old)``: the rows repeating no earlier sample time (of this part, or
+        remembered), and those of them older than the newest of ``ch`` (out of order)."""
         keep = np.ones(t.shape[0], bool)
-        # duplicates: of the previous row of this part, or of a remembered time
         if t.shape[0] > 1:
             keep[1:] &= ~(np.abs(np.diff(t)) <= tol)
         if ch.hist.size:
@@ -393,39 +435,38 @@ class ChannelIntake:
             lo = np.abs(t - ch.hist[np.maximum(j - 1, 0)])
             hi = np.abs(ch.hist[np.minimum(j, ch.hist.size - 1)] - t)
             keep &= ~(np.minimum(lo, hi) <= tol)
-        # out of order (older than the newest of this channel, inside the remembered history)
         old = keep & (t < ch.last_t - tol) if ch.last_t != NO_TIME else np.zeros_like(keep)
-        n_old = int(old.sum())
-        if ch.last_t != NO_TIME and not (keep & ~old).any():
-            # nothing new: in-order samples that keep coming older than (or repeating) the
-            # newest mean the newest was a stray (e.g. a block stamped in the future) or the
-            # topic started again (a bag replayed): resynchronise on them rather than drop
-            # this topic for good (N2)
-            distinct = 1 + int((np.diff(t) > tol).sum())
-            go_on = ch.behind_n and t[0] > ch.behind_last + tol
-            ch.behind_n = ch.behind_n + distinct if go_on else distinct
-            ch.behind_last = int(t[-1])
-            if ch.behind_n >= self.resync:
-                st.resyncs += 1
-                self._problem('resync', f'{ch.name}: {ch.behind_n} samples in a row up to '
-                                        f'{(ch.last_t - int(t[0])) * 1e-9:.6g} s older than '
-                                        f'its newest: resynchronised on them')
-                self._new_run(ch, int(t[0]))
-                self._ingest_checked(ch, t, vals, bad_field)
-                return
-        n_dup = int((~keep).sum())
+        return keep, old
+
+    def _resync(self, ch: ChannelState, t, tol: int) -> bool:
+        """Nothing new: in-order samples that keep coming older than (or repeating) the newest
+        mean the newest was a stray (e.g. a block stamped in the future) or the topic started
+        again (a bag replayed). After ``resync`` of them in a row, resynchronise on them (a new
+        run; True) rather than drop this topic for good (N2)."""
+        distinct = 1 + int((np.diff(t) > tol).sum())
+        go_on = ch.behind_n and t[0] > ch.behind_last + tol
+        ch.behind_n = ch.behind_n + distinct if go_on else distinct
+        ch.behind_last = int(t[-1])
+        if ch.behind_n < self.resync:
+            return False
+        self.stats.resyncs += 1
+        self._problem('resync', f'{ch.name}: {ch.behind_n} samples in a row up to '
+                                f'{(ch.last_t - int(t[0])) * 1e-9:.6g} s older than '
+                                f'its newest: resynchronised on them')
+        self._new_run(ch, int(t[0]))
+        return True
+
+    def _drop_old_rows(self, ch: ChannelState, keep, old):
+        """Count and report the duplicated and the out-of-order rows; the rows to keep."""
+        n_dup, n_old = int((~keep).sum()), int(old.sum())
         if n_dup:
-            st.duplicates += n_dup
+            self.stats.duplicates += n_dup
             self._problem('duplicates', f'{ch.name}: {n_dup} duplicated sample(s) dropped', n_dup)
         if n_old:
-            st.out_of_order += n_old
-            keep &= ~old
+            self.stats.out_of_order += n_old
             self._problem('out_of_order', f'{ch.name}: {n_old} sample(s) older than the '
                                           f'newest dropped', n_old)
-        if not keep.any():
-            return
-        ch.behind_n = 0
-        self._accept(ch, t[keep], vals[keep], bad_field[keep])
+        return keep & ~old
 
     def _accept(self, ch: ChannelState, t, vals, bad_field):
         """Remember new in-order sample times; queue the rows with finite values."""
