@@ -257,18 +257,11 @@ class SampleAligner(ChannelIntake):
         if cols is None:
             return self._empty()
         vals = np.asarray(values, dtype=float)
-        if vals.ndim != 2 or vals.shape[0] != k:
+        why = _shape_problem(vals, k, len(names))
+        if why is not None:
             self.stats.bad_messages += 1
             self.stats.rejected += k
-            self._problem('bad_message', f'{channel}: values of shape {vals.shape} for {k} '
-                                         f'sample time(s)', k)
-            return self._empty()
-        if vals.shape[1] != len(names):
-            # the decoder marks wrong-length points with NaN; a foreign caller may not
-            self.stats.bad_messages += 1
-            self.stats.rejected += k
-            self._problem('bad_message', f'{channel}: {vals.shape[1]} value columns for '
-                                         f'{len(names)} joint names', k)
+            self._problem('bad_message', f'{channel}: {why}', k)
             return self._empty()
         vals = vals[:, cols]
         bad_field = np.zeros(k, bool) if missing_field is None else \
@@ -472,3 +465,13 @@ def _nearest(t: np.ndarray, ta: np.ndarray, tol: int):
     dl = np.abs(ta - t[jl])
     dh = np.abs(t[jh] - ta)
     return np.where(dh < dl, jh, jl), np.minimum(dl, dh) <= tol
+
+
+def _shape_problem(vals: np.ndarray, k: int, n_names: int) -> str | None:
+    """Why ``vals`` does not fit ``k`` sample times and ``n_names`` joint names (None: fits)."""
+    if vals.ndim != 2 or vals.shape[0] != k:
+        return f'values of shape {vals.shape} for {k} sample time(s)'
+    if vals.shape[1] != n_names:
+        # the decoder marks wrong-length points with NaN; a foreign caller may not
+        return f'{vals.shape[1]} value columns for {n_names} joint names'
+    return None

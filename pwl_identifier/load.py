@@ -79,6 +79,18 @@ class LoadMonitor:
                 'node_latency_ms_max': f'{lat[-1] * 1e3:.3f}'}
 
     def _losses(self, problems, skipped_since: int, several: set) -> dict:
+        """Losses for want of speed since the last report, by cause."""
+        losses = self._lost_messages(several)
+        p = next((p for p in problems if p[0] == 'overflow'), None)
+        if p is not None:
+            losses['late_topic'] = (p[2], p[3], p[1]) if len(p) > 3 else (1, 0, p[1])
+        if skipped_since > 0:
+            losses['skipped_windows'] = (skipped_since, 0, '')
+        return losses
+
+    def _lost_messages(self, several: set) -> dict:
+        """Messages lost before the callback: the rmw event, and publication sequence gaps
+        (not on a topic with several writers: their numbers interleave)."""
         losses = {}
         lost = {c: n - self._lost_reported.get(c, 0) for c, n in self._lost.items()}
         self._lost_reported.update(self._lost)
@@ -87,18 +99,12 @@ class LoadMonitor:
                 f'{c}: {n} message(s)' for c, n in lost.items() if n))
         gaps, self._seq_gaps = self._seq_gaps, {}
         wait, self._gap_wait_ns = self._gap_wait_ns, 0
-        # sequence numbers are per writer: with several publishers on a topic they interleave
         gaps = {c: n for c, n in gaps.items() if n and c not in several}
         if gaps:
             losses['lost_messages'] = (sum(gaps.values()), 0, ', '.join(
                 f'{c}: {n} message(s)' for c, n in gaps.items()) + (
                 f'; a message after a gap had waited up to {wait * 1e-6:.0f} ms in the reader '
                 f'queue' if wait > 0 else ''))
-        p = next((p for p in problems if p[0] == 'overflow'), None)
-        if p is not None:
-            losses['late_topic'] = (p[2], p[3], p[1]) if len(p) > 3 else (1, 0, p[1])
-        if skipped_since > 0:
-            losses['skipped_windows'] = (skipped_since, 0, '')
         return losses
 
     def report(self, now_ns: int, pending_ends, problems, skipped_since: int, *,

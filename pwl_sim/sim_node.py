@@ -189,30 +189,7 @@ class SimNode(Node):
         flat.update(values)
 
         for dof in desc.forced:
-            prefix = f'excitation.{dof}.'
-            kind = self._declare(prefix + 'type', Parameter.Type.STRING, ParameterDescriptor(
-                description=f"excitation of {dof}: one of {sorted(KINDS)}"))
-            if kind is None:
-                raise ConfigError(f"parameter '{prefix}type' is missing (every forced DOF needs "
-                                  'an excitation; use type: none for no force)')
-            flat[prefix + 'type'] = kind
-            if kind not in KINDS:
-                raise ConfigError(f"'{prefix}type' must be one of {sorted(KINDS)}, got {kind!r}")
-            required, optional = KINDS[kind]
-            for key in required + optional:
-                if key in _LIST_KEYS:
-                    v = self._declare(prefix + key, Parameter.Type.DOUBLE_ARRAY,
-                                      ParameterDescriptor(description=f'{key} of the {kind} '
-                                                          f'excitation of {dof}'))
-                    if v is not None:
-                        v = list(v)
-                else:
-                    unit = {'phase': 'rad', 'sweep_time': 's'}.get(
-                        key, 'N' if key == 'amplitude' else 'Hz')
-                    v = self._declare(prefix + key, Parameter.Type.DOUBLE, _float_desc(
-                        f'{key} of the {kind} excitation of {dof}, {unit}', -1e12, 1e12))
-                if v is not None:
-                    flat[prefix + key] = v
+            self._declare_excitation(flat, dof)
         for dof in desc.dofs:
             for q, unit in (('x', 'm'), ('v', 'm/s')):
                 name = f'initial.{dof}.{q}'
@@ -226,6 +203,33 @@ class SimNode(Node):
                 raise ConfigError(f"parameter '{name}' is not used by {NODE_NAME} (check the "
                                   'excitation kind and DOF names)')
         return flat, desc, settings
+
+    def _declare_excitation(self, flat: dict, dof: str) -> None:
+        """Declare the excitation of forced DOF ``dof`` (its kind, then that kind's keys)."""
+        prefix = f'excitation.{dof}.'
+        kind = self._declare(prefix + 'type', Parameter.Type.STRING, ParameterDescriptor(
+            description=f"excitation of {dof}: one of {sorted(KINDS)}"))
+        if kind is None:
+            raise ConfigError(f"parameter '{prefix}type' is missing (every forced DOF needs "
+                              'an excitation; use type: none for no force)')
+        flat[prefix + 'type'] = kind
+        if kind not in KINDS:
+            raise ConfigError(f"'{prefix}type' must be one of {sorted(KINDS)}, got {kind!r}")
+        required, optional = KINDS[kind]
+        for key in required + optional:
+            if key in _LIST_KEYS:
+                v = self._declare(prefix + key, Parameter.Type.DOUBLE_ARRAY,
+                                  ParameterDescriptor(description=f'{key} of the {kind} '
+                                                      f'excitation of {dof}'))
+                if v is not None:
+                    v = list(v)
+            else:
+                unit = {'phase': 'rad', 'sweep_time': 's'}.get(
+                    key, 'N' if key == 'amplitude' else 'Hz')
+                v = self._declare(prefix + key, Parameter.Type.DOUBLE, _float_desc(
+                    f'{key} of the {kind} excitation of {dof}, {unit}', -1e12, 1e12))
+            if v is not None:
+                flat[prefix + key] = v
 
     def _truth_value(self, flat, name, description, hi):
         v = self._declare(name, Parameter.Type.DOUBLE, _float_desc(description, 0.0, hi))

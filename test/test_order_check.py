@@ -122,3 +122,23 @@ def test_node_never_edits_a_published_estimate(window, monkeypatch):
     assert est.ok and at_publication is None
     assert est.result.order_sensitivity is None, 'a published estimate was changed'
     assert last is not est and last.result.order_sensitivity
+
+
+def test_load_monitor_counts_what_was_lost_for_want_of_speed():
+    from pwl_identifier.diagnostics import ERROR, OK
+    from pwl_identifier.load import LoadMonitor
+    mon = LoadMonitor()
+    for seq in (1, 2, 5):                           # 3 and 4 never reached the callback
+        mon.sequence('force', seq, received_ns=90, now_ns=100)
+    for seq in (1, 7):                              # two writers: their numbers interleave
+        mon.sequence('velocity', seq, received_ns=None, now_ns=100)
+    mon.arrived(now_ns=1_000, newest_stamp_ns=900)
+    mon.published(now_ns=2_000_000_000, t_end_ns=1_000_000_000)
+    mon.latency(0.004)
+    rep = mon.report(2_000_000_000, [], [], 0, several_publishers={'velocity'}, max_lag_s=5.0,
+                     latest_only=False)
+    assert rep.level == ERROR and 'force: 2 message(s)' in rep.message
+    assert 'velocity' not in rep.message
+    assert mon.latency_values()['node_latency_ms_max'] == '4.000'
+    rep = mon.report(2_000_000_000, [], [], 0, max_lag_s=5.0, latest_only=False)
+    assert rep.level == OK                          # reported once, then forgotten
