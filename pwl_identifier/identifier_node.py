@@ -40,10 +40,8 @@ import threading
 import time
 from functools import partial
 
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSPolicyKind, QoSProfile,
                        ReliabilityPolicy)
@@ -58,10 +56,11 @@ from . import cdr
 from .align import SampleAligner
 from .contract import SETTING, SETTINGS, SettingsError, validate_settings
 from .diagnostics import ERROR, estimate_report, input_report
+from .errors import StartupError
 from .flow import PROGRESS_PERIOD_S, PROGRESS_TOPIC, ProgressReport
 from .load import LoadMonitor
-from .node_help import (DESCRIPTION_PARAMETERS, Text, parameters_help, settings_help,
-                        wants_help)
+from .node_help import DESCRIPTION_PARAMETERS, Text, parameters_help, settings_help
+from .node_runner import run_node
 from .problems import ProblemLog
 from .ros_parameters import declare, declare_description, descriptor
 from .system import DescriptionError, SystemDescription
@@ -74,10 +73,6 @@ __all__ = ['PwlIdentifierNode', 'StartupError', 'main', 'NODE_NAME']
 NODE_NAME = 'pwl_identifier_node'
 _REBUILD_WINDOW = {s.name for s in SETTINGS if 'window' in s.restarts}
 _REBUILD_ALIGNER = {s.name for s in SETTINGS if 'aligner' in s.restarts}
-
-
-class StartupError(Exception):
-    """An invalid parameter at start; the message names it."""
 
 
 class PwlIdentifierNode(Node):
@@ -482,31 +477,9 @@ def help_text() -> str:
         'parameters file (--ros-args --params-file config/sdof_paper.yaml).', parameters())
 
 
-def main(args=None):
-    """Console script ``pwl_identifier_node``."""
-    if wants_help(sys.argv[1:] if args is None else args):
-        print(help_text(), end='')
-        return 0
-    try:
-        rclpy.init(args=args)
-    except Exception as exc:  # noqa: BLE001 - e.g. a malformed --ros-args rule
-        print(f'{NODE_NAME}: cannot start: {exc}', file=sys.stderr)
-        return 2
-    node = None
-    code = 0
-    try:
-        node = PwlIdentifierNode()
-        rclpy.spin(node)
-    except StartupError as exc:
-        print(f'{NODE_NAME}: {exc}', file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+def main(args=None) -> int:
+    """Console script ``pwl_identifier_node``; returns the exit status (2: invalid parameter)."""
+    return run_node(NODE_NAME, PwlIdentifierNode, args, help_text=help_text)
 
 
 if __name__ == '__main__':
