@@ -23,8 +23,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .contract import (POINT_FIELDS, SAMPLE_TOPICS, TOPIC_FIELD, SettingsError, check_setting,
-                       topics_for)
+from .contract import (DEFAULTS, POINT_FIELDS, SAMPLE_TOPICS, TOPIC_FIELD, SettingsError,
+                       check_setting, topics_for)
 from .ingest import NO_TIME, AlignerStats, ChannelIntake, ChannelState
 from .problems import Problem, ProblemLog
 from .system import SystemDescription
@@ -131,7 +131,8 @@ class SampleAligner(ChannelIntake):
     """
 
     def __init__(self, desc: SystemDescription, sample_period_ns: int | None = None,
-                 tolerance: float = 0.25, history: int = 2048, max_pending: int = 20000,
+                 tolerance: float = DEFAULTS['align_tolerance'], history: int = 2048,
+                 max_pending: int = DEFAULTS['max_pending'],
                  max_jump: float = 1000.0, confirm: int = 16, resync: int = 32):
         check_setting('align_tolerance', tolerance)
         if sample_period_ns is not None and (sample_period_ns < 0):

@@ -218,11 +218,12 @@ class _Children:
 
 def _case_facts(case):
     """True values and the number of windows a run of the case's parameters file gives."""
+    from .contract import DEFAULTS
     from .system import load_description, load_parameters_file
     path = config_dir() / CASES[case][0]
     flat = load_parameters_file(path, 'pwl_identifier_node')
     n = int(round(float(flat.get('duration', 0)) * float(flat.get('rate_hz', 0))))
-    window, hop = int(flat.get('window', 1000)), int(flat.get('hop', 500))
+    window, hop = (int(flat.get(k, DEFAULTS[k])) for k in ('window', 'hop'))
     windows = 0 if n < window else 1 + (n - window) // hop
     return dict(load_description(path).truth), windows
 

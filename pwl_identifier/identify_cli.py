@@ -46,7 +46,7 @@ import numpy as np
 
 from .align import SampleAligner
 from .bag import BagError, read_samples
-from .contract import (TOOL_DEFAULTS, SettingsError, add_options, topics_for,
+from .contract import (DEFAULTS, TOOL_DEFAULTS, SettingsError, add_options, topics_for,
                        validate_settings)
 from .errors import ArgumentParser, run_cli
 from .system import DescriptionError, SystemDescription, load_parameters_file
@@ -109,15 +109,15 @@ def _check_names(samples, desc: SystemDescription, channels) -> None:
                            f"match the description: missing {', '.join(missing)}")
 
 
-def align(samples, desc: SystemDescription, channels, period_ns=None, tolerance=0.25,
-          block: int = 20000):
+def align(samples, desc: SystemDescription, channels, period_ns=None,
+          tolerance=DEFAULTS['align_tolerance'], block: int = 20000):
     """Feed whole-bag arrays through the node's :class:`SampleAligner`, in time order.
 
     Returns a list of :class:`AlignedSamples` (runs split where time went backwards) and the
     aligner (its ``stats``).
     """
     al = SampleAligner(desc, sample_period_ns=period_ns, tolerance=tolerance,
-                       max_pending=max(20000, 4 * block))
+                       max_pending=max(DEFAULTS['max_pending'], 4 * block))
     anchor = samples[channels[0]].times_ns
     pos = {c: 0 for c in channels}
     out = []

@@ -24,7 +24,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from .contract import DEFAULT_ESTIMATOR, DEFAULT_MAX_MSE_RATIO, validate_settings
+from .contract import DEFAULT_ESTIMATOR, DEFAULT_MAX_MSE_RATIO, DEFAULTS, validate_settings
 from .data import SampleData
 from .dpe import identify as _identify, order_sensitivity
 from .filtering import lowpass
@@ -172,12 +172,14 @@ class WindowedIdentifier:
     #: Identified windows the data-quality gate compares a window's MSE with.
     MSE_HISTORY = 8
 
-    def __init__(self, desc: SystemDescription, window: int = 1000, hop: int | None = None,
-                 order: int = 9, scheme: str = 'joint', polish: bool | None = None,
-                 lowpass_hz: float = 0.0, sample_rate_hz: float = 0.0,
+    def __init__(self, desc: SystemDescription, window: int = DEFAULTS['window'],
+                 hop: int | None = None, order: int = DEFAULTS['order'],
+                 scheme: str = DEFAULTS['scheme'], polish: bool | None = None,
+                 lowpass_hz: float = DEFAULTS['lowpass_hz'],
+                 sample_rate_hz: float = DEFAULTS['sample_rate_hz'],
                  identify: Callable | None = None, sample_data: Callable | None = None,
                  order_check: bool = False, max_mse_ratio: float = DEFAULT_MAX_MSE_RATIO,
-                 denoise: str = 'auto', estimator: str | None = None,
+                 denoise: str = DEFAULTS['denoise'], estimator: str | None = None,
                  defer_order_check: bool = False):
         if hop is None:
             hop = max(1, int(window) // 2) if isinstance(window, int) else window

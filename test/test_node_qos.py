@@ -156,8 +156,8 @@ def test_node_help_lists_parameters_and_exits_0(module, names):
     for n in names:
         assert f'\n  {n}' in out.stdout, n
     if module == 'pwl_identifier.identifier_node':
-        from pwl_identifier.identifier_node import _SETTINGS
-        for name, (_t, default, text, _r, _ro) in _SETTINGS.items():
-            assert f'\n  {name}  [' in out.stdout
-            assert ' '.join(text.split()[:4]) in ' '.join(out.stdout.split()), name
+        from pwl_identifier.contract import SETTINGS
+        for s in SETTINGS:
+            assert f'\n  {s.name}  [' in out.stdout
+            assert ' '.join(s.description.split()[:4]) in ' '.join(out.stdout.split()), s.name
         assert '  window  [1000]' in out.stdout and "reliability  ['reliable']" in out.stdout

@@ -38,12 +38,14 @@ def test_default_is_one_thread():
 
 
 def test_simulator_setting_and_node_parameter_default_to_one():
-    from pwl_identifier.identifier_node import _SETTINGS
+    from pwl_identifier.contract import SETTING
+    from pwl_identifier.ros_parameters import descriptor
     from pwl_sim.params import settings_from_parameters
     assert settings_from_parameters({}).blas_threads == 1
     assert settings_from_parameters({'blas_threads': 3}).blas_threads == 3
-    ptype, default, _text, rng, read_only = _SETTINGS['blas_threads']
-    assert default == 1 and read_only and rng.from_value == 0
+    d = descriptor(SETTING['blas_threads'])
+    assert SETTING['blas_threads'].default == 1 and d.read_only
+    assert d.integer_range[0].from_value == 0
 
 
 def test_tools_take_the_option(tmp_path):
