@@ -36,11 +36,8 @@ import sys
 import time
 from collections import deque
 
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -50,8 +47,9 @@ from trajectory_msgs.msg import JointTrajectory
 from pwl_identifier.dds_profile import writer_heartbeat_profile
 from pwl_identifier.errors import StartupError
 from pwl_identifier.flow import PROGRESS_TOPIC, FlowControl
-from pwl_identifier.node_runner import run_node
 from pwl_identifier.node_help import DESCRIPTION_PARAMETERS, REQUIRED, Text, parameters_help
+from pwl_identifier.node_runner import run_node
+from pwl_identifier.ros_parameters import declare, declare_description, descriptor
 from pwl_identifier.system import DescriptionError, SystemDescription
 from pwl_identifier.threads import limit_blas_threads
 
@@ -79,12 +77,6 @@ def _float_desc(description, lo=None, hi=None):
         d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi),
                                                      step=0.0)]
     return d
-
-
-def _int_desc(description, lo, hi):
-    return ParameterDescriptor(description=description,
-                               integer_range=[IntegerRange(from_value=int(lo), to_value=int(hi),
-                                                           step=1)])
 
 
 class SimNode(Node):
@@ -158,52 +150,14 @@ class SimNode(Node):
             + (f', waiting for {self._need} subscriber(s)' if self._need else ''))
 
     # ------------------------------------------------------------------ parameters
-    def _declare(self, name, value, descriptor):
-        try:
-            p = self.declare_parameter(name, value, descriptor)
-        except InvalidParameterTypeException as exc:
-            want = {Parameter.Type.DOUBLE: 'a double (write 4.0, not 4)',
-                    Parameter.Type.INTEGER: 'an integer', Parameter.Type.BOOL: 'true or false',
-                    Parameter.Type.STRING: 'a string',
-                    Parameter.Type.STRING_ARRAY: 'a list of names',
-                    Parameter.Type.DOUBLE_ARRAY: 'a list of doubles'}
-            kind = value if isinstance(value, Parameter.Type) \
-                else Parameter.Type.from_parameter_value(value)
-            raise StartupError(f"parameter '{name}' must be {want.get(kind, kind.name)}: "
-                               f'{exc}') from None
-        except InvalidParameterValueException:
-            rng = list(descriptor.floating_point_range) + list(descriptor.integer_range)
-            given = self._parameter_overrides.get(name)
-            got = given.value if given is not None else value
-            if rng:
-                raise StartupError(f"parameter '{name}' must be in [{rng[0].from_value:g}, "
-                                   f'{rng[0].to_value:g}], got {got!r}') from None
-            raise StartupError(f"parameter '{name}': invalid value {got!r}") from None
-        except (ParameterException, TypeError, ValueError) as exc:
-            raise StartupError(f"parameter '{name}': {exc}") from None
+    def _declare(self, name, value, d):
+        v = declare(self, name, value, d, StartupError)
         self._declared.append(name)
-        return p.value
+        return v
 
     def _read_parameters(self):
         overrides = dict(getattr(self, '_parameter_overrides', {}) or {})
-        flat: dict = {}
-        for key in ('dofs', 'links', 'forced'):
-            v = self._declare(key, Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-                description={'dofs': 'degree-of-freedom names', 'links': 'link names',
-                             'forced': 'DOFs where a force acts and is measured'}[key]))
-            if v is None and key != 'forced':
-                raise StartupError(f"parameter '{key}' is missing (give the system description "
-                                   'with --params-file)')
-            flat[key] = list(v) if v is not None else []
-        for link in flat['links']:
-            v = self._declare(f'{link}.between', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-                description=f'the two ends of link {link} (a DOF or ground); '
-                            'delta = x_b - x_a'))
-            if v is None:
-                raise StartupError(f"parameter '{link}.between' is missing")
-            flat[f'{link}.between'] = list(v)
-            flat[f'{link}.spring'] = self._declare(f'{link}.spring', 'pwl', ParameterDescriptor(
-                description=f"spring of link {link}: 'pwl' (Eq. 1) or 'linear'"))
+        flat = declare_description(self._declare, StartupError)
         for dof in flat['dofs']:
             self._truth_value(flat, f'{dof}.m', f'mass of {dof}, kg', 1e12)
         for link in flat['links']:
@@ -222,16 +176,7 @@ class SimNode(Node):
 
         values = {}
         for s in SETTINGS:
-            if s.type is bool:
-                d = ParameterDescriptor(description=s.description)
-                default = s.default
-            elif s.type is int:
-                d = _int_desc(s.description, s.lo, s.hi)
-                default = int(s.default)
-            else:
-                d = _float_desc(s.description, s.lo, s.hi)
-                default = float(s.default)
-            v = self._declare(s.name, default, d)
+            v = self._declare(s.name, s.default, descriptor(s, read_only=False))
             try:
                 values[s.name] = check_setting(s.name, v)
             except SimulationError as exc:
@@ -240,30 +185,7 @@ class SimNode(Node):
         flat.update(values)
 
         for dof in desc.forced:
-            prefix = f'excitation.{dof}.'
-            kind = self._declare(prefix + 'type', Parameter.Type.STRING, ParameterDescriptor(
-                description=f"excitation of {dof}: one of {sorted(KINDS)}"))
-            if kind is None:
-                raise StartupError(f"parameter '{prefix}type' is missing (every forced DOF needs "
-                                   'an excitation; use type: none for no force)')
-            flat[prefix + 'type'] = kind
-            if kind not in KINDS:
-                raise StartupError(f"'{prefix}type' must be one of {sorted(KINDS)}, got {kind!r}")
-            required, optional = KINDS[kind]
-            for key in required + optional:
-                if key in _LIST_KEYS:
-                    v = self._declare(prefix + key, Parameter.Type.DOUBLE_ARRAY,
-                                      ParameterDescriptor(description=f'{key} of the {kind} '
-                                                          f'excitation of {dof}'))
-                    if v is not None:
-                        v = list(v)
-                else:
-                    unit = {'phase': 'rad', 'sweep_time': 's'}.get(
-                        key, 'N' if key == 'amplitude' else 'Hz')
-                    v = self._declare(prefix + key, Parameter.Type.DOUBLE, _float_desc(
-                        f'{key} of the {kind} excitation of {dof}, {unit}', -1e12, 1e12))
-                if v is not None:
-                    flat[prefix + key] = v
+            self._declare_excitation(flat, dof)
         for dof in desc.dofs:
             for q, unit in (('x', 'm'), ('v', 'm/s')):
                 name = f'initial.{dof}.{q}'
@@ -277,6 +199,33 @@ class SimNode(Node):
                 raise StartupError(f"parameter '{name}' is not used by {NODE_NAME} (check the "
                                    'excitation kind and DOF names)')
         return flat, desc, settings
+
+    def _declare_excitation(self, flat: dict, dof: str) -> None:
+        """Declare the excitation of forced DOF ``dof`` (its kind, then that kind's keys)."""
+        prefix = f'excitation.{dof}.'
+        kind = self._declare(prefix + 'type', Parameter.Type.STRING, ParameterDescriptor(
+            description=f"excitation of {dof}: one of {sorted(KINDS)}"))
+        if kind is None:
+            raise StartupError(f"parameter '{prefix}type' is missing (every forced DOF needs "
+                               'an excitation; use type: none for no force)')
+        flat[prefix + 'type'] = kind
+        if kind not in KINDS:
+            raise StartupError(f"'{prefix}type' must be one of {sorted(KINDS)}, got {kind!r}")
+        required, optional = KINDS[kind]
+        for key in required + optional:
+            if key in _LIST_KEYS:
+                v = self._declare(prefix + key, Parameter.Type.DOUBLE_ARRAY,
+                                  ParameterDescriptor(description=f'{key} of the {kind} '
+                                                      f'excitation of {dof}'))
+                if v is not None:
+                    v = list(v)
+            else:
+                unit = {'phase': 'rad', 'sweep_time': 's'}.get(
+                    key, 'N' if key == 'amplitude' else 'Hz')
+                v = self._declare(prefix + key, Parameter.Type.DOUBLE, _float_desc(
+                    f'{key} of the {kind} excitation of {dof}, {unit}', -1e12, 1e12))
+            if v is not None:
+                flat[prefix + key] = v
 
     def _truth_value(self, flat, name, description, hi):
         v = self._declare(name, Parameter.Type.DOUBLE, _float_desc(description, 0.0, hi))
