@@ -19,7 +19,7 @@ Two reports per period:
     Whether the node keeps up (:func:`load_report`): the true lag from a sample's own stamp to
     the publication of the estimate of its window, WARN above a limit; ERROR when samples or
     windows were lost because the node did not keep up, each cause named apart from ordinary
-    input gaps (reader queue overflow, a late topic, messages lost in transport, windows
+    input gaps (messages never received, a late topic, lost messages, windows
     skipped by the fitting thread).
 
 Levels follow diagnostic_msgs: OK = 0, WARN = 1, ERROR = 2, STALE = 3.
@@ -303,8 +303,9 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
 
 #: causes of losses for want of speed (``load_report``'s ``losses``): kind -> text
 LOAD_CAUSES = {
-    'reader_queue': 'reader queue overflow: messages lost before the callback took them '
-                    '(rmw message-lost event; the callbacks are slower than the input)',
+    'never_received': 'messages never received (rmw message-lost event): the writer gave them '
+                      'up before a repair got through (a lossy link, or a writer history '
+                      'shorter than the repair takes) or the reader queue overflowed',
     'late_topic': 'late topic: samples dropped waiting for a topic that arrives late',
     'lost_messages': 'lost messages: gaps in the publication sequence (messages that never '
                      'reached the callback: the reader queue overflowed or the transport lost '

@@ -95,7 +95,7 @@ class LoadMonitor:
         lost = {c: n - self._lost_reported.get(c, 0) for c, n in self._lost.items()}
         self._lost_reported.update(self._lost)
         if any(lost.values()):
-            losses['reader_queue'] = (sum(lost.values()), 0, ', '.join(
+            losses['never_received'] = (sum(lost.values()), 0, ', '.join(
                 f'{c}: {n} message(s)' for c, n in lost.items() if n))
         gaps, self._seq_gaps = self._seq_gaps, {}
         wait, self._gap_wait_ns = self._gap_wait_ns, 0

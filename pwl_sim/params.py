@@ -25,6 +25,11 @@ __all__ = ['Setting', 'SETTINGS', 'SimSettings', 'check_setting', 'settings_from
 INITIAL_LIMIT = 1e6
 
 
+WRITER_HISTORY_S = 5.0
+"""Default writer history of the sample publishers, s: a reliable link repairs a lost message
+only while the writer still holds it (between two hosts at 5 % packet loss a one-second
+history lost a window in about one run of seven; five seconds none in eight)."""
+
 SETTINGS = (
     Setting('rate_hz', float, 1000.0, 'sample rate of the four sample topics, Hz', 1e-3, 1e6),
     Setting('duration', float, 10.0, 'simulated time, s; 0 = run until stopped', 0.0, 1e9),
@@ -48,8 +53,8 @@ SETTINGS = (
             0.0, 2.0**31 - 1),
     Setting('blas_threads', int, DEFAULT_BLAS_THREADS, BLAS_THREADS_HELP, 0, 1024),
     Setting('depth', int, 0, 'keep-last depth (writer history) of the sample publishers, '
-            'messages; a deeper history lets a reliable link repair longer outages; 0 = one '
-            'second of messages', 0, 1_000_000),
+            'messages; a deeper history lets a reliable link repair longer outages; 0 = '
+            f'{WRITER_HISTORY_S:g} seconds of messages', 0, 1_000_000),
 )
 _BY_NAME = {s.name: s for s in SETTINGS}
 
@@ -115,10 +120,10 @@ class SimSettings:
     @property
     def qos_depth(self) -> int:
         """Keep-last depth of the sample publishers: ``depth``, or (0) one that holds at
-        least one second of messages."""
+        least `WRITER_HISTORY_S` seconds of messages."""
         if self.depth > 0:
             return self.depth
-        return max(1, math.ceil(self.rate_hz / self.samples_per_message))
+        return max(1, math.ceil(WRITER_HISTORY_S * self.rate_hz / self.samples_per_message))
 
 
 def settings_from_parameters(flat_params: Mapping[str, Any], **overrides) -> SimSettings:

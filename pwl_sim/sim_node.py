@@ -26,7 +26,7 @@ that keeps all, or enough, of its history). ``wait_for_subscribers`` counts subs
 
 Topics: ``acceleration``, ``velocity``, ``displacement``, ``force``
 (``trajectory_msgs/msg/JointTrajectory``, reliable, keep-last with a depth of ``depth``
-messages, by default one second's), ``~/truth`` (``sensor_msgs/msg/JointState``, transient
+messages, by default five seconds'), ``~/truth`` (``sensor_msgs/msg/JointState``, transient
 local, published once).
 """
 from __future__ import annotations

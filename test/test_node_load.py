@@ -48,10 +48,10 @@ def test_each_loss_for_want_of_speed_is_an_error_naming_its_cause(kind):
 
 
 def test_errors_come_first_and_windows_skipped_by_design_only_warn():
-    r = load_report([5.0], max_lag_s=1.0, losses={'reader_queue': (4, 0, 'force: 4'),
+    r = load_report([5.0], max_lag_s=1.0, losses={'never_received': (4, 0, 'force: 4'),
                                                   'late_topic': (1, 7, 'force: 7')})
     assert r.level == ERROR
-    assert r.message.index('reader queue overflow') < r.message.index('late topic') < \
+    assert r.message.index('messages never received') < r.message.index('late topic') < \
         r.message.index('falling behind')
     r = load_report([0.01], max_lag_s=1.0, losses={'skipped_windows': (2, 0, '')},
                     skipped_by_design=True)

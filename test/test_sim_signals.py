@@ -232,7 +232,7 @@ def test_invalid_settings_are_named(key, value):
 def test_settings_of_the_paper_configs():
     s = settings_from_parameters(load_parameters_file(SDOF))
     assert (s.rate_hz, s.duration, s.samples_per_message, s.n_samples) == (1000.0, 4.0, 10, 4000)
-    assert s.qos_depth * s.samples_per_message >= s.rate_hz      # >= 1 s of messages
+    assert s.qos_depth * s.samples_per_message >= 5 * s.rate_hz      # >= 5 s of messages
     flat, desc = mdof3()
     flat['initial.x9.x'] = 1.0
     with pytest.raises(SimulationError, match="'initial.x9.x'"):

@@ -10,9 +10,9 @@ from ros_helpers import ROOT, free_domain_id
 from test_bag_format import write_bag
 
 
-def test_depth_defaults_to_one_second_and_is_checked():
+def test_depth_defaults_to_five_seconds_and_is_checked():
     assert settings_from_parameters({'rate_hz': 1000.0, 'samples_per_message': 10}).qos_depth \
-        == 100
+        == 500
     assert settings_from_parameters({'depth': 5000}).qos_depth == 5000
     with pytest.raises(SimulationError, match="'depth'"):
         settings_from_parameters({'depth': -1})
@@ -21,7 +21,7 @@ def test_depth_defaults_to_one_second_and_is_checked():
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize('depth, expect', [(0, 100), (3000, 3000)])
+@pytest.mark.parametrize('depth, expect', [(0, 500), (3000, 3000)])
 def test_the_sample_publishers_have_that_depth(depth, expect):
     import rclpy
 
