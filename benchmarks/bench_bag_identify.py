@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pwl_identifier.identify_cli import _DEFAULTS, identify_bag
+from pwl_identifier.contract import TOOL_DEFAULTS
+from pwl_identifier.identify_cli import identify_bag
 from pwl_identifier.system import SystemDescription, load_parameters_file
 from pwl_sim.cli import main as simulate
 
@@ -31,8 +32,8 @@ def rclpy_decode(path, minutes):
     from rclpy.serialization import deserialize_message
     from trajectory_msgs.msg import JointTrajectory
 
-    fields = {'/acceleration': 'accelerations', '/velocity': 'velocities',
-              '/displacement': 'positions', '/force': 'effort'}
+    from pwl_identifier.contract import TOPIC_FIELD
+    fields = {f'/{t}': f for t, f in TOPIC_FIELD.items()}
     t0 = time.perf_counter()
     n = 0
     out = {k: [] for k in fields}
@@ -56,7 +57,7 @@ def settings_and_description():
     """The description and identifier settings of the benchmark (window 1000, hop 1000)."""
     flat = load_parameters_file(PARAMS, 'pwl_identifier_node')
     desc = SystemDescription.from_parameters(flat)
-    settings = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
+    settings = {k: flat.get(k, v) for k, v in TOOL_DEFAULTS.items()}
     settings.update(window=1000, hop=1000)
     return desc, settings
 

@@ -24,7 +24,6 @@ starts the nodes itself).
 """
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import queue
@@ -34,6 +33,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from .errors import ArgumentParser, run_cli
 
 __all__ = ['CASES', 'main', 'converged', 'config_dir', 'stop_process_group']
 
@@ -220,11 +221,12 @@ class _Children:
 
 def _case_facts(case):
     """True values and the number of windows a run of the case's parameters file gives."""
+    from .contract import DEFAULTS
     from .system import load_description, load_parameters_file
     path = config_dir() / CASES[case][0]
     flat = load_parameters_file(path, 'pwl_identifier_node')
     n = int(round(float(flat.get('duration', 0)) * float(flat.get('rate_hz', 0))))
-    window, hop = int(flat.get('window', 1000)), int(flat.get('hop', 500))
+    window, hop = (int(flat.get(k, DEFAULTS[k])) for k in ('window', 'hop'))
     windows = 0 if n < window else 1 + (n - window) // hop
     return dict(load_description(path).truth), windows
 
@@ -342,7 +344,7 @@ def _run_case(case, args, env, out=print):
 
 
 def _parser():
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog='pwl_demo', description='Simulator + identifier nodes on a local ROS graph: the '
         "paper's SDOF case, then its 3DOF case, truth vs estimate as the estimates arrive.")
     p.add_argument('--case', choices=[*CASES, 'all'], default='all',
@@ -373,9 +375,12 @@ def _parser():
 
 
 def main(argv=None) -> int:
-    """Console script ``pwl_demo``; returns the exit code."""
-    if argv is None:
-        argv = sys.argv[1:]
+    """Console script ``pwl_demo``: 0 when every case converged, 1 when one did not, 2 for bad
+    input, 130 when interrupted (an internal error: one line and 1; see `errors`)."""
+    return run_cli('pwl_demo', _main, argv)
+
+
+def _main(argv: list) -> int:
     try:            # launch_ros appends --ros-args ... to every executable it starts
         from rclpy.utilities import remove_ros_args
         argv = remove_ros_args(['pwl_demo', *argv])[1:]

@@ -19,22 +19,19 @@ import json
 import math
 import sys
 
+from .contract import TOOL_SETTINGS, add_options
+from .errors import ArgumentParser, run_cli
 from .fleet import FleetError, fleet_settings, identify_fleet, table_columns
-from .stream import ESTIMATORS
 from .system import DescriptionError, SystemDescription, load_parameters_file
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS
 
 PROG = 'pwl_fleet'
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        self.exit(2, f'{self.prog}: {message}\n')
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description='Identify a fleet of MCAP bags (one system description) '
-                'window by window, in parallel on a Dask cluster, and write one table.')
+    p = ArgumentParser(prog=PROG, description='Identify a fleet of MCAP bags (one system '
+                       'description) window by window, in parallel on a Dask cluster, and write '
+                       'one table.')
     p.add_argument('bags', nargs='+', metavar='BAG', help='the .mcap bags')
     p.add_argument('--params', required=True, metavar='DESCRIPTION.yaml',
                    help='ROS 2 parameters file with the system description (and optionally '
@@ -44,15 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help='address of a Dask scheduler (tcp://host:8786)')
     where.add_argument('--local', type=int, metavar='N',
                        help='start a local Dask cluster of N worker processes')
-    p.add_argument('--window', type=int, metavar='W', help='samples per window (default 1000)')
-    p.add_argument('--hop', type=int, metavar='H', help='samples between windows (default 500)')
-    p.add_argument('--order', type=int, metavar='p', help='odd Legendre order (default 9)')
-    p.add_argument('--scheme', choices=('joint', 'sequential'), help='least-squares scheme')
-    p.add_argument('--estimator', choices=ESTIMATORS,
-                   help="'exact' (default: the exact-basis estimate) or 'two_step' (the paper's "
-                        "closed form alone)")
-    p.add_argument('--no-order-check', dest='order_check', action='store_false', default=None,
-                   help='skip the order p + 2 fit')
+    add_options(p)          # the identifier settings (pwl_identifier.contract.SETTINGS)
     p.add_argument('--namespace', metavar='NS', help='read the topics of this namespace')
     out = p.add_mutually_exclusive_group()
     out.add_argument('--csv', metavar='OUT.csv', help='write CSV here (default: CSV to stdout)')
@@ -95,9 +84,8 @@ def run(argv=None) -> int:
         desc = SystemDescription.from_parameters(flat)
     except DescriptionError as exc:
         raise FleetError(str(exc)) from None
-    settings = fleet_settings(desc, flat, window=args.window, hop=args.hop, order=args.order,
-                              scheme=args.scheme, estimator=args.estimator,
-                              order_check=args.order_check)
+    settings = fleet_settings(desc, flat, **{k: getattr(args, k) for k in TOOL_SETTINGS
+                                             if hasattr(args, k)})
     if args.window is not None and args.hop is None and 'hop' not in flat:
         settings['hop'] = max(1, args.window // 2)
     cluster = None
@@ -128,19 +116,8 @@ def run(argv=None) -> int:
 
 
 def main(argv=None) -> int:
-    """Console script ``pwl_fleet``."""
-    try:
-        return run(argv)
-    except FleetError as exc:
-        print(f'{PROG}: {exc}', file=sys.stderr)
-        return 2
-    except BrokenPipeError:
-        return 0
-    except KeyboardInterrupt:
-        return 130
-    except OSError as exc:
-        print(f'{PROG}: {exc}', file=sys.stderr)
-        return 2
+    """Console script ``pwl_fleet`` (exit 2: bad input, 1: internal error; see `errors`)."""
+    return run_cli(PROG, run, argv, input_errors=(FleetError, OSError))
 
 
 if __name__ == '__main__':

@@ -7,8 +7,8 @@
                  [--estimator exact|two_step] [--noise auto|off] [--json] [--plot OUT.png]
 
 The bag's four sample topics are read with :func:`pwl_identifier.bag.read_samples`, aligned by
-:class:`pwl_identifier.stream.SampleAligner` and identified window by window by
-:class:`pwl_identifier.stream.WindowedIdentifier` -- the classes the identifier node runs -- so
+:class:`pwl_identifier.align.SampleAligner` and identified window by window by
+:class:`pwl_identifier.windows.WindowedIdentifier` -- the classes the identifier node runs -- so
 a bag identified offline gives the windows the node would give on the live graph (all of them:
 offline nothing is skipped). The identifier settings come from the parameters file (the node's
 ``pwl_identifier_node`` section, else ``/**``) and the options override them.
@@ -44,33 +44,29 @@ import time
 
 import numpy as np
 
+from .align import SampleAligner
 from .bag import BagError, read_samples
-from .stream import (CHANNELS, DEFAULT_ESTIMATOR, ESTIMATORS, SampleAligner,
-                     SettingsError, WindowedIdentifier, validate_settings)
+from .contract import (DEFAULTS, TOOL_DEFAULTS, SettingsError, add_options, topics_for,
+                       validate_settings)
+from .errors import ArgumentParser, run_cli
 from .system import DescriptionError, SystemDescription, load_parameters_file
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
+from .windows import WindowedIdentifier
 
 __all__ = ['main', 'run', 'build_parser', 'CliError', 'identify_bag']
 
 PROG = 'pwl_identify'
 NODE_NAME = 'pwl_identifier_node'
-_DEFAULTS = {'window': 1000, 'hop': 500, 'order': 9, 'scheme': 'joint',
-             'estimator': DEFAULT_ESTIMATOR, 'lowpass_hz': 0.0, 'sample_rate_hz': 0.0,
-             'align_tolerance': 0.25, 'order_check': True, 'denoise': 'auto'}
 
 
 class CliError(Exception):
     """A one-line user error."""
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        self.exit(2, f'{self.prog}: {message}\n')
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description='Identify a PWL system from a recorded MCAP bag, window '
-                'by window, as the pwl_identifier_node would (no ROS graph needed).')
+    p = ArgumentParser(prog=PROG, description='Identify a PWL system from a recorded MCAP bag, '
+                       'window by window, as the pwl_identifier_node would (no ROS graph '
+                       'needed).')
     p.add_argument('bag', metavar='BAG', help='the bag: an .mcap file or a rosbag2 directory '
                    '(metadata.yaml + *.mcap, split files read in order); the four sample topics')
     p.add_argument('--params', required=True, metavar='DESCRIPTION.yaml',
@@ -79,21 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--start', type=int, metavar='N',
                    help='one window: first aligned sample (use with --count)')
     p.add_argument('--count', type=int, metavar='M', help='one window: number of samples')
-    p.add_argument('--window', type=int, metavar='W', help='samples per window (default 1000)')
-    p.add_argument('--hop', type=int, metavar='H', help='samples between windows (default 500)')
-    p.add_argument('--order', type=int, metavar='p', help='odd Legendre order (default 9)')
-    p.add_argument('--scheme', choices=('joint', 'sequential'), help='least-squares scheme')
-    p.add_argument('--lowpass', type=float, metavar='HZ',
-                   help='zero-phase low-pass cut-off inside each window, Hz (0 = off)')
-    p.add_argument('--estimator', choices=ESTIMATORS,
-                   help="'exact': the exact-basis estimate seeded by the closed form (default); "
-                        "'two_step': the paper's closed form alone")
-    p.add_argument('--no-order-check', dest='order_check', action='store_false', default=None,
-                   help='skip the order p + 2 fit that reports how much each estimate moves '
-                        '(the truncation-bias check, on by default as in the node)')
-    p.add_argument('--noise', dest='denoise', choices=('auto', 'off'),
-                   help="noisy windows: estimate the noise, fuse the kinematic channels and fit "
-                        "without the errors-in-variables bias ('auto', default) or not ('off')")
+    add_options(p)          # the identifier settings (pwl_identifier.contract.SETTINGS)
     p.add_argument('--namespace', metavar='NS', help='read the topics of this namespace')
     p.add_argument('--json', action='store_true', help='print JSON instead of a table')
     p.add_argument('--plot', metavar='OUT.png', help='draw force-displacement curves and '
@@ -111,11 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ------------------------------------------------------------------------------ pipeline
 def _settings(flat: dict, args) -> dict:
-    s = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
-    for key, opt in (('window', args.window), ('hop', args.hop), ('order', args.order),
-                     ('scheme', args.scheme), ('lowpass_hz', args.lowpass),
-                     ('estimator', args.estimator), ('order_check', args.order_check),
-                     ('denoise', args.denoise)):
+    s = {k: flat.get(k, v) for k, v in TOOL_DEFAULTS.items()}
+    for key in TOOL_DEFAULTS:
+        opt = getattr(args, key, None)
         if opt is not None:
             s[key] = opt
     if args.window is not None and args.hop is None and 'hop' not in flat:
@@ -133,15 +113,15 @@ def _check_names(samples, desc: SystemDescription, channels) -> None:
                            f"match the description: missing {', '.join(missing)}")
 
 
-def align(samples, desc: SystemDescription, channels, period_ns=None, tolerance=0.25,
-          block: int = 20000):
+def align(samples, desc: SystemDescription, channels, period_ns=None,
+          tolerance=DEFAULTS['align_tolerance'], block: int = 20000):
     """Feed whole-bag arrays through the node's :class:`SampleAligner`, in time order.
 
     Returns a list of :class:`AlignedSamples` (runs split where time went backwards) and the
     aligner (its ``stats``).
     """
     al = SampleAligner(desc, sample_period_ns=period_ns, tolerance=tolerance,
-                       max_pending=max(20000, 4 * block))
+                       max_pending=max(DEFAULTS['max_pending'], 4 * block))
     anchor = samples[channels[0]].times_ns
     pos = {c: 0 for c in channels}
     out = []
@@ -166,11 +146,11 @@ def identify_bag(bag: str, desc: SystemDescription, settings: dict, *, start=Non
                  namespace=None, timing: dict | None = None):
     """Read, align and identify a bag; returns ``(estimates, samples, aligned)``.
 
-    ``estimates`` are :class:`pwl_identifier.stream.WindowEstimate` in window order.
+    ``estimates`` are :class:`pwl_identifier.windows.WindowEstimate` in window order.
     """
     tm = timing if timing is not None else {}
     t0 = time.perf_counter()
-    channels = CHANNELS if desc.forced else CHANNELS[:3]
+    channels = topics_for(desc)
     samples = read_samples(bag, channels, namespace=namespace)
     tm['read_s'] = time.perf_counter() - t0
     tm.update({f'read_{k}': v for k, v in samples.timing.items()})
@@ -492,15 +472,7 @@ def run(argv=None) -> int:
     s = _settings(flat, args)
     try:
         one = args.start is not None
-        validate_settings(desc, window=args.count if one else s['window'],
-                          hop=args.count if one else s['hop'], order=s['order'],
-                          scheme=s['scheme'], estimator=s['estimator'],
-                          lowpass_hz=s['lowpass_hz'],
-                          sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'],
-                          denoise=s['denoise'])
-        if not 0 < s['align_tolerance'] < 0.5:
-            raise SettingsError('align_tolerance', f"must be in (0, 0.5), got "
-                                                   f"{s['align_tolerance']!r}")
+        validate_settings(desc, s, **({'window': args.count, 'hop': args.count} if one else {}))
     except SettingsError as e:
         raise CliError(f'invalid setting {e}') from None
     timing: dict = {}
@@ -556,19 +528,8 @@ def _nothing_identified(estimates, n_aligned: int, window: int) -> str:
 
 
 def main(argv=None) -> int:
-    """Console script ``pwl_identify``."""
-    try:
-        return run(argv)
-    except (CliError, BagError) as e:
-        print(f'{PROG}: {e}', file=sys.stderr)
-        return 2
-    except BrokenPipeError:
-        return 0
-    except KeyboardInterrupt:
-        return 130
-    except Exception as e:  # noqa: BLE001 - one line, never a traceback
-        print(f'{PROG}: internal error: {e.__class__.__name__}: {e}', file=sys.stderr)
-        return 1
+    """Console script ``pwl_identify`` (exit 2: bad input, 1: internal error; see `errors`)."""
+    return run_cli(PROG, run, argv, input_errors=(CliError, BagError))
 
 
 if __name__ == '__main__':

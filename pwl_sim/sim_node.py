@@ -26,7 +26,7 @@ that keeps all, or enough, of its history). ``wait_for_subscribers`` counts subs
 
 Topics: ``acceleration``, ``velocity``, ``displacement``, ``force``
 (``trajectory_msgs/msg/JointTrajectory``, reliable, keep-last with a depth of ``depth``
-messages, by default one second's), ``~/truth`` (``sensor_msgs/msg/JointState``, transient
+messages, by default five seconds'), ``~/truth`` (``sensor_msgs/msg/JointState``, transient
 local, published once).
 """
 from __future__ import annotations
@@ -36,22 +36,20 @@ import sys
 import time
 from collections import deque
 
-import rclpy
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from pwl_identifier.dds_profile import writer_heartbeat_profile
+from pwl_identifier.errors import StartupError
 from pwl_identifier.flow import PROGRESS_TOPIC, FlowControl
-from pwl_identifier.node_help import (DESCRIPTION_PARAMETERS, REQUIRED, Text, parameters_help,
-                                      wants_help)
+from pwl_identifier.node_help import DESCRIPTION_PARAMETERS, REQUIRED, Text, parameters_help
+from pwl_identifier.node_runner import run_node
+from pwl_identifier.ros_parameters import declare, declare_description, descriptor
 from pwl_identifier.springs import spring_kinds, spring_type
 from pwl_identifier.system import DescriptionError, SystemDescription
 from pwl_identifier.threads import limit_blas_threads
@@ -70,10 +68,6 @@ _BATCH_SECONDS = 0.05        # simulate this much at a time (then split into mes
 _LIST_KEYS = {'frequencies', 'phases'}
 
 
-class ConfigError(Exception):
-    """An invalid parameter; the message names it."""
-
-
 class SimulationDone(Exception):
     """Raised from a callback when everything is published and ``exit_when_done`` is true."""
 
@@ -84,12 +78,6 @@ def _float_desc(description, lo=None, hi=None):
         d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi),
                                                      step=0.0)]
     return d
-
-
-def _int_desc(description, lo, hi):
-    return ParameterDescriptor(description=description,
-                               integer_range=[IntegerRange(from_value=int(lo), to_value=int(hi),
-                                                           step=1)])
 
 
 class SimNode(Node):
@@ -105,7 +93,7 @@ class SimNode(Node):
         try:
             self.sim = simulator_from_parameters(flat, desc, settings)
         except (DescriptionError, ExcitationError, SimulationError) as exc:
-            raise ConfigError(str(exc)) from None
+            raise StartupError(str(exc)) from None
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         depth = settings.qos_depth
@@ -163,52 +151,14 @@ class SimNode(Node):
             + (f', waiting for {self._need} subscriber(s)' if self._need else ''))
 
     # ------------------------------------------------------------------ parameters
-    def _declare(self, name, value, descriptor):
-        try:
-            p = self.declare_parameter(name, value, descriptor)
-        except InvalidParameterTypeException as exc:
-            want = {Parameter.Type.DOUBLE: 'a double (write 4.0, not 4)',
-                    Parameter.Type.INTEGER: 'an integer', Parameter.Type.BOOL: 'true or false',
-                    Parameter.Type.STRING: 'a string',
-                    Parameter.Type.STRING_ARRAY: 'a list of names',
-                    Parameter.Type.DOUBLE_ARRAY: 'a list of doubles'}
-            kind = value if isinstance(value, Parameter.Type) \
-                else Parameter.Type.from_parameter_value(value)
-            raise ConfigError(f"parameter '{name}' must be {want.get(kind, kind.name)}: "
-                              f'{exc}') from None
-        except InvalidParameterValueException:
-            rng = list(descriptor.floating_point_range) + list(descriptor.integer_range)
-            given = self._parameter_overrides.get(name)
-            got = given.value if given is not None else value
-            if rng:
-                raise ConfigError(f"parameter '{name}' must be in [{rng[0].from_value:g}, "
-                                  f'{rng[0].to_value:g}], got {got!r}') from None
-            raise ConfigError(f"parameter '{name}': invalid value {got!r}") from None
-        except (ParameterException, TypeError, ValueError) as exc:
-            raise ConfigError(f"parameter '{name}': {exc}") from None
+    def _declare(self, name, value, d):
+        v = declare(self, name, value, d, StartupError)
         self._declared.append(name)
-        return p.value
+        return v
 
     def _read_parameters(self):
         overrides = dict(getattr(self, '_parameter_overrides', {}) or {})
-        flat: dict = {}
-        for key in ('dofs', 'links', 'forced'):
-            v = self._declare(key, Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-                description={'dofs': 'degree-of-freedom names', 'links': 'link names',
-                             'forced': 'DOFs where a force acts and is measured'}[key]))
-            if v is None and key != 'forced':
-                raise ConfigError(f"parameter '{key}' is missing (give the system description "
-                                  'with --params-file)')
-            flat[key] = list(v) if v is not None else []
-        for link in flat['links']:
-            v = self._declare(f'{link}.between', Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-                description=f'the two ends of link {link} (a DOF or ground); '
-                            'delta = x_b - x_a'))
-            if v is None:
-                raise ConfigError(f"parameter '{link}.between' is missing")
-            flat[f'{link}.between'] = list(v)
-            flat[f'{link}.spring'] = self._declare(f'{link}.spring', 'pwl', ParameterDescriptor(
-                description=f"spring of link {link}: 'pwl' (Eq. 1) or 'linear'"))
+        flat = declare_description(self._declare, StartupError)
         for dof in flat['dofs']:
             self._truth_value(flat, f'{dof}.m', f'mass of {dof}, kg', 1e12)
         for link in flat['links']:
@@ -223,52 +173,20 @@ class SimNode(Node):
             desc = SystemDescription.from_parameters(flat)
             desc.require_truth('pwl_sim_node')
         except DescriptionError as exc:
-            raise ConfigError(str(exc)) from None
+            raise StartupError(str(exc)) from None
 
         values = {}
         for s in SETTINGS:
-            if s.type is bool:
-                d = ParameterDescriptor(description=s.description)
-                default = s.default
-            elif s.type is int:
-                d = _int_desc(s.description, s.lo, s.hi)
-                default = int(s.default)
-            else:
-                d = _float_desc(s.description, s.lo, s.hi)
-                default = float(s.default)
-            v = self._declare(s.name, default, d)
+            v = self._declare(s.name, s.default, descriptor(s, read_only=False))
             try:
                 values[s.name] = check_setting(s.name, v)
             except SimulationError as exc:
-                raise ConfigError(str(exc)) from None
+                raise StartupError(str(exc)) from None
         settings = SimSettings(**values)
         flat.update(values)
 
         for dof in desc.forced:
-            prefix = f'excitation.{dof}.'
-            kind = self._declare(prefix + 'type', Parameter.Type.STRING, ParameterDescriptor(
-                description=f"excitation of {dof}: one of {sorted(KINDS)}"))
-            if kind is None:
-                raise ConfigError(f"parameter '{prefix}type' is missing (every forced DOF needs "
-                                  'an excitation; use type: none for no force)')
-            flat[prefix + 'type'] = kind
-            if kind not in KINDS:
-                raise ConfigError(f"'{prefix}type' must be one of {sorted(KINDS)}, got {kind!r}")
-            required, optional = KINDS[kind]
-            for key in required + optional:
-                if key in _LIST_KEYS:
-                    v = self._declare(prefix + key, Parameter.Type.DOUBLE_ARRAY,
-                                      ParameterDescriptor(description=f'{key} of the {kind} '
-                                                          f'excitation of {dof}'))
-                    if v is not None:
-                        v = list(v)
-                else:
-                    unit = {'phase': 'rad', 'sweep_time': 's'}.get(
-                        key, 'N' if key == 'amplitude' else 'Hz')
-                    v = self._declare(prefix + key, Parameter.Type.DOUBLE, _float_desc(
-                        f'{key} of the {kind} excitation of {dof}, {unit}', -1e12, 1e12))
-                if v is not None:
-                    flat[prefix + key] = v
+            self._declare_excitation(flat, dof)
         for dof in desc.dofs:
             for q, unit in (('x', 'm'), ('v', 'm/s')):
                 name = f'initial.{dof}.{q}'
@@ -279,9 +197,36 @@ class SimNode(Node):
         for name in overrides:
             if (name.startswith('excitation.') or name.startswith('initial.')) \
                     and name not in self._declared:
-                raise ConfigError(f"parameter '{name}' is not used by {NODE_NAME} (check the "
-                                  'excitation kind and DOF names)')
+                raise StartupError(f"parameter '{name}' is not used by {NODE_NAME} (check the "
+                                   'excitation kind and DOF names)')
         return flat, desc, settings
+
+    def _declare_excitation(self, flat: dict, dof: str) -> None:
+        """Declare the excitation of forced DOF ``dof`` (its kind, then that kind's keys)."""
+        prefix = f'excitation.{dof}.'
+        kind = self._declare(prefix + 'type', Parameter.Type.STRING, ParameterDescriptor(
+            description=f"excitation of {dof}: one of {sorted(KINDS)}"))
+        if kind is None:
+            raise StartupError(f"parameter '{prefix}type' is missing (every forced DOF needs "
+                               'an excitation; use type: none for no force)')
+        flat[prefix + 'type'] = kind
+        if kind not in KINDS:
+            raise StartupError(f"'{prefix}type' must be one of {sorted(KINDS)}, got {kind!r}")
+        required, optional = KINDS[kind]
+        for key in required + optional:
+            if key in _LIST_KEYS:
+                v = self._declare(prefix + key, Parameter.Type.DOUBLE_ARRAY,
+                                  ParameterDescriptor(description=f'{key} of the {kind} '
+                                                      f'excitation of {dof}'))
+                if v is not None:
+                    v = list(v)
+            else:
+                unit = {'phase': 'rad', 'sweep_time': 's'}.get(
+                    key, 'N' if key == 'amplitude' else 'Hz')
+                v = self._declare(prefix + key, Parameter.Type.DOUBLE, _float_desc(
+                    f'{key} of the {kind} excitation of {dof}, {unit}', -1e12, 1e12))
+            if v is not None:
+                flat[prefix + key] = v
 
     def _truth_value(self, flat, name, description, hi):
         v = self._declare(name, Parameter.Type.DOUBLE, _float_desc(description, 0.0, hi))
@@ -488,28 +433,9 @@ def help_text() -> str:
 
 def main(args=None) -> int:
     """Console script ``pwl_sim_node``; returns the exit code (2 for an invalid parameter)."""
-    if wants_help(sys.argv[1:] if args is None else args):
-        print(help_text(), end='')
-        return 0
-    try:
-        rclpy.init(args=args)
-    except Exception as exc:  # noqa: BLE001 - rcl's argument parser: one line, no traceback
-        print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
-        return 2
-    node = None
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except ConfigError as exc:
-        print(f'{NODE_NAME}: error: {exc}', file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException, SimulationDone):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    with writer_heartbeat_profile():     # lost messages repaired within ms (dds_profile)
+        return run_node(NODE_NAME, SimNode, args, help_text=help_text,
+                        finished=(SimulationDone,))
 
 
 if __name__ == '__main__':

@@ -29,22 +29,21 @@ Run: ``pwl_bag play BAG [--rate R | --fast] [--loop] [--topics ...]``.
 """
 from __future__ import annotations
 
-import os
-import sys
-import tempfile
 import time
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from .. import cdr
+from ..dds_profile import writer_heartbeat_profile
+from ..errors import StartupError
 from ..flow import PROGRESS_TOPIC, FlowControl
+from ..node_runner import run_node
 from .format import SAMPLE_TOPICS, BagError
 from .reader import BagReader, match_topic, open_bag
 from .record import message_class
@@ -52,10 +51,6 @@ from .record import message_class
 __all__ = ['BagPlayerNode', 'NODE_NAME', 'main']
 
 NODE_NAME = 'pwl_bag_player'
-
-
-class StartupError(RuntimeError):
-    """A bad parameter or an unreadable bag; the message names it."""
 
 
 class BagPlayerNode(Node):
@@ -358,50 +353,13 @@ class BagPlayerNode(Node):
         return super().destroy_node()
 
 
-_FAST_HEARTBEAT_XML = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <publisher profile_name="pwl_bag_player_writer" is_default_profile="true">
-    <times><heartbeatPeriod><sec>0</sec><nanosec>5000000</nanosec></heartbeatPeriod></times>
-  </publisher>
-</profiles>
-"""
-
-
-def _fast_heartbeat_profile():
-    """With Fast DDS and no user profile: a temporary profile with a 5 ms writer heartbeat."""
-    rmw = os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
-    if not rmw.startswith('rmw_fastrtps') or os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') \
-            or os.environ.get('FASTDDS_DEFAULT_PROFILES_FILE'):
-        return None
-    fd, path = tempfile.mkstemp(prefix='pwl_bag_player_', suffix='.xml')
-    with os.fdopen(fd, 'w') as f:
-        f.write(_FAST_HEARTBEAT_XML)
-    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
-    return path
-
-
 def main(args=None, **params) -> int:
     """Run the player (``params`` override parameters, as ``pwl_bag play`` passes them)."""
-    profile = _fast_heartbeat_profile()
-    try:
+    with writer_heartbeat_profile():
         return _main(args, **params)
-    finally:
-        if profile is not None:
-            os.environ.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
-            try:
-                os.unlink(profile)
-            except OSError:
-                pass
 
 
 def _main(args=None, **params) -> int:
-    try:
-        rclpy.init(args=args)
-    except Exception as exc:  # noqa: BLE001 - e.g. a malformed --ros-args rule: bad input
-        print(f'pwl_bag play: cannot start: {exc}', file=sys.stderr)
-        return 2
-    node = None
-    code = 0
     overrides = []
     for k, v in params.items():
         if v is None:
@@ -410,19 +368,12 @@ def _main(args=None, **params) -> int:
             overrides.append(Parameter(k, Parameter.Type.STRING_ARRAY, list(v)))
         else:
             overrides.append(Parameter(k, value=v))
-    try:
-        node = BagPlayerNode(parameter_overrides=overrides)
-        node.play()
-        lost = getattr(node, 'not_delivered', 0)
-        node.get_logger().info(f'published {node.published} messages'
-                               + (f', {lost} not delivered' if lost else ''))
-    except StartupError as exc:
-        print(f'pwl_bag play: {exc}', file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node('pwl_bag play', lambda: BagPlayerNode(parameter_overrides=overrides), args,
+                    run=_play)
+
+
+def _play(node) -> None:
+    node.play()
+    lost = getattr(node, 'not_delivered', 0)
+    node.get_logger().info(f'published {node.published} messages'
+                           + (f', {lost} not delivered' if lost else ''))
