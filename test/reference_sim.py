@@ -262,8 +262,10 @@ def simulate_hinged(desc: SystemDescription, springs, duration, rate_hz, forces,
                 events.append(ev)
         te = t_eval[done:]
         te = te[te >= t0]
+        # steps of a quarter sample at most: an excursion past a hinge that begins and ends
+        # within one step has no sign change at the step's ends and would be missed
         sol = solve_ivp(rhs, (t0, t_eval[-1]), y, t_eval=te, method='DOP853', rtol=rtol,
-                        atol=1e-15, events=events or None, max_step=1.0 / rate_hz)
+                        atol=1e-15, events=events or None, max_step=0.25 / rate_hz)
         if not sol.success and sol.status == -1:
             raise RuntimeError(f'reference integration failed at t = {t0}: {sol.message}')
         k = np.asarray(sol.t).shape[0]

@@ -135,8 +135,10 @@ def test_partially_excited_asymmetric_link_reports_which_knot():
 @given(st.sampled_from(['bilinear', 'asymmetric']), st.integers(0, 2**32 - 1))
 def test_located_rk4_converges_on_random_asymmetric_springs(kind, seed):
     """Random SDOF bilinear / asymmetric springs (knots of either sign inside the motion), a
-    harmonic force: against the DOP853 reference the default integrator is accurate and
-    fourth order (16x smaller error at half the step)."""
+    harmonic force, a sample rate 40x the stiffest piece's natural frequency: against the
+    DOP853 reference (quarter-sample steps: a brief excursion past a hinge within one step
+    was missed with whole-sample steps) the default integrator is accurate and fourth order
+    (16x smaller error at half the step)."""
     rng = np.random.default_rng(seed)
     k1 = float(rng.uniform(5e3, 5e4))
     if kind == 'bilinear':
@@ -147,12 +149,18 @@ def test_located_rk4_converges_on_random_asymmetric_springs(kind, seed):
     desc = _sdof_desc(kind, p)
     amp = float(rng.uniform(1.5, 4.0)) * k1 * 1e-3
     freq = float(rng.uniform(0.5, 1.2)) * np.sqrt(k1 / 2.0) / (2 * np.pi)
+    # a sample rate 40x the stiffest piece's natural frequency (as for the pwl chains)
+    rate = float(np.ceil(40 * np.sqrt(max(v for k, v in p.items() if k.startswith('k')) / 2.0)
+                         / (2 * np.pi)))
     exc = {'x': Excitation('harmonic', amplitude=amp, frequency=freq)}
-    _, X, _, _, _ = simulate_hinged(desc, {'f': hinge_form(kind, p)}, 1.0, 1000.0,
+    # a few forcing periods: impacts with k2 / k1 up to 100 make the motion chaotic, and over
+    # a second the step error grows by orders of magnitude (fourth order still)
+    duration = 4.0 / freq
+    _, X, _, _, _ = simulate_hinged(desc, {'f': hinge_form(kind, p)}, duration, rate,
                                     {'x': lambda t: amp * np.sin(2 * np.pi * freq * t)})
     scale = np.abs(X).max()
-    err = {S: np.abs(simulate(desc, 1.0, 1000.0, exc, substeps=S).displacement - X).max() / scale
-           for S in (4, 8)}
+    err = {S: np.abs(simulate(desc, duration, rate, exc, substeps=S).displacement - X).max()
+           / scale for S in (4, 8)}
     assert err[8] < 1e-5
     assert err[8] < max(err[4] / 8, 1e-11)
 
