@@ -30,26 +30,38 @@ def knot_tuple(x) -> tuple:
     return x if type(x) is tuple else (x,)
 
 
+def knot_variables(desc, order) -> list:
+    """``(link index, j)`` of every knot of the links ``order``, in order."""
+    return [(lk, j) for lk in order for j in range(desc.links[lk].type.n_knots)]
+
+
 class KnotVector:
     """The knots of the links ``order`` (indices) as one flat vector, the unknowns of the
     Gauss-Newton steps: a link of a type with ``n`` knots has ``n`` entries (its knots, float
     for one knot, else a tuple, in the estimators' ``{link index: knots}``)."""
 
-    def __init__(self, desc, order, xd):
+    def __init__(self, desc, order, xd=None):
         self.order = list(order)
-        self.var = [(lk, j) for lk in self.order for j in range(desc.links[lk].type.n_knots)]
-        self.scale = [xd[lk] for lk, _ in self.var]
-        bounds = {lk: desc.links[lk].type.knot_bounds(xd[lk]) for lk in self.order}
-        self.lo = [bounds[lk][j][0] for lk, j in self.var]
-        self.hi = [bounds[lk][j][1] for lk, j in self.var]
+        self.var = knot_variables(desc, self.order)
+        #: one knot per link: the flat vector is the knots in link order (the common case)
+        self.simple = len(self.var) == len(self.order)
+        if xd is not None:
+            self.scale = [xd[lk] for lk, _ in self.var]
+            bounds = {lk: desc.links[lk].type.knot_bounds(xd[lk]) for lk in self.order}
+            self.lo = [bounds[lk][j][0] for lk, j in self.var]
+            self.hi = [bounds[lk][j][1] for lk, j in self.var]
 
     def __len__(self):
         return len(self.var)
 
     def flat(self, knots: dict) -> list:
+        if self.simple:
+            return [knots[lk] for lk in self.order]
         return [knot_tuple(knots[lk])[j] for lk, j in self.var]
 
     def unflat(self, x) -> dict:
+        if self.simple:
+            return dict(zip(self.order, x))
         out: dict = {}
         for (lk, _), v in zip(self.var, x):
             out.setdefault(lk, []).append(v)
@@ -318,7 +330,7 @@ def exact_std_errors(prob, fit, knots, order):
     """
     desc = prob.desc
     N, pA = fit.A.shape
-    kv = KnotVector(desc, order, prob.xd.tolist())
+    kv = KnotVector(desc, order)
     p = pA + len(kv)
     # [J_f, 0] with J_f = [A, (dA/dxs) beta]; a zero right-hand side (only the covariance).
     Jb = np.empty((N, p + 1), order='F')
@@ -350,7 +362,7 @@ def _physical_std_errors(desc, fit, knots, order, cov):
         return float(math.sqrt(v)) if v >= 0 else math.nan
 
     knot_col: dict = {}
-    for j, (lk, _) in enumerate(KnotVector(desc, order, [1.0] * len(desc.links)).var):
+    for j, (lk, _) in enumerate(knot_variables(desc, order)):
         knot_col.setdefault(lk, []).append(fit.A.shape[1] + j)
     dofs = fit.dofs or tuple(range(desc.n_dofs))
     links = fit.links or tuple(range(len(desc.links)))

@@ -335,7 +335,6 @@ def table(estimates, truth: dict | None) -> str:
     return '\n'.join(lines)
 
 
-_UNITS = {'m': 'kg', 'c': 'N s/m', 'k1': 'N/m', 'k2': 'N/m', 'k': 'N/m', 'xs': 'm'}
 _LEVEL_STYLE = {'ok': ('o', 'C0', 'ok'), 'warn': ('s', 'C1', 'warn'),
                 'not_identified': ('x', 'C3', 'not identified')}
 
@@ -425,7 +424,7 @@ def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None
         lines = [f'window {last.index}: {verdict_text(last)}'[:90], '']
         for k, val in p.items():
             lv, why = verdict.of(k) if verdict is not None else ('?', '')
-            unit = _UNITS.get(k.rsplit('.', 1)[1], '')
+            unit = desc.unit(k)
             lines.append(f'{k:>6} = {val:.6g} +- {se_last.get(k, math.nan):.2g} {unit}  '
                          f'{lv}' + (f': {why}'[:60] if why else ''))
         ax.text(0.0, 1.0, '\n'.join(lines), va='top', ha='left', family='monospace',
@@ -447,7 +446,7 @@ def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None
             ax.axhline(tr[name], color='k', lw=1, ls='--', label='truth')
         ax.set_title(name, fontsize=10)
         ax.set_xlabel('window end [s]')
-        ax.set_ylabel(f'{name} [{_UNITS.get(name.rsplit(".", 1)[1], "")}]')
+        ax.set_ylabel(f'{name} [{desc.unit(name)}]')
         ax.legend(fontsize=7)
     est_name = getattr(res, 'estimator', 'two_step')
     span = f'{last.t_start_ns * 1e-9:.3f} - {last.t_end_ns * 1e-9:.3f} s'

@@ -322,8 +322,8 @@ def _exact_columns(spring, delta, knots, out):
     """A spring type's exact-basis columns at ``knots`` into ``out`` (n, n_terms)."""
     spring.exact_fixed_columns(delta, out)
     kc = spring.knot_columns if knots else ()
-    if kc and list(kc) == list(range(kc[0], kc[-1] + 1)):
-        spring.exact_knot_columns(delta, knots, out[:, kc[0]:kc[-1] + 1])
+    if kc and spring._knot_slice is not None:
+        spring.exact_knot_columns(delta, knots, out[:, spring._knot_slice])
     elif kc:
         buf = np.empty((delta.shape[0], len(kc)), order='F')
         spring.exact_knot_columns(delta, knots, buf)

@@ -452,6 +452,9 @@ def register(spring, replace: bool = False) -> SpringType:
     if clash or '.' in ''.join(inst.parameters):
         raise ValueError(f'spring type {inst.kind!r}: invalid parameter names {sorted(clash)}')
     inst._parameter_set = frozenset(inst.parameters)
+    kc = list(inst.knot_columns)
+    inst._knot_slice = slice(kc[0], kc[-1] + 1) \
+        if kc and kc == list(range(kc[0], kc[-1] + 1)) else None
     _REGISTRY[inst.kind] = inst
     return spring
 

@@ -220,6 +220,21 @@ class SystemDescription:
             names.extend(link.parameter_names())
         return names
 
+    def unit(self, name: str) -> str:
+        """SI unit of a parameter or estimate name (``'x1.m'`` -> ``'kg'``; a link's spring
+        parameters from its spring type, also those of the type it reduces to); ``''`` if
+        unknown."""
+        owner, _, short = name.partition('.')
+        if short == 'm':
+            return 'kg'
+        if short == 'c':
+            return 'N s/m'
+        for link in self.links:
+            if link.name == owner:
+                t = link.type
+                return t.units.get(short) or t.without_knots().units.get(short, '')
+        return ''
+
     def incidence(self) -> np.ndarray:
         """Signed incidence matrix ``B`` of shape (n_links, n_dofs).
 

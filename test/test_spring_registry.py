@@ -127,6 +127,10 @@ def test_registry_lists_and_refuses(gap_type):
         unregister('pwl')
     desc = load_description(_params())
     assert desc.parameter_names() == ['x.m', 'f.c', 'f.k', 'f.gap']
+    assert [desc.unit(n) for n in desc.parameter_names()] == ['kg', 'N s/m', 'N/m', 'm']
+    pwl = load_description({'dofs': ['x'], 'links': ['f'], 'forced': ['x'],
+                            'f': {'between': ['ground', 'x']}})
+    assert (pwl.unit('f.xs'), pwl.unit('f.k'), pwl.unit('f.k1')) == ('m', 'N/m', 'N/m')
     bad = _params()
     bad['f']['gap'] = -1e-4
     with pytest.raises(DescriptionError, match="'f.gap' must be positive"):
