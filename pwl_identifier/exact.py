@@ -169,19 +169,26 @@ class ExactDesign:
         """Write link ``lk``'s damper and knot-independent columns into the template ``Ab``
         (columns from ``start``); note its knot-dependent ones. Returns their number."""
         prob, n = self.prob, self.prob.n
-        kcols = spring.knot_columns if lk in self.knotted else ()
-        cols = np.empty((n, len(spring.exact_terms())), order='F')
-        spring.exact_fixed_columns(prob.delta[:, lk], cols)
-        fixed = [j for j in range(cols.shape[1]) if j not in kcols]
+        nt = len(spring.exact_terms())
         rows = []
         for b, i in enumerate(self.dofs):
             sign = prob.B[lk, i]
             if sign != 0:
                 r = slice(b * n, (b + 1) * n)
                 Ab[r, start] = sign * prob.ddelta[:, lk]
-                for j in fixed:
-                    Ab[r, start + 1 + j] = sign * cols[:, j]
                 rows.append((r, sign))
+        kcols = spring.knot_columns if lk in self.knotted else ()
+        if len(rows) == 1 and rows[0][1] == 1:
+            # one equation with a plus sign: the columns go straight into the design (the
+            # knot-dependent ones are filled in later)
+            spring.exact_fixed_columns(prob.delta[:, lk], Ab[rows[0][0], start + 1:start + 1 + nt])
+        else:
+            cols = np.empty((n, nt), order='F')
+            spring.exact_fixed_columns(prob.delta[:, lk], cols)
+            for j in range(nt):
+                if j not in kcols:
+                    for r, sign in rows:
+                        Ab[r, start + 1 + j] = sign * cols[:, j]
         if kcols:
             buf = np.empty((n, len(kcols)), order='F')
             self._clip.append((lk, [start + 1 + j for j in kcols], rows, spring, buf,
