@@ -228,7 +228,7 @@ def _judge_exact(v, result, max_model_ratio):
 def _judge_closed_form(v, prob, result, params, truncation_ratio, max_model_ratio):
     """The closed form's model checks against the exact basis at its knots; ``(condition
     number, knots, dropped, standard-error inflation)``."""
-    desc, series = prob.desc, float(result.mse_percent)
+    desc = prob.desc
     knots = {}
     for lk in desc.links:
         seed = lk.type.closed_form_knots(result.links[lk.name])
@@ -250,21 +250,28 @@ def _judge_closed_form(v, prob, result, params, truncation_ratio, max_model_rati
             v.values['residual_lag1_autocorrelation'] = rho
             v.values['standard_error_inflation'] = inflate
         v.values['mse_exact_at_closed_form_knots_percent'] = e_mse
-        names = list(params)      # damping too: the truncation error leaks into it
-        if series <= ROUNDING_MSE_PERCENT:
-            pass                        # both at rounding: nothing to compare
-        elif e_mse < truncation_ratio * series:
-            v.add(WARN, f'series truncation: the exact PWL basis at these knots fits '
-                        f'{series / max(e_mse, 1e-300):.3g} x better than the '
-                        f'order-{result.order} series (bias beyond the standard errors)',
-                  names)
-        elif e_mse > max_model_ratio * series:
-            v.add(WARN, f'closed form inconsistent: the exact PWL model at these knots '
-                        f'fits {e_mse / series:.3g} x worse than the order-'
-                        f'{result.order} series', names)
+        _compare_with_series(v, result, list(params), e_mse, truncation_ratio,
+                             max_model_ratio)
     except ValueError:
         pass
     return float(result.condition_number), knots, dropped, inflate
+
+
+def _compare_with_series(v, result, names, e_mse, truncation_ratio, max_model_ratio):
+    """The exact basis at the closed-form knots (MSE ``e_mse``) against the series: the
+    series truncated, or the closed form inconsistent (warns ``names``; damping too: the
+    truncation error leaks into it)."""
+    series = float(result.mse_percent)
+    if series <= ROUNDING_MSE_PERCENT:
+        return                          # both at rounding: nothing to compare
+    if e_mse < truncation_ratio * series:
+        v.add(WARN, f'series truncation: the exact PWL basis at these knots fits '
+                    f'{series / max(e_mse, 1e-300):.3g} x better than the '
+                    f'order-{result.order} series (bias beyond the standard errors)', names)
+    elif e_mse > max_model_ratio * series:
+        v.add(WARN, f'closed form inconsistent: the exact PWL model at these knots '
+                    f'fits {e_mse / series:.3g} x worse than the order-'
+                    f'{result.order} series', names)
 
 
 def _judge_knots(v, prob, knots, dropped, min_share, min_excursions):

@@ -381,12 +381,8 @@ def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond,
     r = _Refinement(prob, group, max_iter, xtol)
     r.first(seeds, seeded, min_n)
     hinted = {lk: x for lk, x in (hints or {}).items() if lk in pwl}
-    if hinted and pwl and group.mse(prob, r.fit) > series_mse:
-        # worse than the series: first the hint (the previous window's knots)
-        old = r.seeded
-        r.try_start({**r.knots, **hinted},
-                    lambda kn: {lk: 'previous_window' if lk in hinted else old.get(lk)
-                                for lk in kn})
+    if hinted and group.mse(prob, r.fit) > series_mse:
+        r.try_hint(hinted)      # worse than the series: first the previous window's knots
     if search and pwl and group.mse(prob, r.fit) > series_mse:
         # worse than the series: a wrong basin; search every knot again
         for st in _search_starts(prob, group, r.knots, pwl):
@@ -440,6 +436,13 @@ class _Refinement:
             fit, knots, conv = self.run(self.knots)
             self.fit, self.knots, self.converged = fit, knots, self.converged and conv
         return dropped
+
+    def try_hint(self, hinted):
+        """Try the refined knots with the ``hinted`` ones in their place."""
+        old = self.seeded
+        self.try_start({**self.knots, **hinted},
+                       lambda kn: {lk: 'previous_window' if lk in hinted else old.get(lk)
+                                   for lk in kn})
 
     def try_start(self, start, seeded):
         """Refine from ``start`` and keep the result if it fits better (``seeded(knots)``

@@ -126,15 +126,7 @@ class SystemDescription:
 
     # ------------------------------------------------------------------ validation
     def _validate(self):
-        if not self.dofs:
-            raise DescriptionError("'dofs' must list at least one degree of freedom")
-        seen = set()
-        for d in self.dofs:
-            if not isinstance(d, str) or not d or '.' in d or d in _RESERVED:
-                raise DescriptionError(f"'dofs': invalid DOF name {d!r}")
-            if d in seen:
-                raise DescriptionError(f"'dofs': DOF {d!r} is listed twice")
-            seen.add(d)
+        seen = self._validate_dofs()
         if not self.links:
             raise DescriptionError("'links' must list at least one link")
         names = set()
@@ -150,6 +142,19 @@ class SystemDescription:
         if len(set(self.forced)) != len(self.forced):
             raise DescriptionError("'forced' lists a DOF twice")
         self._validate_truth()
+
+    def _validate_dofs(self) -> set:
+        """The DOF names, checked; their set."""
+        if not self.dofs:
+            raise DescriptionError("'dofs' must list at least one degree of freedom")
+        seen = set()
+        for d in self.dofs:
+            if not isinstance(d, str) or not d or '.' in d or d in _RESERVED:
+                raise DescriptionError(f"'dofs': invalid DOF name {d!r}")
+            if d in seen:
+                raise DescriptionError(f"'dofs': DOF {d!r} is listed twice")
+            seen.add(d)
+        return seen
 
     def _validate_link(self, link, dofs: set, names: set):
         """``link`` against the DOFs and the link names before it."""
