@@ -4,9 +4,14 @@
 
     pwl_identify BAG --params DESCRIPTION.yaml [--start N --count M | --window W --hop H]
                  [--order p] [--scheme joint|sequential] [--lowpass HZ]
-                 [--estimator exact|two_step] [--noise auto|off] [--json] [--plot OUT.png]
+                 [--estimator exact|two_step] [--noise auto|off] [--json | --jsonl]
+                 [--jobs N] [--plot OUT.png]
 
-The bag's four sample topics are read with :func:`pwl_identifier.bag.read_samples`, aligned by
+The bag is read, aligned and identified chunk by chunk with bounded memory
+(:class:`pwl_identifier.offline.BagStream`; ``--jobs N`` fits the windows in N processes:
+the same windows and verdicts, the numbers equal to rounding error). The bag's four sample
+topics are read as :func:`pwl_identifier.bag.read_samples` reads them (the whole-bag path,
+:func:`identify_bag`, which gives the same windows), aligned by
 :class:`pwl_identifier.align.SampleAligner` and identified window by window by
 :class:`pwl_identifier.windows.WindowedIdentifier` -- the classes the identifier node runs -- so
 a bag identified offline gives the windows the node would give on the live graph (all of them:
@@ -44,6 +49,7 @@ import time
 
 import numpy as np
 
+from . import offline
 from .align import SampleAligner
 from .bag import BagError, read_samples
 from .contract import (DEFAULTS, TOOL_DEFAULTS, SettingsError, add_options, topics_for,
@@ -78,6 +84,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(p)          # the identifier settings (pwl_identifier.contract.SETTINGS)
     p.add_argument('--namespace', metavar='NS', help='read the topics of this namespace')
     p.add_argument('--json', action='store_true', help='print JSON instead of a table')
+    p.add_argument('--jsonl', '--json-lines', dest='jsonl', action='store_true',
+                   help="print JSON Lines: one window's JSON record (as in --json's "
+                        "\"windows\") per line, flushed as each window is identified")
+    p.add_argument('--jobs', type=int, default=1, metavar='N',
+                   help='processes that fit the windows (default 1: this one); the same '
+                        'windows, in order, and verdicts as one process, the numbers equal to '
+                        'rounding error')
     p.add_argument('--plot', metavar='OUT.png', help='draw force-displacement curves and '
                    'parameter tracks into this image')
     p.add_argument('--timing', action='store_true',
@@ -462,6 +475,10 @@ def run(argv=None) -> int:
         raise CliError('--start must be >= 0 and --count >= 1')
     if args.blas_threads < 0:
         raise CliError(f'--blas-threads must be >= 0, got {args.blas_threads}')
+    if args.jobs < 1:
+        raise CliError(f'--jobs must be >= 1, got {args.jobs}')
+    if args.json and args.jsonl:
+        raise CliError('use either --json or --jsonl')
     limit_blas_threads(args.blas_threads)
     try:
         flat = load_parameters_file(args.params, NODE_NAME)
@@ -476,28 +493,50 @@ def run(argv=None) -> int:
         raise CliError(f'invalid setting {e}') from None
     timing: dict = {}
     t0 = time.perf_counter()
-    estimates, samples, runs = identify_bag(args.bag, desc, s, start=args.start,
-                                            count=args.count, namespace=args.namespace,
-                                            timing=timing)
-    truth = samples.truth or (dict(desc.truth) if desc.truth else None)
+    # read, align and identify chunk by chunk (bounded memory), the output as windows finish
+    stream = offline.BagStream(args.bag, desc, s, start=args.start, count=args.count,
+                               namespace=args.namespace, jobs=args.jobs,
+                               blas_threads=args.blas_threads, timing=timing)
+    truth = stream.truth or (dict(desc.truth) if desc.truth else None)
+    estimates, last = [], None          # WindowSummary per window; the newest identified
+
+    def records():
+        nonlocal last
+        try:
+            for e in stream:
+                w = windows_json([e])[0]
+                estimates.append(offline.WindowSummary(e, w))
+                last = (len(estimates) - 1, e) if e.ok else last
+                yield w
+        except ValueError as e:         # --start/--count beyond the aligned samples
+            raise CliError(str(e)) from None
     if args.json:
         keys = ('window', 'hop', 'order', 'scheme', 'estimator', 'lowpass_hz', 'denoise')
         doc = {'bag': args.bag, 'settings': {k: s[k] for k in keys},
-               'truth': {k: _num(v) for k, v in truth.items()} if truth else None,
-               'windows': windows_json(estimates)}
+               'truth': {k: _num(v) for k, v in truth.items()} if truth else None}
         if args.start is not None:
             doc['settings'].update(window=args.count, hop=args.count, start=args.start)
-        print(json.dumps(doc, indent=1, allow_nan=False))
+        offline.write_json_document(sys.stdout, doc, records())
+    elif args.jsonl:
+        for w in records():
+            print(json.dumps(w, allow_nan=False), flush=True)
     else:
+        for _w in records():
+            pass
         print(table(estimates, truth))
     if args.plot:
         t1 = time.perf_counter()
-        plot(args.plot, estimates, runs, desc, truth, bag=args.bag)
+        if last is not None:            # the newest identified window in full, its samples
+            estimates[last[0]] = last[1]
+        plot(args.plot, estimates, [stream.last_window] if last else [], desc, truth,
+             bag=args.bag)
         timing['plot_s'] = time.perf_counter() - t1
     timing['total_s'] = time.perf_counter() - t0
     if args.timing:
         print(f'{PROG}: ' + ', '.join(f'{k} {v:.3f}' if isinstance(v, float) else f'{k} {v}'
                                       for k, v in timing.items()), file=sys.stderr)
+    if stream.truncated:
+        raise CliError(stream.truncated)
     if not any(e.ok for e in estimates):
         raise CliError(_nothing_identified(estimates, timing.get('aligned_samples', 0),
                                            args.count if args.start is not None

@@ -264,6 +264,17 @@ class McapFile:
                     f'{self.path} is truncated (the recording was not finished; '
                     f'`pwl_bag recover {self.path} OUT.mcap` salvages its complete chunks)')
 
+    def drop_pages(self, start: int, end: int) -> None:
+        """Let the kernel drop the mapped pages of bytes ``start .. end`` from this process's
+        resident memory (they stay in the page cache; a later read maps them again). A reader
+        streaming a large file calls this on what it has read, so its RSS does not grow with
+        the file."""
+        page = mmap.PAGESIZE
+        lo = max(0, start) // page * page
+        hi = min(self.size, end) // page * page
+        if hi > lo and hasattr(self._mm, 'madvise') and hasattr(mmap, 'MADV_DONTNEED'):
+            self._mm.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
+
     def close(self):
         self.arr = None
         try:

@@ -23,7 +23,8 @@ from .mcap_io import (Channel, McapFile, Schema, locate_messages, read_loose_mes
                       scan_chunk_messages)
 
 __all__ = ['BagReader', 'BagDirectoryReader', 'open_bag', 'bag_files', 'TopicSamples',
-           'BagSamples', 'iter_messages', 'read_samples', 'read_truth', 'match_topic']
+           'BagSamples', 'SampleChunk', 'iter_messages', 'read_samples', 'read_truth',
+           'match_topic']
 
 
 def match_topic(topic: str, name: str, namespace: str | None = None) -> bool:
@@ -72,6 +73,31 @@ class BagSamples:
     topics: dict = field(default_factory=dict)
     truth: dict | None = None
     timing: dict = field(default_factory=dict)     # seconds spent: read/decode/sort
+
+    def __getitem__(self, name: str) -> TopicSamples:
+        return self.topics[name]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.topics
+
+
+@dataclass
+class SampleChunk:
+    """The samples of the sample topics logged in one stretch of a bag (see
+    :meth:`BagReader.iter_samples`).
+
+    Attributes
+    ----------
+    topics : dict
+        Per relative topic name present in this stretch, its :class:`TopicSamples` (the
+        samples of this stretch only, in log-time order; ``message_count`` its messages).
+    log_time_ns : int
+        Every message logged up to this time (inclusive) has been given, in this chunk or
+        before it.
+    """
+
+    topics: dict
+    log_time_ns: int
 
     def __getitem__(self, name: str) -> TopicSamples:
         return self.topics[name]
@@ -248,6 +274,8 @@ class BagReader:
     def _iter_file_order(self, want: set, sort_chunk: bool = False):
         types = {cid: self.type_of(cid) for cid in want}
         for ch in self.file.contents.chunks:
+            if ch.message_index_offsets and want.isdisjoint(ch.message_index_offsets):
+                continue           # its message indexes say it holds none of these topics
             data = self.file.chunk_records(ch)
             found = self._chunk_messages(ch, data, want)
             rows = []
@@ -272,17 +300,7 @@ class BagReader:
         part of a split recording may hold none).
         """
         t0 = time.perf_counter()
-        required = list(topics) if required is None else list(required)
-        chans, fields = {}, {}
-        for name in topics:
-            fld = cdr.TOPIC_FIELD.get(name.rstrip('/').rsplit('/', 1)[-1])
-            if fld is None:
-                raise BagError(f"'{name}' is not a sample topic (one of "
-                               f"{', '.join(SAMPLE_TOPICS)}): no known field holds its samples")
-            ch = self.find_channel(name, TRAJECTORY_TYPE, namespace, required=name in required)
-            if ch is not None:
-                chans[ch.id] = name
-                fields[ch.id] = fld
+        chans, fields = self._sample_channels(topics, namespace, required)
         totals = self._message_totals(set(chans))
         parts: dict[int, _Samples] = {cid: _Samples(totals.get(cid, 0)) for cid in chans}
         names: dict[int, list] = {}
@@ -327,6 +345,95 @@ class BagReader:
                       'total_s': time.perf_counter() - t0}
         return out
 
+    def _sample_channels(self, topics, namespace, required):
+        """``({channel id: name}, {channel id: field})`` of the sample topics ``topics``."""
+        required = list(topics) if required is None else list(required)
+        chans, fields = {}, {}
+        for name in topics:
+            fld = cdr.TOPIC_FIELD.get(name.rstrip('/').rsplit('/', 1)[-1])
+            if fld is None:
+                raise BagError(f"'{name}' is not a sample topic (one of "
+                               f"{', '.join(SAMPLE_TOPICS)}): no known field holds its samples")
+            ch = self.find_channel(name, TRAJECTORY_TYPE, namespace, required=name in required)
+            if ch is not None:
+                chans[ch.id] = name
+                fields[ch.id] = fld
+        return chans, fields
+
+    def iter_samples(self, topics: Sequence[str] = SAMPLE_TOPICS, *,
+                     namespace: str | None = None, required: Sequence[str] | None = None,
+                     ) -> Iterator[SampleChunk]:
+        """The samples of the sample topics, one :class:`SampleChunk` per MCAP chunk, in
+        log-time order, with bounded memory (the streaming counterpart of
+        :meth:`read_samples`).
+
+        Chunks are taken in the order of their first log time; the messages of chunks whose
+        log times overlap are merged by log time (a message is given once no chunk still
+        unread can hold an earlier one). Each topic's samples come in the order of their
+        messages' log times, not sorted by sample time (the order a live subscriber sees;
+        :meth:`read_samples` sorts each whole topic). The pages of the file read so far are
+        dropped from the process's memory as it goes (:meth:`McapFile.drop_pages`).
+
+        Raises
+        ------
+        BagError
+            Missing topic, wrong type, malformed message, joint names changing.
+        """
+        chans, fields = self._sample_channels(topics, namespace, required)
+        want = set(chans)
+        names: dict[int, list] = {}
+        held: dict[int, list] = {cid: [] for cid in chans}     # [(log times, t, values)]
+        order = sorted(self.file.contents.chunks, key=lambda c: (c.start_time, c.offset))
+        for k, ch in enumerate(order):
+            data = self.file.chunk_records(ch)
+            found = self._chunk_messages(ch, data, want)
+            for cid, (lt, st, ln) in found.items():
+                part = _Samples(lt.shape[0], logged=True)
+                topic = self.channels[cid].topic
+                for L in np.unique(ln):
+                    sel = ln == L
+                    self._decode_group(data, st[sel], int(L), fields[cid], topic, names, cid,
+                                       part, lt[sel])
+                held[cid].append(part.logged_result(len(names.get(cid, ()))))
+            del data, found
+            self.file.drop_pages(ch.offset, ch.offset + ch.length)
+            edge = order[k + 1].start_time if k + 1 < len(order) else None
+            yield self._release(held, chans, names, edge, ch.end_time)
+        loose = self.file.contents.loose_messages
+        if loose:          # an unchunked file (rare): its messages in one stretch
+            part = {cid: _Samples(0, logged=True) for cid in chans}
+            for off in loose:
+                cid, lt, _pt, _seq, d = read_loose_message(self.file.mv, off)
+                if cid in want:
+                    self._decode_one(d, fields[cid], self.channels[cid].topic, names, cid,
+                                     part[cid], lt)
+            for cid in chans:
+                held[cid].append(part[cid].logged_result(len(names.get(cid, ()))))
+            yield self._release(held, chans, names, None, 0)
+
+    def _release(self, held, chans, names, edge, end_time) -> SampleChunk:
+        """What of ``held`` no later chunk can precede (log time <= ``edge``; all if None)."""
+        out = SampleChunk({}, end_time if edge is None else min(edge, end_time))
+        for cid, parts in held.items():
+            if not parts:
+                continue
+            lt = np.concatenate([p[0] for p in parts])
+            t = np.concatenate([p[1] for p in parts])
+            v = np.concatenate([p[2] for p in parts])
+            msgs = np.concatenate([p[3] for p in parts])
+            if lt.size > 1 and (lt[1:] < lt[:-1]).any():
+                o = np.argsort(lt, kind='stable')
+                lt, t, v, msgs = lt[o], t[o], v[o], msgs[o]
+            n = lt.shape[0] if edge is None else int(np.searchsorted(lt, edge, side='right'))
+            held[cid] = [(lt[n:], t[n:], v[n:], msgs[n:])] if n < lt.shape[0] else []
+            if n:
+                out.log_time_ns = max(out.log_time_ns, int(lt[n - 1]))
+                # a message's samples share its log time: count the messages by their starts
+                out.topics[chans[cid]] = TopicSamples(
+                    self.channels[cid].topic, list(names.get(cid, ())), t[:n], v[:n],
+                    int(msgs[:n].sum()))
+        return out
+
     def _message_totals(self, channel_ids: set) -> dict:
         """Messages per channel (Statistics, else 0: then the sample buffers grow)."""
         st = self.file.contents.statistics
@@ -340,30 +447,34 @@ class BagReader:
             raise BagError(f'joint_names on {topic} in {self.path} change from {have} to '
                            f'{list(got)}')
 
-    def _decode_group(self, data, starts, L, fld, topic, names, cid, out):
+    def _decode_group(self, data, starts, L, fld, topic, names, cid, out, log_times=None):
         b = cdr.decode_joint_trajectory_batch(data, starts, L, fields=(fld,))
-        bad = starts
+        bad = np.arange(starts.shape[0])
         if b is not None:
             self._check_names(names, cid, b.joint_names, topic)
             ok = b.ok
             if ok.all():
                 t = (b.stamps_ns[:, None] + b.offsets_ns).reshape(-1)
-                out.add(t, b.field(fld), ok.shape[0])
+                out.add(t, b.field(fld), ok.shape[0], log_times)
                 return
             if ok.any():
                 t = (b.stamps_ns[ok, None] + b.offsets_ns[ok]).reshape(-1)
-                out.add(t, b.field(fld)[ok], int(ok.sum()))
-            bad = starts[~ok]
-        for s in bad.tolist():
-            self._decode_one(data[s:s + L], fld, topic, names, cid, out)
+                out.add(t, b.field(fld)[ok], int(ok.sum()),
+                        None if log_times is None else log_times[ok])
+            bad = bad[~ok]
+        for i in bad.tolist():
+            s = int(starts[i])
+            self._decode_one(data[s:s + L], fld, topic, names, cid, out,
+                             None if log_times is None else log_times[i])
 
-    def _decode_one(self, buf, fld, topic, names, cid, out):
+    def _decode_one(self, buf, fld, topic, names, cid, out, log_time=None):
         try:
             blk = cdr.decode_joint_trajectory(buf)
         except cdr.CdrError as e:
             raise BagError(f'a message on {topic} in {self.path} is malformed: {e}') from None
         self._check_names(names, cid, blk.joint_names, topic)
-        out.add(blk.stamp_ns + blk.offsets_ns, blk.field(fld), 1)
+        out.add(blk.stamp_ns + blk.offsets_ns, blk.field(fld), 1,
+                None if log_time is None else np.array([log_time], np.int64))
 
     # ------------------------------------------------------------------ truth
     def read_truth(self, name: str = 'truth', namespace: str | None = None) -> dict | None:
@@ -390,16 +501,29 @@ class _Samples:
     a block that does not fit grows the arrays.
     """
 
-    def __init__(self, messages: int):
+    def __init__(self, messages: int, logged: bool = False):
         self.messages = messages
         self.t = None
         self.v = None
         self.count = 0
+        #: with ``logged``: per sample, its message's log time and 1 on a message's first one
+        self.lt: list | None = [] if logged else None
+        self.first: list = []
 
-    def add(self, t: np.ndarray, v: np.ndarray, messages: int) -> None:
-        """Append the samples ``t`` (k,) and ``v`` (k, n) (any shape of k*n) of ``messages``."""
+    def add(self, t: np.ndarray, v: np.ndarray, messages: int,
+            log_times: np.ndarray | None = None) -> None:
+        """Append the samples ``t`` (k,) and ``v`` (k, n) (any shape of k*n) of ``messages``
+        (their log times ``log_times``, one per message, when logged)."""
         k = t.shape[0]
         v = v.reshape(k, -1)
+        if self.lt is not None:
+            per = k // max(1, messages)
+            lt = np.asarray(log_times, np.int64)
+            self.lt.append(np.repeat(lt, per) if per * messages == k else
+                           np.full(k, lt[-1] if lt.size else 0, np.int64))
+            first = np.zeros(k, np.int64)
+            first[::max(1, per)] = 1
+            self.first.append(first)
         if self.t is None:
             per = -(-k // max(1, messages))
             cap = max(k, self.messages * per)
@@ -418,6 +542,14 @@ class _Samples:
         if self.t is None:
             return np.empty(0, np.int64), np.empty((0, n))
         return self.t[:self.count], self.v[:self.count]
+
+    def logged_result(self, n: int):
+        """``(log times, times, values, first-of-message flags)`` (``logged`` only)."""
+        t, v = self.result(n)
+        if not self.lt:
+            e = np.empty(0, np.int64)
+            return e, t, v, e
+        return np.concatenate(self.lt), t, v, np.concatenate(self.first)
 
 
 _SPLIT_RE = re.compile(r'_(\d+)\.mcap$')
@@ -595,6 +727,32 @@ class BagDirectoryReader:
                       for k in ('read_decompress_s', 'decode_s', 'concat_sort_s')}
         out.timing['total_s'] = time.perf_counter() - t0
         return out
+
+    def iter_samples(self, topics: Sequence[str] = SAMPLE_TOPICS, *,
+                     namespace: str | None = None, required: Sequence[str] | None = None,
+                     ) -> Iterator[SampleChunk]:
+        """The samples of the sample topics chunk by chunk, file after file (see
+        :meth:`BagReader.iter_samples`)."""
+        required = list(topics) if required is None else list(required)
+        for name in topics:           # the errors of read_samples, before any sample
+            have = {ch.topic for p in self.parts
+                    if (ch := p.find_channel(name, TRAJECTORY_TYPE, namespace,
+                                             required=False)) is not None}
+            if not have and name in required:
+                raise BagError(f"{self.path} has no '{name}' topic (topics in the bag: "
+                               f"{', '.join(sorted(self.topics())) or 'none'})")
+            if len(have) > 1:
+                raise BagError(f"{self.path} has several '{name}' topics "
+                               f"({', '.join(sorted(have))}): choose a namespace")
+        names: dict = {}
+        for part in self.parts:
+            for chunk in part.iter_samples(topics, namespace=namespace, required=[]):
+                for name, ts in chunk.topics.items():
+                    have = names.setdefault(name, ts.names)
+                    if ts.names != have:
+                        raise BagError(f'joint_names on {ts.topic} in {self.path} change from '
+                                       f'{have} to {ts.names}')
+                yield chunk
 
     def read_truth(self, name: str = 'truth', namespace: str | None = None) -> dict | None:
         """The simulator's ``~/truth`` (the last message over all files), or None."""
