@@ -396,7 +396,7 @@ class BagReader:
                                        part, lt[sel])
                 held[cid].append(part.logged_result(len(names.get(cid, ()))))
             del data, found
-            self.file.drop_pages(ch.offset, ch.offset + ch.length)
+            self.file.drop_pages(ch.offset, ch.offset + ch.length + ch.message_index_length)
             edge = order[k + 1].start_time if k + 1 < len(order) else None
             yield self._release(held, chans, names, edge, ch.end_time)
         loose = self.file.contents.loose_messages
