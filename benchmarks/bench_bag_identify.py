@@ -20,6 +20,7 @@ import numpy as np
 
 from pwl_identifier.contract import TOOL_DEFAULTS
 from pwl_identifier.identify_cli import identify_bag
+from pwl_identifier.offline import BagStream
 from pwl_identifier.system import SystemDescription, load_parameters_file
 from pwl_sim.cli import main as simulate
 
@@ -69,11 +70,20 @@ def make_bag(path, minutes):
 
 
 def identify_seconds(bag, desc, settings, timing=None):
-    """Wall time (s) of ``pwl_identify``'s path (read, align, identify) on ``bag``, and its
-    result. Used by ``benchmarks/check.py``."""
+    """Wall time (s) of the whole-bag path (read all, align, identify) on ``bag``, and its
+    result ``(estimates, samples, runs)``."""
     t0 = time.perf_counter()
     out = identify_bag(str(bag), desc, settings, timing=timing)
     return time.perf_counter() - t0, out
+
+
+def stream_seconds(bag, desc, settings):
+    """Wall time (s) of ``pwl_identify``'s path (the bag streamed chunk by chunk, aligned and
+    identified: ``offline.BagStream``, one process) on ``bag``, and its estimates. Used by
+    ``benchmarks/check.py``."""
+    t0 = time.perf_counter()
+    est = list(BagStream(str(bag), desc, settings))
+    return time.perf_counter() - t0, est
 
 
 def main():

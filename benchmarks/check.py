@@ -13,8 +13,8 @@ Only ratios are checked, never absolute times:
 * ``simulator x real time`` (SDOF, 3DOF): simulated seconds per wall second
   (``bench_sim.realtime_factor``), a ratio to real time, which is how the goal is defined;
 * ``bag identify x real time``: seconds of recorded data per second of ``pwl_identify``'s path
-  (read, align, identify; ``bench_bag_identify.identify_seconds``) on a short generated 3-DOF
-  bag; the goal "under 30 s per hour of data" is 3600 / 30 = 120 x real time. The short bag
+  (streamed read, align, identify; ``bench_bag_identify.stream_seconds``) on a short
+  generated 3-DOF bag; the goal "under 30 s per hour of data" is 3600 / 30 = 120 x real time. The short bag
   carries the fixed costs of a run, so the ratio is a lower bound of the hour's.
 
 Every round measures every ratio once; the verdict uses the median over the rounds.
@@ -84,7 +84,7 @@ def measure(rounds: int = 3, bag_minutes: float = 1.0, log=print) -> dict:
             samples['grid / two-step'].append(t['grid'] / t['two_step'])
             samples['simulator x real time, SDOF'].append(bench_sim.realtime_factor('sdof', 3))
             samples['simulator x real time, 3DOF'].append(bench_sim.realtime_factor('mdof3', 3))
-            secs, _ = bench_bag_identify.identify_seconds(bag, desc, settings)
+            secs, _ = bench_bag_identify.stream_seconds(bag, desc, settings)
             samples['bag identify x real time (< 30 s per hour)'].append(data_s / secs)
             log(f'round {k + 1}/{rounds}: '
                 + ', '.join(f'{n} {v[-1]:.3g}' for n, v in samples.items()))
