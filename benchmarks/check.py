@@ -14,8 +14,9 @@ Only ratios are checked, never absolute times:
   (``bench_sim.realtime_factor``), a ratio to real time, which is how the goal is defined;
 * ``bag identify x real time``: seconds of recorded data per second of ``pwl_identify``'s path
   (streamed read, align, identify; ``bench_bag_identify.stream_seconds``) on a short
-  generated 3-DOF bag; the goal "under 30 s per hour of data" is 3600 / 30 = 120 x real time. The short bag
-  carries the fixed costs of a run, so the ratio is a lower bound of the hour's.
+  generated 3-DOF bag; the goal "under 30 s per hour of data" is 3600 / 30 = 120 x real
+  time. The short bag carries the fixed costs of a run, so the ratio is a lower bound of the
+  hour's.
 
 Every round measures every ratio once; the verdict uses the median over the rounds.
 """
