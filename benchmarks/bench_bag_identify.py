@@ -18,7 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pwl_identifier.identify_cli import _DEFAULTS, identify_bag
+from pwl_identifier.contract import TOOL_DEFAULTS
+from pwl_identifier.identify_cli import identify_bag
+from pwl_identifier.offline import BagStream
 from pwl_identifier.system import SystemDescription, load_parameters_file
 from pwl_sim.cli import main as simulate
 
@@ -31,8 +33,8 @@ def rclpy_decode(path, minutes):
     from rclpy.serialization import deserialize_message
     from trajectory_msgs.msg import JointTrajectory
 
-    fields = {'/acceleration': 'accelerations', '/velocity': 'velocities',
-              '/displacement': 'positions', '/force': 'effort'}
+    from pwl_identifier.contract import TOPIC_FIELD
+    fields = {f'/{t}': f for t, f in TOPIC_FIELD.items()}
     t0 = time.perf_counter()
     n = 0
     out = {k: [] for k in fields}
@@ -56,7 +58,7 @@ def settings_and_description():
     """The description and identifier settings of the benchmark (window 1000, hop 1000)."""
     flat = load_parameters_file(PARAMS, 'pwl_identifier_node')
     desc = SystemDescription.from_parameters(flat)
-    settings = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
+    settings = {k: flat.get(k, v) for k, v in TOOL_DEFAULTS.items()}
     settings.update(window=1000, hop=1000)
     return desc, settings
 
@@ -68,11 +70,20 @@ def make_bag(path, minutes):
 
 
 def identify_seconds(bag, desc, settings, timing=None):
-    """Wall time (s) of ``pwl_identify``'s path (read, align, identify) on ``bag``, and its
-    result. Used by ``benchmarks/check.py``."""
+    """Wall time (s) of the whole-bag path (read all, align, identify) on ``bag``, and its
+    result ``(estimates, samples, runs)``."""
     t0 = time.perf_counter()
     out = identify_bag(str(bag), desc, settings, timing=timing)
     return time.perf_counter() - t0, out
+
+
+def stream_seconds(bag, desc, settings):
+    """Wall time (s) of ``pwl_identify``'s path (the bag streamed chunk by chunk, aligned and
+    identified: ``offline.BagStream``, one process) on ``bag``, and its estimates. Used by
+    ``benchmarks/check.py``."""
+    t0 = time.perf_counter()
+    est = list(BagStream(str(bag), desc, settings))
+    return time.perf_counter() - t0, est
 
 
 def main():

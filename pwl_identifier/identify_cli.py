@@ -4,11 +4,16 @@
 
     pwl_identify BAG --params DESCRIPTION.yaml [--start N --count M | --window W --hop H]
                  [--order p] [--scheme joint|sequential] [--lowpass HZ]
-                 [--estimator exact|two_step] [--noise auto|off] [--json] [--plot OUT.png]
+                 [--estimator exact|two_step] [--noise auto|off] [--json | --jsonl]
+                 [--jobs N] [--plot OUT.png]
 
-The bag's four sample topics are read with :func:`pwl_identifier.bag.read_samples`, aligned by
-:class:`pwl_identifier.stream.SampleAligner` and identified window by window by
-:class:`pwl_identifier.stream.WindowedIdentifier` -- the classes the identifier node runs -- so
+The bag is read, aligned and identified chunk by chunk with bounded memory
+(:class:`pwl_identifier.offline.BagStream`; ``--jobs N`` fits the windows in N processes:
+the same windows and verdicts, the numbers equal to rounding error). The bag's four sample
+topics are read as :func:`pwl_identifier.bag.read_samples` reads them (the whole-bag path,
+:func:`identify_bag`, which gives the same windows), aligned by
+:class:`pwl_identifier.align.SampleAligner` and identified window by window by
+:class:`pwl_identifier.windows.WindowedIdentifier` -- the classes the identifier node runs -- so
 a bag identified offline gives the windows the node would give on the live graph (all of them:
 offline nothing is skipped). The identifier settings come from the parameters file (the node's
 ``pwl_identifier_node`` section, else ``/**``) and the options override them.
@@ -44,20 +49,20 @@ import time
 
 import numpy as np
 
+from . import offline
+from .align import SampleAligner
 from .bag import BagError, read_samples
+from .contract import (DEFAULTS, TOOL_DEFAULTS, SettingsError, add_options, topics_for,
+                       validate_settings)
 from .errors import ArgumentParser, run_cli
-from .stream import (CHANNELS, DEFAULT_ESTIMATOR, ESTIMATORS, SampleAligner,
-                     SettingsError, WindowedIdentifier, validate_settings)
 from .system import DescriptionError, SystemDescription, load_parameters_file
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
+from .windows import WindowedIdentifier
 
 __all__ = ['main', 'run', 'build_parser', 'CliError', 'identify_bag']
 
 PROG = 'pwl_identify'
 NODE_NAME = 'pwl_identifier_node'
-_DEFAULTS = {'window': 1000, 'hop': 500, 'order': 9, 'scheme': 'joint',
-             'estimator': DEFAULT_ESTIMATOR, 'lowpass_hz': 0.0, 'sample_rate_hz': 0.0,
-             'align_tolerance': 0.25, 'order_check': True, 'denoise': 'auto'}
 
 
 class CliError(Exception):
@@ -76,23 +81,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--start', type=int, metavar='N',
                    help='one window: first aligned sample (use with --count)')
     p.add_argument('--count', type=int, metavar='M', help='one window: number of samples')
-    p.add_argument('--window', type=int, metavar='W', help='samples per window (default 1000)')
-    p.add_argument('--hop', type=int, metavar='H', help='samples between windows (default 500)')
-    p.add_argument('--order', type=int, metavar='p', help='odd Legendre order (default 9)')
-    p.add_argument('--scheme', choices=('joint', 'sequential'), help='least-squares scheme')
-    p.add_argument('--lowpass', type=float, metavar='HZ',
-                   help='zero-phase low-pass cut-off inside each window, Hz (0 = off)')
-    p.add_argument('--estimator', choices=ESTIMATORS,
-                   help="'exact': the exact-basis estimate seeded by the closed form (default); "
-                        "'two_step': the paper's closed form alone")
-    p.add_argument('--no-order-check', dest='order_check', action='store_false', default=None,
-                   help='skip the order p + 2 fit that reports how much each estimate moves '
-                        '(the truncation-bias check, on by default as in the node)')
-    p.add_argument('--noise', dest='denoise', choices=('auto', 'off'),
-                   help="noisy windows: estimate the noise, fuse the kinematic channels and fit "
-                        "without the errors-in-variables bias ('auto', default) or not ('off')")
+    add_options(p)          # the identifier settings (pwl_identifier.contract.SETTINGS)
     p.add_argument('--namespace', metavar='NS', help='read the topics of this namespace')
     p.add_argument('--json', action='store_true', help='print JSON instead of a table')
+    p.add_argument('--jsonl', '--json-lines', dest='jsonl', action='store_true',
+                   help="print JSON Lines: one window's JSON record (as in --json's "
+                        "\"windows\") per line, flushed as each window is identified")
+    p.add_argument('--jobs', type=int, default=1, metavar='N',
+                   help='processes that fit the windows (default 1: this one); the same '
+                        'windows, in order, and verdicts as one process, the numbers equal to '
+                        'rounding error')
     p.add_argument('--plot', metavar='OUT.png', help='draw force-displacement curves and '
                    'parameter tracks into this image')
     p.add_argument('--timing', action='store_true',
@@ -104,11 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ------------------------------------------------------------------------------ pipeline
 def _settings(flat: dict, args) -> dict:
-    s = {k: flat.get(k, v) for k, v in _DEFAULTS.items()}
-    for key, opt in (('window', args.window), ('hop', args.hop), ('order', args.order),
-                     ('scheme', args.scheme), ('lowpass_hz', args.lowpass),
-                     ('estimator', args.estimator), ('order_check', args.order_check),
-                     ('denoise', args.denoise)):
+    s = {k: flat.get(k, v) for k, v in TOOL_DEFAULTS.items()}
+    for key in TOOL_DEFAULTS:
+        opt = getattr(args, key, None)
         if opt is not None:
             s[key] = opt
     if args.window is not None and args.hop is None and 'hop' not in flat:
@@ -126,15 +122,15 @@ def _check_names(samples, desc: SystemDescription, channels) -> None:
                            f"match the description: missing {', '.join(missing)}")
 
 
-def align(samples, desc: SystemDescription, channels, period_ns=None, tolerance=0.25,
-          block: int = 20000):
+def align(samples, desc: SystemDescription, channels, period_ns=None,
+          tolerance=DEFAULTS['align_tolerance'], block: int = 20000):
     """Feed whole-bag arrays through the node's :class:`SampleAligner`, in time order.
 
     Returns a list of :class:`AlignedSamples` (runs split where time went backwards) and the
     aligner (its ``stats``).
     """
     al = SampleAligner(desc, sample_period_ns=period_ns, tolerance=tolerance,
-                       max_pending=max(20000, 4 * block))
+                       max_pending=max(DEFAULTS['max_pending'], 4 * block))
     anchor = samples[channels[0]].times_ns
     pos = {c: 0 for c in channels}
     out = []
@@ -159,11 +155,11 @@ def identify_bag(bag: str, desc: SystemDescription, settings: dict, *, start=Non
                  namespace=None, timing: dict | None = None):
     """Read, align and identify a bag; returns ``(estimates, samples, aligned)``.
 
-    ``estimates`` are :class:`pwl_identifier.stream.WindowEstimate` in window order.
+    ``estimates`` are :class:`pwl_identifier.windows.WindowEstimate` in window order.
     """
     tm = timing if timing is not None else {}
     t0 = time.perf_counter()
-    channels = CHANNELS if desc.forced else CHANNELS[:3]
+    channels = topics_for(desc)
     samples = read_samples(bag, channels, namespace=namespace)
     tm['read_s'] = time.perf_counter() - t0
     tm.update({f'read_{k}': v for k, v in samples.timing.items()})
@@ -475,6 +471,10 @@ def run(argv=None) -> int:
         raise CliError('--start must be >= 0 and --count >= 1')
     if args.blas_threads < 0:
         raise CliError(f'--blas-threads must be >= 0, got {args.blas_threads}')
+    if args.jobs < 1:
+        raise CliError(f'--jobs must be >= 1, got {args.jobs}')
+    if args.json and args.jsonl:
+        raise CliError('use either --json or --jsonl')
     limit_blas_threads(args.blas_threads)
     try:
         flat = load_parameters_file(args.params, NODE_NAME)
@@ -484,41 +484,55 @@ def run(argv=None) -> int:
     s = _settings(flat, args)
     try:
         one = args.start is not None
-        validate_settings(desc, window=args.count if one else s['window'],
-                          hop=args.count if one else s['hop'], order=s['order'],
-                          scheme=s['scheme'], estimator=s['estimator'],
-                          lowpass_hz=s['lowpass_hz'],
-                          sample_rate_hz=s['sample_rate_hz'], order_check=s['order_check'],
-                          denoise=s['denoise'])
-        if not 0 < s['align_tolerance'] < 0.5:
-            raise SettingsError('align_tolerance', f"must be in (0, 0.5), got "
-                                                   f"{s['align_tolerance']!r}")
+        validate_settings(desc, s, **({'window': args.count, 'hop': args.count} if one else {}))
     except SettingsError as e:
         raise CliError(f'invalid setting {e}') from None
     timing: dict = {}
     t0 = time.perf_counter()
-    estimates, samples, runs = identify_bag(args.bag, desc, s, start=args.start,
-                                            count=args.count, namespace=args.namespace,
-                                            timing=timing)
-    truth = samples.truth or (dict(desc.truth) if desc.truth else None)
+    # read, align and identify chunk by chunk (bounded memory), the output as windows finish
+    stream = offline.BagStream(args.bag, desc, s, start=args.start, count=args.count,
+                               namespace=args.namespace, jobs=args.jobs,
+                               blas_threads=args.blas_threads, timing=timing)
+    truth = stream.truth or (dict(desc.truth) if desc.truth else None)
+    estimates, last = [], None          # WindowSummary per window; the newest identified
+
+    def records():
+        nonlocal last
+        try:
+            for e in stream:
+                w = windows_json([e])[0]
+                estimates.append(offline.WindowSummary(e, w))
+                last = (len(estimates) - 1, e) if e.ok else last
+                yield w
+        except ValueError as e:         # --start/--count beyond the aligned samples
+            raise CliError(str(e)) from None
     if args.json:
         keys = ('window', 'hop', 'order', 'scheme', 'estimator', 'lowpass_hz', 'denoise')
         doc = {'bag': args.bag, 'settings': {k: s[k] for k in keys},
-               'truth': {k: _num(v) for k, v in truth.items()} if truth else None,
-               'windows': windows_json(estimates)}
+               'truth': {k: _num(v) for k, v in truth.items()} if truth else None}
         if args.start is not None:
             doc['settings'].update(window=args.count, hop=args.count, start=args.start)
-        print(json.dumps(doc, indent=1, allow_nan=False))
+        offline.write_json_document(sys.stdout, doc, records())
+    elif args.jsonl:
+        for w in records():
+            print(json.dumps(w, allow_nan=False), flush=True)
     else:
+        for _w in records():
+            pass
         print(table(estimates, truth))
     if args.plot:
         t1 = time.perf_counter()
-        plot(args.plot, estimates, runs, desc, truth, bag=args.bag)
+        if last is not None:            # the newest identified window in full, its samples
+            estimates[last[0]] = last[1]
+        plot(args.plot, estimates, [stream.last_window] if last else [], desc, truth,
+             bag=args.bag)
         timing['plot_s'] = time.perf_counter() - t1
     timing['total_s'] = time.perf_counter() - t0
     if args.timing:
         print(f'{PROG}: ' + ', '.join(f'{k} {v:.3f}' if isinstance(v, float) else f'{k} {v}'
                                       for k, v in timing.items()), file=sys.stderr)
+    if stream.truncated:
+        raise CliError(stream.truncated)
     if not any(e.ok for e in estimates):
         raise CliError(_nothing_identified(estimates, timing.get('aligned_samples', 0),
                                            args.count if args.start is not None
