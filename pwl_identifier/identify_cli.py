@@ -4,9 +4,14 @@
 
     pwl_identify BAG --params DESCRIPTION.yaml [--start N --count M | --window W --hop H]
                  [--order p] [--scheme joint|sequential] [--lowpass HZ]
-                 [--estimator exact|two_step] [--noise auto|off] [--json] [--plot OUT.png]
+                 [--estimator exact|two_step] [--noise auto|off] [--json | --jsonl]
+                 [--jobs N] [--plot OUT.png]
 
-The bag's four sample topics are read with :func:`pwl_identifier.bag.read_samples`, aligned by
+The bag is read, aligned and identified chunk by chunk with bounded memory
+(:class:`pwl_identifier.offline.BagStream`; ``--jobs N`` fits the windows in N processes:
+the same windows and verdicts, the numbers equal to rounding error). The bag's four sample
+topics are read as :func:`pwl_identifier.bag.read_samples` reads them (the whole-bag path,
+:func:`identify_bag`, which gives the same windows), aligned by
 :class:`pwl_identifier.align.SampleAligner` and identified window by window by
 :class:`pwl_identifier.windows.WindowedIdentifier` -- the classes the identifier node runs -- so
 a bag identified offline gives the windows the node would give on the live graph (all of them:
@@ -44,6 +49,7 @@ import time
 
 import numpy as np
 
+from . import offline
 from .align import SampleAligner
 from .bag import BagError, read_samples
 from .contract import (DEFAULTS, TOOL_DEFAULTS, SettingsError, add_options, topics_for,
@@ -78,6 +84,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(p)          # the identifier settings (pwl_identifier.contract.SETTINGS)
     p.add_argument('--namespace', metavar='NS', help='read the topics of this namespace')
     p.add_argument('--json', action='store_true', help='print JSON instead of a table')
+    p.add_argument('--jsonl', '--json-lines', dest='jsonl', action='store_true',
+                   help="print JSON Lines: one window's JSON record (as in --json's "
+                        "\"windows\") per line, flushed as each window is identified")
+    p.add_argument('--jobs', type=int, default=1, metavar='N',
+                   help='processes that fit the windows (default 1: this one); the same '
+                        'windows, in order, and verdicts as one process, the numbers equal to '
+                        'rounding error')
     p.add_argument('--plot', metavar='OUT.png', help='draw force-displacement curves and '
                    'parameter tracks into this image')
     p.add_argument('--compare-springs', action='store_true',
@@ -140,6 +153,16 @@ def align(samples, desc: SystemDescription, channels, period_ns=None,
     if len(got) or got.reset:
         out.append(got)
     return out, al
+
+
+def _aligned_runs(bag, desc, settings, namespace):
+    """The bag's aligned runs (for ``--compare-springs``)."""
+    channels = topics_for(desc)
+    samples = read_samples(bag, channels, namespace=namespace)
+    _check_names(samples, desc, channels)
+    rate = settings['sample_rate_hz']
+    period = int(round(1e9 / rate)) if rate > 0 else None
+    return align(samples, desc, channels, period, settings['align_tolerance'])[0]
 
 
 def identify_bag(bag: str, desc: SystemDescription, settings: dict, *, start=None, count=None,
@@ -319,7 +342,6 @@ def table(estimates, truth: dict | None) -> str:
     return '\n'.join(lines)
 
 
-_UNITS = {'m': 'kg', 'c': 'N s/m', 'k1': 'N/m', 'k2': 'N/m', 'k': 'N/m', 'xs': 'm'}
 _LEVEL_STYLE = {'ok': ('o', 'C0', 'ok'), 'warn': ('s', 'C1', 'warn'),
                 'not_identified': ('x', 'C3', 'not identified')}
 
@@ -409,7 +431,7 @@ def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None
         lines = [f'window {last.index}: {verdict_text(last)}'[:90], '']
         for k, val in p.items():
             lv, why = verdict.of(k) if verdict is not None else ('?', '')
-            unit = _UNITS.get(k.rsplit('.', 1)[1], '')
+            unit = desc.unit(k)
             lines.append(f'{k:>6} = {val:.6g} +- {se_last.get(k, math.nan):.2g} {unit}  '
                          f'{lv}' + (f': {why}'[:60] if why else ''))
         ax.text(0.0, 1.0, '\n'.join(lines), va='top', ha='left', family='monospace',
@@ -431,7 +453,7 @@ def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None
             ax.axhline(tr[name], color='k', lw=1, ls='--', label='truth')
         ax.set_title(name, fontsize=10)
         ax.set_xlabel('window end [s]')
-        ax.set_ylabel(f'{name} [{_UNITS.get(name.rsplit(".", 1)[1], "")}]')
+        ax.set_ylabel(f'{name} [{desc.unit(name)}]')
         ax.legend(fontsize=7)
     est_name = getattr(res, 'estimator', 'two_step')
     span = f'{last.t_start_ns * 1e-9:.3f} - {last.t_end_ns * 1e-9:.3f} s'
@@ -463,6 +485,10 @@ def run(argv=None) -> int:
         raise CliError('--start must be >= 0 and --count >= 1')
     if args.blas_threads < 0:
         raise CliError(f'--blas-threads must be >= 0, got {args.blas_threads}')
+    if args.jobs < 1:
+        raise CliError(f'--jobs must be >= 1, got {args.jobs}')
+    if args.json and args.jsonl:
+        raise CliError('use either --json or --jsonl')
     limit_blas_threads(args.blas_threads)
     try:
         flat = load_parameters_file(args.params, NODE_NAME)
@@ -477,37 +503,60 @@ def run(argv=None) -> int:
         raise CliError(f'invalid setting {e}') from None
     timing: dict = {}
     t0 = time.perf_counter()
-    estimates, samples, runs = identify_bag(args.bag, desc, s, start=args.start,
-                                            count=args.count, namespace=args.namespace,
-                                            timing=timing)
-    truth = samples.truth or (dict(desc.truth) if desc.truth else None)
+    # read, align and identify chunk by chunk (bounded memory), the output as windows finish
+    stream = offline.BagStream(args.bag, desc, s, start=args.start, count=args.count,
+                               namespace=args.namespace, jobs=args.jobs,
+                               blas_threads=args.blas_threads, timing=timing)
+    truth = stream.truth or (dict(desc.truth) if desc.truth else None)
+    estimates, last = [], None          # WindowSummary per window; the newest identified
+
+    def records():
+        nonlocal last
+        try:
+            for e in stream:
+                w = windows_json([e])[0]
+                estimates.append(offline.WindowSummary(e, w))
+                last = (len(estimates) - 1, e) if e.ok else last
+                yield w
+        except ValueError as e:         # --start/--count beyond the aligned samples
+            raise CliError(str(e)) from None
     choice = None
     if args.compare_springs:
         from .spring_choice import compare_runs, choice_json, choice_table
-        choice = compare_runs(runs, desc, s['window'], s['hop'], start=args.start,
-                              count=args.count, order=s['order'])
+        choice = compare_runs(_aligned_runs(args.bag, desc, s, args.namespace), desc,
+                              s['window'], s['hop'], start=args.start, count=args.count,
+                              order=s['order'])
     if args.json:
         keys = ('window', 'hop', 'order', 'scheme', 'estimator', 'lowpass_hz', 'denoise')
         doc = {'bag': args.bag, 'settings': {k: s[k] for k in keys},
-               'truth': {k: _num(v) for k, v in truth.items()} if truth else None,
-               'windows': windows_json(estimates)}
+               'truth': {k: _num(v) for k, v in truth.items()} if truth else None}
         if args.start is not None:
             doc['settings'].update(window=args.count, hop=args.count, start=args.start)
         if choice is not None:
             doc['spring_choice'] = choice_json(choice)
-        print(json.dumps(doc, indent=1, allow_nan=False))
+        offline.write_json_document(sys.stdout, doc, records())
+    elif args.jsonl:
+        for w in records():
+            print(json.dumps(w, allow_nan=False), flush=True)
     else:
+        for _w in records():
+            pass
         print(table(estimates, truth))
         if choice is not None:
             print(choice_table(choice))
     if args.plot:
         t1 = time.perf_counter()
-        plot(args.plot, estimates, runs, desc, truth, bag=args.bag)
+        if last is not None:            # the newest identified window in full, its samples
+            estimates[last[0]] = last[1]
+        plot(args.plot, estimates, [stream.last_window] if last else [], desc, truth,
+             bag=args.bag)
         timing['plot_s'] = time.perf_counter() - t1
     timing['total_s'] = time.perf_counter() - t0
     if args.timing:
         print(f'{PROG}: ' + ', '.join(f'{k} {v:.3f}' if isinstance(v, float) else f'{k} {v}'
                                       for k, v in timing.items()), file=sys.stderr)
+    if stream.truncated:
+        raise CliError(stream.truncated)
     if not any(e.ok for e in estimates):
         raise CliError(_nothing_identified(estimates, timing.get('aligned_samples', 0),
                                            args.count if args.start is not None

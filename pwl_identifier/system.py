@@ -126,15 +126,7 @@ class SystemDescription:
 
     # ------------------------------------------------------------------ validation
     def _validate(self):
-        if not self.dofs:
-            raise DescriptionError("'dofs' must list at least one degree of freedom")
-        seen = set()
-        for d in self.dofs:
-            if not isinstance(d, str) or not d or '.' in d or d in _RESERVED:
-                raise DescriptionError(f"'dofs': invalid DOF name {d!r}")
-            if d in seen:
-                raise DescriptionError(f"'dofs': DOF {d!r} is listed twice")
-            seen.add(d)
+        seen = self._validate_dofs()
         if not self.links:
             raise DescriptionError("'links' must list at least one link")
         names = set()
@@ -150,6 +142,19 @@ class SystemDescription:
         if len(set(self.forced)) != len(self.forced):
             raise DescriptionError("'forced' lists a DOF twice")
         self._validate_truth()
+
+    def _validate_dofs(self) -> set:
+        """The DOF names, checked; their set."""
+        if not self.dofs:
+            raise DescriptionError("'dofs' must list at least one degree of freedom")
+        seen = set()
+        for d in self.dofs:
+            if not isinstance(d, str) or not d or '.' in d or d in _RESERVED:
+                raise DescriptionError(f"'dofs': invalid DOF name {d!r}")
+            if d in seen:
+                raise DescriptionError(f"'dofs': DOF {d!r} is listed twice")
+            seen.add(d)
+        return seen
 
     def _validate_link(self, link, dofs: set, names: set):
         """``link`` against the DOFs and the link names before it."""
@@ -219,6 +224,21 @@ class SystemDescription:
         for link in self.links:
             names.extend(link.parameter_names())
         return names
+
+    def unit(self, name: str) -> str:
+        """SI unit of a parameter or estimate name (``'x1.m'`` -> ``'kg'``; a link's spring
+        parameters from its spring type, also those of the type it reduces to); ``''`` if
+        unknown."""
+        owner, _, short = name.partition('.')
+        if short == 'm':
+            return 'kg'
+        if short == 'c':
+            return 'N s/m'
+        for link in self.links:
+            if link.name == owner:
+                t = link.type
+                return t.units.get(short) or t.without_knots().units.get(short, '')
+        return ''
 
     def incidence(self) -> np.ndarray:
         """Signed incidence matrix ``B`` of shape (n_links, n_dofs).
