@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .exact import exact_fit, exact_mse, knot_tuple
+
 __all__ = ['OK', 'WARN', 'NOT_IDENTIFIED', 'LEVELS', 'Verdict', 'assess']
 
 OK, WARN, NOT_IDENTIFIED = 'ok', 'warn', 'not_identified'
@@ -127,16 +129,28 @@ def _excursions(mask: np.ndarray) -> int:
     return int(m[0]) + int(np.count_nonzero(np.diff(m) == 1))
 
 
-def _scale_of(name, params, xd, link_of):
-    kind = name.rsplit('.', 1)[1]
+def _roles(desc) -> dict:
+    """Role of every parameter name (``'mass'``, ``'damping'``, and the roles its link's
+    spring type gives, :attr:`pwl_identifier.springs.SpringType.roles`)."""
+    out = {f'{d}.m': 'mass' for d in desc.dofs}
+    for lk in desc.links:
+        out[f'{lk.name}.c'] = 'damping'
+        for t in (lk.type, lk.type.without_knots()):
+            out.update({f'{lk.name}.{p}': r for p, r in t.roles.items()})
+    return out
+
+
+def _stiffnesses(params, link: str, role: dict) -> list:
+    return [abs(v) for n, v in params.items()
+            if role.get(n) == 'stiffness' and n.rsplit('.', 1)[0] == link]
+
+
+def _scale_of(name, params, xd, role):
     v = params.get(name, math.nan)
-    if kind == 'm':
-        return abs(v)
     ln = name.rsplit('.', 1)[0]
-    if kind in ('k1', 'k2', 'k'):
-        ks = [abs(params[f'{ln}.{k}']) for k in ('k1', 'k2', 'k') if f'{ln}.{k}' in params]
-        return max(ks)
-    if kind == 'xs':
+    if role.get(name) == 'stiffness':
+        return max(_stiffnesses(params, ln, role))
+    if role.get(name) == 'knot':
         return xd[ln]
     return abs(v)
 
@@ -168,124 +182,169 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
     max_condition : float
         Condition number of the (scaled) least squares above which the window warns.
     """
-    from .exact import exact_fit, exact_mse
-
     desc = prob.desc
     v = Verdict()
     params = result.parameters()
     se = result.best_std_errors()
     xd = {lk.name: float(x) for lk, x in zip(desc.links, prob.xd.tolist())}
-    link_of = {}
-    series = float(result.mse_percent)
-    v.values['mse_series_percent'] = series
-    exact = estimator == 'exact' and result.polish is not None
+    role = _roles(desc)
+    v.values['mse_series_percent'] = float(result.mse_percent)
     inflate = 1.0
     if estimator == 'exact' and result.polish is None:
         why = result.extra.get('exact_error', 'not computed')
         v.add(WARN, f'exact-basis estimate failed ({why}): closed form reported')
-    if exact:
-        pol = result.polish
-        ratio = pol.mse_percent / series if series > 0 else math.inf
-        v.values['mse_exact_percent'] = pol.mse_percent
-        v.values['model_ratio'] = ratio
-        cond = pol.condition_number
-        if ratio > max_model_ratio and pol.mse_percent > ROUNDING_MSE_PERCENT:
-            v.add(WARN, f'model inadequate: the exact PWL model fits {ratio:.3g} x worse '
-                        f'than the order-{result.order} series')
-        if not pol.converged:
-            v.add(WARN, 'knot refinement did not converge')
-        knots = {desc.links[lk].name: xs for lk, xs in pol.knots.items()}
-        dropped = dict(pol.dropped)
+    if estimator == 'exact' and result.polish is not None:
+        cond, knots, dropped = _judge_exact(v, result, max_model_ratio)
     else:
-        cond = float(result.condition_number)
-        knots = {name: est.extraction.xs for name, est in result.links.items()
-                 if est.extraction is not None and est.extraction.ok}
-        dropped = {name: est.status.reason for name, est in result.links.items()
-                   if est.extraction is not None and not est.extraction.ok}
-        try:
-            idx = {lk.name: j for j, lk in enumerate(desc.links)}
-            ef = exact_fit(prob, {idx[n]: x for n, x in knots.items()})
-            e_mse = exact_mse(prob, ef)
-            # The series' least-squares standard errors assume white residuals; a
-            # truncation residual is smooth. Inflate them by the effective-sample-size
-            # factor sqrt((1 + rho) / (1 - rho)) of the residual's lag-1 autocorrelation.
-            if e_mse > ROUNDING_MSE_PERCENT:
-                rho = max(_lag1(r) for r in ef.resid)
-                inflate = math.sqrt((1 + rho) / max(1 - rho, 1e-12)) if rho > 0 else 1.0
-                v.values['residual_lag1_autocorrelation'] = rho
-                v.values['standard_error_inflation'] = inflate
-            v.values['mse_exact_at_closed_form_knots_percent'] = e_mse
-            names = list(params)      # damping too: the truncation error leaks into it
-            if series <= ROUNDING_MSE_PERCENT:
-                pass                        # both at rounding: nothing to compare
-            elif e_mse < truncation_ratio * series:
-                v.add(WARN, f'series truncation: the exact PWL basis at these knots fits '
-                            f'{series / max(e_mse, 1e-300):.3g} x better than the '
-                            f'order-{result.order} series (bias beyond the standard errors)',
-                      names)
-            elif e_mse > max_model_ratio * series:
-                v.add(WARN, f'closed form inconsistent: the exact PWL model at these knots '
-                            f'fits {e_mse / series:.3g} x worse than the order-'
-                            f'{result.order} series', names)
-        except ValueError:
-            pass
+        cond, knots, dropped, inflate = _judge_closed_form(v, prob, result, params,
+                                                           truncation_ratio, max_model_ratio)
     v.values['condition_number'] = cond
     if math.isfinite(cond) and cond > max_condition:
         v.add(WARN, f'ill-conditioned: condition number {cond:.3g}')
+    _judge_knots(v, prob, knots, dropped, min_share, min_excursions)
+    _judge_physical(v, params, se, role)
+    _judge_std_errors(v, prob, params, se, inflate, xd, role, warn_rel_se, fail_rel_se)
+    _judge_coupling(v, desc, params, role)
+    return v
 
-    # knots: support, or why a PWL link reports k
-    for lk_i, lk in enumerate(desc.links):
-        if not lk.is_pwl:
+
+def _judge_exact(v, result, max_model_ratio):
+    """The exact-basis estimate's model checks; ``(condition number, knots by link name,
+    dropped knots by link name)``."""
+    pol, series = result.polish, float(result.mse_percent)
+    ratio = pol.mse_percent / series if series > 0 else math.inf
+    v.values['mse_exact_percent'] = pol.mse_percent
+    v.values['model_ratio'] = ratio
+    if ratio > max_model_ratio and pol.mse_percent > ROUNDING_MSE_PERCENT:
+        v.add(WARN, f'model inadequate: the exact PWL model fits {ratio:.3g} x worse '
+                    f'than the order-{result.order} series')
+    if not pol.converged:
+        v.add(WARN, 'knot refinement did not converge')
+    desc = result.description
+    knots = {desc.links[lk].name: xs for lk, xs in pol.knots.items()}
+    return pol.condition_number, knots, dict(pol.dropped)
+
+
+def _judge_closed_form(v, prob, result, params, truncation_ratio, max_model_ratio):
+    """The closed form's model checks against the exact basis at its knots; ``(condition
+    number, knots, dropped, standard-error inflation)``."""
+    desc = prob.desc
+    knots = {}
+    for lk in desc.links:
+        seed = lk.type.closed_form_knots(result.links[lk.name])
+        if seed is not None:
+            knots[lk.name] = seed[0] if len(seed) == 1 else seed
+    dropped = {name: est.status.reason for name, est in result.links.items()
+               if est.extraction is not None and not est.extraction.ok}
+    inflate = 1.0
+    try:
+        idx = {lk.name: j for j, lk in enumerate(desc.links)}
+        ef = exact_fit(prob, {idx[n]: x for n, x in knots.items()})
+        e_mse = exact_mse(prob, ef)
+        # The series' least-squares standard errors assume white residuals; a
+        # truncation residual is smooth. Inflate them by the effective-sample-size
+        # factor sqrt((1 + rho) / (1 - rho)) of the residual's lag-1 autocorrelation.
+        if e_mse > ROUNDING_MSE_PERCENT:
+            rho = max(_lag1(r) for r in ef.resid)
+            inflate = math.sqrt((1 + rho) / max(1 - rho, 1e-12)) if rho > 0 else 1.0
+            v.values['residual_lag1_autocorrelation'] = rho
+            v.values['standard_error_inflation'] = inflate
+        v.values['mse_exact_at_closed_form_knots_percent'] = e_mse
+        _compare_with_series(v, result, list(params), e_mse, truncation_ratio,
+                             max_model_ratio)
+    except ValueError:
+        pass
+    return float(result.condition_number), knots, dropped, inflate
+
+
+def _compare_with_series(v, result, names, e_mse, truncation_ratio, max_model_ratio):
+    """The exact basis at the closed-form knots (MSE ``e_mse``) against the series: the
+    series truncated, or the closed form inconsistent (warns ``names``; damping too: the
+    truncation error leaks into it)."""
+    series = float(result.mse_percent)
+    if series <= ROUNDING_MSE_PERCENT:
+        return                          # both at rounding: nothing to compare
+    if e_mse < truncation_ratio * series:
+        v.add(WARN, f'series truncation: the exact PWL basis at these knots fits '
+                    f'{series / max(e_mse, 1e-300):.3g} x better than the '
+                    f'order-{result.order} series (bias beyond the standard errors)', names)
+    elif e_mse > max_model_ratio * series:
+        v.add(WARN, f'closed form inconsistent: the exact PWL model at these knots '
+                    f'fits {e_mse / series:.3g} x worse than the order-'
+                    f'{result.order} series', names)
+
+
+def _judge_knots(v, prob, knots, dropped, min_share, min_excursions):
+    """Knots: their support, or why a link with knots reports its reduced parameters."""
+    for lk_i, lk in enumerate(prob.desc.links):
+        if not lk.type.n_knots:
             continue
         name = lk.name
-        if name in knots:
-            a = prob.abs_delta[:, lk_i]
-            for side, mask in (('beyond', a > knots[name]), ('inside', a <= knots[name])):
-                share = float(np.count_nonzero(mask)) / prob.n
-                exc = _excursions(mask)
-                v.values[f'{name}.share_{side}'] = share
-                v.values[f'{name}.excursions_{side}'] = exc
-                if share < min_share or exc < min_excursions:
-                    which = [f'{name}.k2', f'{name}.xs'] if side == 'beyond' else \
-                        [f'{name}.k1', f'{name}.xs']
-                    v.add(WARN, f'knot barely excited: {100 * share:.2g} % of the samples '
-                                f'in {exc} excursion(s) {side} the knot', which)
-        else:
+        if name not in knots:
             why = dropped.get(name, 'knot not identified')
-            v.add(NOT_IDENTIFIED, why, [f'{name}.k1', f'{name}.k2', f'{name}.xs'])
-            v.add(OK, f'linear stiffness in this window ({why})', [f'{name}.k'])
+            v.add(NOT_IDENTIFIED, why, lk.type.names(name)[1:])
+            v.add(OK, f'linear stiffness in this window ({why})',
+                  lk.type.without_knots().names(name)[1:])
+            continue
+        out = lk.type.beyond(prob.delta[:, lk_i], prob.abs_delta[:, lk_i],
+                             knot_tuple(knots[name]))
+        for side, mask in (('beyond', out), ('inside', ~out)):
+            share = float(np.count_nonzero(mask)) / prob.n
+            exc = _excursions(mask)
+            v.values[f'{name}.share_{side}'] = share
+            v.values[f'{name}.excursions_{side}'] = exc
+            if share < min_share or exc < min_excursions:
+                which = [f'{name}.{p}' for p in lk.type.sides.get(side, ())]
+                v.add(WARN, f'knot barely excited: {100 * share:.2g} % of the samples '
+                            f'in {exc} excursion(s) {side} the knot', which)
 
-    # separability: standard errors against each parameter's scale
+
+def _steady_dofs(v, prob) -> list:
+    """DOFs whose acceleration and displacement are nearly collinear (steady state)."""
     acc, disp = prob.acc, prob.disp
     steady = []
-    for i, d in enumerate(desc.dofs):
+    for i, d in enumerate(prob.desc.dofs):
         a, x = acc[:, i] - acc[:, i].mean(), disp[:, i] - disp[:, i].mean()
         den = math.sqrt(float(a @ a) * float(x @ x))
         corr = abs(float(a @ x)) / den if den > 0 else 1.0
         v.values[f'{d}.acc_disp_correlation'] = corr
         if corr > 0.99:
             steady.append(d)
+    return steady
+
+
+def _damping_scales(prob, params, role) -> dict:
+    """Per link the damping that matters beside its spring (its scale for the checks)."""
     c_ref = {}
-    for lk_i, lk in enumerate(desc.links):
-        ks = [abs(params[f'{lk.name}.{k}']) for k in ('k1', 'k2', 'k')
-              if f'{lk.name}.{k}' in params]
+    for lk_i, lk in enumerate(prob.desc.links):
+        ks = _stiffnesses(params, lk.name, role)
         dd = prob.ddelta[:, lk_i]
         de = prob.delta[:, lk_i]
         rv, rx = math.sqrt(float(dd @ dd)), math.sqrt(float(de @ de))
         c_ref[lk.name] = 1e-3 * max(ks) * rx / rv if rv > 0 else 0.0
-    # physically impossible values: negative mass, stiffness or damping beyond 3 s.e.
-    bad = [n for n, val in params.items() if n.rsplit('.', 1)[1] in ('m', 'k1', 'k2', 'k', 'c')
+    return c_ref
+
+
+def _judge_physical(v, params, se, role):
+    """Physically impossible values: negative mass, stiffness or damping beyond 3 s.e."""
+    bad = [n for n, val in params.items() if role.get(n) in ('mass', 'stiffness', 'damping')
            and val < -3 * se.get(n, 0.0)]
     if bad:
         v.add(NOT_IDENTIFIED, 'non-physical: negative ' + ', '.join(bad), bad)
         if any(not n.endswith('.c') for n in bad):
             v.add(WARN, f'non-physical estimate in this window ({", ".join(bad)})',
                   [n for n in params if not n.endswith('.c')])
+
+
+def _judge_std_errors(v, prob, params, se, inflate, xd, role, warn_rel_se, fail_rel_se):
+    """Separability: every standard error against its parameter's scale."""
+    steady = _steady_dofs(v, prob)
+    c_ref = _damping_scales(prob, params, role)
     for name, val in params.items():
         s = se.get(name, math.nan) * inflate
-        kind = name.rsplit('.', 1)[1]
-        scale = _scale_of(name, params, xd, link_of)
-        if kind == 'c':
+        kind = role.get(name)
+        scale = _scale_of(name, params, xd, role)
+        if kind == 'damping':
             scale = max(scale, c_ref[name.rsplit('.', 1)[0]])
         if not (math.isfinite(s) and math.isfinite(val)):
             v.add(NOT_IDENTIFIED, 'no standard error', [name])
@@ -296,17 +355,20 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
             continue
         level = NOT_IDENTIFIED if rel > fail_rel_se else WARN
         why = f'standard error {100 * rel:.2g} % of its scale'
-        if steady and kind in ('m', 'k', 'k1', 'k2'):
+        if steady and kind in ('mass', 'stiffness'):
             why = (f'near steady state ({", ".join(steady)}): mass and stiffness not '
                    f'separable; {why}')
         v.add(level, why, [name])
-    # Mass and stiffness are separated by the same data (the inertia and spring terms):
-    # one not identified makes the other at the same DOF suspect.
+
+
+def _judge_coupling(v, desc, params, role):
+    """Mass and stiffness are separated by the same data (the inertia and spring terms):
+    one not identified makes the other at the same DOF suspect."""
     coupled = []
     for lk in desc.links:
         ends = [e for e in lk.between if e in desc.dofs]
         springs = [n for n in params if n.rsplit('.', 1)[0] == lk.name
-                   and n.rsplit('.', 1)[1] in ('k1', 'k2', 'k', 'xs')]
+                   and role.get(n) in ('stiffness', 'knot')]
         for d in ends:
             m = f'{d}.m'
             if v.of(m)[0] != OK:
@@ -316,4 +378,3 @@ def assess(prob, result, estimator: str, *, warn_rel_se: float = 0.033,
                 coupled.append(([m], f'coupled to {bad_k[0]}, which is not identified'))
     for names, why in coupled:
         v.add(WARN, why, names)
-    return v

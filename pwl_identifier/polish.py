@@ -7,7 +7,7 @@ For given knots the exact PWL model is linear in every other unknown
 ``J = -(I - P) (dA/dxs) beta`` and a step-halving safeguard, started at the two-step knots, takes
 a few linear solves; no grid. ``d clip(delta, -xs, xs) / dxs = sign(delta) [|delta| > xs]``.
 
-Standard errors: :func:`_std_errors` (a sandwich on the full Jacobian
+Standard errors: :func:`pwl_identifier.exact.exact_std_errors` (a sandwich on the full Jacobian
 ``J_f = [A, (dA/dxs) beta]``, robust to correlated residuals, with a rounding floor).
 
 The scheme of the closed form is respected: ``'joint'`` refines one least-squares problem over
@@ -25,27 +25,13 @@ import math
 import numpy as np
 
 from .data import IdentificationError
-from .dpe import Problem, solve_scaled
-from .exact import ExactDesign, exact_parameters
+from .exact import (ExactDesign, KnotVector, exact_parameters, exact_std_errors,
+                    knot_jacobian, knot_tuple, link_force, link_spring, link_theta)
 from .extraction import LinkStatus
+from .lsq import Problem, link_models, mse_from_ss, residual_ss, sequential_order
 from .result import IdentificationResult, PolishResult
 
 __all__ = ['polish_knots', 'knot_jacobian']
-
-
-def knot_jacobian(prob: Problem, fit, knots: dict, order: list) -> np.ndarray:
-    """``(dA/dxs_l) beta`` for each knotted link ``l`` in ``order``: shape (rows, len)."""
-    desc, n = prob.desc, prob.n
-    dofs = fit.dofs or tuple(range(desc.n_dofs))
-    G = np.empty((n, len(order))) if prob.sdof else np.zeros((len(dofs) * n, len(order)))
-    for j, lk in enumerate(order):
-        dk = fit.value(f'{desc.links[lk].name}.dk')
-        g = dk * np.sign(prob.delta[:, lk]) * (prob.abs_delta[:, lk] > knots[lk])
-        for b, i in enumerate(dofs):
-            sign = prob.B[lk, i]
-            if sign != 0:
-                np.multiply(g, sign, out=G[b * n:(b + 1) * n, j])
-    return G
 
 
 class _Group:
@@ -63,7 +49,7 @@ class _Group:
                       None if self.rhs is None else self.rhs[:, ::step])
 
     def mse(self, prob, fit) -> float:
-        """Eq. (26) over the group's equations (the references of :func:`_mse_from_ss`)."""
+        """Eq. (26) over the group's equations (the references of :func:`mse_from_ss`)."""
         ref = 0.0
         for i in self.dofs:
             if prob._forced[i]:
@@ -80,10 +66,8 @@ def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int
     Returns ``(fit, knots, iterations, converged)``; ``fit`` holds its own design copy.
     """
     order = sorted(design.knotted)
+    kv = KnotVector(prob.desc, order, prob.xd.tolist())
     knots = dict(knots)
-    xd = prob.xd.tolist()
-    lo = {lk: 1e-9 * xd[lk] for lk in order}
-    hi = {lk: (1 - 1e-9) * xd[lk] for lk in order}
     # Two design buffers take turns: the current fit's and the trials'.
     bufs = [design.buffer(), design.buffer()]
     scratch = design.buffer()
@@ -95,50 +79,58 @@ def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int
         if fit.rss == 0:
             converged = True
             break
-        G = knot_jacobian(prob, fit, knots, order)
-        # (I - P) G = G - A (A^T A)^-1 A^T G, with (A^T A)^-1 from the fit's QR.
-        PG = G - fit.A @ (fit.cov_unit @ (fit.A.T @ G))
-        r = fit.resid.reshape(-1)
-        # r = b - A beta; dr/dxs ~ -(I - P) G: the Gauss-Newton step solves (I - P) G step = r
-        # in the least-squares sense (normal equations of the few knot unknowns).
-        M, v = PG.T @ PG, PG.T @ r
-        if M.shape == (1, 1):           # one knot: a scalar normal equation
-            if M[0, 0] == 0:
-                break
-            step = v / M[0, 0]
-        else:
-            try:
-                step = np.linalg.solve(M, v)
-            except np.linalg.LinAlgError:
-                break
-        accepted = False
-        # step halving, down to a move of xtol * xd (below it the knot is converged)
-        for _ in range(50):
-            trial = {lk: min(max(knots[lk] + s, lo[lk]), hi[lk])
-                     for lk, s in zip(order, step.tolist())}
-            if max(abs(trial[lk] - knots[lk]) / xd[lk] for lk in order) < xtol:
-                break
-            # the trial's residual first (one QR); the full fit only for an accepted step
-            np.copyto(scratch, design._template)
-            if design.rss(trial, scratch) <= fit.rss:
-                try:
-                    trial_fit = design.fit(trial, into=bufs[1 - cur])
-                except IdentificationError:     # a knot beyond (nearly) every sample
-                    trial_fit = None
-                if trial_fit is not None and trial_fit.rss <= fit.rss:
-                    accepted = True
-                    break
-            step = step / 2
-        if not accepted:
+        step = _gauss_newton_step(fit, knot_jacobian(prob, fit, knots, order))
+        if step is None:
+            break
+        x0 = kv.flat(knots)
+        trial, trial_fit = _step_halving(design, kv, x0, step, fit, bufs[1 - cur], scratch, xtol)
+        if trial_fit is None:
             converged = True   # no descent direction left: a (local) minimum
             break
-        moved = max(abs(trial[lk] - knots[lk]) / xd[lk] for lk in order)
+        moved = kv.moved(kv.flat(trial), x0)
         knots.update(trial)
         fit, cur = trial_fit, 1 - cur
         if moved < xtol:
             converged = True
             break
     return fit, knots, it, converged
+
+
+def _gauss_newton_step(fit, G):
+    """The variable-projection Gauss-Newton step of the knots (None: no step)."""
+    # (I - P) G = G - A (A^T A)^-1 A^T G, with (A^T A)^-1 from the fit's QR.
+    PG = G - fit.A @ (fit.cov_unit @ (fit.A.T @ G))
+    r = fit.resid.reshape(-1)
+    # r = b - A beta; dr/dxs ~ -(I - P) G: the Gauss-Newton step solves (I - P) G step = r
+    # in the least-squares sense (normal equations of the few knot unknowns).
+    M, v = PG.T @ PG, PG.T @ r
+    if M.shape == (1, 1):           # one knot: a scalar normal equation
+        return None if M[0, 0] == 0 else v / M[0, 0]
+    try:
+        return np.linalg.solve(M, v)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def _step_halving(design, kv, x0, step, fit, buf, scratch, xtol):
+    """``(knots, fit)`` of the first halving of ``step`` from ``x0`` that fits no worse;
+    ``(None, None)`` once the move is below ``xtol * xd`` (the knot is converged)."""
+    for _ in range(50):
+        x = kv.clipped([a + s for a, s in zip(x0, step.tolist())])
+        if kv.moved(x, x0) < xtol:
+            break
+        trial = kv.unflat(x)
+        # the trial's residual first (one QR); the full fit only for an accepted step
+        np.copyto(scratch, design._template)
+        if design.rss(trial, scratch) <= fit.rss:
+            try:
+                trial_fit = design.fit(trial, into=buf)
+            except IdentificationError:     # a knot beyond (nearly) every sample
+                trial_fit = None
+            if trial_fit is not None and trial_fit.rss <= fit.rss:
+                return trial, trial_fit
+        step = step / 2
+    return None, None
 
 
 def knot_profile(prob: Problem, knots: dict, lk: int, candidates, group=None) -> np.ndarray:
@@ -152,13 +144,8 @@ def knot_profile(prob: Problem, knots: dict, lk: int, candidates, group=None) ->
     group = group or _Group(range(prob.desc.n_dofs), range(len(prob.desc.links)))
     fixed = group.design(prob, set(knots) - {lk})
     Ab = fixed.buffer()
-    fixed_fit_knots = {j: x for j, x in knots.items() if j != lk}
-    for j, col, rows in fixed._clip:
-        xs = fixed_fit_knots[j]
-        cl = np.clip(prob.delta[:, j], -xs, xs)
-        for r, sign in rows:
-            Ab[r, col] = sign * cl
-    # the link's own clip column is added below; its k column is there already (k2)
+    fixed._fill({j: x for j, x in knots.items() if j != lk}, Ab)
+    # the link's own knot column is added below; its k column is there already (k2)
     A, b = Ab[:, :-1], Ab[:, -1]
     scale = np.sqrt(np.add.reduce(A * A, axis=0))
     scale[scale == 0] = 1.0
@@ -166,7 +153,7 @@ def knot_profile(prob: Problem, knots: dict, lk: int, candidates, group=None) ->
     r = b - Q @ (Q.T @ b)
     cand = np.asarray(candidates, dtype=float)
     n = prob.n
-    C1 = np.clip(prob.delta[:, lk][:, None], -cand, cand)           # (n, G)
+    C1 = prob.desc.links[lk].type.profile_columns(prob.delta[:, lk], cand)     # (n, G)
     C = np.zeros((len(group.dofs) * n, cand.shape[0]))
     for b, i in enumerate(group.dofs):
         sign = prob.B[lk, i]
@@ -190,6 +177,9 @@ def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 160,
     at most ``max_rows`` samples per DOF equation (evenly decimated). Returns the knots (m)
     of up to ``n_best`` local minima of the profile, best first.
     """
+    spring = prob.desc.links[lk].type
+    if spring.n_knots != 1 or len(spring.knot_columns) != 1:
+        return []               # the profile below varies one knot column of one knot
     group = group or _Group(range(prob.desc.n_dofs), range(len(prob.desc.links)))
     step = max(1, -(-prob.n // max_rows))
     sub = prob.subsample(step) if step > 1 else prob
@@ -215,25 +205,26 @@ def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 160,
 
 def _support(prob: Problem, lk: int, xs: float) -> tuple[int, int]:
     """Samples beyond and inside the knot ``xs`` of link ``lk``."""
-    beyond = int(np.count_nonzero(prob.abs_delta[:, lk] > xs))
-    return beyond, prob.n - beyond
+    return prob.desc.links[lk].type.knot_support(prob.delta[:, lk], prob.abs_delta[:, lk],
+                                                 knot_tuple(xs))
 
 
-def _knot_significant(fit, lk_name: str, rtol: float, z: float):
+def _knot_significant(fit, lk: int, spring, rtol: float, z: float):
     """Does a link's knot explain the data beyond a linear spring? ``(bool, t)``.
 
-    Wald test of ``dk = k1 - k2 = 0`` (no kink: a linear spring) from the fit's covariance,
-    ``|dk| > z se(dk)``; and ``|dk| > rtol max(|k1|, |k2|)`` (noise-free linear data, where
-    ``dk`` and its standard error are both rounding noise).
+    Wald test of the spring type's knot change (:meth:`~pwl_identifier.springs.SpringType.
+    knot_change`; PWL: ``dk = k1 - k2 = 0``, no kink: a linear spring) from the fit's
+    covariance, ``|dk| > z se(dk)``; and ``|dk| > rtol scale`` (PWL: ``max(|k1|, |k2|)``;
+    noise-free linear data, where ``dk`` and its standard error are both rounding noise).
     """
-    j = fit.index[f'{lk_name}.dk']
+    jt, scale = spring.knot_change(link_theta(fit, lk))
+    j = fit.slices[lk].start + jt
     N, p = fit.A.shape
     s2 = fit.rss / max(N - p - 1, 1)
     dk = float(fit.beta[j])
-    k2 = float(fit.beta[fit.index[f'{lk_name}.k2']])
     se = math.sqrt(max(float(fit.cov_unit[j, j]) * s2, 0.0))
     t = abs(dk) / se if se > 0 else math.inf
-    return bool(t > z and abs(dk) > rtol * max(abs(k2 + dk), abs(k2))), t
+    return bool(t > z and abs(dk) > rtol * scale), t
 
 
 def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
@@ -277,268 +268,232 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     -------
     PolishResult
     """
-    from .dpe import _mse_from_ss, _pwl_residual_ss, _sequential_order
     desc = prob.desc
-    closed = {}
-    quiet = set()           # the series shows no nonlinearity (a3 insignificant)
-    for lk, link in enumerate(desc.links):
-        est = start.links[link.name]
-        if est.extraction is not None and est.extraction.ok:
-            closed[lk] = float(est.extraction.xs)
-        elif est.status is LinkStatus.A3_INSIGNIFICANT:
-            quiet.add(lk)
-    hints = {}
-    for lk, link in enumerate(desc.links):
-        x = (hint or {}).get(link.name)
-        if link.is_pwl and x is not None and 0 < x < prob.xd[lk]:
-            hints[lk] = float(x)
+    closed, quiet = _closed_form_seeds(start)
     opts = dict(max_iter=max_iter, xtol=xtol, min_beyond=min_beyond, search=search,
-                rtol=rtol, z=z, quiet=quiet, hints=hints)
+                rtol=rtol, z=z, quiet=quiet, hints=_hints(prob, hint))
     if start.scheme != 'sequential' or desc.n_dofs == 1:
-        steps = [(_Group(range(desc.n_dofs), range(len(desc.links))), start.mse_percent)]
-    else:
-        steps = None
-    params, std = {}, {}
-    knots, dropped, seeded = {}, {}, {}
-    its, converged, conds = 0, True, []
-    fit = None
-    if steps is not None:
-        group, series = steps[0]
-        fit, kn, dr, sd, it, conv = _refine_group(prob, group, closed, series, **opts)
+        group = _Group(range(desc.n_dofs), range(len(desc.links)))
+        fit, kn, dr, sd, its, converged = _refine_group(prob, group, closed,
+                                                        start.mse_percent, **opts)
         parts = [(group, fit, kn)]
         knots, dropped, seeded = dict(kn), dict(dr), dict(sd)
-        its, converged = it, conv
     else:
-        parts = []
-        known = {}
-        for i, unknown in _sequential_order(desc):
-            rhs = prob.u[:, i].copy()
-            for lk, f in known.items():
-                if prob.B[lk, i] != 0:
-                    rhs -= prob.B[lk, i] * f
-            group = _Group([i], unknown, rhs[None, :])
-            series = (start.mse_by_dof or {}).get(desc.dofs[i], math.inf)
-            fit, kn, dr, sd, it, conv = _refine_group(
-                prob, group, {lk: x for lk, x in closed.items() if lk in unknown}, series,
-                **opts)
-            parts.append((group, fit, kn))
-            knots.update(kn)
-            dropped.update(dr)
-            seeded.update(sd)
-            its += it
-            converged = converged and conv
-            for lk in unknown:
-                name = desc.links[lk].name
-                force = fit.value(f'{name}.c') * prob.ddelta[:, lk]
-                if lk in kn:
-                    force = force + fit.value(f'{name}.k2') * prob.delta[:, lk] \
-                        + fit.value(f'{name}.dk') * np.clip(prob.delta[:, lk], -kn[lk], kn[lk])
-                else:
-                    force = force + fit.value(f'{name}.k') * prob.delta[:, lk]
-                known[lk] = force
+        parts, knots, dropped, seeded, its, converged = _refine_sequential(prob, start, closed,
+                                                                           opts)
+        fit = parts[-1][1]
+    params, std, cond = _estimates(prob, parts, knots)
+    masses = [params[f'{d}.m'] for d in desc.dofs]
+    ss = residual_ss(prob, masses, link_models(desc, params))
+    mse, _ = mse_from_ss(prob, ss, masses, by_dof=False)
+    n_unknowns = sum(g.A.shape[1] + sum(len(knot_tuple(x)) for x in k.values())
+                     for _, g, k in parts)
+    names = [link.name for link in desc.links]
+    return PolishResult(params, std, its, converged, mse,
+                        seeds={names[lk]: seeded.get(lk, 'closed_form') for lk in sorted(knots)},
+                        dropped={names[lk]: why for lk, why in dropped.items()},
+                        support={names[lk]: _support(prob, lk, knots[lk])
+                                 for lk in sorted(knots)},
+                        rss=float(sum(ss)), n_equations=desc.n_dofs * prob.n,
+                        n_unknowns=n_unknowns, fit=fit if len(parts) == 1 else None,
+                        knots=dict(knots), condition_number=cond)
+
+
+def _closed_form_seeds(start):
+    """The closed form's knots ``{link index: knots}`` and the links whose series shows no
+    nonlinearity (``a3`` insignificant)."""
+    closed, quiet = {}, set()
+    for lk, link in enumerate(start.description.links):
+        est = start.links[link.name]
+        seed = link.type.closed_form_knots(est)
+        if seed is not None:
+            closed[lk] = seed[0] if len(seed) == 1 else seed
+        elif est.status is LinkStatus.A3_INSIGNIFICANT:
+            quiet.add(lk)
+    return closed, quiet
+
+
+def _hints(prob, hint) -> dict:
+    """``{link index: knots}`` of the hints (``{link name: knots}``) inside the window."""
+    hints = {}
+    for lk, link in enumerate(prob.desc.links):
+        x = (hint or {}).get(link.name)
+        if not link.type.n_knots or x is None:
+            continue
+        kt = knot_tuple(x)
+        if len(kt) == link.type.n_knots and all(0 < v < prob.xd[lk] for v in kt):
+            hints[lk] = float(kt[0]) if len(kt) == 1 else tuple(float(v) for v in kt)
+    return hints
+
+
+def _estimates(prob, parts, knots):
+    """Parameters and standard errors (``to_dict`` order) of the refined ``parts``, and the
+    largest condition number."""
+    params, std, conds = {}, {}, []
     for group, gfit, kn in parts:
         params.update(exact_parameters(prob, gfit, kn))
-        se, cond = _std_errors(prob, gfit, kn, sorted(kn))
+        se, cond = exact_std_errors(prob, gfit, kn, sorted(kn))
         std.update(se)
         conds.append(cond)
     # order of to_dict(): masses, then per link
-    keys = [f'{d}.m' for d in desc.dofs]
-    for lk, link in enumerate(desc.links):
-        keys += [f'{link.name}.c'] + ([f'{link.name}.{k}' for k in ('k1', 'k2', 'xs')]
-                                      if lk in knots else [f'{link.name}.k'])
-    params = {k: params[k] for k in keys}
-    std = {k: std[k] for k in keys}
-    masses = [params[f'{d}.m'] for d in desc.dofs]
-    link_params = []
-    for lk, link in enumerate(desc.links):
-        nm = link.name
-        if lk in knots:
-            link_params.append((params[f'{nm}.c'], params[f'{nm}.k1'], params[f'{nm}.k2'],
-                                knots[lk]))
-        else:
-            link_params.append((params[f'{nm}.c'], params[f'{nm}.k'], params[f'{nm}.k'], None))
-    ss = _pwl_residual_ss(prob, masses, link_params)
-    mse, _ = _mse_from_ss(prob, ss, masses, by_dof=False)
-    support = {desc.links[lk].name: _support(prob, lk, knots[lk]) for lk in sorted(knots)}
-    n_unknowns = sum(g.A.shape[1] + len(k) for _, g, k in parts)
-    return PolishResult(params, std, its, converged, mse,
-                        seeds={desc.links[lk].name: seeded.get(lk, 'closed_form')
-                               for lk in sorted(knots)},
-                        dropped={desc.links[lk].name: why for lk, why in dropped.items()},
-                        support=support, rss=float(sum(ss)),
-                        n_equations=desc.n_dofs * prob.n, n_unknowns=n_unknowns,
-                        fit=fit if len(parts) == 1 else None, knots=dict(knots),
-                        condition_number=max(conds) if conds else math.nan)
+    keys = [f'{d}.m' for d in prob.desc.dofs]
+    for lk, link in enumerate(prob.desc.links):
+        keys += link_spring(link, lk in knots).names(link.name)
+    return ({k: params[k] for k in keys}, {k: std[k] for k in keys},
+            max(conds) if conds else math.nan)
+
+
+def _refine_sequential(prob, start, closed, opts):
+    """:func:`_refine_group` on the equations in the order of the sequential scheme, each
+    with the link forces refined before it moved to its right-hand side; ``(parts, knots,
+    dropped, seeded, iterations, converged)``."""
+    desc = prob.desc
+    parts, knots, dropped, seeded = [], {}, {}, {}
+    its, converged = 0, True
+    known = {}
+    for i, unknown in sequential_order(desc):
+        rhs = prob.u[:, i].copy()
+        for lk, f in known.items():
+            if prob.B[lk, i] != 0:
+                rhs -= prob.B[lk, i] * f
+        group = _Group([i], unknown, rhs[None, :])
+        series = (start.mse_by_dof or {}).get(desc.dofs[i], math.inf)
+        fit, kn, dr, sd, it, conv = _refine_group(
+            prob, group, {lk: x for lk, x in closed.items() if lk in unknown}, series, **opts)
+        parts.append((group, fit, kn))
+        knots.update(kn)
+        dropped.update(dr)
+        seeded.update(sd)
+        its += it
+        converged = converged and conv
+        for lk in unknown:
+            known[lk] = link_force(prob, lk, fit, kn)
+    return parts, knots, dropped, seeded, its, converged
 
 
 def _refine_group(prob, group, seeds, series_mse, *, max_iter, xtol, min_beyond, search,
                   rtol, z, quiet=(), hints=None):
     """Seed, refine, check one group's knots; ``(fit, knots, dropped, seeded, iterations,
     converged)`` (``dropped``: {link index: why})."""
-    desc = prob.desc
-    pwl = [lk for lk in group.links if desc.links[lk].is_pwl]
+    pwl = [lk for lk in group.links if prob.desc.links[lk].type.n_knots]
+    seeds, seeded = _seed(prob, group, seeds, pwl if search else [], quiet)
+    min_n = max(3, min_beyond * prob.n)
+    r = _Refinement(prob, group, max_iter, xtol)
+    r.first(seeds, seeded, min_n)
+    hinted = {lk: x for lk, x in (hints or {}).items() if lk in pwl}
+    if hinted and group.mse(prob, r.fit) > series_mse:
+        r.try_hint(hinted)      # worse than the series: first the previous window's knots
+    if search and pwl and group.mse(prob, r.fit) > series_mse:
+        # worse than the series: a wrong basin; search every knot again
+        for st in _search_starts(prob, group, r.knots, pwl):
+            r.try_start(st, lambda kn: {lk: 'knot_search' for lk in kn})
+    dropped = r.drop_bad_knots(min_n, rtol, z)
+    return r.fit, r.knots, dropped, r.seeded, r.its, r.converged
+
+
+class _Refinement:
+    """The best Gauss-Newton refinement of one group's knots so far (:func:`_refine_group`):
+    ``fit``, ``knots``, ``seeded`` (where each knot's start came from), ``its``, ``converged``."""
+
+    def __init__(self, prob, group, max_iter, xtol):
+        self.prob, self.group, self.max_iter, self.xtol = prob, group, max_iter, xtol
+        self.its = 0
+
+    def run(self, start):
+        """Refine from ``start``: ``(fit, knots, converged)``; the iterations are counted."""
+        fit, knots, it, conv = _gauss_newton(self.prob, self.group.design(self.prob, start),
+                                             start, self.max_iter, self.xtol)
+        self.its += it
+        return fit, knots, conv
+
+    def start(self, seeds, seeded):
+        self.fit, self.knots, self.converged = self.run(seeds)
+        self.seeded = seeded
+
+    def first(self, seeds, seeded, min_n):
+        """The first refinement, from ``seeds``."""
+        try:
+            self.start(seeds, seeded)
+        except IdentificationError:
+            # a seed the data barely support makes the design rank deficient: start without
+            # the seeds that fail the excitation rule
+            seeds = {lk: x for lk, x in seeds.items()
+                     if min(_support(self.prob, lk, x)) >= min_n}
+            self.start(seeds, {lk: v for lk, v in seeded.items() if lk in seeds})
+
+    def drop_bad_knots(self, min_n, rtol, z) -> dict:
+        """Drop, one at a time, every knot that fails the excitation rule or the significance
+        test, refining the others again; ``{link index: why}``."""
+        dropped = {}
+        while self.knots:
+            bad = _bad_knot(self.prob, self.fit, self.knots, min_n, rtol, z)
+            if bad is None:
+                break
+            lk, why = bad
+            dropped[lk] = why
+            self.knots.pop(lk)
+            self.seeded.pop(lk, None)
+            fit, knots, conv = self.run(self.knots)
+            self.fit, self.knots, self.converged = fit, knots, self.converged and conv
+        return dropped
+
+    def try_hint(self, hinted):
+        """Try the refined knots with the ``hinted`` ones in their place."""
+        old = self.seeded
+        self.try_start({**self.knots, **hinted},
+                       lambda kn: {lk: 'previous_window' if lk in hinted else old.get(lk)
+                                   for lk in kn})
+
+    def try_start(self, start, seeded):
+        """Refine from ``start`` and keep the result if it fits better (``seeded(knots)``
+        then says where the starts came from)."""
+        try:
+            fit, knots, conv = self.run(start)
+        except IdentificationError:
+            return
+        if fit.rss < self.fit.rss:
+            self.fit, self.knots, self.converged = fit, knots, conv
+            self.seeded = seeded(knots)
+
+
+def _seed(prob, group, seeds, links, quiet):
+    """The starting knots: ``seeds`` (the closed form's), and a knot search for every link of
+    ``links`` without one; ``(seeds, seeded)``."""
     seeds = dict(seeds)
     seeded = {lk: 'closed_form' for lk in seeds}
-    if search:
-        for lk in pwl:
-            # (a link whose series shows no nonlinearity starts linear; the search below
-            # still runs if the exact model then fits worse than the series)
-            if lk not in seeds and lk not in quiet:
-                found = knot_search(prob, seeds, lk, n_best=1, group=group)
-                if found:
-                    seeds[lk], seeded[lk] = found[0], 'knot_search'
-    min_n = max(3, min_beyond * prob.n)
-    try:
-        fit, knots, its, converged = _gauss_newton(prob, group.design(prob, seeds), seeds,
-                                                   max_iter, xtol)
-    except IdentificationError:
-        # a seed the data barely support makes the design rank deficient: start without
-        # the seeds that fail the excitation rule
-        seeds = {lk: x for lk, x in seeds.items() if min(_support(prob, lk, x)) >= min_n}
-        seeded = {lk: v for lk, v in seeded.items() if lk in seeds}
-        fit, knots, its, converged = _gauss_newton(prob, group.design(prob, seeds), seeds,
-                                                   max_iter, xtol)
-    hinted = {lk: x for lk, x in (hints or {}).items() if lk in pwl}
-    if hinted and pwl and group.mse(prob, fit) > series_mse:
-        # worse than the series: first the hint (the previous window's knots)
-        st = {**knots, **hinted}
-        try:
-            fit2, knots2, it, conv2 = _gauss_newton(prob, group.design(prob, st), st,
-                                                    max_iter, xtol)
-            its += it
-            if fit2.rss < fit.rss:
-                fit, knots, converged = fit2, knots2, conv2
-                seeded = {lk: 'previous_window' if lk in hinted else seeded.get(lk)
-                          for lk in knots}
-        except IdentificationError:
-            pass
-    if search and pwl and group.mse(prob, fit) > series_mse:
-        # worse than the series: a wrong basin; search every knot again
-        # (coordinate search, one sweep from the refined knots; the best few minima of the
-        # last link's profile each start a refinement)
-        alt = dict(knots)
-        starts = []
-        for lk in pwl:
-            found = knot_search(prob, alt, lk, group=group)
-            if found:
-                alt[lk] = found[0]
-                starts = [{**alt, lk: xs} for xs in found]
-        for st in starts:
-            try:
-                fit2, knots2, it, conv2 = _gauss_newton(prob, group.design(prob, st), st,
-                                                        max_iter, xtol)
-            except IdentificationError:
-                continue
-            its += it
-            if fit2.rss < fit.rss:
-                fit, knots, converged = fit2, knots2, conv2
-                seeded = {lk: 'knot_search' for lk in knots}
-    dropped = {}
-    while knots:
-        bad = None
-        for lk in sorted(knots):
-            beyond, inside = _support(prob, lk, knots[lk])
-            if beyond < min_n:
-                bad = (lk, f'knot not excited: {beyond} sample(s) beyond the refined knot')
-            elif inside < min_n:
-                bad = (lk, f'knot not identified: {inside} sample(s) inside the refined knot')
-            else:
-                sig, t = _knot_significant(fit, desc.links[lk].name, rtol, z)
-                if not sig:
-                    bad = (lk, f'knot not significant: k1 - k2 is {t:.3g} standard errors '
-                               f'from zero')
-            if bad:
-                break
-        if bad is None:
-            break
-        lk, why = bad
-        dropped[lk] = why
-        knots.pop(lk)
-        seeded.pop(lk, None)
-        fit, knots, it, conv = _gauss_newton(prob, group.design(prob, knots), knots,
-                                             max_iter, xtol)
-        its += it
-        converged = converged and conv
-    return fit, knots, dropped, seeded, its, converged
-
-
-def long_run_covariance(H: np.ndarray, n_blocks: int, n_batches: int = 32) -> np.ndarray:
-    """``sum_t sum_s h_t h_s^T`` over correlated rows, by batch means.
-
-    ``H`` (n_blocks * n, p) are the score rows ``r_t J_t`` of ``n_blocks`` stacked equations
-    (each a time series of ``n`` samples). Each block is cut into ``n_batches`` batches of
-    consecutive samples; the sums of the scores over the batches are nearly independent when
-    the residual's correlation is shorter than a batch, so ``S = sum_k g_k g_k^T``. For white
-    residuals this is the usual ``sum_t h_t h_t^T`` on average.
-    """
-    N, p = H.shape
-    n = N // n_blocks
-    b = max(1, n // n_batches)
-    nb = n // b
-    Hb = H.reshape(n_blocks, n, p)
-    g = np.add.reduce(Hb[:, :nb * b].reshape(n_blocks, nb, b, p), axis=2).reshape(-1, p)
-    S = g.T @ g
-    if nb * b < n:
-        rest = np.add.reduce(Hb[:, nb * b:], axis=1)
-        S += rest.T @ rest
-    return S
-
-
-def _std_errors(prob, fit, knots, order):
-    """Standard errors of the exact estimate (``to_dict`` keys) and the condition number.
-
-    The covariance is the sandwich ``C S C`` with ``C = (J^T J)^-1`` of the full Jacobian
-    ``J = [A, (dA/dxs) beta]`` and ``S`` the batch-means long-run covariance of the scores
-    (:func:`long_run_covariance`): it stays honest when the residual is not white (a model
-    error, coloured noise). A floor from rounding is added in quadrature: a backward-stable
-    least-squares solution is exact for data perturbed by ``eps`` (relative), so its error
-    in the column-scaled unknowns ``s_j beta_j`` is up to ``eps cond ||s beta||`` (Golub and
-    Van Loan, Sec. 5.3.7); per unknown ``eps cond ||s beta|| / s_j``. On noise-free data the
-    residual is rounding and this floor is the honest standard error.
-    """
-    desc = prob.desc
-    N, pA = fit.A.shape
-    p = pA + len(order)
-    # [J_f, 0] with J_f = [A, (dA/dxs) beta]; a zero right-hand side (only the covariance).
-    Jb = np.empty((N, p + 1), order='F')
-    Jb[:, :pA] = fit.A
-    if order:
-        Jb[:, pA:p] = knot_jacobian(prob, fit, knots, order)
-    Jb[:, p] = 0.0
-    scale = np.sqrt(np.add.reduce(Jb[:, :p] * Jb[:, :p], axis=0))
-    H = Jb[:, :p] * fit.resid.reshape(-1)[:, None]
-    cond = math.nan
-    try:
-        _, cov_unit, cond, _ = solve_scaled(Jb, fit.names + [f'xs{j}' for j in order],
-                                            'polish', overwrite=True)
-        S = long_run_covariance(H, len(fit.dofs) or desc.n_dofs)
-        cov = cov_unit @ S @ cov_unit * (N / max(N - p, 1))
-        theta = np.concatenate([fit.beta, [knots[lk] for lk in order]])
-        floor = np.finfo(float).eps * cond * float(np.linalg.norm(theta * scale)) / scale
-        cov[np.diag_indices(p)] += floor * floor
-    except IdentificationError:
-        cov = np.full((p, p), np.nan)
-    idx = dict(fit.index)
-    for j, lk in enumerate(order):
-        idx[f'{desc.links[lk].name}.xs'] = fit.A.shape[1] + j
-    var = np.diag(cov)
-
-    def se(name):
-        v = var[idx[name]]
-        return float(math.sqrt(v)) if v >= 0 else math.nan
-
-    dofs = fit.dofs or tuple(range(desc.n_dofs))
-    links = fit.links or tuple(range(len(desc.links)))
-    out = {f'{desc.dofs[i]}.m': se(f'{desc.dofs[i]}.m') for i in dofs}
     for lk in links:
-        link = desc.links[lk]
-        out[f'{link.name}.c'] = se(f'{link.name}.c')
-        if lk in knots:
-            i2, idk = idx[f'{link.name}.k2'], idx[f'{link.name}.dk']
-            v1 = cov[i2, i2] + cov[idk, idk] + 2 * cov[i2, idk]
-            out[f'{link.name}.k1'] = float(math.sqrt(v1)) if v1 >= 0 else math.nan
-            out[f'{link.name}.k2'] = se(f'{link.name}.k2')
-            out[f'{link.name}.xs'] = se(f'{link.name}.xs')
-        else:
-            out[f'{link.name}.k'] = se(f'{link.name}.k')
-    return out, cond
+        # (a link whose series shows no nonlinearity starts linear; the search in
+        # _refine_group still runs if the exact model then fits worse than the series)
+        if lk not in seeds and lk not in quiet:
+            found = knot_search(prob, seeds, lk, n_best=1, group=group)
+            if found:
+                seeds[lk], seeded[lk] = found[0], 'knot_search'
+    return seeds, seeded
+
+
+def _search_starts(prob, group, knots, links) -> list:
+    """Starts for a second try (coordinate search, one sweep from the refined knots; the best
+    few minima of the last link's profile each start a refinement)."""
+    alt = dict(knots)
+    starts = []
+    for lk in links:
+        found = knot_search(prob, alt, lk, group=group)
+        if found:
+            alt[lk] = found[0]
+            starts = [{**alt, lk: xs} for xs in found]
+    return starts
+
+
+def _bad_knot(prob, fit, knots, min_n, rtol, z):
+    """The first knot that fails the excitation rule or the significance test, ``(link
+    index, why)``, or None."""
+    for lk in sorted(knots):
+        beyond, inside = _support(prob, lk, knots[lk])
+        if beyond < min_n:
+            return lk, f'knot not excited: {beyond} sample(s) beyond the refined knot'
+        if inside < min_n:
+            return lk, f'knot not identified: {inside} sample(s) inside the refined knot'
+        sig, t = _knot_significant(fit, lk, prob.desc.links[lk].type, rtol, z)
+        if not sig:
+            return lk, f'knot not significant: k1 - k2 is {t:.3g} standard errors from zero'
+    return None

@@ -2,9 +2,11 @@
 
 A system is a set of degrees of freedom (DOFs, each a point mass moving along one axis) and a
 set of links. Every link joins two DOFs, or a DOF and the ground, with a spring and a linear
-viscous damper in parallel (Eq. 22 of Cao et al.). A spring is either symmetric piecewise linear
-(Eq. 1: primary stiffness ``k1`` inside ``|delta| <= xs``, secondary stiffness ``k2`` outside) or
-linear (stiffness ``k``). External forces act, and are measured, at the ``forced`` DOFs.
+viscous damper in parallel (Eq. 22 of Cao et al.). The spring is one of the registered spring
+types (:mod:`pwl_identifier.springs`): by default symmetric piecewise linear (``pwl``, Eq. 1:
+primary stiffness ``k1`` inside ``|delta| <= xs``, secondary stiffness ``k2`` outside), or
+linear (``linear``, stiffness ``k``). External forces act, and are measured, at the ``forced``
+DOFs.
 
 The description is kept in a ROS 2 parameters YAML file, so that the nodes read the very same
 file with ``--ros-args --params-file``::
@@ -23,8 +25,9 @@ Sign convention: a link ``between: [a, b]`` has the relative displacement
 with a plus sign and on ``b`` with a minus sign in ``m_i * a_i + sum(...) = u_i``. This is
 Eq. (27): ``f(x1)`` between ground and x1, ``g(x2 - x1)`` between x1 and x2.
 
-True values (``<dof>.m``, ``<link>.c``, ``<link>.k1``, ``<link>.k2``, ``<link>.xs``,
-``<link>.k``) may sit in the same file; the simulator uses them, the identifier ignores them.
+True values (``<dof>.m``, ``<link>.c`` and the parameters of the link's spring type, e.g.
+``<link>.k1``, ``<link>.k2``, ``<link>.xs`` or ``<link>.k``) may sit in the
+same file; the simulator uses them, the identifier ignores them.
 Units are SI: kg, N s/m, N/m, m.
 """
 from __future__ import annotations
@@ -32,21 +35,21 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
+from .springs import DEFAULT_KIND, SpringType, spring_kinds, spring_type
+
 __all__ = [
-    'GROUND', 'SPRING_KINDS', 'DescriptionError', 'Link', 'SystemDescription',
+    'GROUND', 'DescriptionError', 'Link', 'SystemDescription',
     'load_description', 'load_parameters_file', 'flatten_parameters',
 ]
 
 #: The name of the fixed reference a link may attach to.
 GROUND = 'ground'
-#: Spring kinds a link may have.
-SPRING_KINDS = ('pwl', 'linear')
-
 _RESERVED = {GROUND, 'dofs', 'links', 'forced'}
 
 
@@ -64,23 +67,23 @@ class Link:
         Link name, the prefix of its parameter names (``<name>.c``, ``<name>.k1`` ...).
     between : tuple of str
         ``(a, b)``; the relative displacement is ``x_b - x_a`` with ``x_ground = 0``.
-    spring : {'pwl', 'linear'}
-        Symmetric piecewise-linear (Eq. 1) or linear spring.
+    spring : str
+        Kind of spring, a registered spring type (:func:`pwl_identifier.springs.spring_kinds`:
+        ``'pwl'``, symmetric piecewise linear, Eq. 1; ``'linear'`` ...).
     """
 
     name: str
     between: tuple[str, str]
     spring: str
 
-    @property
-    def is_pwl(self) -> bool:
-        return self.spring == 'pwl'
+    @cached_property
+    def type(self) -> SpringType:
+        """The link's spring type (:mod:`pwl_identifier.springs`; looked up once)."""
+        return spring_type(self.spring)
 
     def parameter_names(self) -> list[str]:
         """Physical parameter names of this link, in the project's fixed order."""
-        if self.is_pwl:
-            return [f'{self.name}.c', f'{self.name}.k1', f'{self.name}.k2', f'{self.name}.xs']
-        return [f'{self.name}.c', f'{self.name}.k']
+        return self.type.names(self.name)
 
 
 @dataclass(frozen=True)
@@ -123,6 +126,25 @@ class SystemDescription:
 
     # ------------------------------------------------------------------ validation
     def _validate(self):
+        seen = self._validate_dofs()
+        if not self.links:
+            raise DescriptionError("'links' must list at least one link")
+        names = set()
+        for link in self.links:
+            self._validate_link(link, seen, names)
+            names.add(link.name)
+        for d in self.dofs:
+            if not any(d in link.between for link in self.links):
+                raise DescriptionError(f"DOF {d!r} has no link ('links' must attach every DOF)")
+        for d in self.forced:
+            if d not in seen:
+                raise DescriptionError(f"'forced': unknown DOF {d!r} (DOFs: {list(self.dofs)})")
+        if len(set(self.forced)) != len(self.forced):
+            raise DescriptionError("'forced' lists a DOF twice")
+        self._validate_truth()
+
+    def _validate_dofs(self) -> set:
+        """The DOF names, checked; their set."""
         if not self.dofs:
             raise DescriptionError("'dofs' must list at least one degree of freedom")
         seen = set()
@@ -132,50 +154,48 @@ class SystemDescription:
             if d in seen:
                 raise DescriptionError(f"'dofs': DOF {d!r} is listed twice")
             seen.add(d)
-        if not self.links:
-            raise DescriptionError("'links' must list at least one link")
-        names = set()
-        for link in self.links:
-            if not isinstance(link.name, str) or not link.name or '.' in link.name \
-                    or link.name in _RESERVED:
-                raise DescriptionError(f"'links': invalid link name {link.name!r}")
-            if link.name in names:
-                raise DescriptionError(f"'links': link {link.name!r} is listed twice")
-            if link.name in seen:
-                raise DescriptionError(f"'links': link {link.name!r} has the name of a DOF")
-            names.add(link.name)
-            if len(link.between) != 2:
+        return seen
+
+    def _validate_link(self, link, dofs: set, names: set):
+        """``link`` against the DOFs and the link names before it."""
+        if not isinstance(link.name, str) or not link.name or '.' in link.name \
+                or link.name in _RESERVED:
+            raise DescriptionError(f"'links': invalid link name {link.name!r}")
+        if link.name in names:
+            raise DescriptionError(f"'links': link {link.name!r} is listed twice")
+        if link.name in dofs:
+            raise DescriptionError(f"'links': link {link.name!r} has the name of a DOF")
+        if len(link.between) != 2:
+            raise DescriptionError(
+                f"'{link.name}.between' must name two ends, got {list(link.between)!r}")
+        for end in link.between:
+            if end != GROUND and end not in dofs:
                 raise DescriptionError(
-                    f"'{link.name}.between' must name two ends, got {list(link.between)!r}")
-            for end in link.between:
-                if end != GROUND and end not in seen:
-                    raise DescriptionError(
-                        f"'{link.name}.between': unknown DOF {end!r} (DOFs: {list(self.dofs)})")
-            if link.between[0] == link.between[1]:
-                raise DescriptionError(f"'{link.name}.between': both ends are {link.between[0]!r}")
-            if link.spring not in SPRING_KINDS:
-                raise DescriptionError(
-                    f"'{link.name}.spring' must be one of {SPRING_KINDS}, got {link.spring!r}")
-        for d in self.dofs:
-            if not any(d in link.between for link in self.links):
-                raise DescriptionError(f"DOF {d!r} has no link ('links' must attach every DOF)")
-        for d in self.forced:
-            if d not in seen:
-                raise DescriptionError(f"'forced': unknown DOF {d!r} (DOFs: {list(self.dofs)})")
-        if len(set(self.forced)) != len(self.forced):
-            raise DescriptionError("'forced' lists a DOF twice")
+                    f"'{link.name}.between': unknown DOF {end!r} (DOFs: {list(self.dofs)})")
+        if link.between[0] == link.between[1]:
+            raise DescriptionError(f"'{link.name}.between': both ends are {link.between[0]!r}")
+        if link.spring not in spring_kinds():
+            raise DescriptionError(
+                f"'{link.name}.spring' must be one of {spring_kinds()}, got {link.spring!r}")
+
+    def _validate_truth(self):
+        names = set(self.parameter_names())
+        types = {link.name: link.type for link in self.links}
         for key, value in self.truth.items():
-            if key not in self.parameter_names():
+            if key not in names:
                 raise DescriptionError(f"true value {key!r} names no parameter of this system")
             if not isinstance(value, (int, float)) or isinstance(value, bool) \
                     or not math.isfinite(value):
                 raise DescriptionError(f"'{key}' must be a finite number, got {value!r}")
-            if key.endswith('.m') and value <= 0:
-                raise DescriptionError(f"'{key}' must be positive, got {value!r}")
-            if key.endswith(('.c', '.k1', '.k2', '.k')) and value < 0:
-                raise DescriptionError(f"'{key}' must not be negative, got {value!r}")
-            if key.endswith('.xs') and value <= 0:
-                raise DescriptionError(f"'{key}' must be positive, got {value!r}")
+            owner, short = key.split('.', 1)
+            if short == 'm':
+                why = None if value > 0 else 'must be positive'
+            elif short == 'c':
+                why = None if value >= 0 else 'must not be negative'
+            else:
+                why = types[owner].check_value(short, value)
+            if why:
+                raise DescriptionError(f"'{key}' {why}, got {value!r}")
 
     # ------------------------------------------------------------------ queries
     @property
@@ -204,6 +224,21 @@ class SystemDescription:
         for link in self.links:
             names.extend(link.parameter_names())
         return names
+
+    def unit(self, name: str) -> str:
+        """SI unit of a parameter or estimate name (``'x1.m'`` -> ``'kg'``; a link's spring
+        parameters from its spring type, also those of the type it reduces to); ``''`` if
+        unknown."""
+        owner, _, short = name.partition('.')
+        if short == 'm':
+            return 'kg'
+        if short == 'c':
+            return 'N s/m'
+        for link in self.links:
+            if link.name == owner:
+                t = link.type
+                return t.units.get(short) or t.without_knots().units.get(short, '')
+        return ''
 
     def incidence(self) -> np.ndarray:
         """Signed incidence matrix ``B`` of shape (n_links, n_dofs).
@@ -245,7 +280,7 @@ class SystemDescription:
             if between_key not in flat:
                 raise DescriptionError(f'missing key {between_key!r}')
             between = _string_list(flat, between_key)
-            spring = flat.get(spring_key, 'pwl')
+            spring = flat.get(spring_key, DEFAULT_KIND)
             if not isinstance(spring, str):
                 raise DescriptionError(f"{spring_key!r} must be a string, got {spring!r}")
             links.append(Link(name, tuple(between), spring))
@@ -254,18 +289,7 @@ class SystemDescription:
             if isinstance(d, str) and f'{d}.m' in flat:
                 truth[f'{d}.m'] = flat[f'{d}.m']
         for link in links:
-            keys = ('c', 'k1', 'k2', 'xs') if link.spring == 'pwl' else ('c', 'k')
-            for k in keys:
-                if f'{link.name}.{k}' in flat:
-                    truth[f'{link.name}.{k}'] = flat[f'{link.name}.{k}']
-            if link.spring == 'pwl' and f'{link.name}.k' in flat:
-                raise DescriptionError(
-                    f"'{link.name}.k' given for a pwl link (use k1, k2, xs or spring: linear)")
-            if link.spring == 'linear':
-                for k in ('k1', 'k2', 'xs'):
-                    if f'{link.name}.{k}' in flat:
-                        raise DescriptionError(
-                            f"'{link.name}.{k}' given for a linear link (use k or spring: pwl)")
+            truth.update(_link_truth(flat, link))
         for key, value in truth.items():
             if isinstance(value, int) and not isinstance(value, bool):
                 truth[key] = float(value)
@@ -281,6 +305,22 @@ class SystemDescription:
         if with_truth:
             out.update(self.truth)
         return out
+
+
+def _link_truth(flat: Mapping[str, Any], link: Link) -> dict:
+    """The true values of ``link`` in ``flat``; a parameter of another spring type is an
+    error that names the type it belongs to."""
+    if link.spring not in spring_kinds():
+        return {}                      # _validate names the kind
+    own = ('c',) + link.type.parameters
+    out = {f'{link.name}.{k}': flat[f'{link.name}.{k}'] for k in own if f'{link.name}.{k}' in flat}
+    for kind in spring_kinds():
+        for k in spring_type(kind).parameters:
+            if k not in own and f'{link.name}.{k}' in flat:
+                raise DescriptionError(
+                    f"'{link.name}.{k}' given for a {link.spring} link (use "
+                    f"{', '.join(own[1:])} or spring: {kind})")
+    return out
 
 
 def _string_list(flat: Mapping[str, Any], key: str) -> list[str]:
