@@ -12,6 +12,7 @@ from __future__ import annotations
 import ctypes
 import fcntl
 import heapq
+import json
 import os
 import random
 import select
@@ -22,7 +23,11 @@ import threading
 import time
 from contextlib import contextmanager
 
-__all__ = ['available', 'two_hosts', 'Relay']
+import numpy as np
+
+from ros_helpers import PYTHON, ROOT, free_domain_id, ros_env
+
+__all__ = ['available', 'two_hosts', 'Relay', 'host_command', 'run_pair', 'summary']
 
 _CLONE_NEWNET = 0x40000000
 _TUNSETIFF = 0x400454ca
@@ -168,3 +173,67 @@ def host_command(netns: str, peer_ip: str, argv: list, env: dict) -> tuple[list,
     """``argv`` run in ``netns`` with loopback discovery and ``peer_ip`` as its static peer."""
     env = dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_STATIC_PEERS=peer_ip)
     return ['ip', 'netns', 'exec', netns, *argv], env
+
+
+CONFIG = ROOT / 'config' / 'sdof_paper.yaml'
+DURATION = 10.0                             # s of 1 kHz samples: 19 windows of 1000, hop 500
+WINDOWS = int((DURATION * 1000 - 1000) // 500 + 1)
+
+
+def run_pair(tag: str, loss: float = 0.0, delay_s: float = 0.0, seed: int = 0,
+             config=CONFIG, duration: float = DURATION, windows: int = WINDOWS) -> dict:
+    """The identifier (and a `host_probe`) on host b, the simulator on host a, real time;
+    the probe's summary with ``relay`` (forwarded, dropped packets), ``lag_p99_s`` (over the
+    least-delayed estimate: the stamps are simulation time), ``dropped`` (samples the aligner
+    dropped), ``gaps``, and the worst ``load`` and ``input`` statuses."""
+    with free_domain_id() as dom, two_hosts(tag, loss, delay_s, seed) as \
+            (na, ip_a, nb, ip_b, relay):
+        env = ros_env(dom)
+        procs = []
+        try:
+            cmd, e = host_command(nb, ip_a, [
+                PYTHON, '-m', 'pwl_identifier.identifier_node', '--ros-args',
+                '--params-file', str(config)], env)
+            procs.append(subprocess.Popen(cmd, env=e, cwd=ROOT, stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.DEVNULL))
+            cmd, e = host_command(nb, ip_a, [
+                PYTHON, str(ROOT / 'test' / 'host_probe.py'), '--windows', str(windows),
+                '--timeout', str(duration + 60)], env)
+            probe = subprocess.Popen(cmd, env=e, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+            procs.append(probe)
+            time.sleep(2.0)
+            cmd, e = host_command(na, ip_b, [
+                PYTHON, '-m', 'pwl_sim.sim_node', '--ros-args', '--params-file', str(config),
+                '-p', f'duration:={duration}', '-p', 'wait_for_subscribers:=1'], env)
+            procs.append(subprocess.Popen(cmd, env=e, cwd=ROOT, stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.DEVNULL))
+            out, _ = probe.communicate(timeout=duration + 90)
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.terminate()
+            for p in procs:
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+        r = json.loads(out)
+        r['relay'] = None if relay is None else (relay.forwarded, relay.dropped)
+    r.update(loss=loss, delay_s=delay_s, expected=windows)
+    r['windows'] = r['estimates'] + r['untrusted']
+    lags = np.asarray(r['lags_s'])
+    r['lag_p99_s'] = float(np.percentile(lags - lags.min(), 99)) if lags.size else np.nan
+    inp = next(v for k, v in r['worst'].items() if k.endswith(': input'))
+    r['input'] = inp
+    r['dropped'] = int(inp['values'].get('dropped', -1))
+    r['gaps'] = int(inp['values'].get('gaps', -1))
+    r['load'] = next(v for k, v in r['worst'].items() if k.endswith(': load'))
+    return r
+
+
+def summary(r: dict) -> str:
+    """One line: the windows, the losses, the lag and the worst load status of a run."""
+    return (f"loss {r['loss']:.0%}, delay {r['delay_s'] * 1e3:.0f} ms: "
+            f"{r['windows']}/{r['expected']} windows, {r['dropped']} samples dropped, "
+            f"{r['gaps']} gaps, lag p99 {r['lag_p99_s']:.2f} s, relay (forwarded, dropped) "
+            f"{r['relay']}; load: {r['load']['message'][:120]}")
