@@ -50,6 +50,10 @@ def main() -> int:
         node.create_subscription(JointState, f'{args.node}/{kind}',
                                  lambda m, k=kind: on_estimate(k, m), qos)
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 100)
+    ready = time.monotonic() + 30.0
+    while node.count_publishers(f'{args.node}/estimate') < 1 and time.monotonic() < ready:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    print('ready', file=sys.stderr, flush=True)    # matched: no estimate can be missed now
     start = last = time.monotonic()
     seen = 0
     while True:

@@ -199,9 +199,10 @@ def run_pair(tag: str, loss: float = 0.0, delay_s: float = 0.0, seed: int = 0,
             cmd, e = host_command(nb, ip_a, [
                 PYTHON, str(ROOT / 'test' / 'host_probe.py'), '--windows', str(windows),
                 '--timeout', str(duration + 60)], env)
-            probe = subprocess.Popen(cmd, env=e, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+            probe = subprocess.Popen(cmd, env=e, cwd=ROOT, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
             procs.append(probe)
-            time.sleep(2.0)
+            probe.stderr.readline()         # 'ready': the probe hears the identifier
             cmd, e = host_command(na, ip_b, [
                 PYTHON, '-m', 'pwl_sim.sim_node', '--ros-args', '--params-file', str(config),
                 '-p', f'duration:={duration}', '-p', 'wait_for_subscribers:=1'], env)
@@ -221,6 +222,8 @@ def run_pair(tag: str, loss: float = 0.0, delay_s: float = 0.0, seed: int = 0,
         r['relay'] = None if relay is None else (relay.forwarded, relay.dropped)
     r.update(loss=loss, delay_s=delay_s, expected=windows)
     r['windows'] = r['estimates'] + r['untrusted']
+    ends = [round(s * 1e-6) for s in r['stamps_ns']]       # ms of the window's last sample
+    r['missing'] = sorted(set(range(999, int(duration * 1000), 500)[:windows]) - set(ends))
     lags = np.asarray(r['lags_s'])
     r['lag_p99_s'] = float(np.percentile(lags - lags.min(), 99)) if lags.size else np.nan
     inp = next(v for k, v in r['worst'].items() if k.endswith(': input'))
@@ -234,6 +237,7 @@ def run_pair(tag: str, loss: float = 0.0, delay_s: float = 0.0, seed: int = 0,
 def summary(r: dict) -> str:
     """One line: the windows, the losses, the lag and the worst load status of a run."""
     return (f"loss {r['loss']:.0%}, delay {r['delay_s'] * 1e3:.0f} ms: "
-            f"{r['windows']}/{r['expected']} windows, {r['dropped']} samples dropped, "
+            f"{r['windows']}/{r['expected']} windows (missing: {r['missing']}), "
+            f"{r['dropped']} samples dropped, "
             f"{r['gaps']} gaps, lag p99 {r['lag_p99_s']:.2f} s, relay (forwarded, dropped) "
             f"{r['relay']}; load: {r['load']['message'][:120]}")
