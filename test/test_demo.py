@@ -111,14 +111,19 @@ def test_launch_file_describes_the_demo():
 def test_monitor_mode_watches_nodes_started_elsewhere_as_the_launch_file_does():
     """What demo.launch.py starts, without launch: the nodes in the case's namespace with its
     parameters file, and ``pwl_demo --monitor`` (with the --ros-args launch_ros appends)."""
-    from ros_helpers import RosProcesses, node_command
+    from ros_helpers import RosProcesses, TestNode, node_command
     cfg = 'config/sdof_paper.yaml'
-    with free_domain_id() as dom, RosProcesses(dom) as procs:
+    with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
         procs.start('id', node_command('pwl_identifier.identifier_node', params=cfg,
                                        estimator='exact') + ['-r', '__ns:=/sdof'])
         procs.start('mon', [PYTHON, '-m', 'pwl_identifier.demo', '--monitor', 'sdof',
                             '--windows', '7', '--ros-args', '-r', '__node:=pwl_demo_monitor'])
-        time.sleep(2.0)
+        # the fast simulator is done within a second: the monitor must hear the identifier
+        # first (under load it once matched too late and saw no estimate at all)
+        topic = '/sdof/pwl_identifier_node/estimate'
+        assert tn.wait_for(lambda: tn.node.count_subscribers(topic) >= 1
+                           and tn.node.count_publishers(topic) >= 1, 30)
+        time.sleep(1.0)
         procs.start('sim', node_command('pwl_sim.sim_node', params=cfg, realtime=False,
                                         wait_for_subscribers=1) + ['-r', '__ns:=/sdof'])
         rc = procs.wait('mon', 60)
