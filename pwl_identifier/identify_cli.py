@@ -93,6 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
                         'rounding error')
     p.add_argument('--plot', metavar='OUT.png', help='draw force-displacement curves and '
                    'parameter tracks into this image')
+    p.add_argument('--compare-springs', action='store_true',
+                   help='also compare linear / pwl / bilinear / asymmetric springs for every '
+                   'link on the exact basis (BIC; pwl_identifier.spring_choice) and report '
+                   'which type each window supports and how strongly')
     p.add_argument('--timing', action='store_true',
                    help='print where the time went (stderr)')
     p.add_argument('--blas-threads', type=int, default=DEFAULT_BLAS_THREADS, metavar='N',
@@ -149,6 +153,16 @@ def align(samples, desc: SystemDescription, channels, period_ns=None,
     if len(got) or got.reset:
         out.append(got)
     return out, al
+
+
+def _aligned_runs(bag, desc, settings, namespace):
+    """The bag's aligned runs (for ``--compare-springs``)."""
+    channels = topics_for(desc)
+    samples = read_samples(bag, channels, namespace=namespace)
+    _check_names(samples, desc, channels)
+    rate = settings['sample_rate_hz']
+    period = int(round(1e9 / rate)) if rate > 0 else None
+    return align(samples, desc, channels, period, settings['align_tolerance'])[0]
 
 
 def identify_bag(bag: str, desc: SystemDescription, settings: dict, *, start=None, count=None,
@@ -506,12 +520,20 @@ def run(argv=None) -> int:
                 yield w
         except ValueError as e:         # --start/--count beyond the aligned samples
             raise CliError(str(e)) from None
+    choice = None
+    if args.compare_springs:
+        from .spring_choice import compare_runs, choice_json, choice_table
+        choice = compare_runs(_aligned_runs(args.bag, desc, s, args.namespace), desc,
+                              s['window'], s['hop'], start=args.start, count=args.count,
+                              order=s['order'])
     if args.json:
         keys = ('window', 'hop', 'order', 'scheme', 'estimator', 'lowpass_hz', 'denoise')
         doc = {'bag': args.bag, 'settings': {k: s[k] for k in keys},
                'truth': {k: _num(v) for k, v in truth.items()} if truth else None}
         if args.start is not None:
             doc['settings'].update(window=args.count, hop=args.count, start=args.start)
+        if choice is not None:
+            doc['spring_choice'] = choice_json(choice)
         offline.write_json_document(sys.stdout, doc, records())
     elif args.jsonl:
         for w in records():
@@ -520,6 +542,8 @@ def run(argv=None) -> int:
         for _w in records():
             pass
         print(table(estimates, truth))
+        if choice is not None:
+            print(choice_table(choice))
     if args.plot:
         t1 = time.perf_counter()
         if last is not None:            # the newest identified window in full, its samples
