@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from pwl_identifier.contract import TOOL_DEFAULTS
-from pwl_identifier.identify_cli import identify_bag
+from pwl_identifier.batch import identify_bag
 from pwl_identifier.offline import BagStream
 from pwl_identifier.system import SystemDescription, load_parameters_file
 from pwl_sim.cli import main as simulate

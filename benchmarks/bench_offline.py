@@ -40,8 +40,8 @@ def child(mode: str, bag: str, out: str, hop: int) -> None:
     args = [bag, '--params', str(PARAMS), '--window', '1000', '--hop', str(hop)]
     timing = {}
     if mode == 'whole':
-        from pwl_identifier.identify_cli import (_settings, build_parser, identify_bag,
-                                                 table)
+        from pwl_identifier.batch import identify_bag
+        from pwl_identifier.identify_cli import _settings, build_parser, table
         from pwl_identifier.system import SystemDescription, load_parameters_file
         from pwl_identifier.threads import limit_blas_threads
         limit_blas_threads(1)

@@ -1,7 +1,7 @@
 """Identify a fleet of bags in parallel, on a Dask cluster (``dask.distributed``) or in-process.
 
 :func:`identify_fleet` maps the offline identification of ``pwl_identify`` (the node's windows
-and code path, :func:`pwl_identifier.identify_cli.identify_bag`) over bags, one task per bag,
+and code path, :class:`pwl_identifier.offline.BagStream`) over bags, one task per bag,
 and gathers one table: a row per window of every bag (:data:`COLUMNS` first, then one column
 per parameter and ``<parameter>.se`` per standard error). Rows come in the order of the bags,
 then of the windows, whatever the workers' order: a run on a cluster gives the table of a run
@@ -28,7 +28,9 @@ import os
 from typing import Iterable, Mapping
 
 from .contract import TOOL_DEFAULTS, SettingsError, validate_settings
-from .identify_cli import CliError, identify_bag, windows_json
+from .batch import windows_json
+from .errors import InputError
+from .offline import BagStream
 from .system import SystemDescription
 
 __all__ = ['COLUMNS', 'identify_fleet', 'fleet_settings', 'identify_one', 'FleetError']
@@ -79,16 +81,21 @@ def identify_one(bag: str, desc: SystemDescription, settings: dict, namespace=No
     from .threads import limit_blas_threads
     limit_blas_threads(blas_threads)
     try:
-        estimates, _samples, _runs = identify_bag(os.fspath(bag), desc, settings,
-                                                  namespace=namespace)
+        stream = BagStream(os.fspath(bag), desc, settings, namespace=namespace)
+        rows = _rows(os.fspath(bag), windows_json(list(stream)))
     except Exception as exc:  # noqa: BLE001 - one bad bag must not stop the fleet
         from .bag import BagError
-        what = str(exc) if isinstance(exc, (CliError, BagError, OSError)) \
+        what = str(exc) if isinstance(exc, (InputError, BagError, OSError, ValueError)) \
             else f'{exc.__class__.__name__}: {exc}'
-        return [{'bag': os.fspath(bag), 'window': None, 't_start': None, 't_end': None,
-                 'n_samples': 0, 'ok': False, 'trusted': False, 'mse_percent': None,
-                 'error': what}]
-    return _rows(os.fspath(bag), windows_json(estimates))
+        return [_error_row(bag, what)]
+    if stream.truncated:        # its complete chunks identified; what was lost, said
+        rows.append(_error_row(bag, stream.truncated))
+    return rows
+
+
+def _error_row(bag, what: str) -> dict:
+    return {'bag': os.fspath(bag), 'window': None, 't_start': None, 't_end': None,
+            'n_samples': 0, 'ok': False, 'trusted': False, 'mse_percent': None, 'error': what}
 
 
 def identify_fleet(bags: Iterable, desc: SystemDescription, settings: dict | None = None, *,

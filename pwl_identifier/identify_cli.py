@@ -11,7 +11,7 @@ The bag is read, aligned and identified chunk by chunk with bounded memory
 (:class:`pwl_identifier.offline.BagStream`; ``--jobs N`` fits the windows in N processes:
 the same windows and verdicts, the numbers equal to rounding error). The bag's four sample
 topics are read as :func:`pwl_identifier.bag.read_samples` reads them (the whole-bag path,
-:func:`identify_bag`, which gives the same windows), aligned by
+:func:`pwl_identifier.batch.identify_bag`, which gives the same windows), aligned by
 :class:`pwl_identifier.align.SampleAligner` and identified window by window by
 :class:`pwl_identifier.windows.WindowedIdentifier` -- the classes the identifier node runs -- so
 a bag identified offline gives the windows the node would give on the live graph (all of them:
@@ -50,22 +50,20 @@ import time
 import numpy as np
 
 from . import offline
-from .align import SampleAligner
-from .bag import BagError, read_samples
-from .contract import (DEFAULTS, TOOL_DEFAULTS, SettingsError, add_options, topics_for,
-                       validate_settings)
-from .errors import ArgumentParser, run_cli
+from .bag import BagError
+from .batch import aligned_runs, estimate_mse, json_number, windows_json
+from .contract import TOOL_DEFAULTS, SettingsError, add_options, validate_settings
+from .errors import ArgumentParser, InputError, run_cli
 from .system import DescriptionError, SystemDescription, load_parameters_file
 from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
-from .windows import WindowedIdentifier
 
-__all__ = ['main', 'run', 'build_parser', 'CliError', 'identify_bag']
+__all__ = ['main', 'run', 'build_parser', 'CliError']
 
 PROG = 'pwl_identify'
 NODE_NAME = 'pwl_identifier_node'
 
 
-class CliError(Exception):
+class CliError(InputError):
     """A one-line user error."""
 
 
@@ -116,162 +114,10 @@ def _settings(flat: dict, args) -> dict:
     return s
 
 
-def _check_names(samples, desc: SystemDescription, channels) -> None:
-    for ch in channels:
-        ts = samples[ch]
-        want = desc.forced if ch == 'force' else desc.dofs
-        missing = [d for d in want if d not in ts.names]
-        if missing:
-            raise CliError(f"DOF names on {ts.topic} ({', '.join(ts.names) or 'none'}) do not "
-                           f"match the description: missing {', '.join(missing)}")
-
-
-def align(samples, desc: SystemDescription, channels, period_ns=None,
-          tolerance=DEFAULTS['align_tolerance'], block: int = 20000):
-    """Feed whole-bag arrays through the node's :class:`SampleAligner`, in time order.
-
-    Returns a list of :class:`AlignedSamples` (runs split where time went backwards) and the
-    aligner (its ``stats``).
-    """
-    al = SampleAligner(desc, sample_period_ns=period_ns, tolerance=tolerance,
-                       max_pending=max(DEFAULTS['max_pending'], 4 * block))
-    anchor = samples[channels[0]].times_ns
-    pos = {c: 0 for c in channels}
-    out = []
-    edges = list(anchor[block - 1::block]) + [None]
-    for edge in edges:
-        for c in channels:
-            ts = samples[c]
-            t = ts.times_ns
-            end = t.shape[0] if edge is None else int(np.searchsorted(t, edge, side='right'))
-            if end > pos[c]:
-                got = al.push(c, t[pos[c]:end], ts.names, ts.values[pos[c]:end])
-                if len(got) or got.reset:
-                    out.append(got)
-                pos[c] = end
-    got = al.flush()
-    if len(got) or got.reset:
-        out.append(got)
-    return out, al
-
-
-def _aligned_runs(bag, desc, settings, namespace):
-    """The bag's aligned runs (for ``--compare-springs``)."""
-    channels = topics_for(desc)
-    samples = read_samples(bag, channels, namespace=namespace)
-    _check_names(samples, desc, channels)
-    rate = settings['sample_rate_hz']
-    period = int(round(1e9 / rate)) if rate > 0 else None
-    return align(samples, desc, channels, period, settings['align_tolerance'])[0]
-
-
-def identify_bag(bag: str, desc: SystemDescription, settings: dict, *, start=None, count=None,
-                 namespace=None, timing: dict | None = None):
-    """Read, align and identify a bag; returns ``(estimates, samples, aligned)``.
-
-    ``estimates`` are :class:`pwl_identifier.windows.WindowEstimate` in window order.
-    """
-    tm = timing if timing is not None else {}
-    t0 = time.perf_counter()
-    channels = topics_for(desc)
-    samples = read_samples(bag, channels, namespace=namespace)
-    tm['read_s'] = time.perf_counter() - t0
-    tm.update({f'read_{k}': v for k, v in samples.timing.items()})
-    _check_names(samples, desc, channels)
-    rate = settings['sample_rate_hz']
-    period = int(round(1e9 / rate)) if rate > 0 else None
-    t1 = time.perf_counter()
-    runs, al = align(samples, desc, channels, period, settings['align_tolerance'])
-    tm['align_s'] = time.perf_counter() - t1
-    n_aligned = sum(len(r) for r in runs)
-    if n_aligned == 0:
-        raise CliError(f'{bag}: no sample is present on every topic at the same time '
-                       f'(aligner: {al.stats.as_dict()})')
-    t2 = time.perf_counter()
-    kw = dict(order=settings['order'], scheme=settings['scheme'],
-              estimator=settings['estimator'],
-              lowpass_hz=settings['lowpass_hz'], sample_rate_hz=rate,
-              order_check=settings['order_check'], denoise=settings['denoise'])
-    estimates = []
-    if start is not None:
-        cat = [r for r in runs if len(r)]
-        t = np.concatenate([r.t_ns for r in cat])
-        if start + count > t.shape[0]:
-            raise CliError(f'--start {start} --count {count} needs {start + count} aligned '
-                           f'samples, the bag has {t.shape[0]}')
-        sl = slice(start, start + count)
-        try:
-            wi = WindowedIdentifier(desc, window=count, hop=count, **kw)
-        except SettingsError as e:
-            raise CliError(f'invalid setting {e}') from None
-        estimates = wi.push(t[sl], *(np.concatenate([getattr(r, f) for r in cat])[sl]
-                                     for f in ('acceleration', 'velocity', 'displacement',
-                                               'force')))
-    else:
-        wi = WindowedIdentifier(desc, window=settings['window'], hop=settings['hop'], **kw)
-        for r in runs:
-            estimates.extend(wi.push(r.t_ns, r.acceleration, r.velocity, r.displacement,
-                                     r.force, reset=r.reset))
-    tm['identify_s'] = time.perf_counter() - t2
-    tm['windows'] = len(estimates)
-    tm['aligned_samples'] = n_aligned
-    tm['aligner_dropped'] = al.stats.dropped
-    return estimates, samples, runs
-
-
-# ------------------------------------------------------------------------------ output
-def _num(v):
-    return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else float(v)
-
-
-def windows_json(estimates) -> list:
-    out = []
-    for e in estimates:
-        w = {'index': e.index, 't_start': e.t_start_ns * 1e-9, 't_end': e.t_end_ns * 1e-9,
-             'n_samples': e.n_samples}
-        if e.ok:
-            r = e.result
-            w['parameters'] = {k: _num(v) for k, v in e.parameters().items()}
-            w['std_errors'] = {k: _num(v) for k, v in e.std_errors().items()}
-            w['status'] = {k: s.code for k, s in r.status.items()}
-            w['mse_percent'] = _num(_estimate_mse(r))
-            w['mse_series_percent'] = _num(r.mse_percent)
-            w['estimator'] = getattr(r, 'estimator', 'two_step')
-            w['trusted'] = e.trusted
-            v = e.verdict
-            if v is not None:
-                w['verdict'] = {k: dict(zip(('level', 'reason'), v.of(k)))
-                                for k in e.parameters()}
-                w['not_identified'] = {k: v.of(k)[1] for k, (lv, _) in v.parameters.items()
-                                       if lv == 'not_identified' and k not in e.parameters()}
-            w['two_step'] = {k: _num(x) for k, x in r.to_dict().items()}
-            w['two_step_std_errors'] = {k: _num(x) for k, x in r.std_errors.items()}
-            if r.polish is not None:
-                w['exact'] = {'converged': bool(r.polish.converged),
-                              'iterations': r.polish.iterations,
-                              'seeds': dict(r.polish.seeds),
-                              'mse_percent': _num(r.polish.mse_percent)}
-            if r.order_sensitivity is not None:
-                w['order_sensitivity'] = {k: _num(v) for k, v in r.order_sensitivity.items()}
-            if 'noise' in r.extra:
-                w['noise'] = r.extra['noise']
-        else:
-            w.update(parameters={}, std_errors={}, status={}, mse_percent=None, error=e.error)
-        out.append(w)
-    return out
-
-
 def _fmt(v) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return '-'
     return f'{v:.6g}'
-
-
-def _estimate_mse(r) -> float:
-    """Eq. (26) of the reported estimate's model (the exact PWL model, or the series)."""
-    if getattr(r, 'estimator', 'two_step') == 'exact' and r.polish is not None:
-        return r.polish.mse_percent
-    return r.mse_percent
 
 
 def verdict_text(e) -> str:
@@ -307,7 +153,7 @@ def table(estimates, truth: dict | None) -> str:
         if e.ok:
             rows.append([str(e.index), f'{e.t_end_ns * 1e-9:.4f}']
                         + [_fmt(p.get(k)) for k in names]
-                        + [_fmt(_estimate_mse(e.result)), verdict_text(e)])
+                        + [_fmt(estimate_mse(e.result)), verdict_text(e)])
         else:
             rows.append([str(e.index), f'{e.t_end_ns * 1e-9:.4f}'] + ['-'] * len(names)
                         + ['-', f'error: {e.error}'])
@@ -523,13 +369,13 @@ def run(argv=None) -> int:
     choice = None
     if args.compare_springs:
         from .spring_choice import compare_runs, choice_json, choice_table
-        choice = compare_runs(_aligned_runs(args.bag, desc, s, args.namespace), desc,
+        choice = compare_runs(aligned_runs(args.bag, desc, s, args.namespace), desc,
                               s['window'], s['hop'], start=args.start, count=args.count,
                               order=s['order'])
     if args.json:
         keys = ('window', 'hop', 'order', 'scheme', 'estimator', 'lowpass_hz', 'denoise')
         doc = {'bag': args.bag, 'settings': {k: s[k] for k in keys},
-               'truth': {k: _num(v) for k, v in truth.items()} if truth else None}
+               'truth': {k: json_number(v) for k, v in truth.items()} if truth else None}
         if args.start is not None:
             doc['settings'].update(window=args.count, hop=args.count, start=args.start)
         if choice is not None:

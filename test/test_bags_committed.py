@@ -190,7 +190,8 @@ def test_settling_3dof_window_every_surface_tells_the_same_truth(estimator, tmp_
     """The paper's 3-DOF case settling (its last window, 8.0-10.0 s): the closed form's masses
     are tens of % off. Its verdict, the JSON, the table and the plot say so; the exact-basis
     estimate is exact and trusted everywhere. (The node's topics: test_node_graph.)"""
-    from pwl_identifier.identify_cli import identify_bag, plot, table
+    from pwl_identifier.batch import identify_bag
+    from pwl_identifier.identify_cli import plot, table
     from pwl_identifier.system import SystemDescription, load_parameters_file
     truth = load_description(CONFIG / 'mdof3_paper.yaml').truth
     (w,) = identify('mdof3_paper', 'mdof3_paper.yaml', '--start', '4000', '--count', '1000',

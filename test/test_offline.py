@@ -17,8 +17,8 @@ import pytest
 from pwl_identifier import offline
 from pwl_identifier.bag import open_bag, read_samples
 from pwl_identifier.contract import TOOL_DEFAULTS
-from pwl_identifier.identify_cli import (_num, _settings, build_parser, identify_bag,
-                                         main, table, windows_json)
+from pwl_identifier.batch import identify_bag, json_number, windows_json
+from pwl_identifier.identify_cli import _settings, build_parser, main, table
 from pwl_identifier.system import SystemDescription, load_parameters_file
 from pwl_sim.cli import main as simulate
 
@@ -50,7 +50,7 @@ def whole_bag_output(bag, params, argv) -> str:
         return table(est, truth) + '\n'
     keys = ('window', 'hop', 'order', 'scheme', 'estimator', 'lowpass_hz', 'denoise')
     doc = {'bag': str(bag), 'settings': {k: s[k] for k in keys},
-           'truth': {k: _num(v) for k, v in truth.items()} if truth else None,
+           'truth': {k: json_number(v) for k, v in truth.items()} if truth else None,
            'windows': windows_json(est)}
     if args.start is not None:
         doc['settings'].update(window=args.count, hop=args.count, start=args.start)
