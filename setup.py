@@ -41,13 +41,13 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'pwl_identifier_node = pwl_identifier.identifier_node:main',
+            'pwl_identifier_node = pwl_identifier.ros.identifier_node:main',
             'pwl_sim_node = pwl_sim.sim_node:main',
             'pwl_simulate = pwl_sim.cli:main',
-            'pwl_identify = pwl_identifier.identify_cli:main',
-            'pwl_fleet = pwl_identifier.fleet_cli:main',
-            'pwl_bag = pwl_identifier.bag.cli:main',
-            'pwl_demo = pwl_identifier.demo:main',
+            'pwl_identify = pwl_identifier.cli.identify:main',
+            'pwl_fleet = pwl_identifier.cli.fleet:main',
+            'pwl_bag = pwl_identifier.cli.bag:main',
+            'pwl_demo = pwl_identifier.cli.demo:main',
         ],
     },
 )

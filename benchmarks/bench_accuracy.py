@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / 'test'))
 
 from pwl_identifier import grid_search_knot, identify  # noqa: E402
-from pwl_identifier.adequacy import OK  # noqa: E402
+from pwl_identifier.method.adequacy import OK  # noqa: E402
 from reference_cases import case_windows, cases  # noqa: E402
 
 FAMILIES = ('m', 'k', 'xs', 'c')

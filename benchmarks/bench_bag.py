@@ -4,7 +4,7 @@ Run: ``. scripts/ros_env.sh && .venv/bin/python benchmarks/bench_bag.py [--minut
 
 Writes (in a temporary directory, not committed) a bag shaped like the simulator's: the four
 sample topics, 10 samples per message, 3 DOFs (force on one), zstd chunks of 1 MiB; then reads
-it with :func:`pwl_identifier.bag.read_samples` and prints where the time goes. For comparison
+it with :func:`pwl_identifier.io.bag.read_samples` and prints where the time goes. For comparison
 it decodes the first ``--compare-minutes`` through ``mcap``'s reader and rclpy's
 ``deserialize_message`` (plus building the same arrays) and extrapolates to the whole bag.
 """
@@ -15,8 +15,9 @@ import time
 
 import numpy as np
 
-from pwl_identifier import cdr
-from pwl_identifier.bag import SAMPLE_QOS, SAMPLE_TOPICS, TRAJECTORY_TYPE, BagWriter, read_samples
+from pwl_identifier.io import cdr
+from pwl_identifier.io.bag import (SAMPLE_QOS, SAMPLE_TOPICS, TRAJECTORY_TYPE, BagWriter,
+                                   read_samples)
 
 RATE = 1000
 SPM = 10

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from pwl_identifier.contract import TOOL_DEFAULTS
-from pwl_identifier.batch import identify_bag
-from pwl_identifier.offline import BagStream
-from pwl_identifier.system import SystemDescription, load_parameters_file
+from pwl_identifier.io.batch import identify_bag
+from pwl_identifier.io.offline import BagStream
+from pwl_identifier.method.system import SystemDescription, load_parameters_file
 from pwl_sim.cli import main as simulate
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -13,7 +13,7 @@ from builtin_interfaces.msg import Duration
 from rclpy.serialization import deserialize_message, serialize_message
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from pwl_identifier.cdr import decode_joint_trajectory, encode_joint_trajectory
+from pwl_identifier.io.cdr import decode_joint_trajectory, encode_joint_trajectory
 
 K, N = 100, 3
 NAMES = ['x1', 'x2', 'x3']

@@ -3,7 +3,7 @@
 
 Makes ``--bags`` bags of the paper's 3DOF case (``--duration`` s each at 500 Hz, 5 % noise, a
 seed per bag) with ``pwl_simulate``, then identifies them all with
-:func:`pwl_identifier.fleet.identify_fleet` (window 1000, hop 500, p = 9, the order check on,
+:func:`pwl_identifier.io.fleet.identify_fleet` (window 1000, hop 500, p = 9, the order check on,
 as ``pwl_identify``) in one process and on a ``LocalCluster`` of ``--workers`` single-threaded
 worker processes (started, and warmed up with one task per worker, before the timing), in
 interleaved rounds. Prints the medians, the ratio (goal >= 1.7 with 2 workers) and whether the
@@ -70,8 +70,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     from distributed import Client, LocalCluster
 
-    from pwl_identifier.fleet import fleet_settings, identify_fleet, same_tables
-    from pwl_identifier.system import load_description
+    from pwl_identifier.io.fleet import fleet_settings, identify_fleet, same_tables
+    from pwl_identifier.method.system import load_description
     from pwl_identifier.threads import limit_blas_threads
     limit_blas_threads(1)
     desc = load_description(ROOT / 'config' / 'mdof3_paper.yaml')

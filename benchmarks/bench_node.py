@@ -68,7 +68,7 @@ def main(argv=None) -> int:
     from trajectory_msgs.msg import JointTrajectory
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from pwl_identifier import cdr
+    from pwl_identifier.io import cdr
 
     cfg = 'config/mdof3_paper.yaml'
     n_total = int(round(a.duration * a.rate))
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
         diags = tn.subscribe(DiagnosticArray, '/diagnostics')
 
         procs.start('identifier', node_command(
-            'pwl_identifier.identifier_node', params=cfg, window=a.window, hop=a.hop,
+            'pwl_identifier.ros.identifier_node', params=cfg, window=a.window, hop=a.hop,
             order=a.order, scheme=a.scheme, estimator=a.estimator, latest_only=a.latest_only,
             order_check=a.order_check))
         ident_pid = procs.procs['identifier'].pid

@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from noise_cases import CASES, add_noise, windows  # noqa: E402
 
 from pwl_identifier import identify  # noqa: E402
-from pwl_identifier.noise import estimate_noise  # noqa: E402
+from pwl_identifier.method.noise import estimate_noise  # noqa: E402
 
 FAMILIES = ('m', 'k1', 'k2', 'xs')
 

@@ -19,7 +19,7 @@ together) and of the RSS (shared pages counted in every process: an upper bound)
 time of the reading process and of the workers. Prints the ratios whole / stream; goal: peak
 RSS <= 300 MB, <= 10 s with ``--jobs 2`` on the hour. The tables of ``whole`` and ``stream``
 must be identical (checked); those of ``--jobs 2`` may differ in a last printed digit (its
-numbers equal ``--jobs 1``'s to rounding error, see :mod:`pwl_identifier.offline`).
+numbers equal ``--jobs 1``'s to rounding error, see :mod:`pwl_identifier.io.offline`).
 """
 import argparse
 import json
@@ -40,9 +40,9 @@ def child(mode: str, bag: str, out: str, hop: int) -> None:
     args = [bag, '--params', str(PARAMS), '--window', '1000', '--hop', str(hop)]
     timing = {}
     if mode == 'whole':
-        from pwl_identifier.batch import identify_bag
-        from pwl_identifier.identify_cli import _settings, build_parser, table
-        from pwl_identifier.system import SystemDescription, load_parameters_file
+        from pwl_identifier.io.batch import identify_bag
+        from pwl_identifier.cli.identify import _settings, build_parser, table
+        from pwl_identifier.method.system import SystemDescription, load_parameters_file
         from pwl_identifier.threads import limit_blas_threads
         limit_blas_threads(1)
         a = build_parser().parse_args(args)
@@ -56,7 +56,7 @@ def child(mode: str, bag: str, out: str, hop: int) -> None:
         import contextlib
         import io
 
-        from pwl_identifier.identify_cli import main
+        from pwl_identifier.cli.identify import main
         buf = io.StringIO()
         err = io.StringIO()
         with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(err):

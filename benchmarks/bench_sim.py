@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pwl_identifier.system import load_description, load_parameters_file  # noqa: E402
+from pwl_identifier.method.system import load_description, load_parameters_file  # noqa: E402
 from pwl_sim import Simulator, excitation_from_parameters, simulate  # noqa: E402
 from pwl_sim.messages import encode_messages  # noqa: E402
 from pwl_sim.model import Model  # noqa: E402
@@ -126,7 +126,7 @@ def chain_case(n_dofs):
     """A chain ground - x1 - ... - xn of PWL links (1 kg masses, k1 2000 + 100 i N/m, k2
     5000 N/m, knots 2 mm), forced at its free end (40 N at 5 Hz): every link crosses its knots,
     asynchronously, so the motion visits many branch regions."""
-    from pwl_identifier.system import SystemDescription
+    from pwl_identifier.method.system import SystemDescription
     from pwl_sim import Excitation
     dofs = [f'x{i + 1}' for i in range(n_dofs)]
     params = {'dofs': dofs, 'links': [], 'forced': [dofs[-1]]}

@@ -1,7 +1,7 @@
 """The live demo on a real Jazzy install: ``ros2 launch pwl_identifier demo.launch.py``.
 
-The same as ``pwl_demo`` (``python -m pwl_identifier.demo``): for the paper's SDOF case, then its
-3DOF case, ``pwl_sim_node`` and ``pwl_identifier_node`` run in a namespace of the case
+The same as ``pwl_demo`` (``python -m pwl_identifier.cli.demo``): for the paper's SDOF case, then
+its 3DOF case, ``pwl_sim_node`` and ``pwl_identifier_node`` run in a namespace of the case
 (``/sdof``, ``/mdof3``) with the case's parameters file, and ``pwl_demo --monitor`` prints truth
 vs estimate as the estimates arrive and, at the end, CONVERGED or NOT CONVERGED with the reason.
 When a case's monitor exits, that case's nodes are stopped and the next case starts; after the

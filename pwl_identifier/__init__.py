@@ -14,24 +14,27 @@ extract_pwl(a1, a3, a5, xd)                       Step 2 (Eqs. 19-21, 5) with a 
 identify(data, description, order, scheme, polish) Steps 1 and 2 on one window
 grid_search_knot(data, description, ...)          the paper's baseline (Kerschen et al.)
 """
-from ._lazy import lazy_exports
+from pwl_identifier._lazy import lazy_exports
 
 # Exported names and their modules, imported on first use (PEP 562): the command-line tools
-# import a subpackage (``pwl_identifier.bag``) without paying for scipy first, so that they
+# import a subpackage (``pwl_identifier.io.bag``) without paying for scipy first, so that they
 # are up, and handle SIGINT, within a fraction of a second of being started.
 _EXPORTS = {
-    'GridSearchResult': 'baseline', 'grid_search_knot': 'baseline',
-    'CHANNELS': 'data', 'IdentificationError': 'data', 'SampleData': 'data',
-    'SCHEMES': 'dpe', 'identify': 'dpe',
-    'LinkStatus': 'extraction', 'PwlExtraction': 'extraction', 'extract_pwl': 'extraction',
-    'lowpass': 'filtering',
-    'fitness_indicator': 'legendre', 'legendre_odd_basis': 'legendre',
-    'series_fitness': 'legendre', 'theoretical_coefficients': 'legendre',
-    'denormalize': 'pwl', 'normalize': 'pwl', 'pwl_force': 'pwl',
-    'IdentificationResult': 'result', 'LinkEstimate': 'result', 'PolishResult': 'result',
-    'GROUND': 'system', 'DescriptionError': 'system', 'Link': 'system',
-    'SystemDescription': 'system', 'load_description': 'system',
-    'load_parameters_file': 'system',
+    'GridSearchResult': 'method.baseline', 'grid_search_knot': 'method.baseline',
+    'CHANNELS': 'method.data', 'IdentificationError': 'method.data',
+    'SampleData': 'method.data',
+    'SCHEMES': 'method.dpe', 'identify': 'method.dpe',
+    'LinkStatus': 'method.extraction', 'PwlExtraction': 'method.extraction',
+    'extract_pwl': 'method.extraction',
+    'lowpass': 'method.filtering',
+    'fitness_indicator': 'method.legendre', 'legendre_odd_basis': 'method.legendre',
+    'series_fitness': 'method.legendre', 'theoretical_coefficients': 'method.legendre',
+    'denormalize': 'method.pwl', 'normalize': 'method.pwl', 'pwl_force': 'method.pwl',
+    'IdentificationResult': 'method.result', 'LinkEstimate': 'method.result',
+    'PolishResult': 'method.result',
+    'GROUND': 'method.system', 'DescriptionError': 'method.system', 'Link': 'method.system',
+    'SystemDescription': 'method.system', 'load_description': 'method.system',
+    'load_parameters_file': 'method.system',
 }
 
 

@@ -8,7 +8,7 @@ read-only). Everything else asks these two:
 - the identifier node declares its ``ParameterDescriptor`` s from :data:`SETTINGS` and checks a
   runtime change with :func:`validate_settings`; ``pwl_identify`` and ``pwl_fleet`` take their
   options and defaults from it and check them with the same function;
-- ``--help`` of the nodes (:mod:`pwl_identifier.node_help`) and the README's parameter tables
+- ``--help`` of the nodes (:mod:`pwl_identifier.ros.node_help`) and the README's parameter tables
   are written from it (``test/test_contract.py`` fails when the README drifts);
 - the aligner, the CDR codec, the bag tools and the simulator take the topic names and fields
   from :data:`TOPICS`;
@@ -25,7 +25,7 @@ import numbers
 from dataclasses import dataclass
 from typing import Any, Iterator, Mapping, NamedTuple, Sequence
 
-from .threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS
+from pwl_identifier.threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS
 
 __all__ = [
     'SampleTopic', 'TOPICS', 'SAMPLE_TOPICS', 'TOPIC_FIELD', 'TOPIC_UNIT', 'POINT_FIELDS',
@@ -86,8 +86,8 @@ def topics_for(desc) -> tuple[str, ...]:
 
 
 # ====================================================================== the settings
-#: The least-squares schemes and the estimators (``pwl_identifier.dpe``; checked equal by the
-#: tests, kept here so that the tools need not import the method to parse their options).
+#: The least-squares schemes and the estimators (``pwl_identifier.method.dpe``; checked equal by
+# the  tests, kept here so that the tools need not import the method to parse their options).
 SCHEMES = ('joint', 'sequential')
 ESTIMATORS = ('exact', 'two_step')
 DEFAULT_ESTIMATOR = ESTIMATORS[0]
@@ -372,9 +372,9 @@ def description_table() -> str:
 
 # ====================================================================== the system description
 class DescriptionParameter(NamedTuple):
-    """A parameter of the system description (:class:`pwl_identifier.system.SystemDescription`),
-    declared read-only by both nodes. ``default`` None: required; ``'<link>'`` in the name
-    stands for each link."""
+    """A parameter of the system description
+    (:class:`pwl_identifier.method.system.SystemDescription`), declared read-only by both nodes.
+    ``default`` None: required; ``'<link>'`` in the name stands for each link."""
 
     name: str
     type: type

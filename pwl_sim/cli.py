@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from pwl_identifier.errors import ArgumentParser, run_cli
-from pwl_identifier.system import DescriptionError, load_description, load_parameters_file
+from pwl_identifier.method.system import DescriptionError, load_description, load_parameters_file
 from pwl_identifier.threads import BLAS_THREADS_HELP, limit_blas_threads
 
 from .excitation import ExcitationError
@@ -98,9 +98,9 @@ def run(argv=None) -> int:
     writer = None
     if args.output:
         try:
-            from pwl_identifier.bag import BagWriter
+            from pwl_identifier.io.bag import BagWriter
         except ImportError:
-            raise CliError('MCAP output needs pwl_identifier.bag.BagWriter, which this '
+            raise CliError('MCAP output needs pwl_identifier.io.bag.BagWriter, which this '
                            'installation lacks; use --npz') from None
         writer = BagWriter(Path(args.output))
 
@@ -174,7 +174,7 @@ def _save_npz(chunks, path) -> None:
 
 def main(argv=None) -> int:
     """Console script ``pwl_simulate`` (exit 2: bad input, 1: internal error; see `errors`)."""
-    from pwl_identifier.bag import BagError
+    from pwl_identifier.io.bag import BagError
     return run_cli(PROG, run, argv, input_errors=(CliError, BagError, OSError))
 
 

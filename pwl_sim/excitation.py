@@ -33,7 +33,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from pwl_identifier.system import SystemDescription, flatten_parameters
+from pwl_identifier.method.system import SystemDescription, flatten_parameters
 
 __all__ = ['KINDS', 'ExcitationError', 'Excitation', 'ForceSource', 'excitation_from_parameters',
            'NOISE_OVERSAMPLING']

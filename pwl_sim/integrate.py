@@ -7,7 +7,7 @@ the sample), so that every stage uses a defined force value.
 
 Knots (default ``locate_knots=True``): inside one *branch region* (every link with knots on one
 piece of its force, between two of its breakpoints: its spring type's
-:meth:`~pwl_identifier.springs.SpringType.pieces`; a PWL link of Eq. 1 has three,
+:meth:`~pwl_identifier.method.springs.SpringType.pieces`; a PWL link of Eq. 1 has three,
 ``delta < -xs``, ``|delta| <= xs`` and ``delta > xs``) the right-hand side is a smooth
 (affine) field, and RK4 is applied to that field. A substep in which the motion crosses a knot is
 split there: the crossing time is found on the cubic Hermite interpolant of the substep (an error

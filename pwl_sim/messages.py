@@ -9,10 +9,10 @@ from typing import Iterator
 
 import numpy as np
 
-from pwl_identifier import cdr
-from pwl_identifier.bag.format import JOINT_STATE_TYPE, TRAJECTORY_TYPE
+from pwl_identifier.io import cdr
+from pwl_identifier.io.bag.format import JOINT_STATE_TYPE, TRAJECTORY_TYPE
 from pwl_identifier.contract import SAMPLE_TOPICS, TOPIC_FIELD
-from pwl_identifier.system import SystemDescription
+from pwl_identifier.method.system import SystemDescription
 
 from .simulation import Simulation
 

@@ -2,15 +2,15 @@
 
 For DOF displacements ``x`` (m), velocities ``v`` (m/s) and the external forces ``u`` (N, one per
 DOF, zero at unforced DOFs), with the signed incidence matrix ``B`` (links x DOFs) of
-:meth:`pwl_identifier.system.SystemDescription.incidence`::
+:meth:`pwl_identifier.method.system.SystemDescription.incidence`::
 
     delta = B @ x,   delta_dot = B @ v                      (link relative motion, m, m/s)
     f_link = f_spring(delta) + c * delta_dot                (N; f_spring of the link's type)
     M a = u - B.T @ f_link                                  (Eq. 22 / Eq. 27 of Cao et al.)
 
-Every spring is asked of its type (:mod:`pwl_identifier.springs`): its force ``f(delta)`` (Eq. 1
-for a PWL spring) and its pieces, the force as a piecewise-affine function (breakpoints, and a
-slope and an offset per piece), from which the integrator builds its branch regions.
+Every spring is asked of its type (:mod:`pwl_identifier.method.springs`): its force ``f(delta)``
+(Eq. 1 for a PWL spring) and its pieces, the force as a piecewise-affine function (breakpoints, and
+a slope and an offset per piece), from which the integrator builds its branch regions.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pwl_identifier.system import SystemDescription
+from pwl_identifier.method.system import SystemDescription
 
 __all__ = ['Model', 'potential_energy']
 
@@ -39,7 +39,7 @@ class Model:
         DOF index of each forced DOF, in ``desc.forced`` order.
     breaks, slopes, offsets : tuple of tuples, one per link
         Each link's force as a piecewise-affine function (its spring type's
-        :meth:`~pwl_identifier.springs.SpringType.pieces`): ascending breakpoints (m), and
+        :meth:`~pwl_identifier.method.springs.SpringType.pieces`): ascending breakpoints (m), and
         ``f = slopes[j] delta + offsets[j]`` on piece ``j`` (N/m, N).
     groups : tuple
         ``(spring type, link indices, parameters)`` per spring type: the force of its links,
@@ -61,7 +61,7 @@ class Model:
 
         Raises
         ------
-        pwl_identifier.system.DescriptionError
+        pwl_identifier.method.system.DescriptionError
             Naming the first missing true value.
         """
         truth = desc.require_truth('the simulator')
@@ -167,6 +167,6 @@ def _groups(desc: SystemDescription, params: list) -> tuple:
 
 def potential_energy(delta, k1, k2, xs):
     """Potential energy of a symmetric PWL spring (integral of Eq. 1), J (its spring type's
-    :meth:`~pwl_identifier.springs.PwlSpring.energy`)."""
-    from pwl_identifier.springs import spring_type
+    :meth:`~pwl_identifier.method.springs.PwlSpring.energy`)."""
+    from pwl_identifier.method.springs import spring_type
     return spring_type('pwl').energy(delta, {'k1': k1, 'k2': k2, 'xs': xs})

@@ -1,7 +1,7 @@
 """The simulator's settings in the shared parameters YAML (block ``# --- pwl_sim_node ---``).
 
 One table, :data:`SETTINGS` (of :class:`pwl_identifier.contract.Setting`), serves the node
-(parameter declarations with descriptors and ranges, :mod:`pwl_identifier.ros_parameters`) and
+(parameter declarations with descriptors and ranges, :mod:`pwl_identifier.ros.parameters`) and
 the command-line tool (the same checks on the YAML values). Initial conditions are per DOF:
 ``initial.<dof>.x`` (m) and ``initial.<dof>.v`` (m/s), default 0 (at rest).
 """
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from pwl_identifier.contract import Setting
-from pwl_identifier.system import SystemDescription, flatten_parameters
+from pwl_identifier.method.system import SystemDescription, flatten_parameters
 from pwl_identifier.threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS
 
 from .excitation import excitation_from_parameters

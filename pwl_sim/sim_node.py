@@ -17,7 +17,7 @@ cannot change at run time.
 
 ``realtime: false`` publishes as fast as the readers take the messages, without loss: when a
 reader publishes its progress on ``input_progress`` (``pwl_identifier_node`` does; see
-:mod:`pwl_identifier.flow`), at most half its keep-last depth (and at most ``depth``, one
+:mod:`pwl_identifier.stream.flow`), at most half its keep-last depth (and at most ``depth``, one
 second's worth) of messages are in flight, and what it never took is counted ("not
 delivered"); with no such reader, the node sends ``depth`` messages, waits until every
 subscriber acknowledged them, then sends the next ``depth`` (lossless only for a subscriber
@@ -44,14 +44,14 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from pwl_identifier.dds_profile import writer_heartbeat_profile
+from pwl_identifier.ros.dds_profile import writer_heartbeat_profile
 from pwl_identifier.errors import StartupError
-from pwl_identifier.flow import PROGRESS_TOPIC, FlowControl
-from pwl_identifier.node_help import DESCRIPTION_PARAMETERS, REQUIRED, Text, parameters_help
-from pwl_identifier.node_runner import run_node
-from pwl_identifier.ros_parameters import declare, declare_description, descriptor
-from pwl_identifier.springs import spring_kinds, spring_type
-from pwl_identifier.system import DescriptionError, SystemDescription
+from pwl_identifier.stream.flow import PROGRESS_TOPIC, FlowControl
+from pwl_identifier.ros.node_help import DESCRIPTION_PARAMETERS, REQUIRED, Text, parameters_help
+from pwl_identifier.ros.node_runner import run_node
+from pwl_identifier.ros.parameters import declare, declare_description, descriptor
+from pwl_identifier.method.springs import spring_kinds, spring_type
+from pwl_identifier.method.system import DescriptionError, SystemDescription
 from pwl_identifier.threads import limit_blas_threads
 
 from .excitation import KINDS, ExcitationError
@@ -123,7 +123,8 @@ class SimNode(Node):
         # come in milliseconds instead of at the next periodic heartbeat (3 s).
         self._ack_every = depth
         self._waiting_ack = False
-        # fast mode, lossless: paced by what the readers report as taken (pwl_identifier.flow)
+        # fast mode, lossless: paced by what the readers report as taken
+        # (pwl_identifier.stream.flow)
         self._flow = FlowControl(depth)
         self._flow_mode: bool | None = None       # None: not decided yet
         self._readers_checked = -1.0

@@ -15,7 +15,7 @@ from typing import Mapping
 import numpy as np
 
 from pwl_identifier.contract import SAMPLE_TOPICS
-from pwl_identifier.system import SystemDescription
+from pwl_identifier.method.system import SystemDescription
 
 from .excitation import Excitation, ExcitationError, ForceSource
 from .integrate import RK4Integrator

@@ -5,4 +5,4 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$root/scripts/bootstrap.sh"
 . "$root/scripts/ros_env.sh"
-exec "$root/.venv/bin/python" -m pwl_identifier.demo "$@"
+exec "$root/.venv/bin/python" -m pwl_identifier.cli.demo "$@"

@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from pwl_identifier.demo import stop_process_group
+from pwl_identifier.cli.demo import stop_process_group
 
 ROOT = Path(__file__).resolve().parents[1]
 BAGS = ROOT / 'bags'
@@ -56,7 +56,7 @@ def record_live():
         rec = subprocess.Popen([str(BIN / 'pwl_bag'), 'record', str(out)], env=env,
                                start_new_session=True)
         procs.append(rec)
-        ident = subprocess.Popen([sys.executable, '-m', 'pwl_identifier.identifier_node',
+        ident = subprocess.Popen([sys.executable, '-m', 'pwl_identifier.ros.identifier_node',
                                   '--ros-args', '--params-file', cfg], env=env,
                                  start_new_session=True)
         procs.append(ident)
@@ -84,7 +84,7 @@ def _messages(path):
 
 def rewrite_metadata(path):
     """Re-mux ``path`` (same messages, current metadata); raise if any message differs."""
-    from pwl_identifier.bag.recover import recover
+    from pwl_identifier.io.bag.recover import recover
     tmp = path.with_suffix('.remux.tmp')
     try:
         recover(path, tmp)

@@ -5,7 +5,7 @@ from functools import lru_cache
 import numpy as np
 
 from pwl_identifier import Link, SampleData, SystemDescription
-from pwl_identifier.asymmetric import hinge_form
+from pwl_identifier.method.asymmetric import hinge_form
 
 from reference_sim import multisine, simulate_hinged
 

@@ -181,18 +181,20 @@ WINDOWS = int((DURATION * 1000 - 1000) // 500 + 1)
 
 
 def run_pair(tag: str, loss: float = 0.0, delay_s: float = 0.0, seed: int = 0,
-             config=CONFIG, duration: float = DURATION, windows: int = WINDOWS) -> dict:
+             config=CONFIG, duration: float = DURATION, windows: int = WINDOWS,
+             sim_args=()) -> dict:
     """The identifier (and a `host_probe`) on host b, the simulator on host a, real time;
     the probe's summary with ``relay`` (forwarded, dropped packets), ``lag_p99_s`` (over the
     least-delayed estimate: the stamps are simulation time), ``dropped`` (samples the aligner
-    dropped), ``gaps``, and the worst ``load`` and ``input`` statuses."""
+    dropped), ``gaps``, and the worst ``load`` and ``input`` statuses. ``sim_args``: more
+    ``-p name:=value`` arguments of the simulator."""
     with free_domain_id() as dom, two_hosts(tag, loss, delay_s, seed) as \
             (na, ip_a, nb, ip_b, relay):
         env = ros_env(dom)
         procs = []
         try:
             cmd, e = host_command(nb, ip_a, [
-                PYTHON, '-m', 'pwl_identifier.identifier_node', '--ros-args',
+                PYTHON, '-m', 'pwl_identifier.ros.identifier_node', '--ros-args',
                 '--params-file', str(config)], env)
             procs.append(subprocess.Popen(cmd, env=e, cwd=ROOT, stdout=subprocess.DEVNULL,
                                           stderr=subprocess.DEVNULL))
@@ -205,7 +207,7 @@ def run_pair(tag: str, loss: float = 0.0, delay_s: float = 0.0, seed: int = 0,
             probe.stderr.readline()         # 'ready': the probe hears the identifier
             cmd, e = host_command(na, ip_b, [
                 PYTHON, '-m', 'pwl_sim.sim_node', '--ros-args', '--params-file', str(config),
-                '-p', f'duration:={duration}', '-p', 'wait_for_subscribers:=1'], env)
+                '-p', f'duration:={duration}', '-p', 'wait_for_subscribers:=1', *sim_args], env)
             procs.append(subprocess.Popen(cmd, env=e, cwd=ROOT, stdout=subprocess.DEVNULL,
                                           stderr=subprocess.DEVNULL))
             out, _ = probe.communicate(timeout=duration + 90)

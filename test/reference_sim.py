@@ -184,8 +184,8 @@ def simulate_hinged(desc: SystemDescription, springs, duration, rate_hz, forces,
 
     ``springs``: {link name: (alpha, beta, [(d_j, D_j), ...])} with
     ``f = alpha + beta delta + sum D_j relu(delta - d_j)`` (see
-    ``pwl_identifier.asymmetric.hinge_form``); links not listed use the description's spring.
-    ``f0``: {dof: N}, a constant applied force. ``truth``: masses and dampers when the
+    ``pwl_identifier.method.asymmetric.hinge_form``); links not listed use the description's
+    spring. ``f0``: {dof: N}, a constant applied force. ``truth``: masses and dampers when the
     description has none. Every crossing of every hinge is located by an event; between
     crossings the vector field is linear. Returns ``(t, X, V, A, U)`` as
     :func:`simulate_located`.

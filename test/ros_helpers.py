@@ -27,7 +27,7 @@ import threading
 import time
 from pathlib import Path
 
-from pwl_identifier.demo import stop_process_group
+from pwl_identifier.cli.demo import stop_process_group
 
 ROOT = Path(__file__).resolve().parent.parent
 PYTHON = sys.executable
@@ -276,7 +276,7 @@ def publish_samples(test_node: 'TestNode', desc, t_ns, A, V, X, U, samples_per_m
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from trajectory_msgs.msg import JointTrajectory
 
-    from pwl_identifier import cdr
+    from pwl_identifier.io import cdr
 
     qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
     chans = {'acceleration': (A, desc.dofs), 'velocity': (V, desc.dofs),

@@ -6,7 +6,9 @@
 import sys
 import time
 
-from pwl_identifier import identifier_node, windows
+from pwl_identifier.ros import identifier_node
+
+from pwl_identifier.stream import windows
 
 DELAY = float(sys.argv.pop(1))
 _original = windows.WindowedIdentifier.fit

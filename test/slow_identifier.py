@@ -9,7 +9,9 @@ import json
 import sys
 import time
 
-from pwl_identifier import cdr, identifier_node
+from pwl_identifier.io import cdr
+
+from pwl_identifier.ros import identifier_node
 
 DELAY = float(sys.argv.pop(1))
 TAKEN: dict = {}

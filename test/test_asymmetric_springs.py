@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from pwl_identifier import DescriptionError, SampleData, SystemDescription, identify
-from pwl_identifier.asymmetric import hinge_form
-from pwl_identifier.springs import spring_kinds, spring_type
+from pwl_identifier.method.asymmetric import hinge_form
+from pwl_identifier.method.springs import spring_kinds, spring_type
 from pwl_sim import Excitation, simulate
 
 from asymmetric_cases import CHAIN, SDOF, chain_run, chain_window, sdof_window

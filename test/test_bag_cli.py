@@ -4,11 +4,11 @@ import subprocess
 
 import pytest
 
-from pwl_identifier.bag.cli import main
+from pwl_identifier.cli.bag import main
 from ros_helpers import PYTHON, ros_env
 from test_bag_format import write_bag
 
-PWL_BAG = [PYTHON, '-m', 'pwl_identifier.bag.cli']
+PWL_BAG = [PYTHON, '-m', 'pwl_identifier.cli.bag']
 
 
 def run(args, domain=None, timeout=60):

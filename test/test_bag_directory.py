@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 import yaml
 
-from pwl_identifier.bag import (SAMPLE_QOS, SAMPLE_TOPICS, TRAJECTORY_TYPE, BagDirectoryWriter,
-                                BagError, iter_messages, open_bag, read_samples)
-from pwl_identifier.bag.info import bag_info
+from pwl_identifier.io.bag import (SAMPLE_QOS, SAMPLE_TOPICS, TRAJECTORY_TYPE, BagDirectoryWriter,
+                                   BagError, iter_messages, open_bag, read_samples)
+from pwl_identifier.io.bag.info import bag_info
 from rosbag2_schema import check_metadata_file
 from test_bag_rosbag2 import record_problems
 
@@ -41,7 +41,7 @@ def split_copy(src, out, parts=3):
 
 
 def identify(bag):
-    out = subprocess.run([sys.executable, '-m', 'pwl_identifier.identify_cli', str(bag),
+    out = subprocess.run([sys.executable, '-m', 'pwl_identifier.cli.identify', str(bag),
                           '--params', str(CFG), '--json', '--window', '1000', '--hop', '1000'],
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
@@ -88,7 +88,7 @@ def test_files_in_split_order_without_metadata_yaml(tmp_path):
     out = tmp_path / 'run'
     with BagDirectoryWriter(out, max_bag_duration=0.0095) as w:
         w.add_channel('/velocity', TRAJECTORY_TYPE, SAMPLE_QOS)
-        from pwl_identifier import cdr
+        from pwl_identifier.io import cdr
         for j in range(120):
             data = cdr.encode_joint_trajectory(j * 1_000_000, ['x1'], np.zeros(1, np.int64),
                                                'velocities', np.full((1, 1), float(j)))
@@ -123,14 +123,14 @@ def test_directory_errors(tmp_path):
 
 
 def test_cli_tools_take_a_directory(split_bag, capsys):
-    from pwl_identifier.bag.cli import main
+    from pwl_identifier.cli.bag import main
     assert main(['info', str(split_bag)]) == 0
     out = capsys.readouterr().out
     assert 'sdof_split_2.mcap' in out and '/velocity' in out
 
 
 def test_an_unfinished_directory_is_not_read_short_and_recovers(tmp_path):
-    from pwl_identifier.bag.recover import recover
+    from pwl_identifier.io.bag.recover import recover
     d = tmp_path / 'run'
     w = split_copy(SDOF, d)
     # as if killed while writing the last file: metadata.yaml lists only the first two

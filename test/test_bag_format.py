@@ -14,11 +14,11 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from pwl_identifier import cdr
-from pwl_identifier.bag import (DIAGNOSTIC_ARRAY_TYPE, JOINT_STATE_TYPE, SAMPLE_QOS,
-                                SAMPLE_TOPICS, TRAJECTORY_TYPE, TRUTH_QOS, BagError, BagWriter,
-                                QosProfile, message_definition, read_samples)
-from pwl_identifier.bag.format import parse_offered_qos
+from pwl_identifier.io import cdr
+from pwl_identifier.io.bag import (DIAGNOSTIC_ARRAY_TYPE, JOINT_STATE_TYPE, SAMPLE_QOS,
+                                   SAMPLE_TOPICS, TRAJECTORY_TYPE, TRUTH_QOS, BagError, BagWriter,
+                                   QosProfile, message_definition, read_samples)
+from pwl_identifier.io.bag.format import parse_offered_qos
 
 NS = 1_000_000_000
 
@@ -145,7 +145,7 @@ def test_message_definition_layout():
 def test_qos_yaml_round_trip_and_old_integers():
     q = QosProfile(reliability='best_effort', durability='transient_local', depth=7,
                    deadline_ns=1_500_000_000, lifespan_ns=None)
-    from pwl_identifier.bag.format import offered_qos_yaml
+    from pwl_identifier.io.bag.format import offered_qos_yaml
     assert parse_offered_qos(offered_qos_yaml([q, SAMPLE_QOS])) == [q, SAMPLE_QOS]
     old = ('- history: 1\n  depth: 5\n  reliability: 1\n  durability: 2\n'
            '  deadline: {sec: 2147483647, nsec: 4294967295}\n'

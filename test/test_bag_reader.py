@@ -6,11 +6,11 @@ from mcap.writer import IndexType, Writer
 from rclpy.serialization import serialize_message
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from pwl_identifier import cdr
-from pwl_identifier.bag import (JOINT_STATE_TYPE, SAMPLE_QOS, TRAJECTORY_TYPE, BagError,
-                                BagReader, BagWriter, iter_messages, message_definition,
-                                read_samples, read_truth)
-from pwl_identifier.bag.format import offered_qos_yaml
+from pwl_identifier.io import cdr
+from pwl_identifier.io.bag import (JOINT_STATE_TYPE, SAMPLE_QOS, TRAJECTORY_TYPE, BagError,
+                                   BagReader, BagWriter, iter_messages, message_definition,
+                                   read_samples, read_truth)
+from pwl_identifier.io.bag.format import offered_qos_yaml
 from test_bag_format import write_bag
 
 NS = 1_000_000_000

@@ -9,14 +9,14 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from pwl_identifier import cdr
-from pwl_identifier.bag import SAMPLE_TOPICS
-from pwl_identifier.bag.info import bag_info
+from pwl_identifier.io import cdr
+from pwl_identifier.io.bag import SAMPLE_TOPICS
+from pwl_identifier.io.bag.info import bag_info
 from ros_helpers import PYTHON, ROOT, RosProcesses, TestNode, free_domain_id, ros_env
 
 pytestmark = pytest.mark.ros
 
-PWL_BAG = [PYTHON, '-m', 'pwl_identifier.bag.cli']
+PWL_BAG = [PYTHON, '-m', 'pwl_identifier.cli.bag']
 
 
 def _channels(path):
@@ -94,7 +94,7 @@ import sys, time
 import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from trajectory_msgs.msg import JointTrajectory
-from pwl_identifier import cdr
+from pwl_identifier.io import cdr
 rclpy.init()
 node = rclpy.create_node('load_pub')
 qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -153,10 +153,10 @@ def test_record_stop_request_installs_before_the_slow_imports():
     """T2: ``pwl_bag record`` turns SIGINT/SIGTERM into a stop request before it imports rclpy
     (the start-up window in which a signal used to raise KeyboardInterrupt)."""
     code = ('import sys, signal\n'
-            'from pwl_identifier.bag import cli\n'
+            'from pwl_identifier.cli import bag as cli\n'
             'assert "rclpy" not in sys.modules and "numpy" not in sys.modules, '
             'sorted(m for m in sys.modules if m.split(".")[0] in ("rclpy", "numpy"))\n'
-            'from pwl_identifier.bag.stop import StopRequest\n'
+            'from pwl_identifier.ros.stop import StopRequest\n'
             'with StopRequest() as s:\n'
             '    signal.raise_signal(signal.SIGINT)\n'
             '    signal.raise_signal(signal.SIGTERM)\n'
@@ -172,7 +172,7 @@ def test_record_counts_publication_sequence_gaps_as_lost():
     as lost and said in the final line (no ROS graph: the recorder's bookkeeping alone)."""
     from types import SimpleNamespace
 
-    from pwl_identifier.bag.record import BagRecorderNode
+    from pwl_identifier.ros.record import BagRecorderNode
 
     written = []
     fake = SimpleNamespace(

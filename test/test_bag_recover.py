@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from pwl_identifier.bag import BagError, BagReader, iter_messages, read_samples
-from pwl_identifier.bag.mcap_io import scan_chunk_messages
-from pwl_identifier.bag.recover import recover
+from pwl_identifier.io.bag import BagError, BagReader, iter_messages, read_samples
+from pwl_identifier.io.bag.mcap_io import scan_chunk_messages
+from pwl_identifier.io.bag.recover import recover
 from test_bag_format import write_bag
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from pwl_identifier import cdr
+from pwl_identifier.io import cdr
 from ros_helpers import PYTHON, ROOT, RosProcesses, TestNode, free_domain_id, node_command
 
 pytestmark = pytest.mark.ros
@@ -34,7 +34,7 @@ def test_replay_into_the_identifier_node_matches_offline(case):
     cfg, t_paper, tolerances = CASES[case]
     SDOF = ROOT / 'config' / cfg
     bag = ROOT / 'bags' / f'{case}.mcap'
-    offline = subprocess.run([PYTHON, '-m', 'pwl_identifier.identify_cli', str(bag), '--params',
+    offline = subprocess.run([PYTHON, '-m', 'pwl_identifier.cli.identify', str(bag), '--params',
                               str(SDOF), '--json'], capture_output=True, text=True, timeout=60,
                              cwd=ROOT)
     assert offline.returncode == 0, offline.stderr
@@ -45,11 +45,11 @@ def test_replay_into_the_identifier_node_matches_offline(case):
                            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
                            raw=True)
         diags = tn.subscribe(DiagnosticArray, '/diagnostics')
-        procs.start('node', node_command('pwl_identifier.identifier_node', params=SDOF))
+        procs.start('node', node_command('pwl_identifier.ros.identifier_node', params=SDOF))
         assert TestNode.wait_for(
             lambda: tn.node.count_publishers('/pwl_identifier_node/estimate') > 0, 30), \
             procs.output('node')
-        procs.start('play', [PYTHON, '-m', 'pwl_identifier.bag.cli', 'play', str(bag), '--fast'])
+        procs.start('play', [PYTHON, '-m', 'pwl_identifier.cli.bag', 'play', str(bag), '--fast'])
         assert procs.wait('play', 60) == 0, procs.output('play')
         assert TestNode.wait_for(lambda: len(got) >= len(windows), 20), \
             (len(got), procs.output('node'))

@@ -19,9 +19,9 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from pwl_identifier import cdr
-from pwl_identifier.bag import SAMPLE_TOPICS, iter_messages, read_samples
-from pwl_identifier.bag.recover import recover
+from pwl_identifier.io import cdr
+from pwl_identifier.io.bag import SAMPLE_TOPICS, iter_messages, read_samples
+from pwl_identifier.io.bag.recover import recover
 from ros_helpers import PYTHON, RosProcesses, TestNode, free_domain_id
 from rosbag2_schema import check_metadata_file
 from test_bag_format import write_bag
@@ -30,7 +30,7 @@ from test_bag_rosbag2 import record_problems
 pytestmark = pytest.mark.ros
 
 NS = 1_000_000_000
-PWL_BAG = [PYTHON, '-m', 'pwl_identifier.bag.cli']
+PWL_BAG = [PYTHON, '-m', 'pwl_identifier.cli.bag']
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -267,7 +267,7 @@ def test_play_clock_publishes_the_bag_time(tmp_path):
 
 def test_play_a_split_directory_bag(tmp_path):
     from trajectory_msgs.msg import JointTrajectory
-    from pwl_identifier.bag import BagDirectoryWriter
+    from pwl_identifier.io.bag import BagDirectoryWriter
 
     src = tmp_path / 'b.mcap'
     write_bag(src, n=600, spm=10, truth=False)
@@ -299,7 +299,7 @@ def test_play_clock_drives_an_identifier_on_sim_time():
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
         diag = tn.subscribe(DiagnosticArray, '/diagnostics')
         est = tn.subscribe(JointState, '/pwl_identifier_node/estimate', raw=True)
-        procs.start('id', node_command('pwl_identifier.identifier_node',
+        procs.start('id', node_command('pwl_identifier.ros.identifier_node',
                                        params='config/sdof_paper.yaml', use_sim_time=True,
                                        diagnostics_period=0.25))
         assert tn.wait_matched('/pwl_identifier_node/estimate', 20), procs.output('id')

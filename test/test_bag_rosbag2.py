@@ -15,7 +15,7 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from pwl_identifier.bag import SAMPLE_QOS, TRAJECTORY_TYPE, BagWriter
+from pwl_identifier.io.bag import SAMPLE_QOS, TRAJECTORY_TYPE, BagWriter
 from pwl_sim.cli import main as simulate_main
 from rosbag2_schema import check_bag_metadata, check_qos_sequence, check_serialized_metadata
 from test_bag_format import write_bag
@@ -154,7 +154,7 @@ def test_yaml_cpp_rejects_the_pre_v9_string_as_rosbag2_did(rosbag2_decode, tmp_p
 
 
 def test_yaml_cpp_decodes_a_split_directory_metadata_yaml(rosbag2_decode, tmp_path):
-    from pwl_identifier.bag import BagDirectoryWriter, iter_messages
+    from pwl_identifier.io.bag import BagDirectoryWriter, iter_messages
     src = tmp_path / 'b.mcap'
     write_bag(src, n=300)
     with BagDirectoryWriter(tmp_path / 'd', max_bag_duration=0.1) as w:

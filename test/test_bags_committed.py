@@ -16,8 +16,8 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from pwl_identifier import load_description
-from pwl_identifier.bag import iter_messages
-from pwl_identifier.cdr import decode_joint_state
+from pwl_identifier.io.bag import iter_messages
+from pwl_identifier.io.cdr import decode_joint_state
 
 ROOT = Path(__file__).resolve().parents[1]
 BAGS = ROOT / 'bags'
@@ -40,7 +40,7 @@ def installed_command(name: str, module: str) -> list:
     return [sys.executable, '-m', module]
 
 
-PWL_IDENTIFY = installed_command('pwl_identify', 'pwl_identifier.identify_cli')
+PWL_IDENTIFY = installed_command('pwl_identify', 'pwl_identifier.cli.identify')
 
 COMMITTED = ['sdof_paper', 'sdof_paper_noise5', 'mdof3_paper', 'mdof3_paper_noise5',
              'sdof_live', 'one_sided_stop', 'cracked_beam']
@@ -165,7 +165,7 @@ def test_order_check_tracks_the_truncation_bias_that_standard_errors_miss(bag, c
     # from order p to p + 2 tracks that bias: the actual error never exceeds 3 times it.
     from pwl_identifier import SampleData
     from pwl_identifier import identify as fit
-    from pwl_identifier.bag import read_samples
+    from pwl_identifier.io.bag import read_samples
     desc = load_description(CONFIG / cfg)
     s = read_samples(BAGS / f'{bag}.mcap')
     A, V, X, U = (s[c].values for c in ('acceleration', 'velocity', 'displacement', 'force'))
@@ -190,9 +190,9 @@ def test_settling_3dof_window_every_surface_tells_the_same_truth(estimator, tmp_
     """The paper's 3-DOF case settling (its last window, 8.0-10.0 s): the closed form's masses
     are tens of % off. Its verdict, the JSON, the table and the plot say so; the exact-basis
     estimate is exact and trusted everywhere. (The node's topics: test_node_graph.)"""
-    from pwl_identifier.batch import identify_bag
-    from pwl_identifier.identify_cli import plot, table
-    from pwl_identifier.system import SystemDescription, load_parameters_file
+    from pwl_identifier.io.batch import identify_bag
+    from pwl_identifier.cli.identify import plot, table
+    from pwl_identifier.method.system import SystemDescription, load_parameters_file
     truth = load_description(CONFIG / 'mdof3_paper.yaml').truth
     (w,) = identify('mdof3_paper', 'mdof3_paper.yaml', '--start', '4000', '--count', '1000',
                     '--estimator', estimator)

@@ -4,10 +4,11 @@ delays packets (``netns_link``; this kernel has no netem). The namespaces, devic
 processes are the test's own and are removed afterwards.
 
 Measured (``python -m pytest test/test_between_hosts.py -s`` prints each run's figures):
-with the simulator's 5 ms writer heartbeat (``dds_profile``) 5 % loss + 20 ms delay loses no
-window and no sample (Fast DDS's default 3 s heartbeat lost 6-16 messages per topic and a
-window per run); at 20 % loss a third to a half of the samples cannot be repaired in time and
-/diagnostics reports it as an error with the losses counted.
+with the simulator's 5 ms writer heartbeat (``dds_profile``) and 5 s writer history, 5 % loss +
+20 ms delay lost no window and no sample in 8 runs of 8 (with Fast DDS's default 3 s heartbeat:
+18/19 windows, 110 samples dropped); at 20 % loss some runs lose nothing and others most windows
+(1-19 of 19); with a writer history too short for the repairs the losses are certain, and
+/diagnostics reports them as an error with the counts.
 """
 import pytest
 
@@ -20,8 +21,8 @@ WINDOWS = netns_link.WINDOWS
 ERROR = 2
 
 
-def _run(tag, loss=0.0, delay_s=0.0, seed=0):
-    r = netns_link.run_pair(tag, loss, delay_s, seed)
+def _run(tag, loss=0.0, delay_s=0.0, seed=0, sim_args=()):
+    r = netns_link.run_pair(tag, loss, delay_s, seed, sim_args=sim_args)
     print('\n' + netns_link.summary(r))
     return r
 
@@ -48,8 +49,17 @@ def test_5_percent_loss_and_20_ms_delay_lose_nothing_unreported():
     assert r['lag_p99_s'] < 2.0 or r['load']['level'] >= 1
 
 
-def test_20_percent_loss_is_reported_as_an_error_with_the_losses_counted():
+def test_20_percent_loss_loses_nothing_unreported():
+    """At 20 % the 5 ms heartbeat and the 5 s writer history repaired every message in some
+    runs (19/19) and not in others (1-13/19): either way nothing may go unreported."""
     r = _run('h', loss=0.20, delay_s=0.02, seed=2)
-    assert r['windows'] < WINDOWS
-    assert r['dropped'] > 0
+    assert r['relay'][1] > 0.1 * (r['relay'][0] + r['relay'][1])
+    assert r['windows'] == WINDOWS or _reported(r)
+
+
+def test_what_the_writer_can_no_longer_repair_is_an_error_with_the_losses_counted():
+    """A writer history of 0.1 s (10 messages) on a 20 % lossy link: repairs come too late
+    for some messages, which are lost for good; /diagnostics must say so as an ERROR."""
+    r = _run('s', loss=0.20, delay_s=0.02, seed=3, sim_args=('-p', 'depth:=10'))
+    assert r['dropped'] > 0 or r['gaps'] > 0
     assert _reported(r) and r['load']['level'] == ERROR

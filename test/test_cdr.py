@@ -14,9 +14,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pwl_identifier import cdr
-from pwl_identifier.cdr import (FIELDS, CdrError, decode_joint_state, decode_joint_trajectory,
-                                encode_joint_state, encode_joint_trajectory)
+from pwl_identifier.io import cdr
+from pwl_identifier.io.cdr import (FIELDS, CdrError, decode_joint_state, decode_joint_trajectory,
+                                   encode_joint_state, encode_joint_trajectory)
 
 rclpy_serialization = pytest.importorskip('rclpy.serialization')
 from builtin_interfaces.msg import Duration  # noqa: E402

@@ -7,11 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from pwl_identifier import cdr, dpe
+from pwl_identifier.io import cdr
+
+from pwl_identifier.method import dpe
 from pwl_identifier.contract import (DEFAULTS, SAMPLE_TOPICS, SETTING, SETTINGS, TOOL_SETTINGS,
                                      TOPIC_FIELD, TOPICS, SettingsError, check_setting,
                                      validate_settings)
-from pwl_identifier.system import load_description
+from pwl_identifier.method.system import load_description
 
 ROOT = Path(__file__).resolve().parent.parent
 DESC = load_description(ROOT / 'config' / 'sdof_paper.yaml')
@@ -54,8 +56,8 @@ def test_readme_topic_table_names_every_topic_and_field():
 def test_one_topic_table():
     assert SAMPLE_TOPICS == ('acceleration', 'velocity', 'displacement', 'force')
     assert cdr.TOPIC_FIELD is TOPIC_FIELD
-    from pwl_identifier.bag import format as bag_format
-    from pwl_identifier.data import CHANNELS
+    from pwl_identifier.io.bag import format as bag_format
+    from pwl_identifier.method.data import CHANNELS
     from pwl_sim import messages
     from pwl_sim.simulation import Simulation
     assert bag_format.SAMPLE_TOPICS is SAMPLE_TOPICS is messages.SAMPLE_TOPICS
@@ -107,7 +109,7 @@ def test_validate_settings_checks_every_setting_and_the_cross_checks():
 def test_node_descriptors_come_from_the_schema():
     from rcl_interfaces.msg import ParameterType
 
-    from pwl_identifier.ros_parameters import descriptor
+    from pwl_identifier.ros.parameters import descriptor
     for s in SETTINGS:
         d = descriptor(s)
         assert d.name == s.name and d.description == s.description
@@ -124,8 +126,8 @@ def test_node_descriptors_come_from_the_schema():
 
 
 def test_node_help_lists_every_setting_with_its_default():
-    from pwl_identifier.node_help import DESCRIPTION_PARAMETERS
-    from pwl_identifier import identifier_node
+    from pwl_identifier.ros.node_help import DESCRIPTION_PARAMETERS
+    from pwl_identifier.ros import identifier_node
     listed = {name: default for name, default, _ in identifier_node.parameters()}
     for s in SETTINGS:
         assert listed[s.name] == s.default
@@ -134,8 +136,8 @@ def test_node_help_lists_every_setting_with_its_default():
 
 
 def test_tool_options_and_defaults_come_from_the_schema():
-    from pwl_identifier.fleet_cli import build_parser as fleet_parser
-    from pwl_identifier.identify_cli import _settings, build_parser
+    from pwl_identifier.cli.fleet import build_parser as fleet_parser
+    from pwl_identifier.cli.identify import _settings, build_parser
     args = build_parser().parse_args(['b.mcap', '--params', 'p.yaml'])
     assert _settings({}, args) == {k: DEFAULTS[k] for k in TOOL_SETTINGS}
     args = build_parser().parse_args(['b.mcap', '--params', 'p.yaml', '--lowpass', '50',

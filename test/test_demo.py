@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from pwl_identifier.demo import converged
+from pwl_identifier.cli.demo import converged
 from ros_helpers import PYTHON, ROOT, free_domain_id, ros_env
 
 LAUNCH = ROOT / 'launch' / 'demo.launch.py'
@@ -40,7 +40,8 @@ def _own_children(domain_id):
         except OSError:
             continue
         if f'ROS_DOMAIN_ID={domain_id}'.encode() in env and \
-                any(c in (b'pwl_sim.sim_node', b'pwl_identifier.identifier_node') for c in cmd):
+                any(c in (b'pwl_sim.sim_node', b'pwl_identifier.ros.identifier_node')
+                    for c in cmd):
             found.append(int(pid))
     return found
 
@@ -48,7 +49,7 @@ def _own_children(domain_id):
 @pytest.mark.ros
 def test_demo_sdof_converges_prints_the_table_and_leaves_nothing_behind():
     with free_domain_id() as dom:
-        proc = subprocess.run([PYTHON, '-m', 'pwl_identifier.demo', '--case', 'sdof',
+        proc = subprocess.run([PYTHON, '-m', 'pwl_identifier.cli.demo', '--case', 'sdof',
                                '--domain-id', str(dom)], env=ros_env(dom), cwd=ROOT,
                               capture_output=True, text=True, timeout=90)
         leftovers = _own_children(dom)
@@ -64,7 +65,7 @@ def test_demo_sdof_converges_prints_the_table_and_leaves_nothing_behind():
 @pytest.mark.ros
 def test_demo_interrupted_stops_its_children():
     with free_domain_id() as dom:
-        proc = subprocess.Popen([PYTHON, '-m', 'pwl_identifier.demo', '--case', 'mdof3',
+        proc = subprocess.Popen([PYTHON, '-m', 'pwl_identifier.cli.demo', '--case', 'mdof3',
                                  '--domain-id', str(dom)], env=ros_env(dom), cwd=ROOT,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 start_new_session=True)
@@ -114,9 +115,9 @@ def test_monitor_mode_watches_nodes_started_elsewhere_as_the_launch_file_does():
     from ros_helpers import RosProcesses, TestNode, node_command
     cfg = 'config/sdof_paper.yaml'
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
-        procs.start('id', node_command('pwl_identifier.identifier_node', params=cfg,
+        procs.start('id', node_command('pwl_identifier.ros.identifier_node', params=cfg,
                                        estimator='exact') + ['-r', '__ns:=/sdof'])
-        procs.start('mon', [PYTHON, '-m', 'pwl_identifier.demo', '--monitor', 'sdof',
+        procs.start('mon', [PYTHON, '-m', 'pwl_identifier.cli.demo', '--monitor', 'sdof',
                             '--windows', '7', '--ros-args', '-r', '__node:=pwl_demo_monitor'])
         # the fast simulator is done within a second: the monitor must hear the identifier
         # first (under load it once matched too late and saw no estimate at all)

@@ -69,11 +69,11 @@ def test_usage_error_is_one_line_and_help_lists_debug(capsys):
 
 
 @pytest.mark.parametrize('module, prog, body', [
-    ('pwl_identifier.identify_cli', 'pwl_identify', 'run'),
-    ('pwl_identifier.fleet_cli', 'pwl_fleet', 'run'),
+    ('pwl_identifier.cli.identify', 'pwl_identify', 'run'),
+    ('pwl_identifier.cli.fleet', 'pwl_fleet', 'run'),
     ('pwl_sim.cli', 'pwl_simulate', 'run'),
-    ('pwl_identifier.bag.cli', 'pwl_bag info', '_main'),
-    ('pwl_identifier.demo', 'pwl_demo', '_main'),
+    ('pwl_identifier.cli.bag', 'pwl_bag info', '_main'),
+    ('pwl_identifier.cli.demo', 'pwl_demo', '_main'),
 ])
 def test_every_tool_follows_the_convention(module, prog, body, capsys, monkeypatch):
     mod = importlib.import_module(module)

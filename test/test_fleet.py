@@ -1,4 +1,4 @@
-"""Fleets of bags on Dask (issue 14, item 6): pwl_identifier.fleet and pwl_fleet."""
+"""Fleets of bags on Dask (issue 14, item 6): pwl_identifier.io.fleet and pwl_fleet."""
 import csv
 import subprocess
 import sys
@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from pwl_identifier.fleet import (FleetError, fleet_settings, identify_fleet, identify_one,
-                                  same_tables)
-from pwl_identifier.system import load_description
+from pwl_identifier.io.fleet import (FleetError, fleet_settings, identify_fleet, identify_one,
+                                     same_tables)
+from pwl_identifier.method.system import load_description
 from pwl_sim.cli import main as simulate_main
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -76,7 +76,7 @@ def test_local_cluster_gives_the_same_table(bags):
 def test_command_line_local_cluster_csv(bags, tmp_path):
     pytest.importorskip('distributed', reason='dask[distributed] not installed')
     out = tmp_path / 'fleet.csv'
-    r = subprocess.run([sys.executable, '-m', 'pwl_identifier.fleet_cli', *map(str, bags[:2]),
+    r = subprocess.run([sys.executable, '-m', 'pwl_identifier.cli.fleet', *map(str, bags[:2]),
                         '--params', str(SDOF), '--local', '2', '--csv', str(out)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
@@ -86,10 +86,10 @@ def test_command_line_local_cluster_csv(bags, tmp_path):
 
 
 def test_command_line_errors():
-    r = subprocess.run([sys.executable, '-m', 'pwl_identifier.fleet_cli', 'x.mcap',
+    r = subprocess.run([sys.executable, '-m', 'pwl_identifier.cli.fleet', 'x.mcap',
                         '--params', str(SDOF), '--local', '0'],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and '--local' in r.stderr
-    r = subprocess.run([sys.executable, '-m', 'pwl_identifier.fleet_cli', 'missing.mcap',
+    r = subprocess.run([sys.executable, '-m', 'pwl_identifier.cli.fleet', 'missing.mcap',
                         '--params', str(SDOF)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 1 and 'not identified' in r.stderr

@@ -1,8 +1,8 @@
-"""The writer's bookkeeping of the fast modes' flow control (pwl_identifier.flow)."""
+"""The writer's bookkeeping of the fast modes' flow control (pwl_identifier.stream.flow)."""
 from hypothesis import given, settings, strategies as st
 
-from pwl_identifier import cdr
-from pwl_identifier.flow import FlowControl, ProgressReport
+from pwl_identifier.io import cdr
+from pwl_identifier.stream.flow import FlowControl, ProgressReport
 
 
 def test_no_message_before_every_reader_was_heard_from():

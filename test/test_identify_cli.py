@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from pwl_identifier import SampleData, identify, load_description
-from pwl_identifier.bag import BagWriter, JOINT_STATE_TYPE, TRAJECTORY_TYPE, iter_messages
-from pwl_identifier.identify_cli import main
-from pwl_identifier.windows import WindowedIdentifier
+from pwl_identifier.io.bag import BagWriter, JOINT_STATE_TYPE, TRAJECTORY_TYPE, iter_messages
+from pwl_identifier.cli.identify import main
+from pwl_identifier.stream.windows import WindowedIdentifier
 from pwl_sim.cli import main as simulate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -97,7 +97,7 @@ def test_mdof_bag_and_settings_from_the_params_file(tmp_path, capsys):
 def _bag_without(tmp_path, src, drop=None, retype=None, rename=None):
     """A copy of ``src`` without topic ``drop`` / with ``retype`` of another type / renamed DOF."""
     out = tmp_path / 'edited.mcap'
-    from pwl_identifier import cdr
+    from pwl_identifier.io import cdr
     with BagWriter(out) as w:
         for topic, type_name, t, data in iter_messages(src):
             if drop and topic.endswith(drop):

@@ -1,7 +1,7 @@
 """The lossless fast modes are lossless (issue 14, item 3): ``pwl_sim_node -p realtime:=false``
 and ``pwl_bag play --fast`` into a deliberately slowed, shallow identifier lose nothing of
 60 000 samples, because they pace themselves by the identifier's ``input_progress``
-(:mod:`pwl_identifier.flow`), not by DDS acknowledgements (which a keep-last reader gives on
+(:mod:`pwl_identifier.stream.flow`), not by DDS acknowledgements (which a keep-last reader gives on
 entering its history: before, 2380-3032 of 6000 messages got through)."""
 import json
 import re
@@ -64,7 +64,7 @@ def test_fast_bag_play_loses_nothing_into_a_slow_identifier(tmp_path):
                     '60', '--samples-per-message', str(SPM), '-o', str(bag)],
                    check=True, capture_output=True, timeout=120)
     out, got = run_into_slow_identifier(
-        [PYTHON, '-m', 'pwl_identifier.bag.cli', 'play', str(bag), '--fast', '--max-rate',
+        [PYTHON, '-m', 'pwl_identifier.cli.bag', 'play', str(bag), '--fast', '--max-rate',
          '20000'], 240)
     assert got == {c: N_SAMPLES for c in CHANNELS}, out[-2000:]
     assert 'paced by the progress of 1 reader(s)' in out

@@ -9,11 +9,11 @@ from numpy.polynomial import legendre as npleg
 from scipy.integrate import quad
 
 from pwl_identifier import pwl_force, theoretical_coefficients
-from pwl_identifier.asymmetric import (
+from pwl_identifier.method.asymmetric import (
     asymmetric_force, bilinear_force, centre_scale, extract_asymmetric, extract_bilinear,
     hinge_force, hinge_form, legendre_full_basis, ramp_coefficients, spring_coefficients)
-from pwl_identifier.asymmetric_fit import exact_fit, series_fit
-from pwl_identifier.spring_choice import compare_springs
+from pwl_identifier.method.asymmetric_fit import exact_fit, series_fit
+from pwl_identifier.method.spring_choice import compare_springs
 
 from asymmetric_cases import CHAIN, SDOF, chain_window, sdof_window
 

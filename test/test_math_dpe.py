@@ -287,9 +287,9 @@ def test_standard_errors_match_the_spread_of_estimates():
 
 
 def test_analytic_step2_jacobian_matches_finite_differences():
-    from pwl_identifier.dpe import _extraction_std_errors
-    from pwl_identifier.extraction import extract_pwl
-    from pwl_identifier.legendre import theoretical_coefficients
+    from pwl_identifier.method.dpe import _extraction_std_errors
+    from pwl_identifier.method.extraction import extract_pwl
+    from pwl_identifier.method.legendre import theoretical_coefficients
     xd = 6e-4
     a = theoretical_coefficients(330e3, 1.5e6, 4e-4, xd, 5)
     cov = np.diag([0.3, 0.2, 0.1]) ** 2 + 0.01

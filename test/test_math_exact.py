@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from pwl_identifier import identify
-from pwl_identifier.adequacy import NOT_IDENTIFIED, OK, WARN
-from pwl_identifier.dpe import Problem
-from pwl_identifier.polish import knot_profile, polish_knots
-from pwl_identifier.exact import ExactDesign
+from pwl_identifier.method.adequacy import NOT_IDENTIFIED, OK, WARN
+from pwl_identifier.method.dpe import Problem
+from pwl_identifier.method.polish import knot_profile, polish_knots
+from pwl_identifier.method.exact import ExactDesign
 from reference_cases import case_windows, cases, sdof
 
 CASES = {c.name: c for c in cases()}

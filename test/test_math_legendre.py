@@ -6,7 +6,7 @@ from scipy.integrate import quad
 
 from pwl_identifier import (fitness_indicator, legendre_odd_basis, pwl_force, series_fitness,
                             theoretical_coefficients)
-from pwl_identifier.legendre import theoretical_coefficients_normalized
+from pwl_identifier.method.legendre import theoretical_coefficients_normalized
 
 
 def quad_coefficient(k1, k2, xs, xd, n):
@@ -112,7 +112,7 @@ def test_invalid_order(order):
 def test_odd_power_to_legendre_is_cached_and_read_only(monkeypatch):
     # Issue 10 P1: without the cache every design-matrix build re-derived the constants with
     # numpy's leg2poly (one SDOF window 4-5x slower). Count the derivations over many builds.
-    from pwl_identifier import legendre as leg
+    from pwl_identifier.method import legendre as leg
     calls = []
     real = leg.npleg.leg2poly
     monkeypatch.setattr(leg.npleg, 'leg2poly', lambda c: calls.append(1) or real(c))

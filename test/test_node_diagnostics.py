@@ -1,9 +1,9 @@
 """The identifier's health reports (ROS-free part of /diagnostics)."""
 import math
 
-from pwl_identifier.diagnostics import ERROR, OK, STALE, WARN, estimate_report, input_report
-from pwl_identifier.extraction import LinkStatus
-from pwl_identifier.windows import WindowEstimate
+from pwl_identifier.ros.diagnostics import ERROR, OK, STALE, WARN, estimate_report, input_report
+from pwl_identifier.method.extraction import LinkStatus
+from pwl_identifier.stream.windows import WindowEstimate
 
 SILENT_OK = {'acceleration': 0.01, 'velocity': 0.01, 'displacement': 0.02, 'force': 0.01}
 
@@ -69,7 +69,7 @@ def test_truncation_bias_of_late_3dof_windows_is_reported():
     from pathlib import Path
 
     from pwl_identifier import SampleData, identify, load_description
-    from pwl_identifier.bag import read_samples
+    from pwl_identifier.io.bag import read_samples
     root = Path(__file__).resolve().parents[1]
     desc = load_description(root / 'config' / 'mdof3_paper.yaml')
     s = read_samples(root / 'bags' / 'mdof3_paper.mcap')
@@ -111,9 +111,9 @@ def test_n3_an_offset_topic_is_an_error_with_topic_and_offset_not_receiving():
     """N3: force stamped 0.4 periods late lost 100 % of its samples while the input status
     said OK 'receiving'."""
     import numpy as np
-    from pwl_identifier.align import SampleAligner
+    from pwl_identifier.stream.align import SampleAligner
     from pwl_identifier.contract import SAMPLE_TOPICS
-    from pwl_identifier.system import Link, SystemDescription
+    from pwl_identifier.method.system import Link, SystemDescription
     desc = SystemDescription(('x',), (Link('f', ('ground', 'x'), 'pwl'),), ('x',))
     al = SampleAligner(desc, sample_period_ns=1_000_000)
     prev = al.stats.as_dict()
@@ -132,7 +132,7 @@ def test_n3_an_offset_topic_is_an_error_with_topic_and_offset_not_receiving():
 def test_history_counts_every_problem_between_two_reports():
     """/diagnostics used to show a bounded list of the newest problems only: now every kind
     since the last report, with its count and the samples it dropped."""
-    from pwl_identifier.problems import ProblemLog
+    from pwl_identifier.stream.problems import ProblemLog
     log = ProblemLog()
     for i in range(1000):
         log.add('nonfinite', f'velocity: {i} sample(s) with NaN/Inf dropped', 1)
@@ -149,7 +149,7 @@ def test_history_counts_every_problem_between_two_reports():
 
 
 def test_n7_a_suspect_window_warns_and_one_between_two_ticks_is_still_reported():
-    from pwl_identifier.problems import ProblemLog
+    from pwl_identifier.stream.problems import ProblemLog
     bad = est(Res({'f': LinkStatus.OK}))
     bad.suspect = 'residual (MSE) 40 % is 2e+03 x the median 0.02 % of the last 8 windows'
     bad.mse_ratio = 2000.0

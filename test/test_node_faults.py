@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from pwl_identifier.diagnostics import WARN, input_report
-from pwl_identifier.align import SampleAligner
+from pwl_identifier.ros.diagnostics import WARN, input_report
+from pwl_identifier.stream.align import SampleAligner
 from pwl_identifier.contract import SAMPLE_TOPICS
-from pwl_identifier.windows import PendingWindow, WindowedIdentifier
-from pwl_identifier.system import Link, SystemDescription
+from pwl_identifier.stream.windows import PendingWindow, WindowedIdentifier
+from pwl_identifier.method.system import Link, SystemDescription
 
 P = 1_000_000                     # 1 kHz
 T0 = 50 * 10**9
@@ -305,7 +305,9 @@ def test_node_stray_stamps_huge_names_rate_restart_and_stale_estimate():
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
-    from pwl_identifier import cdr, load_description
+    from pwl_identifier.io import cdr
+
+    from pwl_identifier import load_description
     from pwl_sim import Excitation, simulate
     from ros_helpers import RosProcesses, TestNode, free_domain_id, node_command, \
         publish_samples
@@ -333,7 +335,7 @@ def test_node_stray_stamps_huge_names_rate_restart_and_stale_estimate():
         # untrusted windows come on their own topic (issue 8): both count here
         unt = tn.subscribe(JointState, '/pwl_identifier_node/estimate_untrusted', raw=True)
         diag = tn.subscribe(DiagnosticArray, '/diagnostics')
-        procs.start('id', node_command('pwl_identifier.identifier_node',
+        procs.start('id', node_command('pwl_identifier.ros.identifier_node',
                                        params='config/sdof_paper.yaml', window=300, hop=150,
                                        stale_timeout=0.5, diagnostics_period=0.25))
         assert tn.wait_matched('/pwl_identifier_node/estimate', 20), procs.output('id')
@@ -356,7 +358,7 @@ def test_node_stray_stamps_huge_names_rate_restart_and_stale_estimate():
             ests = sorted((cdr.decode_joint_state(r) for r in list(est) + list(unt)),
                           key=lambda m: m.stamp_ns)
     assert alive and code == 0 and 'Traceback' not in out, out
-    from pwl_identifier.windows import WindowedIdentifier
+    from pwl_identifier.stream.windows import WindowedIdentifier
     ref = list(WindowedIdentifier(desc, window=300, hop=150).windows(
         t1, s1.acceleration, s1.velocity, s1.displacement, s1.force))
     got1 = [e for e in ests if e.stamp_ns <= t1[-1]]
@@ -398,8 +400,8 @@ def test_node_offset_topic_duplicate_names_and_falling_behind():
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
         diag = tn.subscribe(DiagnosticArray, '/diagnostics')
         common = dict(params='config/sdof_paper.yaml', diagnostics_period=0.25)
-        procs.start('a', node_command('pwl_identifier.identifier_node', **common))
-        procs.start('b', node_command('pwl_identifier.identifier_node', window=100, hop=1,
+        procs.start('a', node_command('pwl_identifier.ros.identifier_node', **common))
+        procs.start('b', node_command('pwl_identifier.ros.identifier_node', window=100, hop=1,
                                       latest_only=True, **common))
         assert tn.wait_for(lambda: tn.node.count_publishers(
             '/pwl_identifier_node/estimate') >= 2, 20), procs.output('a') + procs.output('b')
@@ -448,7 +450,7 @@ def test_node_force_gain_halving_is_flagged_even_between_two_ticks():
         est = tn.subscribe(JointState, '/pwl_identifier_node/estimate', raw=True)
         unt = tn.subscribe(JointState, '/pwl_identifier_node/estimate_untrusted', raw=True)
         diag = tn.subscribe(DiagnosticArray, '/diagnostics')
-        procs.start('id', node_command('pwl_identifier.identifier_node',
+        procs.start('id', node_command('pwl_identifier.ros.identifier_node',
                                        params='config/sdof_paper.yaml', diagnostics_period=3.0))
         assert tn.wait_matched('/pwl_identifier_node/estimate', 20), procs.output('id')
         assert tn.wait_matched('/pwl_identifier_node/estimate_untrusted', 20)

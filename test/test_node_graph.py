@@ -22,7 +22,7 @@ def run_graph(config, n_windows, sim=None, idents=None, timeout=60.0):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from pwl_identifier import cdr
+    from pwl_identifier.io import cdr
 
     idents = idents or {'pwl_identifier_node': {}}
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
@@ -34,7 +34,7 @@ def run_graph(config, n_windows, sim=None, idents=None, timeout=60.0):
             depth=1, reliability=ReliabilityPolicy.RELIABLE,
             durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True)
         for n, over in idents.items():
-            procs.start(n, node_command('pwl_identifier.identifier_node', params=config,
+            procs.start(n, node_command('pwl_identifier.ros.identifier_node', params=config,
                                         name=n, **over))
         for n in idents:
             assert tn.wait_matched(f'/{n}/estimate', 20), procs.output(n)

@@ -18,8 +18,10 @@ def test_hostile_input_is_survived_reported_and_never_corrupts_an_estimate():
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
-    from pwl_identifier import cdr, load_description
-    from pwl_identifier.windows import WindowedIdentifier
+    from pwl_identifier.io import cdr
+
+    from pwl_identifier import load_description
+    from pwl_identifier.stream.windows import WindowedIdentifier
     from pwl_sim import Excitation, simulate
 
     desc = load_description('config/sdof_paper.yaml')
@@ -59,7 +61,7 @@ def test_hostile_input_is_survived_reported_and_never_corrupts_an_estimate():
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
         est = tn.subscribe(JointState, '/pwl_identifier_node/estimate', raw=True)
         diag = tn.subscribe(DiagnosticArray, '/diagnostics')
-        procs.start('id', node_command('pwl_identifier.identifier_node',
+        procs.start('id', node_command('pwl_identifier.ros.identifier_node',
                                        params='config/sdof_paper.yaml', stale_timeout=0.5,
                                        latest_only=False,
                                        diagnostics_period=0.25))

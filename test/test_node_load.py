@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from pwl_identifier.diagnostics import ERROR, LOAD_CAUSES, OK, WARN, load_report
+from pwl_identifier.ros.diagnostics import ERROR, LOAD_CAUSES, OK, WARN, load_report
 
 
 def test_keeping_up_is_ok_with_the_lag_percentiles():
@@ -96,7 +96,7 @@ def _load_run(delay_s: float, timeout: float = 8.0, script='slow_fit_identifier.
         for topic in ('/velocity', '/displacement', '/force'):   # the simulator waits for 2
             tn.node.create_subscription(JointTrajectory, topic, lambda _m: None, 1000)
         tn.node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 100)
-        cmd = node_command('pwl_identifier.identifier_node', params='config/sdof_paper.yaml',
+        cmd = node_command('pwl_identifier.ros.identifier_node', params='config/sdof_paper.yaml',
                            **{'window': 200, 'hop': 100, 'order_check': False,
                               'max_lag_windows': 2.0, **over})
         cmd[1:3] = [str(ROOT / 'test' / script), str(delay_s)]
@@ -166,7 +166,7 @@ def test_an_invalid_max_lag_windows_exits_naming_it(value):
 
     from ros_helpers import ROOT, free_domain_id, node_command, ros_env
     with free_domain_id() as dom:
-        proc = subprocess.run(node_command('pwl_identifier.identifier_node',
+        proc = subprocess.run(node_command('pwl_identifier.ros.identifier_node',
                                            params='config/sdof_paper.yaml',
                                            max_lag_windows=value),
                               env=ros_env(dom), cwd=ROOT, capture_output=True, text=True,

@@ -8,7 +8,7 @@ from ros_helpers import (PYTHON, ROOT, RosProcesses, TestNode, call_service, fre
                          node_command, ros_env)
 
 pytestmark = pytest.mark.ros
-MOD = 'pwl_identifier.identifier_node'
+MOD = 'pwl_identifier.ros.identifier_node'
 
 
 @pytest.mark.parametrize('args, expect', [

@@ -12,8 +12,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from pwl_identifier import cdr
-from pwl_identifier.system import load_description, load_parameters_file
+from pwl_identifier.io import cdr
+from pwl_identifier.method.system import load_description, load_parameters_file
 from pwl_sim import excitation_from_parameters, simulate
 from ros_helpers import (PYTHON, ROOT, RosProcesses, TestNode, call_service, free_domain_id,
                          node_command)
@@ -67,7 +67,7 @@ def test_best_effort_publisher_feeds_the_node_when_configured():
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
         est = tn.subscribe(JointState, '/pwl_identifier_node/estimate', raw=True)
         diag = tn.subscribe(DiagnosticArray, '/diagnostics')
-        procs.start('id', node_command('pwl_identifier.identifier_node', params=CFG,
+        procs.start('id', node_command('pwl_identifier.ros.identifier_node', params=CFG,
                                        reliability='best_effort', diagnostics_period=0.25))
         pubs = sensor_publishers(tn)
         assert tn.wait_for(lambda: all(p.get_subscription_count() for p in pubs.values()), 20), \
@@ -88,7 +88,7 @@ def test_qos_mismatch_is_reported_on_diagnostics():
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
         est = tn.subscribe(JointState, '/pwl_identifier_node/estimate', raw=True)
         diag = tn.subscribe(DiagnosticArray, '/diagnostics')
-        procs.start('id', node_command('pwl_identifier.identifier_node', params=CFG,
+        procs.start('id', node_command('pwl_identifier.ros.identifier_node', params=CFG,
                                        diagnostics_period=0.25))   # default: reliable
         assert tn.wait_matched('/diagnostics', 20), procs.output('id')
         pubs = sensor_publishers(tn)
@@ -109,7 +109,7 @@ def test_qos_mismatch_is_reported_on_diagnostics():
 def test_qos_overrides_and_reset_service():
     from std_srvs.srv import Trigger
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
-        procs.start('id', node_command('pwl_identifier.identifier_node', params=CFG, **{
+        procs.start('id', node_command('pwl_identifier.ros.identifier_node', params=CFG, **{
             'qos_overrides./velocity.subscription.reliability': 'best_effort',
             'qos_overrides./velocity.subscription.depth': 7}))
         assert tn.wait_for(lambda: subscription_reliability(tn, '/velocity'), 20), \
@@ -135,7 +135,7 @@ def test_qos_overrides_and_reset_service():
 
 
 def test_a_bad_reliability_stops_the_node_with_one_line():
-    out = subprocess.run(node_command('pwl_identifier.identifier_node', params=CFG,
+    out = subprocess.run(node_command('pwl_identifier.ros.identifier_node', params=CFG,
                                       reliability='sometimes'), capture_output=True, text=True,
                          timeout=60, cwd=ROOT)
     assert out.returncode == 2
@@ -143,8 +143,9 @@ def test_a_bad_reliability_stops_the_node_with_one_line():
 
 
 @pytest.mark.parametrize('module,names', [
-    ('pwl_identifier.identifier_node', ['dofs', 'links', 'window', 'hop', 'order', 'reliability',
-                                        'qos_depth', 'stale_timeout', 'qos_overrides']),
+    ('pwl_identifier.ros.identifier_node', ['dofs', 'links', 'window', 'hop', 'order',
+                                            'reliability', 'qos_depth', 'stale_timeout',
+                                            'qos_overrides']),
     ('pwl_sim.sim_node', ['dofs', 'links', 'rate_hz', 'duration', 'realtime', 'noise', 'seed',
                           'excitation.<dof>.type', 'initial.<dof>.x']),
 ])
@@ -155,7 +156,7 @@ def test_node_help_lists_parameters_and_exits_0(module, names):
     assert out.stdout.startswith('usage: ')
     for n in names:
         assert f'\n  {n}' in out.stdout, n
-    if module == 'pwl_identifier.identifier_node':
+    if module == 'pwl_identifier.ros.identifier_node':
         from pwl_identifier.contract import SETTINGS
         for s in SETTINGS:
             assert f'\n  {s.name}  [' in out.stdout

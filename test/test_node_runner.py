@@ -21,7 +21,7 @@ _NODE = textwrap.dedent('''
     from rclpy.node import Node
     from std_msgs.msg import String
     from pwl_identifier.errors import StartupError
-    from pwl_identifier.node_runner import run_node
+    from pwl_identifier.ros.node_runner import run_node
 
     WHEN = sys.argv[1]
 

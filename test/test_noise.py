@@ -9,9 +9,9 @@ import pytest
 from scipy.linalg import solve_discrete_are
 
 from pwl_identifier import IdentificationError, SampleData, SystemDescription, identify
-from pwl_identifier.eiv import expected_clip
-from pwl_identifier.fusion import _F, _H, _Q1, fuse_kinematics, solve_dare
-from pwl_identifier.noise import estimate_noise
+from pwl_identifier.method.eiv import expected_clip
+from pwl_identifier.method.fusion import _F, _H, _Q1, fuse_kinematics, solve_dare
+from pwl_identifier.method.noise import estimate_noise
 
 from reference_sim import paper_case, simulate_reference
 
@@ -54,7 +54,7 @@ def test_noise_estimate_within_20_percent_of_truth(case, level):
 
 
 def test_noise_estimate_of_clean_data_is_below_the_threshold():
-    from pwl_identifier.denoise import NOISE_THRESHOLD
+    from pwl_identifier.method.denoise import NOISE_THRESHOLD
     for case in ('sdof', 'mdof3'):
         _, clean = paper_case(case)
         assert levels_of(clean).max_relative() < NOISE_THRESHOLD
@@ -193,7 +193,7 @@ def test_cli_noise_option_and_json(tmp_path, capsys):
     import json
     from pathlib import Path
 
-    from pwl_identifier.identify_cli import main
+    from pwl_identifier.cli.identify import main
     from pwl_sim.cli import main as simulate
     params = Path(__file__).resolve().parents[1] / 'config' / 'sdof_paper.yaml'
     bag = tmp_path / 'n.mcap'
@@ -217,7 +217,7 @@ def test_stiff_knot_impacts_are_not_taken_for_noise():
     from the impacts alone; the lag-1 Simpson estimate refutes it, so 'auto' leaves the exact
     answer alone (issue 8's accuracy benchmark with --noise auto). Accelerometer noise alone
     (2 %, clean x and v) is still detected."""
-    from pwl_identifier.denoise import is_noisy
+    from pwl_identifier.method.denoise import is_noisy
     from reference_cases import case_windows, cases
     case = next(c for c in cases() if c.name.startswith('SDOF k2/k1 = 16, multisine'))
     for i, w in enumerate(case_windows(case)[:6]):

@@ -1,4 +1,4 @@
-"""Streaming offline identification (``pwl_identify``, :mod:`pwl_identifier.offline`).
+"""Streaming offline identification (``pwl_identify``, :mod:`pwl_identifier.io.offline`).
 
 The streaming path (chunk by chunk, bounded memory) gives the whole-bag path's output bit for
 bit on the committed bags and on a simulated multi-chunk bag; its memory does not grow with the
@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pwl_identifier import offline
-from pwl_identifier.bag import open_bag, read_samples
+from pwl_identifier.io import offline
+from pwl_identifier.io.bag import open_bag, read_samples
 from pwl_identifier.contract import TOOL_DEFAULTS
-from pwl_identifier.batch import identify_bag, json_number, windows_json
-from pwl_identifier.identify_cli import _settings, build_parser, main, table
-from pwl_identifier.system import SystemDescription, load_parameters_file
+from pwl_identifier.io.batch import identify_bag, json_number, windows_json
+from pwl_identifier.cli.identify import _settings, build_parser, main, table
+from pwl_identifier.method.system import SystemDescription, load_parameters_file
 from pwl_sim.cli import main as simulate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -286,7 +286,7 @@ def test_truncated_bag_streams_its_complete_chunks_and_says_what_was_lost(long_b
     assert 'byte(s) after offset' in lines[0] and 'are lost' in lines[0]
     assert 'pwl_bag recover' in lines[0]
     # what it identified is what the recovered bag (its complete chunks) gives
-    from pwl_identifier.bag.recover import recover
+    from pwl_identifier.io.bag.recover import recover
     recover(cut, tmp_path / 'fixed.mcap')
     ref, _ = run_cli([tmp_path / 'fixed.mcap', '--params', MDOF, '--jsonl', '--window', '1000',
                       '--hop', '1000'])
@@ -335,7 +335,7 @@ def test_jobs_workers_end_with_the_run(long_bag, how):
     import time
     if not os.path.exists('/proc/self/task'):
         pytest.skip('needs /proc')
-    p = subprocess.Popen([sys.executable, '-m', 'pwl_identifier.identify_cli', str(long_bag),
+    p = subprocess.Popen([sys.executable, '-m', 'pwl_identifier.cli.identify', str(long_bag),
                           '--params', str(MDOF), '--hop', '10', '--jobs', '2', '--jsonl'],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))

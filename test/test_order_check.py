@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from pwl_identifier import SampleData, identify
-from pwl_identifier.system import load_description, load_parameters_file
-from pwl_identifier.windows import PendingWindow, WindowedIdentifier
-from pwl_identifier.worker import FitWorker
+from pwl_identifier.method.system import load_description, load_parameters_file
+from pwl_identifier.stream.windows import PendingWindow, WindowedIdentifier
+from pwl_identifier.stream.worker import FitWorker
 
 from reference_sim import CONFIG, simulate_reference
 
@@ -88,7 +88,7 @@ def test_node_never_edits_a_published_estimate(window, monkeypatch):
     from rclpy.context import Context
     from rclpy.parameter import Parameter
 
-    from pwl_identifier import identifier_node
+    from pwl_identifier.ros import identifier_node
     from ros_helpers import free_domain_id
 
     seen = []
@@ -125,8 +125,8 @@ def test_node_never_edits_a_published_estimate(window, monkeypatch):
 
 
 def test_load_monitor_counts_what_was_lost_for_want_of_speed():
-    from pwl_identifier.diagnostics import ERROR, OK
-    from pwl_identifier.load import LoadMonitor
+    from pwl_identifier.ros.diagnostics import ERROR, OK
+    from pwl_identifier.ros.load import LoadMonitor
     mon = LoadMonitor()
     for seq in (1, 2, 5):                           # 3 and 4 never reached the callback
         mon.sequence('force', seq, received_ns=90, now_ns=100)

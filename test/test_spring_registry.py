@@ -1,5 +1,5 @@
-"""The spring-type registry (pwl_identifier.springs): a spring type defined here, in the test,
-is simulated by pwl_sim and identified by the estimators with no change outside its class.
+"""The spring-type registry (pwl_identifier.method.springs): a spring type defined here, in the
+test, is simulated by pwl_sim and identified by the estimators with no change outside its class.
 
 ``GapSpring`` is a spring with a clearance (backlash): no force inside ``|delta| <= gap``,
 stiffness ``k`` beyond, ``f = k (delta - clip(delta, -gap, gap))``. Its exact basis has a single,
@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 
 from pwl_identifier import SampleData, identify, load_description
-from pwl_identifier.extraction import LinkStatus, PwlExtraction, extract_pwl
-from pwl_identifier.legendre import legendre_odd_basis
-from pwl_identifier.pwl import clip_knot
-from pwl_identifier.springs import (SpringType, piecewise_affine_energy, register, spring_kinds,
-                                    spring_type, unregister)
-from pwl_identifier.system import DescriptionError
+from pwl_identifier.method.extraction import LinkStatus, PwlExtraction, extract_pwl
+from pwl_identifier.method.legendre import legendre_odd_basis
+from pwl_identifier.method.pwl import clip_knot
+from pwl_identifier.method.springs import (SpringType, piecewise_affine_energy, register,
+                                           spring_kinds, spring_type, unregister)
+from pwl_identifier.method.system import DescriptionError
 from pwl_sim.excitation import excitation_from_parameters
 from pwl_sim.model import Model
 from pwl_sim.simulation import simulate

@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from pwl_identifier import cdr
-from pwl_identifier.align import AlignedSamples, SampleAligner
+from pwl_identifier.io import cdr
+from pwl_identifier.stream.align import AlignedSamples, SampleAligner
 from pwl_identifier.contract import SAMPLE_TOPICS, SettingsError
-from pwl_identifier.system import Link, SystemDescription
+from pwl_identifier.method.system import Link, SystemDescription
 
 P = 1_000_000  # 1 kHz, ns
 

@@ -39,7 +39,7 @@ def test_default_is_one_thread():
 
 def test_simulator_setting_and_node_parameter_default_to_one():
     from pwl_identifier.contract import SETTING
-    from pwl_identifier.ros_parameters import descriptor
+    from pwl_identifier.ros.parameters import descriptor
     from pwl_sim.params import settings_from_parameters
     assert settings_from_parameters({}).blas_threads == 1
     assert settings_from_parameters({'blas_threads': 3}).blas_threads == 3
@@ -49,7 +49,7 @@ def test_simulator_setting_and_node_parameter_default_to_one():
 
 
 def test_tools_take_the_option(tmp_path):
-    r = subprocess.run([sys.executable, '-m', 'pwl_identifier.identify_cli', 'x.mcap',
+    r = subprocess.run([sys.executable, '-m', 'pwl_identifier.cli.identify', 'x.mcap',
                         '--params', SDOF, '--blas-threads', '-1'],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and '--blas-threads' in r.stderr

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from pwl_identifier.bag.cli import main as pwl_bag
-from pwl_identifier.identify_cli import main as pwl_identify
+from pwl_identifier.cli.bag import main as pwl_bag
+from pwl_identifier.cli.identify import main as pwl_identify
 from pwl_sim.cli import main as simulate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -54,7 +54,7 @@ def test_identify_still_exits_0_when_windows_are_identified(bags, capsys):
 
 
 def test_bag_info_on_a_bag_cut_inside_its_summary_says_truncated(bags, tmp_path, capsys):
-    from pwl_identifier.bag.mcap_io import McapFile
+    from pwl_identifier.io.bag.mcap_io import McapFile
     src = bags / 'two.mcap'
     with McapFile(src) as f:
         summary_start, size = f.contents.data_end, f.size
@@ -70,11 +70,11 @@ def test_bag_info_on_a_bag_cut_inside_its_summary_says_truncated(bags, tmp_path,
 
 
 @pytest.mark.parametrize('tool', [
-    ['-m', 'pwl_identifier.bag.cli', 'info', '{fifo}'],
-    ['-m', 'pwl_identifier.bag.cli', 'recover', '{fifo}', '{tmp}/out.mcap'],
-    ['-m', 'pwl_identifier.bag.cli', 'play', '{fifo}'],
-    ['-m', 'pwl_identifier.identify_cli', '{fifo}', '--params', str(SDOF)],
-    ['-m', 'pwl_identifier.identify_cli', '{bag}', '--params', '{fifo}'],
+    ['-m', 'pwl_identifier.cli.bag', 'info', '{fifo}'],
+    ['-m', 'pwl_identifier.cli.bag', 'recover', '{fifo}', '{tmp}/out.mcap'],
+    ['-m', 'pwl_identifier.cli.bag', 'play', '{fifo}'],
+    ['-m', 'pwl_identifier.cli.identify', '{fifo}', '--params', str(SDOF)],
+    ['-m', 'pwl_identifier.cli.identify', '{bag}', '--params', '{fifo}'],
     ['-m', 'pwl_sim.cli', '--params', str(SDOF), '-o', '{fifo}', '--duration', '0.1'],
 ])
 def test_fifo_as_bag_path_is_refused_not_blocking(bags, tmp_path, tool):
@@ -94,9 +94,9 @@ def test_fifo_as_bag_path_is_refused_not_blocking(bags, tmp_path, tool):
 
 @pytest.mark.ros
 @pytest.mark.parametrize('tool', [
-    ['-m', 'pwl_identifier.demo'],
-    ['-m', 'pwl_identifier.bag.cli', 'record', '{tmp}/r.mcap'],
-    ['-m', 'pwl_identifier.bag.cli', 'play', '{bag}'],
+    ['-m', 'pwl_identifier.cli.demo'],
+    ['-m', 'pwl_identifier.cli.bag', 'record', '{tmp}/r.mcap'],
+    ['-m', 'pwl_identifier.cli.bag', 'play', '{bag}'],
 ])
 def test_malformed_ros_args_is_bad_input_exit_2(bags, tmp_path, tool):
     args = [a.format(tmp=tmp_path, bag=bags / 'two.mcap') for a in tool]

@@ -3,7 +3,7 @@ second of messages, as before) and ``pwl_bag play --depth`` set the publishers' 
 (A writer's history depth is not part of DDS discovery: it is read from the node itself.)"""
 import pytest
 
-from pwl_identifier.bag.cli import main as bag_main
+from pwl_identifier.cli.bag import main as bag_main
 from pwl_sim.params import SimulationError, settings_from_parameters
 
 from ros_helpers import ROOT, free_domain_id
@@ -44,7 +44,7 @@ def test_the_sample_publishers_have_that_depth(depth, expect):
 def test_pwl_bag_play_depth_reaches_every_publisher(tmp_path, monkeypatch):
     import rclpy
 
-    from pwl_identifier.bag import play
+    from pwl_identifier.ros import play
     write_bag(tmp_path / 'b.mcap', n=50)
     got = {}
 

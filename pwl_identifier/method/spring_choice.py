@@ -1,0 +1,411 @@
+"""Which spring type does a window support? Linear, symmetric, bilinear or asymmetric.
+
+For a link, every candidate type is fitted on the exact basis
+(:func:`pwl_identifier.method.asymmetric_fit.exact_fit`; the other links keep their described
+types) and scored by the Bayesian information criterion of the Gaussian likelihood of the
+equation residuals::
+
+    BIC = N log(RSS_eff / N) + q log N,      RSS_eff = max(RSS, N s_floor^2)
+
+over ``N`` equations with ``q`` unknowns (masses, dampers, stiffnesses, knots, constant
+forces). A noisy window is compared twice: on the measured channels and on the fused ones
+(:mod:`pwl_identifier.method.fusion`), whose residuals the smoother correlates, so that there ``N``
+is the effective number of independent samples of the most general candidate's residuals
+(:func:`effective_samples`); an extra knot only one of the two views supports is not
+reported (:func:`_agree`). ``s_floor`` is the residual that rounding alone leaves (``1e-8``
+of the RMS of the measured forces) or, where the caller gives one (``noise_rms``), the
+residual that the measurement noise alone leaves; without the floor, noise-free windows would
+reward the extra unknowns of a larger model for fitting rounding. The lowest BIC wins; a
+tie goes to the simpler type. How strongly: ``delta_bic`` to the runner-up (Kass and
+Raftery's scale: < 2 weak, 2-6 positive, 6-10 strong, > 10 very strong) and the BIC
+weights ``exp(-BIC / 2)``, normalised (approximate posterior probabilities of the types
+under equal priors). An F-test of the winner against the best smaller nested type is reported
+too (``p_value``: the chance that the extra unknowns reduce the residual as much under the
+smaller type; ``None`` when the winner nests no other type).
+
+A constant force per DOF (``f0``) is in every candidate by default, so that a sensor offset
+or a preload is not mistaken for a kind of spring. An ``asymmetric`` winner is reported with
+its centre ``x0 = (xs_neg + xs_pos) / 2`` and half-gap: a symmetric clearance read by an
+offset sensor is "asymmetric (offset x0 = ...)", with ``k2_neg`` and ``k2_pos`` equal within
+their standard errors.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+
+from pwl_identifier.method.asymmetric_fit import exact_fit, series_fit
+from pwl_identifier.method.data import IdentificationError
+from pwl_identifier.method.data import SampleData
+from pwl_identifier.method.dpe import Problem
+from pwl_identifier.method.noise import DIFF_ORDER, difference_noise
+
+__all__ = ['CANDIDATES', 'SpringCandidate', 'SpringComparison', 'compare_springs']
+
+#: Candidate spring types, simplest first (the tie-break order).
+CANDIDATES = ('linear', 'pwl', 'bilinear', 'asymmetric')
+#: Types each type nests (a special case of it).
+_NESTS = {'linear': (), 'pwl': ('linear',), 'bilinear': ('linear',),
+          'asymmetric': ('linear', 'pwl', 'bilinear')}
+#: Relative residual that rounding leaves in a noise-free window.
+ROUNDING = 1e-8
+#: No knot of a candidate closer than this many displacement-noise levels (the median of
+#: sixth differences, :func:`pwl_identifier.method.noise.difference_noise`) to the extremes.
+EDGE_NOISE = 3.0
+
+
+@dataclass
+class SpringCandidate:
+    """One fitted candidate type: ``kind``, ``rss`` (N^2), ``n_unknowns``, ``bic``, ``weight``,
+    ``params`` and ``std`` of the link (keys without the link prefix), ``status``."""
+
+    kind: str
+    rss: float
+    n_unknowns: int
+    bic: float
+    weight: float
+    params: dict
+    std: dict
+    status: str
+
+
+@dataclass
+class SpringComparison:
+    """The model choice for one link.
+
+    Attributes
+    ----------
+    link : str
+    chosen : str
+        The type the window supports best.
+    delta_bic : float
+        BIC of the runner-up minus the winner's (``inf`` with one candidate).
+    strength : str
+        ``'weak'``, ``'positive'``, ``'strong'`` or ``'very strong'`` (module docstring).
+    p_value : float or None
+        F-test of the winner against its best nested smaller type.
+    candidates : list of SpringCandidate
+        Best first.
+    offset, half_gap : float or None
+        Centre and half-gap of an asymmetric winner, m.
+    symmetric_about_offset : bool or None
+        ``k2_neg`` and ``k2_pos`` of an asymmetric winner within 3 standard errors.
+    """
+
+    link: str
+    chosen: str
+    delta_bic: float
+    strength: str
+    p_value: float | None
+    candidates: list = field(default_factory=list)
+    offset: float | None = None
+    half_gap: float | None = None
+    symmetric_about_offset: bool | None = None
+    #: noisy window: the type the other view of the data (measured or fused channels) chose
+    disagreement: str | None = None
+
+    @property
+    def summary(self) -> str:
+        what = self.chosen
+        if self.offset is not None:
+            what += f' (offset x0 = {self.offset:.6g} m, half-gap {self.half_gap:.6g} m'
+            what += ', symmetric about x0)' if self.symmetric_about_offset else ')'
+        if self.disagreement:
+            return (f'{self.link}: {what}; weak (measured and fused channels disagree: '
+                    f'{self.disagreement} on the other view)')
+        return (f'{self.link}: {what}; {self.strength} (delta BIC {self.delta_bic:.3g}'
+                + (f', F-test p = {self.p_value:.3g}' if self.p_value is not None else '')
+                + ')')
+
+    def to_dict(self) -> dict:
+        return {'link': self.link, 'chosen': self.chosen, 'delta_bic': self.delta_bic,
+                'strength': self.strength, 'p_value': self.p_value, 'offset': self.offset,
+                'half_gap': self.half_gap, 'symmetric_about_offset': self.symmetric_about_offset,
+                'disagreement': self.disagreement,
+                'summary': self.summary,
+                'candidates': [{'kind': c.kind, 'rss': c.rss, 'n_unknowns': c.n_unknowns,
+                                'bic': c.bic, 'weight': c.weight, 'status': c.status,
+                                'params': c.params} for c in self.candidates]}
+
+
+def _strength(d: float) -> str:
+    if d > 10:
+        return 'very strong'
+    if d > 6:
+        return 'strong'
+    if d > 2:
+        return 'positive'
+    return 'weak'
+
+
+def compare_springs(data, desc, links=None, *, candidates=CANDIDATES, f0=True, order: int = 9,
+                    noise_rms: float | None = None, kinds=None,
+                    min_beyond: float = 0.05, denoise: str = 'auto') -> dict:
+    """Compare spring types for each link on the exact basis (module docstring).
+
+    Parameters
+    ----------
+    data : SampleData or Problem
+    desc : SystemDescription
+    links : iterable of str, optional
+        The links to compare (default all).
+    candidates : iterable of str
+        Types to compare (:data:`CANDIDATES`).
+    f0 : bool or iterable of DOF names
+        Constant forces in every candidate (default: every DOF).
+    order : int
+        Order of the series that seeds the knots.
+    noise_rms : float, optional
+        RMS (N) of the equation residual that the measurement noise alone would leave; the
+        residual floor of the criterion (default: rounding only).
+    kinds : dict, optional
+        Types of the links not compared (default: the description's).
+    denoise : {'auto', 'off'}
+        ``'auto'``: when the window's kinematic channels are noisy
+        (:func:`pwl_identifier.method.denoise.is_noisy`; needs uniform stamps ``data.t``), the
+        candidates are fitted on the fused displacement, velocity and acceleration
+        (:func:`pwl_identifier.method.fusion.fuse_kinematics`; the force stays the measured one):
+        noisy regressors bias every candidate (errors in variables) and blur the kinks.
+    min_beyond : float
+        Knots closer than ``EDGE_NOISE`` displacement-noise levels to the extremes of the
+        motion are not candidates either. Fraction of the samples that must lie beyond every
+        knot of a candidate (default 5 %: a hinge at the very edge of the motion, with a
+        handful of samples beyond it, fits noise; the search over its position makes that
+        fit look significant).
+
+    Returns
+    -------
+    dict
+        ``{link: SpringComparison}``.
+    """
+    if denoise not in ('auto', 'off'):
+        raise ValueError(f"denoise must be 'auto' or 'off', got {denoise!r}")
+    prob = data if isinstance(data, Problem) else Problem(data, desc)
+    views = [prob]
+    if denoise == 'auto' and not isinstance(data, Problem):
+        fused = _fused(prob, data)
+        if fused is not None:
+            views.append(Problem(fused, desc))
+    names = [lk.name for lk in desc.links] if links is None else list(links)
+    base = {lk.name: getattr(lk, 'spring', 'linear') for lk in desc.links}
+    base.update(kinds or {})
+    cands = [c for c in CANDIDATES if c in tuple(candidates)]
+    unknown = set(candidates) - set(CANDIDATES)
+    if unknown or not cands:
+        raise ValueError(f'candidates must be among {CANDIDATES}, got {tuple(candidates)}')
+    N = prob.n * desc.n_dofs
+    scale2 = float(np.mean(prob.u[:, prob.forced_mask] ** 2)) * prob.forced_mask.sum() \
+        / desc.n_dofs
+    floor = N * max(ROUNDING * ROUNDING * scale2, (noise_rms or 0.0) ** 2)
+    # knots closer than 3 displacement-noise levels to the extremes are not identifiable
+    sd = difference_noise(prob.delta) if prob.n > 2 * DIFF_ORDER + 8 else np.zeros(len(base))
+    margin = {lk.name: EDGE_NOISE * float(s) for lk, s in zip(desc.links, sd)}
+    out = {}
+    for name in names:
+        if name not in base:
+            raise ValueError(f'unknown link {name!r}')
+        comps = []
+        for view in views:
+            fits = []
+            for kind in cands:
+                ks = dict(base, **{name: kind})
+                try:
+                    start = series_fit(view, desc, kinds=ks, order=order, f0=f0)
+                except IdentificationError:
+                    start = None
+                try:
+                    fit = exact_fit(view, desc, kinds=ks, f0=f0, order=order, start=start,
+                                    min_beyond=min_beyond, margin=margin)
+                except IdentificationError:
+                    continue
+                fits.append((kind, fit))
+            comps.append(_choose(name, fits, N, floor, correlated=view is not prob))
+        out[name] = comps[0] if len(comps) == 1 else _agree(*comps)
+    return out
+
+
+def _agree(raw: SpringComparison, fused: SpringComparison) -> SpringComparison:
+    """Noisy window: the choice on the measured channels, unless the fused channels choose a
+    type it nests (an extra knot only one view of the data supports is not reported; the
+    strength is then ``weak``). Measured regressors bias every candidate (errors in
+    variables: a spurious knot in a steady-state window); the fused ones blur impacts (a
+    spurious knot beside a stop)."""
+    if raw.chosen == fused.chosen:
+        return raw
+    simpler = None
+    if fused.chosen in _NESTS[raw.chosen]:
+        simpler = fused.chosen
+    elif raw.chosen in _NESTS[fused.chosen]:
+        simpler = raw.chosen
+    if simpler is None or simpler == raw.chosen:
+        raw.strength = 'weak'
+        raw.disagreement = fused.chosen
+        return raw
+    # rebuild the report around the simpler type, from the measured channels' candidates
+    order = [c for c in raw.candidates if c.kind == simpler] + \
+        [c for c in raw.candidates if c.kind != simpler]
+    out = SpringComparison(raw.link, simpler, 0.0, 'weak', None, order)
+    out.disagreement = raw.chosen
+    return out
+
+
+def _fused(prob, data):
+    """The window with fused kinematic channels when they are noisy, else None."""
+    from pwl_identifier.method.denoise import is_noisy, sample_interval, window_noise
+    from pwl_identifier.method.fusion import fuse_kinematics
+    levels = window_noise(prob, data)
+    if levels is None or not is_noisy(levels):
+        return None
+    f = fuse_kinematics(prob.disp, prob.vel, prob.acc, sample_interval(data),
+                        levels.displacement, levels.velocity, levels.acceleration,
+                        covariance=False)
+    return SampleData(f.acceleration, f.velocity, f.displacement, data.force, data.t)
+
+
+def effective_samples(resid: np.ndarray) -> float:
+    """Samples worth of independent information in correlated residuals, per equation:
+    ``n / tau`` with the integrated autocorrelation time ``tau = 1 + 2 sum rho_k`` over the
+    lags up to the first whose autocorrelation drops below 0.05 (at most ``n / 10``), the
+    largest over the DOF equations (an equation without residual counts fully)."""
+    resid = np.atleast_2d(resid)
+    n = resid.shape[1]
+    tau = 1.0
+    for r in resid:
+        r = r - r.mean()
+        f = np.fft.rfft(r, 2 * n)
+        acf = np.fft.irfft(f * np.conj(f))[:n]
+        if not acf[0] > 0:
+            continue
+        rho = acf / acf[0]
+        t = 1.0
+        for k in range(1, max(2, n // 10)):
+            if rho[k] < 0.05:
+                break
+            t += 2 * rho[k]
+        tau = max(tau, t)
+    return n / tau
+
+
+def _choose(name, fits, N, floor, correlated=False) -> SpringComparison:
+    if not fits:
+        raise IdentificationError(f'link {name!r}: no candidate spring type could be fitted')
+    rows = []
+    # fused channels: the smoother correlates the residuals, which then carry fewer
+    # independent samples: the likelihood and the penalty count effective samples (those of
+    # the most general fit's residuals)
+    n_eff = float(N)
+    general = max(fits, key=lambda kf: kf[1].n_unknowns)[1]
+    if correlated and general.resid is not None:
+        n_eq = max(1, N // max(general.resid.shape[0], 1))
+        n_eff = max(N * min(effective_samples(general.resid) / n_eq, 1.0), 1.0)
+    for kind, fit in fits:
+        rss_eff = max(fit.rss, floor)
+        bic = n_eff * math.log(rss_eff / N) + fit.n_unknowns * math.log(n_eff)
+        p = f'{name}.'
+        rows.append([kind, fit, bic, rss_eff, {k[len(p):]: v for k, v in fit.params.items()
+                                               if k.startswith(p)},
+                     {k[len(p):]: v for k, v in fit.std.items() if k.startswith(p)}])
+    order = {k: i for i, k in enumerate(CANDIDATES)}
+    # a candidate whose knots were all dropped is the simpler type it reduced to: not a
+    # rival of its own
+    kept = {r[0]: r for r in rows}
+    for r in rows:
+        fitted = r[1].reduced.get(name, r[1].kinds.get(name))
+        if fitted != r[0] and fitted in kept and r[0] != fitted:
+            del kept[r[0]]
+    rows = list(kept.values())
+    rows.sort(key=lambda r: (round(r[2], 9), r[1].n_unknowns, order[r[0]]))
+    best = rows[0][2]
+    w = np.exp(-0.5 * (np.array([r[2] for r in rows]) - best))
+    w = w / w.sum()
+    cands = [SpringCandidate(r[0], float(r[1].rss), int(r[1].n_unknowns), float(r[2]),
+                             float(wi), r[4], r[5], r[1].status.get(name, 'ok'))
+             for r, wi in zip(rows, w)]
+    win = rows[0]
+    delta = rows[1][2] - best if len(rows) > 1 else math.inf
+    p_value = None
+    nested = [r for r in rows if r[0] in _NESTS[win[0]] and r[1].n_unknowns < win[1].n_unknowns]
+    if nested:
+        small = min(nested, key=lambda r: r[3])
+        dq = small[1].n_unknowns - win[1].n_unknowns
+        dof = N - win[1].n_unknowns
+        F = ((small[3] - win[3]) / -dq) / (win[3] / max(dof, 1))
+        p_value = float(stats.f.sf(max(F, 0.0), -dq, max(dof, 1)))
+    comp = SpringComparison(name, win[0], float(delta), _strength(delta), p_value, cands)
+    prm, sd = win[4], win[5]
+    if win[0] == 'asymmetric' and 'xs_neg' in prm and 'xs_pos' in prm:
+        comp.offset = 0.5 * (prm['xs_neg'] + prm['xs_pos'])
+        comp.half_gap = 0.5 * (prm['xs_pos'] - prm['xs_neg'])
+        diff = abs(prm['k2_neg'] - prm['k2_pos'])
+        se = math.hypot(sd.get('k2_neg', 0.0), sd.get('k2_pos', 0.0))
+        comp.symmetric_about_offset = bool(diff <= 3 * se or diff <= 1e-6 * abs(prm['k2_pos']))
+    return comp
+
+
+def compare_runs(runs, desc, window: int, hop: int, *, start=None, count=None,
+                 order: int = 9, max_windows: int = 50) -> list:
+    """:func:`compare_springs` on the windows of aligned runs (``pwl_identify
+    --compare-springs``): ``[(window index, t_end_ns, {link: SpringComparison} or error
+    string), ...]``; ``start``/``count``: one window of the concatenated runs. At most
+    ``max_windows`` windows, evenly spread."""
+    fields = ('acceleration', 'velocity', 'displacement', 'force')
+    spans = []
+    if start is not None:
+        cat = [r for r in runs if len(r)]
+        arr = [np.concatenate([getattr(r, f) for r in cat]) for f in fields]
+        t = np.concatenate([r.t_ns for r in cat])
+        spans.append((arr, t, slice(start, start + count)))
+    else:
+        for r in runs:
+            arr = [getattr(r, f) for f in fields]
+            for i in range(0, len(r) - window + 1, hop):
+                spans.append((arr, r.t_ns, slice(i, i + window)))
+    if len(spans) > max_windows:
+        spans = [spans[int(j)] for j in np.linspace(0, len(spans) - 1, max_windows)]
+    out = []
+    for k, (arr, t, sl) in enumerate(spans):
+        data = SampleData(*(a[sl] for a in arr), t[sl] * 1e-9)
+        try:
+            res = compare_springs(data, desc, order=order)
+        except (IdentificationError, ValueError) as e:
+            res = str(e)
+        out.append((k, int(t[sl][-1]), res))
+    return out
+
+
+def _finite(v):
+    return v if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+
+def choice_json(choice) -> list:
+    """JSON-safe form of :func:`compare_runs`'s result."""
+    out = []
+    for k, t_end, res in choice:
+        if isinstance(res, str):
+            out.append({'window': k, 't_end_ns': t_end, 'error': res})
+            continue
+        links = {}
+        for name, c in res.items():
+            d = c.to_dict()
+            d['delta_bic'] = _finite(d['delta_bic'])
+            for cand in d['candidates']:
+                cand['bic'] = _finite(cand['bic'])
+                cand['params'] = {p: _finite(v) for p, v in cand['params'].items()}
+            links[name] = d
+        out.append({'window': k, 't_end_ns': t_end, 'links': links})
+    return out
+
+
+def choice_table(choice) -> str:
+    """One line per window and link: the type the window supports, how strongly."""
+    lines = ['spring type supported by each window (BIC on the exact basis):']
+    for k, t_end, res in choice:
+        if isinstance(res, str):
+            lines.append(f'  window {k} (ends {t_end * 1e-9:.3f} s): not compared: {res}')
+            continue
+        for c in res.values():
+            lines.append(f'  window {k} (ends {t_end * 1e-9:.3f} s): {c.summary}')
+    return '\n'.join(lines)

@@ -1,0 +1,3 @@
+"""ROS 2 adapters: the identifier node, the bag recorder and player nodes, /diagnostics reports,
+the shared node runner.
+"""
