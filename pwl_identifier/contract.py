@@ -390,8 +390,9 @@ DESCRIPTION_PARAMETERS = (
     DescriptionParameter('forced', list, [], 'DOFs where a measured external force acts.'),
     DescriptionParameter('<link>.between', list, None, 'The two ends of the link (a DOF or '
                          'ground); delta = x_b - x_a.'),
-    DescriptionParameter('<link>.spring', str, 'pwl', "Spring of the link: 'pwl' (symmetric "
-                         "PWL, Eq. 1) or 'linear'."),
+    DescriptionParameter('<link>.spring', str, 'pwl', "Spring of the link, a registered spring "
+                         "type: 'pwl' (symmetric PWL, Eq. 1), 'linear', 'bilinear' (one knot "
+                         "of either sign), 'asymmetric' (two knots)."),
 )
 
 

@@ -409,9 +409,10 @@ def parameters() -> list:
         *DESCRIPTION_PARAMETERS,
         ('<dof>.m', REQUIRED, 'True mass of the DOF, kg.'),
         ('<link>.c', REQUIRED, 'True damping of the link, N s/m.'),
-        ('<link>.k1, <link>.k2, <link>.xs', REQUIRED, "True primary and secondary stiffness "
-                                                      "(N/m) and knot (m) of a 'pwl' link."),
-        ('<link>.k', REQUIRED, "True stiffness of a 'linear' link, N/m."),
+        *[(', '.join(f'<link>.{p}' for p in t.parameters), REQUIRED,
+           f"True values of a link of type '{kind}' ("
+           + ', '.join(f'{p} {t.units.get(p, "")}'.rstrip() for p in t.parameters) + ').')
+          for kind, t in ((k, spring_type(k)) for k in spring_kinds())],
         ('excitation.<dof>.type', REQUIRED, 'Excitation of every forced DOF, one of: '
                                             + ', '.join(sorted(KINDS)) + '.'),
         ('excitation.<dof>.<key>', Text('per kind'), 'Its parameters (optional ones in '

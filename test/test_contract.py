@@ -149,3 +149,10 @@ def test_tool_options_and_defaults_come_from_the_schema():
     assert fleet.order == 11 and fleet.window is None
     with pytest.raises(SystemExit):
         build_parser().parse_args(['b.mcap', '--params', 'p.yaml', '--scheme', 'both'])
+
+
+def test_the_spring_parameter_names_every_registered_spring_type():
+    from pwl_identifier.contract import DESCRIPTION_PARAMETERS
+    from pwl_identifier.method.springs import spring_kinds
+    text = next(p.description for p in DESCRIPTION_PARAMETERS if p.name == '<link>.spring')
+    assert all(f"'{k}'" in text for k in spring_kinds()), text
