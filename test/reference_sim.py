@@ -11,6 +11,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from pwl_identifier import SampleData, SystemDescription, load_description
+from pwl_identifier.method.asymmetric import hinge_form
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
@@ -195,15 +196,9 @@ def simulate_hinged(desc: SystemDescription, springs, duration, rate_hz, forces,
     tr.update(truth or {})
     m = np.array([tr[f'{d}.m'] for d in desc.dofs])
     c = np.array([tr[f'{lk.name}.c'] for lk in desc.links])
-    forms = []
-    for lk in desc.links:
-        if lk.name in springs:
-            forms.append(springs[lk.name])
-        elif lk.is_pwl:
-            k1, k2, xs = tr[f'{lk.name}.k1'], tr[f'{lk.name}.k2'], tr[f'{lk.name}.xs']
-            forms.append((-(k1 - k2) * xs, k2, [(-xs, k1 - k2), (xs, k2 - k1)]))
-        else:
-            forms.append((0.0, tr[f'{lk.name}.k'], []))
+    forms = [springs[lk.name] if lk.name in springs else
+             hinge_form(lk.spring, {p: tr[f'{lk.name}.{p}'] for p in lk.type.parameters})
+             for lk in desc.links]
     fconst = np.zeros(D)
     for dof, v in (f0 or {}).items():
         fconst[desc.dof_index(dof)] = v

@@ -177,3 +177,17 @@ def test_noise_aware_estimate_of_the_new_types_at_5_percent(name):
     pol = r.polish.parameters
     for k, v in p.items():
         assert pol[f'f.{k}'] == pytest.approx(v, rel=0.06), k
+
+
+def test_reference_takes_the_springs_it_is_not_given_from_the_description():
+    """``simulate_hinged`` for links outside ``springs`` (their hinge form from the
+    description's truth; that branch asked a ``Link.is_pwl`` that no longer exists) is the
+    knot-located reference of the same system."""
+    from reference_sim import CONFIG, simulate_located
+    from pwl_identifier import load_description
+    desc = load_description(CONFIG / 'sdof_paper.yaml')
+    force = {'x': lambda t: 600.0 * np.sin(120 * np.pi * np.asarray(t))}
+    _, X, V, _, _ = simulate_hinged(desc, {}, 0.3, 1000.0, force)
+    _, X0, V0, _, _ = simulate_located(desc, 0.3, 1000.0, force)
+    assert np.abs(X - X0).max() <= 1e-9 * np.abs(X0).max()
+    assert np.abs(V - V0).max() <= 1e-9 * np.abs(V0).max()
