@@ -38,11 +38,11 @@ def sensor_publishers(tn):
             for c in cdr.TOPIC_FIELD}
 
 
-def publish(pubs, desc, t, sim, spm=10, pace_s=0.002):
+def publish(pubs, desc, t, sim, spm=10, pace_s=0.002, start=0, stop=None):
     import time
     arrays = {'acceleration': (sim.acceleration, desc.dofs), 'velocity': (sim.velocity, desc.dofs),
               'displacement': (sim.displacement, desc.dofs), 'force': (sim.force, desc.forced)}
-    for s in range(0, t.shape[0], spm):
+    for s in range(start, t.shape[0] if stop is None else min(stop, t.shape[0]), spm):
         for c, (arr, names) in arrays.items():
             pubs[c].publish(cdr.encode_joint_trajectory(int(t[s]), list(names),
                                                         t[s:s + spm] - t[s], cdr.TOPIC_FIELD[c],
@@ -63,7 +63,7 @@ def subscription_reliability(tn, topic):
 def test_best_effort_publisher_feeds_the_node_when_configured():
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
-    desc, t, sim = sdof_samples()
+    desc, t, sim = sdof_samples(8.0)
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
         est = tn.subscribe(JointState, '/pwl_identifier_node/estimate', raw=True)
         diag = tn.subscribe(DiagnosticArray, '/diagnostics')
@@ -73,8 +73,16 @@ def test_best_effort_publisher_feeds_the_node_when_configured():
         assert tn.wait_for(lambda: all(p.get_subscription_count() for p in pubs.values()), 20), \
             procs.output('id')
         assert subscription_reliability(tn, '/velocity') == {'BEST_EFFORT'}
-        publish(pubs, desc, t, sim)
-        assert tn.wait_for(lambda: len(est) >= 2, 20), procs.output('id')
+        assert tn.wait_matched('/pwl_identifier_node/estimate', 20), procs.output('id')
+        # best effort may lose messages under load (a lost message is a gap: the window
+        # restarts), so keep the stream going, one window's worth at a time, until two
+        # estimates are in; 8 s of data is 15 windows' worth
+        for s in range(0, t.shape[0], 1000):
+            publish(pubs, desc, t, sim, start=s, stop=s + 1000)
+            if tn.wait_for(lambda: len(est) >= 2, 0.5):
+                break
+        assert tn.wait_for(lambda: len(est) >= 2, 20), \
+            (procs.output('id'), [s.message for s in input_statuses(tn, diag)[-2:]])
         tn.wait_for(lambda: len(input_statuses(tn, diag)) >= 2, 5)
         assert not any('incompatible QoS' in s.message for s in input_statuses(tn, diag))
         e = cdr.decode_joint_state(est[-1]).as_dict()
