@@ -130,8 +130,10 @@ def test_realtime_pacing():
         subscribe_all(tn)          # the node waits for a subscriber on every sample topic
         arrivals = []
 
-        def cb(msg):
-            arrivals.append((time.monotonic(), ns(msg.header.stamp)))
+        def cb(msg, info):
+            # the publisher's own clock at publication (DDS source timestamp): the pacing of
+            # the simulator, not how late this test's executor got to the message under load
+            arrivals.append((info['source_timestamp'] * 1e-9, ns(msg.header.stamp)))
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         tn.node.create_subscription(JointTrajectory, '/velocity', cb,
                                     QoSProfile(depth=1000,
