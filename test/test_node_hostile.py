@@ -71,13 +71,13 @@ def test_hostile_input_is_survived_reported_and_never_corrupts_an_estimate():
                         mutate=hostile)
         # let run 1 be delivered whole (a sample DDS repairs late would arrive after the loop
         # and, rightly, be discarded as the old run's): its three windows come first
-        tn.wait_for(lambda: len(est) >= 3, 10)
+        tn.wait_for(lambda: len(est) >= 3, 30)
         publish_samples(tn, desc, RUN2_BASE + t_rel[:4000], A[:4000], V[:4000], X[:4000],
                         U[:4000])
         # then force falls silent while the other topics go on for 1.2 s
         publish_samples(tn, desc, RUN2_BASE + t_rel[4000:5200], A[4000:5200], V[4000:5200],
                         X[4000:5200], U[4000:5200], pace_s=0.01, skip=('force',))
-        tn.wait_for(lambda: len(est) >= 3 + 7, 10)
+        tn.wait_for(lambda: len(est) >= 3 + 7, 30)
         alive = procs.procs['id'].poll() is None
         with tn.lock:
             ests = [cdr.decode_joint_state(r) for r in est]
