@@ -8,7 +8,8 @@ import math
 
 import pytest
 
-from pwl_identifier.ros.diagnostics import ERROR, LOAD_CAUSES, OK, WARN, load_report
+from pwl_identifier.ros.diagnostics import ERROR, OK, WARN
+from pwl_identifier.ros.load import LOAD_CAUSES, load_report
 
 
 def test_keeping_up_is_ok_with_the_lag_percentiles():

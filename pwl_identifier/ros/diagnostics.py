@@ -16,11 +16,11 @@ Two reports per period:
     windows failed or not trusted since the last report, falling behind, a stale estimate;
     key values MSE (Eq. 26), FI (Eq. 15), condition number, samples used, fit time.
 ``load``
-    Whether the node keeps up (:func:`load_report`): the true lag from a sample's own stamp to
-    the publication of the estimate of its window, WARN above a limit; ERROR when samples or
-    windows were lost because the node did not keep up, each cause named apart from ordinary
-    input gaps (messages never received, a late topic, lost messages, windows
-    skipped by the fitting thread).
+    Whether the node keeps up (:func:`pwl_identifier.ros.load.load_report`): the true lag
+    from a sample's own stamp to the publication of the estimate of its window, WARN above a
+    limit; ERROR when samples or windows were lost because the node did not keep up, each
+    cause named apart from ordinary input gaps (messages never received, a late topic, lost
+    messages, windows skipped by the fitting thread).
 
 Levels follow diagnostic_msgs: OK = 0, WARN = 1, ERROR = 2, STALE = 3.
 """
@@ -31,8 +31,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping
 
-__all__ = ['OK', 'WARN', 'ERROR', 'STALE', 'Report', 'input_report', 'estimate_report',
-           'load_report', 'LOAD_CAUSES']
+__all__ = ['OK', 'WARN', 'ERROR', 'STALE', 'Report', 'format_value',
+           'input_report', 'estimate_report']
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
@@ -71,7 +71,8 @@ class Report:
     values: dict = field(default_factory=dict)
 
 
-def _fmt(v) -> str:
+def format_value(v) -> str:
+    """A key value's text: floats to 6 significant digits (``nan`` as such), else ``str``."""
     if isinstance(v, float):
         return 'nan' if math.isnan(v) else f'{v:.6g}'
     return str(v)
@@ -117,40 +118,62 @@ def input_report(stats: Mapping[str, int], problems: Iterable,
     previous : mapping, optional
         ``stats`` at the last report, to tell what happened since.
     """
-    reasons, level = [], OK
     values: dict = {}
-    never = [c for c, s in silent_for.items() if s is None]
-    stale = {c: s for c, s in silent_for.items() if s is not None and s > stale_timeout}
-    if len(never) == len(silent_for):
-        level = WARN
-        reasons.append('waiting for input on ' + ', '.join(never))
-    else:
-        if never:
-            level = WARN
-            reasons.append('no message yet on ' + ', '.join(never))
-        if stale:
-            level = STALE
-            listed = ', '.join(f'{c} silent for {s:.1f} s' for c, s in stale.items())
-            reasons.append('stale input: ' + listed)
+    level, reasons = _silence(silent_for, stale_timeout)
     problems = list(problems)
     if problems:
         level = max(level, WARN)
         reasons += _problem_reasons(problems, values)
-    if previous is not None:
-        def since(key):
-            return int(stats.get(key, 0)) - int(previous.get(key, 0))
-        received = sum(since(k) for k in stats if k.startswith('samples.'))
-        if received > 0 and since('aligned') == 0 and since('dropped') > 0:
-            level = ERROR
-            reasons.insert(0, f'no sample aligned since the last report ({since("dropped")} '
-                              f'dropped)')
-    values.update({k: _fmt(v) for k, v in stats.items()})
+    stalled = _stall(stats, previous)
+    if stalled:
+        level = ERROR
+        reasons.insert(0, stalled)
+    values.update(_input_values(stats, pending, period_ns, silent_for))
+    return Report(level, '; '.join(reasons) if reasons else 'receiving', values)
+
+
+def _silence(silent_for: Mapping[str, float | None],
+             stale_timeout: float) -> tuple[int, list[str]]:
+    """Level and reasons of the channels never heard (WARN) or silent too long (STALE)."""
+    never = [c for c, s in silent_for.items() if s is None]
+    if len(never) == len(silent_for):
+        return WARN, ['waiting for input on ' + ', '.join(never)]
+    level, reasons = OK, []
+    if never:
+        level = WARN
+        reasons.append('no message yet on ' + ', '.join(never))
+    stale = {c: s for c, s in silent_for.items() if s is not None and s > stale_timeout}
+    if stale:
+        level = STALE
+        listed = ', '.join(f'{c} silent for {s:.1f} s' for c, s in stale.items())
+        reasons.append('stale input: ' + listed)
+    return level, reasons
+
+
+def _stall(stats: Mapping[str, int], previous: Mapping[str, int] | None) -> str | None:
+    """The ERROR reason when samples came and were dropped but none aligned since
+    ``previous``, else None."""
+    if previous is None:
+        return None
+
+    def since(key):
+        return int(stats.get(key, 0)) - int(previous.get(key, 0))
+
+    received = sum(since(k) for k in stats if k.startswith('samples.'))
+    if received > 0 and since('aligned') == 0 and since('dropped') > 0:
+        return f'no sample aligned since the last report ({since("dropped")} dropped)'
+    return None
+
+
+def _input_values(stats, pending, period_ns: int, silent_for) -> dict:
+    """The key values of the ``input`` status: counters, pending samples, period, silence."""
+    values = {k: format_value(v) for k, v in stats.items()}
     if pending:
         values.update({f'pending.{c}': str(n) for c, n in pending.items()})
-    values['sample_period_s'] = _fmt(period_ns * 1e-9) if period_ns else 'unknown'
+    values['sample_period_s'] = format_value(period_ns * 1e-9) if period_ns else 'unknown'
     for c, s in silent_for.items():
         values[f'silent_s.{c}'] = 'never received' if s is None else f'{s:.3f}'
-    return Report(level, '; '.join(reasons) if reasons else 'receiving', values)
+    return values
 
 
 def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
@@ -187,59 +210,116 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
     warnings : iterable of str
         Further problems to report at WARN (e.g. from the ROS graph).
     """
-    values = {k: _fmt(v) for k, v in settings.items()}
+    values = {k: format_value(v) for k, v in settings.items()}
     values.update(samples_in_window=str(filled), windows_fitted=str(windows_fitted),
                   windows_failed=str(windows_failed), windows_skipped=str(windows_skipped))
     if not math.isnan(fit_time_max_s):
         values['fit_time_max_ms'] = f'{fit_time_max_s * 1e3:.3f}'
-    extra = list(warnings)
-    if skipped_since > 0:
-        extra.append(f'falling behind: {skipped_since} window(s) skipped since the last '
-                     f'report (the fits are slower than the hop)')
-    if queued > 2 and queued > queued_before:
-        extra.append(f'falling behind: {queued} windows waiting to be fitted (was '
-                     f'{queued_before})')
+    extra = list(warnings) + _falling_behind(skipped_since, queued, queued_before)
     if last is not None and age_s > stale_after_s:
         extra.append(f'stale estimate: window {last.index} was identified {age_s:.1f} s ago, '
                      f'none since')
-    history = [p for p in history if last is None or p[2] > 1 or
-               not p[1].startswith(f'window {last.index}:')]      # not the newest alone
-    extra += _problem_reasons(history, values)
+    extra += _problem_reasons(_earlier_windows(history, last), values)
     if last is None:
         msg = f'window filling: {filled} of {window} samples'
         return Report(WARN, '; '.join([msg] + extra), values)
-    values.update(window_index=str(last.index), window_end_s=f'{last.t_end_ns * 1e-9:.9f}',
+    values.update(_window_values(last))
+    if last.result is None:
+        return Report(ERROR, '; '.join([f'window {last.index} not identified: {last.error}']
+                                       + extra), values)
+    reasons = _result_reasons(last, values, max_condition, max_order_sensitivity) + extra
+    msg = '; '.join(reasons) if reasons else \
+        f'identified window {last.index} ({last.n_samples} samples)'
+    return Report(WARN if reasons else OK, msg, values)
+
+
+def _falling_behind(skipped_since: int, queued: int, queued_before: int) -> list[str]:
+    """The fitting thread falls behind: windows skipped, or a queue that grows."""
+    out = []
+    if skipped_since > 0:
+        out.append(f'falling behind: {skipped_since} window(s) skipped since the last '
+                   f'report (the fits are slower than the hop)')
+    if queued > 2 and queued > queued_before:
+        out.append(f'falling behind: {queued} windows waiting to be fitted (was '
+                   f'{queued_before})')
+    return out
+
+
+def _earlier_windows(history: Iterable, last) -> list:
+    """``history`` without a problem of the newest window alone (the status says it)."""
+    return [p for p in history if last is None or p[2] > 1 or
+            not p[1].startswith(f'window {last.index}:')]
+
+
+def _window_values(last) -> dict:
+    """Which window the status is of: index, time span, samples used, fit time."""
+    values = dict(window_index=str(last.index), window_end_s=f'{last.t_end_ns * 1e-9:.9f}',
                   window_start_s=f'{last.t_start_ns * 1e-9:.9f}',
                   samples_used=str(last.n_samples), fit_time_ms=f'{last.fit_time_s * 1e3:.3f}')
     if last.filter_dropped:
         values['samples_left_out_by_filter'] = str(last.filter_dropped)
-    if last.result is None:
-        return Report(ERROR, '; '.join([f'window {last.index} not identified: {last.error}']
-                                       + extra), values)
+    return values
+
+
+def _result_reasons(last, values: dict, max_condition: float,
+                    max_order_sensitivity: float) -> list[str]:
+    """The key values of an identified window (into ``values``) and its WARN reasons, in the
+    order: data-quality gate, link statuses, conditioning, verdict, truncation bias."""
     res = last.result
-    reasons, level = [], OK
+    reasons = _quality_gate(last, values)
+    _fit_values(res, values)
+    reasons += _link_statuses(res, values)
+    reasons += _conditioning(res, max_condition)
+    exact = _estimator_values(res, values)
+    reasons += _verdict(last, res, values)
+    _noise_values(res, values)
+    reasons += _order_sensitivity(res, values, max_order_sensitivity, polished=exact)
+    for k, v in last.parameters().items():
+        values[k] = format_value(float(v))
+    return reasons
+
+
+def _quality_gate(last, values: dict) -> list[str]:
+    """The data-quality gate: the MSE ratio, and a window not trusted."""
     if not math.isnan(getattr(last, 'mse_ratio', math.nan)):
-        values['mse_ratio'] = _fmt(float(last.mse_ratio))
+        values['mse_ratio'] = format_value(float(last.mse_ratio))
     if getattr(last, 'suspect', None):
-        level = WARN
-        reasons.append(f'window {last.index} not trusted: {last.suspect}')
+        return [f'window {last.index} not trusted: {last.suspect}']
+    return []
+
+
+def _fit_values(res, values: dict) -> None:
+    """MSE (Eq. 26), condition number and FI per link (Eq. 15)."""
     for name in ('mse_percent', 'mse_pwl_percent', 'condition_number'):
         v = getattr(res, name, None)
         if v is not None:
-            values[name] = _fmt(float(v))
+            values[name] = format_value(float(v))
     for link, fi in (getattr(res, 'fitness', {}) or {}).items():
-        values[f'FI.{link}'] = _fmt(float(fi))
+        values[f'FI.{link}'] = format_value(float(fi))
+
+
+def _link_statuses(res, values: dict) -> list[str]:
+    """Each link's Step 2 status; one reason per link whose knot was not identified."""
+    reasons = []
     for link, st in (getattr(res, 'status', {}) or {}).items():
         values[f'status.{link}'] = getattr(st, 'code', str(st))
         if not getattr(st, 'ok', True):
-            level = WARN
             reasons.append(f'knot not excited on link {link}: {st} (reporting {link}.k)'
                            if 'not excited' in str(st) or 'a3' in getattr(st, 'code', '')
                            else f'link {link}: {st} (reporting {link}.k)')
+    return reasons
+
+
+def _conditioning(res, max_condition: float) -> list[str]:
     cond = float(getattr(res, 'condition_number', math.nan))
     if math.isfinite(cond) and cond > max_condition:
-        level = WARN
-        reasons.append(f'ill-conditioned: condition number {cond:.3g} > {max_condition:.3g}')
+        return [f'ill-conditioned: condition number {cond:.3g} > {max_condition:.3g}']
+    return []
+
+
+def _estimator_values(res, values: dict) -> bool:
+    """The estimator, the polish's convergence and, for ``exact``, the paper's closed form
+    beside it (``two_step.*``); True when the estimate is the exact-basis one."""
     polish = getattr(res, 'polish', None)
     estimator = getattr(res, 'estimator', 'two_step')
     exact = estimator == 'exact' and polish is not None
@@ -247,153 +327,62 @@ def estimate_report(last, *, filled: int, window: int, windows_fitted: int,
     if polish is not None:
         values['polish_converged'] = str(bool(polish.converged))
     if exact:
-        # the paper's closed form beside the exact-basis estimate
         for k, v in res.to_dict().items():
-            values[f'two_step.{k}'] = _fmt(float(v))
+            values[f'two_step.{k}'] = format_value(float(v))
+    return exact
+
+
+def _verdict(last, res, values: dict) -> list[str]:
+    """The verdict on each parameter; a reason naming (up to three of) those not ok."""
     verdict = getattr(res, 'verdict', None)
-    if verdict is not None:
-        names = list(last.parameters())
-        flagged = []
-        for n in names:
-            lv, why = verdict.of(n)
-            values[f'verdict.{n}'] = lv if not why else f'{lv}: {why}'
-            if lv != 'ok':
-                flagged.append((n, lv, why))
-        values['trusted'] = str(not flagged)
-        if flagged:
-            level = WARN
-            shown = '; '.join(f'{n} {lv} ({why})' for n, lv, why in flagged[:3])
-            more = f' and {len(flagged) - 3} more' if len(flagged) > 3 else ''
-            reasons.append(f'untrusted window: {shown}{more}')
+    if verdict is None:
+        return []
+    flagged = []
+    for n in last.parameters():
+        lv, why = verdict.of(n)
+        values[f'verdict.{n}'] = lv if not why else f'{lv}: {why}'
+        if lv != 'ok':
+            flagged.append((n, lv, why))
+    values['trusted'] = str(not flagged)
+    if not flagged:
+        return []
+    shown = '; '.join(f'{n} {lv} ({why})' for n, lv, why in flagged[:3])
+    more = f' and {len(flagged) - 3} more' if len(flagged) > 3 else ''
+    return [f'untrusted window: {shown}{more}']
+
+
+def _noise_values(res, values: dict) -> None:
+    """The noise levels the estimate allowed for, per channel and name (fraction of the RMS)."""
     noise = (getattr(res, 'extra', None) or {}).get('noise')
-    if noise:
-        values['noise_aware'] = str(bool(noise.get('applied')))
-        desc = getattr(res, 'description', None)
-        for ch in ('displacement', 'velocity', 'acceleration', 'force'):
-            names = (desc.forced if ch == 'force' else desc.dofs) if desc is not None else ()
-            for name, rel in zip(names, noise.get(f'{ch}_relative', ())):
-                values[f'noise.{ch}.{name}'] = _fmt(float(rel))    # fraction of the RMS
+    if not noise:
+        return
+    values['noise_aware'] = str(bool(noise.get('applied')))
+    desc = getattr(res, 'description', None)
+    for ch in ('displacement', 'velocity', 'acceleration', 'force'):
+        names = (desc.forced if ch == 'force' else desc.dofs) if desc is not None else ()
+        for name, rel in zip(names, noise.get(f'{ch}_relative', ())):
+            values[f'noise.{ch}.{name}'] = format_value(float(rel))
+
+
+def _order_sensitivity(res, values: dict, max_order_sensitivity: float, *,
+                       polished: bool) -> list[str]:
+    """The order check's relative moves; a truncation-bias reason for a two-step estimate
+    whose parameters move by more than ``max_order_sensitivity`` from order p to p + 2."""
     sens = getattr(res, 'order_sensitivity', None)
-    if sens:
-        name, worst = max(sens.items(), key=lambda kv: kv[1])
-        values['order_sensitivity_max'] = _fmt(float(worst))
-        values['order_sensitivity_parameter'] = name
-        for k, v in sens.items():
-            values[f'order_sensitivity.{k}'] = _fmt(float(v))
-        polished = exact
-        moved = sorted(((v, k) for k, v in sens.items() if v > max_order_sensitivity),
-                       reverse=True)
-        if not polished and moved:
-            level = WARN
-            listed = ', '.join(f'{k} ({100 * v:.3g} %)' for v, k in moved[:4])
-            more = f' and {len(moved) - 4} more' if len(moved) > 4 else ''
-            reasons.append(f'truncation bias: {listed}{more} move by more than '
-                           f'{100 * max_order_sensitivity:g} % from order p to p + 2 (standard '
-                           f'errors do not cover it; use estimator exact or a window with more '
-                           f'transient)')
-    for k, v in last.parameters().items():
-        values[k] = _fmt(float(v))
-    if extra:
-        level = max(level, WARN)
-        reasons += extra
-    msg = '; '.join(reasons) if reasons else \
-        f'identified window {last.index} ({last.n_samples} samples)'
-    return Report(level, msg, values)
-
-
-#: causes of losses for want of speed (``load_report``'s ``losses``): kind -> text
-LOAD_CAUSES = {
-    'never_received': 'messages never received (rmw message-lost event): the writer gave them '
-                      'up before a repair got through (a lossy link, or a writer history '
-                      'shorter than the repair takes) or the reader queue overflowed',
-    'late_topic': 'late topic: samples dropped waiting for a topic that arrives late',
-    'lost_messages': 'lost messages: gaps in the publication sequence (messages that never '
-                     'reached the callback: the reader queue overflowed or the transport lost '
-                     'them)',
-    'skipped_windows': 'windows skipped: the fitting thread fell behind',
-}
-#: a lag beyond this (s), or a sample stamped this far ahead, is a clock mismatch, not load
-CLOCK_MISMATCH_S = 3600.0
-
-
-def _percentile(sorted_values, q: float) -> float:
-    return sorted_values[min(len(sorted_values) - 1, int(q * len(sorted_values)))]
-
-
-def load_report(lags_s: Iterable[float], *, max_lag_s: float,
-                pending_lag_s: float = math.nan, input_lag_s: float = math.nan,
-                losses: Mapping[str, tuple] | None = None,
-                skipped_by_design: bool = False, clock_offset_s: float = math.nan) -> Report:
-    """Whether the node keeps up with its input, over the last period.
-
-    Parameters
-    ----------
-    lags_s : iterable of float
-        True lags of the estimates published since the last report: the node's clock at
-        publication minus the stamp of the window's newest sample, s (it includes the wait in
-        the DDS reader queue, the alignment and the fit).
-    max_lag_s : float
-        A lag above this (s) is reported (WARN): the node falls behind its input.
-    pending_lag_s : float
-        Age (same clock) of the oldest window completed and not yet published, s: a fit slower
-        than the input shows here before its estimate comes out.
-    input_lag_s : float
-        Largest lag of a message's newest sample at its callback since the last report, s (the
-        DDS queue wait alone).
-    losses : mapping of kind to (count, samples, message), optional
-        Losses for want of speed since the last report, kinds of :data:`LOAD_CAUSES`: ERROR.
-    skipped_by_design : bool
-        Skipped windows were asked for (``latest_only``): WARN, not ERROR.
-
-    clock_offset_s : float
-        The smallest (node clock - newest sample stamp) of any message at its callback. Beyond
-        :data:`CLOCK_MISMATCH_S` either way the stamps are not in the node's clock (a simulator
-        starting at t = 0, a bag replayed without ``/clock``): every lag is then measured from
-        that least-delayed message (a lower bound of the true lag), and the values say so.
-    """
-    lags = sorted(float(v) for v in lags_s if math.isfinite(v))
-    values = {'lag_limit_s': _fmt(float(max_lag_s)), 'estimates_since_report': str(len(lags))}
-    if math.isfinite(clock_offset_s) and abs(clock_offset_s) > CLOCK_MISMATCH_S:
-        # stamps in another time base: lags from the least-delayed message instead
-        lags = [v - clock_offset_s for v in lags]
-        pending_lag_s -= clock_offset_s
-        input_lag_s -= clock_offset_s
-        values['clock_offset_s'] = f'{clock_offset_s:.9g}'
-        values['lag_reference'] = ('the least-delayed message (sample stamps are not in this '
-                                   "node's clock)")
-    else:
-        values['lag_reference'] = "the sample stamps (this node's clock)"
-    if lags:
-        values.update(lag_ms_p50=f'{_percentile(lags, 0.5) * 1e3:.3f}',
-                      lag_ms_p99=f'{_percentile(lags, 0.99) * 1e3:.3f}',
-                      lag_ms_max=f'{lags[-1] * 1e3:.3f}')
-    for key, v in (('pending_lag_ms', pending_lag_s), ('input_lag_ms_max', input_lag_s)):
-        if math.isfinite(v):
-            values[key] = f'{v * 1e3:.3f}'
-    level, reasons, errors = OK, [], []
-    over = [(name, v) for name, v in (('estimate lag', lags[-1] if lags else math.nan),
-                                      ('oldest unpublished window', pending_lag_s),
-                                      ('input lag', input_lag_s))
-            if math.isfinite(v) and v > max_lag_s]
-    if over:
-        level = WARN
-        listed = ', '.join(f'{name} {v:.3g} s' for name, v in over)
-        reasons.append(f'falling behind the input: {listed} > {max_lag_s:.3g} s '
-                       f'(max_lag_windows)')
-    for kind, item in (losses or {}).items():
-        item = tuple(item)
-        count, samples, message = item + (0, 0, '')[len(item):]
-        if not count:
-            continue
-        text = LOAD_CAUSES.get(kind, kind)
-        design = kind == 'skipped_windows' and skipped_by_design
-        level = max(level, WARN if design else ERROR)
-        what = f'{count}x' + (f', {samples} samples' if samples else '')
-        (reasons if design else errors).append(
-            f'{text} ({what}' + (f', last: {message}' if message else '')
-            + (', latest_only is on' if design else '') + ')')
-        values[f'lost_since_report.{kind}'] = str(samples or count)
-    reasons = errors + reasons
-    msg = '; '.join(reasons) if reasons else 'keeping up' + (
-        f' (lag p99 {_percentile(lags, 0.99) * 1e3:.3g} ms)' if lags else '')
-    return Report(level, msg, values)
+    if not sens:
+        return []
+    name, worst = max(sens.items(), key=lambda kv: kv[1])
+    values['order_sensitivity_max'] = format_value(float(worst))
+    values['order_sensitivity_parameter'] = name
+    for k, v in sens.items():
+        values[f'order_sensitivity.{k}'] = format_value(float(v))
+    moved = sorted(((v, k) for k, v in sens.items() if v > max_order_sensitivity),
+                   reverse=True)
+    if polished or not moved:
+        return []
+    listed = ', '.join(f'{k} ({100 * v:.3g} %)' for v, k in moved[:4])
+    more = f' and {len(moved) - 4} more' if len(moved) > 4 else ''
+    return [f'truncation bias: {listed}{more} move by more than '
+            f'{100 * max_order_sensitivity:g} % from order p to p + 2 (standard '
+            f'errors do not cover it; use estimator exact or a window with more '
+            f'transient)']

@@ -17,7 +17,7 @@ A thin adapter around :mod:`pwl_identifier.stream.align` and :mod:`pwl_identifie
   (``diagnostic_msgs/msg/DiagnosticArray``, about 1 Hz) with the verdict's reasons and the
   closed-form numbers beside the exact-basis ones, and a ``load`` status: the true lag from a
   sample's stamp to its estimate and what was lost for want of speed
-  (:func:`pwl_identifier.ros.diagnostics.load_report`);
+  (:func:`pwl_identifier.ros.load.load_report`);
 - serves ``~/reset`` (``std_srvs/srv/Trigger``): drop the window and the pending samples and
   start again (as a change of the window settings does).
 
@@ -448,7 +448,7 @@ class PwlIdentifierNode(Node):
 
     def _load_report(self, problems, skipped_since: int):
         """The ``load`` status: true lags since the last report and the losses for want of
-        speed, each cause apart (see :func:`~pwl_identifier.ros.diagnostics.load_report`)."""
+        speed, each cause apart (see :func:`~pwl_identifier.ros.load.load_report`)."""
         ends = self._worker.pending_ends()
         several = {c for c, sub in self._sub_of.items() if sub.get_publisher_count() > 1}
         period_s = self.aligner.period_ns * 1e-9
