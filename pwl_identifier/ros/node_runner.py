@@ -55,6 +55,7 @@ def run_node(name: str, make_node: Callable[[], object], args: Sequence[str] | N
     if help_text is not None and wants_help(argv):
         print(help_text(), end='')
         return EXIT_OK
+    session, code = _Session(), EXIT_OK
     init_kw = {} if signal_handler_options is None else \
         {'signal_handler_options': signal_handler_options}
     try:
@@ -62,18 +63,8 @@ def run_node(name: str, make_node: Callable[[], object], args: Sequence[str] | N
     except Exception as exc:  # noqa: BLE001 - rcl's argument parser: bad input, one line
         print(f'{name}: cannot start: {exc}', file=sys.stderr)
         return EXIT_INPUT
-    node = None
-    executor = None
-    code = EXIT_OK
     try:
-        if run is None:
-            executor = SingleThreadedExecutor()
-        node = make_node()
-        if run is None:
-            executor.add_node(node)
-            executor.spin()
-        else:
-            run(node)
+        session.run(make_node, run)
     except (StartupError, *startup_errors) as exc:
         print(f'{name}: {exc}', file=sys.stderr)
         code = EXIT_INPUT
@@ -84,11 +75,38 @@ def run_node(name: str, make_node: Callable[[], object], args: Sequence[str] | N
             code = report_internal_error(name, exc, debug_requested(argv))
         # else: a signal shut the context down under the node: a clean stop
     finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=0)
-        _destroy(node)
-        rclpy.try_shutdown()
+        session.close()
     return code
+
+
+class _Session:
+    """The node and (with no ``run``) the executor of one run, torn down whatever happened.
+
+    Each is set as soon as it exists, so that a signal or an error at any moment of the start
+    leaves :meth:`close` what to shut down.
+    """
+
+    def __init__(self):
+        self.node = None
+        self.executor = None
+
+    def run(self, make_node: Callable[[], object], run: Callable[[object], None] | None):
+        """Build the node and do its work: ``run(node)``, or spin it in the executor."""
+        if run is None:
+            self.executor = SingleThreadedExecutor()
+        self.node = make_node()
+        if run is None:
+            self.executor.add_node(self.node)
+            self.executor.spin()
+        else:
+            run(self.node)
+
+    def close(self) -> None:
+        """Shut the executor down, destroy the node, shut rclpy down (if not yet)."""
+        if self.executor is not None:
+            self.executor.shutdown(timeout_sec=0)
+        _destroy(self.node)
+        rclpy.try_shutdown()
 
 
 def _destroy(node) -> None:
