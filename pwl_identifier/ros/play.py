@@ -67,21 +67,7 @@ class BagPlayerNode(Node):
         except BagError as e:
             raise StartupError(str(e)) from None
         try:
-            wanted = [t for t in p['topics'] if t.strip()]
-            chans = {cid: ch for cid, ch in reader.channels.items()
-                     if not wanted or any(match_topic(ch.topic, w) for w in wanted)}
-            if not chans:
-                raise StartupError(f"parameter 'topics': none of {', '.join(wanted)} is in "
-                                   f"{reader.path} (it has {', '.join(sorted(reader.topics()))})")
-            self._pubs = {}
-            for cid, ch in chans.items():
-                type_name = reader.type_of(cid)
-                try:
-                    cls = message_class(type_name)
-                except BagError as e:
-                    raise StartupError(f'{ch.topic}: {e}') from None
-                self._pubs[ch.topic] = self.create_publisher(cls, ch.topic,
-                                                             self._qos(reader, ch.topic))
+            self._pubs = self._create_publishers(reader, [t for t in p['topics'] if t.strip()])
             counts = reader.message_counts()
             self._count = sum(counts.get(t, 0) for t in self._pubs)
             first = next(iter(reader.iter_messages(list(self._pubs))), None)
@@ -97,15 +83,7 @@ class BagPlayerNode(Node):
         # messages are streamed from the (memory-mapped) bag while playing, chunk by chunk
         self._reader = reader
         self._t0 = first[2]
-        waits = [t for t in p['wait_for'] if t.strip()]
-        if waits:
-            self._wait_topics = [t for t in self._pubs if any(match_topic(t, w) for w in waits)]
-            if not self._wait_topics:
-                raise StartupError(f"parameter 'wait_for': none of {', '.join(waits)} is played "
-                                   f"(playing {', '.join(sorted(self._pubs))})")
-        else:
-            self._wait_topics = [t for t in self._pubs
-                                 if any(match_topic(t, s) for s in SAMPLE_TOPICS)]
+        self._wait_topics = self._select_wait_topics([t for t in p['wait_for'] if t.strip()])
         self.published = 0
         self._clock_pub = None
         self._clock_next = 0.0
@@ -117,6 +95,34 @@ class BagPlayerNode(Node):
             f"playing {self._count} messages of {p['bag']} on "
             f"{', '.join(sorted(self._pubs))} "
             + ('as fast as subscribers take them' if p['fast'] else f"at rate {p['rate']}"))
+
+    def _create_publishers(self, reader: BagReader, wanted: list[str]) -> dict:
+        """One publisher per recorded topic matching ``wanted`` (all when empty): topic ->
+        publisher, with the recorded type and QoS (:meth:`_qos`)."""
+        chans = {cid: ch for cid, ch in reader.channels.items()
+                 if not wanted or any(match_topic(ch.topic, w) for w in wanted)}
+        if not chans:
+            raise StartupError(f"parameter 'topics': none of {', '.join(wanted)} is in "
+                               f"{reader.path} (it has {', '.join(sorted(reader.topics()))})")
+        pubs = {}
+        for cid, ch in chans.items():
+            try:
+                cls = message_class(reader.type_of(cid))
+            except BagError as e:
+                raise StartupError(f'{ch.topic}: {e}') from None
+            pubs[ch.topic] = self.create_publisher(cls, ch.topic, self._qos(reader, ch.topic))
+        return pubs
+
+    def _select_wait_topics(self, waits: list[str]) -> list[str]:
+        """The played topics that need a subscriber before playing: those matching ``waits``,
+        by default the sample topics."""
+        if not waits:
+            return [t for t in self._pubs if any(match_topic(t, s) for s in SAMPLE_TOPICS)]
+        topics = [t for t in self._pubs if any(match_topic(t, w) for w in waits)]
+        if not topics:
+            raise StartupError(f"parameter 'wait_for': none of {', '.join(waits)} is played "
+                               f"(playing {', '.join(sorted(self._pubs))})")
+        return topics
 
     def _declare(self) -> dict:
         def desc(text, **kw):
@@ -295,55 +301,80 @@ class BagPlayerNode(Node):
 
     def play(self) -> int:
         """Publish the bag (once, or until stopped with ``loop``); messages published."""
-        fast, rate = self.settings['fast'], self.settings['rate']
+        fast = self.settings['fast']
         self.not_delivered = 0
         if (fast or self.settings['wait_for']) and not self._wait_subscribers():
             return self.published
         if fast:
             self._setup_flow()
-        flow = self._flow if fast else None
-        t0 = self._t0
-        gap = 1.0 / self.settings['max_rate']
         topics = list(self._pubs)
         while self.context.ok():
-            start = time.monotonic()
-            since_ack = 0
-            for i, (topic, _type, lt, data) in enumerate(self._reader.iter_messages(topics)):
-                paced = flow is not None and flow.n_readers and topic in self._flow_topics
-                if paced:
-                    if not self._wait_credit():
-                        return self.published
-                if fast and not paced:
-                    if since_ack >= self.settings['burst']:
-                        if not self._all_acked():
-                            return self.published
-                        since_ack = 0
-                if fast:
-                    due = start + i * gap
-                    if due - time.monotonic() > 0.002 and not self._sleep_until(due):
-                        return self.published
-                elif not self._sleep_until(start + (lt - t0) * 1e-9 / rate,
-                                           clock=(start, t0, rate)):
-                    return self.published
-                if not self.context.ok():
-                    return self.published
-                self._publish_clock(lt)
-                self._pubs[topic].publish(data)
-                self.published += 1
-                since_ack += 1
-                if paced:
-                    stamp = cdr.header_stamp_ns(data)
-                    if stamp is not None:
-                        flow.on_sent(stamp)
-            if flow is not None and flow.n_readers:
-                self._drain()
-            if flow is not None:            # in flight when the last reader left
-                self.not_delivered += flow.not_delivered
-                flow.not_delivered = 0
-            self._all_acked()
+            messages = self._reader.iter_messages(topics)
+            if not (self._play_fast(messages) if fast else self._play_timed(messages)):
+                return self.published         # stopped
+            self._end_pass(self._flow if fast else None)
             if not self.settings['loop']:
                 break
         return self.published
+
+    def _play_timed(self, messages) -> bool:
+        """Publish ``messages`` with the recorded timing (scaled by ``rate``), with /clock
+        meanwhile; False when stopped."""
+        t0, rate = self._t0, self.settings['rate']
+        start = time.monotonic()
+        clock = (start, t0, rate)
+        for topic, _type, lt, data in messages:
+            if not self._sleep_until(start + (lt - t0) * 1e-9 / rate, clock=clock):
+                return False
+            if not self.context.ok():
+                return False
+            self._publish_clock(lt)
+            self._pubs[topic].publish(data)
+            self.published += 1
+        return True
+
+    def _play_fast(self, messages) -> bool:
+        """Publish ``messages`` as fast as the readers take them (capped at ``max_rate``):
+        sample topics paced by the readers' progress when they publish it, the others (or
+        all, without such readers) acknowledged every ``burst`` messages; False when
+        stopped."""
+        flow, burst = self._flow, self.settings['burst']
+        gap = 1.0 / self.settings['max_rate']
+        start = time.monotonic()
+        since_ack = 0
+        for i, (topic, _type, lt, data) in enumerate(messages):
+            paced = flow is not None and flow.n_readers and topic in self._flow_topics
+            if paced:
+                if not self._wait_credit():
+                    return False
+            elif since_ack >= burst:
+                if not self._all_acked():
+                    return False
+                since_ack = 0
+            due = start + i * gap
+            if due - time.monotonic() > 0.002 and not self._sleep_until(due):
+                return False
+            if not self.context.ok():
+                return False
+            self._publish_clock(lt)
+            self._pubs[topic].publish(data)
+            self.published += 1
+            since_ack += 1
+            if paced:
+                stamp = cdr.header_stamp_ns(data)
+                if stamp is not None:
+                    flow.on_sent(stamp)
+        return True
+
+    def _end_pass(self, flow: FlowControl | None) -> None:
+        """After a pass over the bag: let the readers take what is in flight, count what
+        they did not, and wait for the acknowledgements."""
+        if flow is not None and flow.n_readers:
+            self._drain()
+        if flow is not None:            # in flight when the last reader left
+            self.not_delivered += flow.not_delivered
+            flow.not_delivered = 0
+        self._all_acked()
 
     def destroy_node(self):
         r = getattr(self, '_reader', None)
