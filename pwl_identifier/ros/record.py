@@ -70,6 +70,17 @@ def message_class(type_name: str):
         raise BagError(f"message type '{type_name}' is not installed") from None
 
 
+def _matching_qos(offers: list) -> QoSProfile:
+    """The subscription QoS matching every offered profile, as rosbag2 chooses it: reliable
+    if all publishers are, transient local if all are; keep last :data:`QUEUE_DEPTH`."""
+    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offers)
+    latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offers)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=QUEUE_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
 class BagRecorderNode(Node):
     """Records raw messages of a set of topics into a :class:`BagWriter`."""
 
@@ -181,54 +192,58 @@ class BagRecorderNode(Node):
             return
         types = dict(self.get_topic_names_and_types())
         for topic in missing:
-            if topic not in types:
-                continue
-            pubs = self.get_publishers_info_by_topic(topic)
-            if not pubs:
-                continue
-            type_name = self._choose_type(topic, types[topic], pubs)
-            if type_name is None:
-                continue
-            try:
-                cls = message_class(type_name)
-            except BagError as e:
-                self.get_logger().error(f'{topic}: {e}; not recorded')
-                self._subs[topic] = None
-                continue
-            # QoS from the publishers of the recorded type only
-            offers = [p.qos_profile for p in pubs if p.topic_type == type_name] \
-                or [p.qos_profile for p in pubs]
-            reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offers)
-            latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offers)
-            qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=QUEUE_DEPTH,
-                reliability=ReliabilityPolicy.RELIABLE if reliable
-                else ReliabilityPolicy.BEST_EFFORT,
-                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
-                else DurabilityPolicy.VOLATILE)
-            try:
-                recorded = [QosProfile.from_any(q) for q in offers]
-            except BagError:
-                recorded = [QosProfile.from_any(qos)]
-            self._writer.add_channel(topic, type_name, recorded)
-            self.counts[topic] = 0
+            if topic in types:
+                self._try_subscribe(topic, types[topic])
 
-            def cb(data, info, topic=topic):
-                self._on_message(topic, data, info)
+    def _try_subscribe(self, topic: str, offered: list) -> None:
+        """Subscribe to ``topic`` (offered with the types ``offered``) once it has publishers
+        of the type to record: add its channel with the publishers' QoS profiles; a type that
+        is not installed is reported once and the topic left out."""
+        pubs = self.get_publishers_info_by_topic(topic)
+        if not pubs:
+            return
+        type_name = self._choose_type(topic, offered, pubs)
+        if type_name is None:
+            return
+        try:
+            cls = message_class(type_name)
+        except BagError as e:
+            self.get_logger().error(f'{topic}: {e}; not recorded')
+            self._subs[topic] = None
+            return
+        # QoS from the publishers of the recorded type only
+        offers = [p.qos_profile for p in pubs if p.topic_type == type_name] \
+            or [p.qos_profile for p in pubs]
+        qos = _matching_qos(offers)
+        try:
+            recorded = [QosProfile.from_any(q) for q in offers]
+        except BagError:
+            recorded = [QosProfile.from_any(qos)]
+        self._writer.add_channel(topic, type_name, recorded)
+        self.counts[topic] = 0
+        self._subs[topic] = self._subscribe(topic, cls, qos)
+        reliable = qos.reliability == ReliabilityPolicy.RELIABLE
+        latched = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        self.get_logger().info(
+            f'subscribed to {topic} [{type_name}] '
+            f"({'reliable' if reliable else 'best effort'}, "
+            f"{'transient local' if latched else 'volatile'})")
 
-            def on_lost(status, topic=topic):
-                self.lost[topic] = self.lost.get(topic, 0) + int(status.total_count_change)
+    def _subscribe(self, topic: str, cls, qos: QoSProfile):
+        """A raw subscription to ``topic`` that writes each message (:meth:`_on_message`) and
+        counts the middleware's message-lost events in :attr:`lost` where the rmw has them."""
+        def cb(data, info):
+            self._on_message(topic, data, info)
 
-            try:
-                events = SubscriptionEventCallbacks(message_lost=on_lost)
-                self._subs[topic] = self.create_subscription(
-                    cls, topic, cb, qos, raw=True, event_callbacks=events)
-            except UnsupportedEventTypeError:    # an rmw without the message-lost event
-                self._subs[topic] = self.create_subscription(cls, topic, cb, qos, raw=True)
-            self.get_logger().info(
-                f'subscribed to {topic} [{type_name}] '
-                f"({'reliable' if reliable else 'best effort'}, "
-                f"{'transient local' if latched else 'volatile'})")
+        def on_lost(status):
+            self.lost[topic] = self.lost.get(topic, 0) + int(status.total_count_change)
+
+        try:
+            events = SubscriptionEventCallbacks(message_lost=on_lost)
+            return self.create_subscription(cls, topic, cb, qos, raw=True,
+                                            event_callbacks=events)
+        except UnsupportedEventTypeError:    # an rmw without the message-lost event
+            return self.create_subscription(cls, topic, cb, qos, raw=True)
 
     def _choose_type(self, topic: str, offered: list, pubs) -> str | None:
         """The type to record ``topic`` as, or None (not yet: only wrong-typed publishers).
