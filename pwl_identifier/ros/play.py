@@ -326,11 +326,8 @@ class BagPlayerNode(Node):
         for topic, _type, lt, data in messages:
             if not self._sleep_until(start + (lt - t0) * 1e-9 / rate, clock=clock):
                 return False
-            if not self.context.ok():
+            if not self._publish(topic, lt, data):
                 return False
-            self._publish_clock(lt)
-            self._pubs[topic].publish(data)
-            self.published += 1
         return True
 
     def _play_fast(self, messages) -> bool:
@@ -354,16 +351,22 @@ class BagPlayerNode(Node):
             due = start + i * gap
             if due - time.monotonic() > 0.002 and not self._sleep_until(due):
                 return False
-            if not self.context.ok():
+            if not self._publish(topic, lt, data):
                 return False
-            self._publish_clock(lt)
-            self._pubs[topic].publish(data)
-            self.published += 1
             since_ack += 1
             if paced:
                 stamp = cdr.header_stamp_ns(data)
                 if stamp is not None:
                     flow.on_sent(stamp)
+        return True
+
+    def _publish(self, topic: str, log_time: int, data: bytes) -> bool:
+        """Publish one recorded message (and /clock when due); False when stopped."""
+        if not self.context.ok():
+            return False
+        self._publish_clock(log_time)
+        self._pubs[topic].publish(data)
+        self.published += 1
         return True
 
     def _end_pass(self, flow: FlowControl | None) -> None:
