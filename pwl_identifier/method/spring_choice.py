@@ -43,13 +43,22 @@ from pwl_identifier.method.data import SampleData
 from pwl_identifier.method.dpe import Problem
 from pwl_identifier.method.noise import DIFF_ORDER, difference_noise
 
-__all__ = ['CANDIDATES', 'SpringCandidate', 'SpringComparison', 'compare_springs']
+__all__ = ['CANDIDATES', 'SpringCandidate', 'SpringComparison', 'compare_springs', 'nests']
 
 #: Candidate spring types, simplest first (the tie-break order).
 CANDIDATES = ('linear', 'pwl', 'bilinear', 'asymmetric')
 #: Types each type nests (a special case of it).
 _NESTS = {'linear': (), 'pwl': ('linear',), 'bilinear': ('linear',),
           'asymmetric': ('linear', 'pwl', 'bilinear')}
+
+
+def nests(kind: str, other: str) -> bool:
+    """Whether spring type ``kind`` is ``other`` or has it as a special case (a symmetric
+    ``pwl`` nests ``linear``: a window that supports ``linear`` does not contradict a ``pwl``
+    description, it only does not reach the knot)."""
+    return kind == other or other in _NESTS.get(kind, ())
+
+
 #: Relative residual that rounding leaves in a noise-free window.
 ROUNDING = 1e-8
 #: No knot of a candidate closer than this many displacement-noise levels (the median of

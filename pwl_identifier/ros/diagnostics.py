@@ -1,6 +1,6 @@
 """Health reports of the identifier, free of ROS (the node turns them into DiagnosticStatus).
 
-Two reports per period:
+Reports per period:
 
 ``input``
     The four sample streams: stale (level STALE) or silent topics, publishers with an
@@ -22,6 +22,10 @@ Two reports per period:
     cause named apart from ordinary input gaps (messages never received, a late topic, lost
     messages, windows skipped by the fitting thread).
 
+``spring types``
+    Which spring type the data support, per link (:func:`spring_choice_report`): WARN when a
+    window supports one the described type does not nest.
+
 Levels follow diagnostic_msgs: OK = 0, WARN = 1, ERROR = 2, STALE = 3.
 """
 from __future__ import annotations
@@ -31,8 +35,10 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping
 
+from pwl_identifier.method.spring_choice import nests
+
 __all__ = ['OK', 'WARN', 'ERROR', 'STALE', 'Report', 'format_value',
-           'input_report', 'estimate_report']
+           'input_report', 'estimate_report', 'spring_choice_report']
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
@@ -386,3 +392,51 @@ def _order_sensitivity(res, values: dict, max_order_sensitivity: float, *,
             f'{100 * max_order_sensitivity:g} % from order p to p + 2 (standard '
             f'errors do not cover it; use estimator exact or a window with more '
             f'transient)']
+
+
+def spring_choice_report(record, described: Mapping[str, str], period_s: float,
+                         now: float) -> Report:
+    """The ``spring types`` status: which spring type the newest compared window supports per
+    link (:class:`pwl_identifier.stream.choice.PeriodicSpringChoice`), WARN when the data
+    support a type that the described one does not nest with at least positive evidence
+    (e.g. ``asymmetric (offset x0 = ...)`` for a link described as ``pwl``: a sensor offset,
+    a preload, a one-sided stop). A window supporting a simpler type (``linear`` for a ``pwl``
+    link: the knot not reached) is no contradiction.
+
+    Parameters
+    ----------
+    record : SpringChoiceRecord or None
+        The newest comparison.
+    described : mapping
+        ``{link: spring type}`` of the description.
+    period_s : float
+        The node's ``compare_springs_period`` (0: off).
+    now : float
+        The clock of ``record.at``, s.
+    """
+    if not period_s > 0:
+        return Report(OK, 'off (compare_springs_period is 0)')
+    if record is None:
+        return Report(OK, 'no window compared yet')
+    values = {'compared_window_end_s': format_value(record.t_end_ns * 1e-9),
+              'age_s': format_value(float(now - record.at))}
+    if record.error is not None:
+        return Report(OK, f'the last window compared could not be: {record.error}', values)
+    contradict = []
+    for link, c in record.choices.items():
+        kind = described.get(link, '')
+        values[f'{link}.described'] = kind
+        values[f'{link}.supported'] = c.chosen
+        values[f'{link}.strength'] = c.strength
+        values[f'{link}.delta_bic'] = format_value(float(c.delta_bic))
+        if c.offset is not None:
+            values[f'{link}.offset'] = format_value(float(c.offset))
+            values[f'{link}.half_gap'] = format_value(float(c.half_gap))
+        if not nests(kind, c.chosen) and c.strength != 'weak':
+            contradict.append(f'{c.summary} (described as {kind})')
+    if contradict:
+        return Report(WARN, 'the data support another spring type: ' + '; '.join(contradict),
+                      values)
+    if not record.choices:
+        return Report(OK, 'no link of a compared type', values)
+    return Report(OK, '; '.join(c.summary for c in record.choices.values()), values)

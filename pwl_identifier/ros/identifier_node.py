@@ -17,7 +17,9 @@ A thin adapter around :mod:`pwl_identifier.stream.align` and :mod:`pwl_identifie
   (``diagnostic_msgs/msg/DiagnosticArray``, about 1 Hz) with the verdict's reasons and the
   closed-form numbers beside the exact-basis ones, and a ``load`` status: the true lag from a
   sample's stamp to its estimate and what was lost for want of speed
-  (:func:`pwl_identifier.ros.load.load_report`);
+  (:func:`pwl_identifier.ros.load.load_report`), and a ``spring types`` status: which spring
+  type a window supports, every ``compare_springs_period`` s
+  (:class:`pwl_identifier.stream.choice.PeriodicSpringChoice`);
 - serves ``~/reset`` (``std_srvs/srv/Trigger``): drop the window and the pending samples and
   start again (as a change of the window settings does).
 
@@ -44,8 +46,7 @@ from functools import partial
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSPolicyKind, QoSProfile,
-                       ReliabilityPolicy)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -55,11 +56,14 @@ from trajectory_msgs.msg import JointTrajectory
 
 from pwl_identifier.io import cdr
 from pwl_identifier.stream.align import SampleAligner
+from pwl_identifier.stream.choice import PeriodicSpringChoice
 from pwl_identifier.contract import SETTING, SETTINGS, SettingsError, validate_settings
-from pwl_identifier.ros.diagnostics import ERROR, estimate_report, input_report
+from pwl_identifier.ros.diagnostics import (ERROR, estimate_report, input_report,
+                                            spring_choice_report)
 from pwl_identifier.errors import StartupError
 from pwl_identifier.stream.flow import PROGRESS_PERIOD_S, PROGRESS_TOPIC, ProgressReport
 from pwl_identifier.ros.load import LoadMonitor
+from pwl_identifier.ros.qos_events import IncompatibleQos
 from pwl_identifier.ros.node_help import (DESCRIPTION_PARAMETERS, Text, parameters_help,
                                           settings_help)
 from pwl_identifier.ros.node_runner import run_node
@@ -113,8 +117,10 @@ class PwlIdentifierNode(Node):
         self._fitted = self._failed = self._published = self._untrusted = 0
         self._fit_time_max = math.nan
         self._load = LoadMonitor()              # diagnostics' load status, node clock
+        self._choice = PeriodicSpringChoice(self.settings['compare_springs_period'])
         self._worker = FitWorker(self._on_estimate, lambda: self.windowed, self._on_checked,
-                                 lambda exc: self._extra_problems.add('internal', f'fit: {exc!r}'))
+                                 lambda exc: self._extra_problems.add('internal', f'fit: {exc!r}'),
+                                 idle=self._choice)
         self._create_interfaces()
         s = self.settings
         self.get_logger().info(
@@ -133,7 +139,7 @@ class PwlIdentifierNode(Node):
                        reliability=ReliabilityPolicy.RELIABLE))
         self._progress_sent = 0.0
         self._progress_timer = self.create_timer(PROGRESS_PERIOD_S, self._publish_progress)
-        self._qos_incompatible: dict = {}     # channel -> (events, policy, last rx at the event)
+        self._qos_incompatible = IncompatibleQos()
         # one profile per subscription: rclpy applies a topic's qos_overrides to it in place
         self._subs = [self.create_subscription(
             JointTrajectory, ch, partial(self._on_samples_info, ch), self._sample_qos(),
@@ -199,6 +205,7 @@ class PwlIdentifierNode(Node):
     def _after_set_parameters(self, params):
         changed = {p.name for p in params if p.name in SETTING}
         self.settings.update({p.name: p.value for p in params if p.name in SETTING})
+        self._choice.period_s = float(self.settings['compare_springs_period'])
         self._rebuild(aligner=bool(changed & _REBUILD_ALIGNER),
                       window=bool(changed & _REBUILD_WINDOW))
         if changed:
@@ -219,6 +226,7 @@ class PwlIdentifierNode(Node):
         if window:
             self.windowed = self._make_windowed(self.settings)
             self._set_estimate(None)
+            self._choice.clear()
 
     def _restart(self):
         """A new aligner and window (what a change of the window settings does)."""
@@ -235,26 +243,10 @@ class PwlIdentifierNode(Node):
         return response
 
     def _on_incompatible_qos(self, channel: str, status):
-        try:
-            policy = QoSPolicyKind(status.last_policy_kind).name.lower()
-        except ValueError:
-            policy = str(status.last_policy_kind)
-        self._qos_incompatible[channel] = (status.total_count, policy,
-                                           self._last_rx.get(channel))
+        self._qos_incompatible.record(channel, status, self._last_rx.get(channel))
 
     def _on_message_lost(self, channel: str, status):
         self._load.message_lost(channel, status.total_count)
-
-    def _qos_problems(self) -> list:
-        """One problem per topic with an incompatible publisher and no data since."""
-        out = []
-        for ch, (n, policy, rx) in self._qos_incompatible.items():
-            if self._last_rx.get(ch) == rx:
-                asked = self._sub_of[ch].qos_profile.reliability.name.lower()
-                out.append(('qos', f'{ch}: {n} publisher(s) offer an incompatible {policy} '
-                            f"(this node requests {asked}; set the parameter 'reliability' or "
-                            'qos_overrides)'))
-        return out
 
     # ------------------------------------------------------------------ samples
     def _on_samples_info(self, channel: str, raw: bytes, info):
@@ -393,7 +385,7 @@ class PwlIdentifierNode(Node):
     def _publish_diagnostics(self):
         now = time.monotonic()
         problems = self.aligner.take_problems() + self._extra_problems.take() + \
-            self._qos_problems()
+            self._qos_incompatible.problems(self._last_rx, self._sub_of)
         rin = self._input_report(now, problems)
         queued, skipped = self._worker.queued, self._worker.skipped
         rest = self._estimate_report(now, queued, skipped)
@@ -408,7 +400,8 @@ class PwlIdentifierNode(Node):
                                        hardware_id=hw,
                                        values=[KeyValue(key=k, value=str(v))
                                                for k, v in rep.values.items()])
-                      for suffix, rep in (('input', rin), ('estimate', rest), ('load', rload))]
+                      for suffix, rep in (('input', rin), ('estimate', rest), ('load', rload),
+                                          ('spring types', self._choice_report(now)))]
         self._diag_pub.publish(msg)
         for rep in (rest, rload):
             if rep.level == ERROR:
@@ -445,6 +438,11 @@ class PwlIdentifierNode(Node):
         rest.values['windows_untrusted'] = str(self._untrusted)
         rest.values.update(self._load.latency_values())
         return rest
+
+    def _choice_report(self, now: float):
+        described = {lk.name: lk.spring for lk in self.desc.links}
+        return spring_choice_report(self._choice.latest(), described,
+                                    self._choice.period_s, now)
 
     def _load_report(self, problems, skipped_since: int):
         """The ``load`` status: true lags since the last report and the losses for want of

@@ -29,6 +29,7 @@ from pwl_identifier.contract import (DEFAULT_ESTIMATOR, DEFAULT_MAX_MSE_RATIO, D
 from pwl_identifier.method.data import SampleData
 from pwl_identifier.method.dpe import identify as _identify, order_sensitivity
 from pwl_identifier.method.filtering import lowpass
+from pwl_identifier.method.spring_choice import CANDIDATES, compare_springs
 from pwl_identifier.method.system import SystemDescription
 
 __all__ = ['PendingWindow', 'WindowEstimate', 'WindowedIdentifier']
@@ -351,6 +352,27 @@ class WindowedIdentifier:
         result.order_sensitivity = sensitivity
         return dataclasses.replace(est, result=result,
                                    fit_time_s=est.fit_time_s + time.perf_counter() - t0)
+
+    def compare_springs(self, pw: PendingWindow) -> dict:
+        """Which spring type each link of window ``pw`` supports: linear, symmetric (pwl),
+        bilinear or asymmetric, by :func:`pwl_identifier.method.spring_choice.compare_springs`
+        on the window's data at the window's order (links of other types are not compared).
+
+        Returns
+        -------
+        dict
+            ``{link: SpringComparison}``.
+
+        Raises
+        ------
+        IdentificationError, ValueError
+            When the window cannot be compared.
+        """
+        data = self._window_data(pw)[0]
+        links = [lk.name for lk in self.desc.links if lk.spring in CANDIDATES]
+        if not links:
+            return {}
+        return compare_springs(data, self.desc, links, order=self.order)
 
     def _window_data(self, pw: PendingWindow):
         """``(SampleData, rows dropped by the filter)`` of a window."""

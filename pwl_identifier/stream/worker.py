@@ -6,7 +6,8 @@ returns unfitted, fits them in order, hands each estimate to ``publish`` and the
 estimate is out, so that it adds nothing to its latency -- runs the window's order check
 (:meth:`~pwl_identifier.stream.windows.WindowedIdentifier.check_order`) and hands the checked
 estimate, a new object, to ``checked``: an estimate handed to ``publish`` is never changed
-afterwards.
+afterwards. Last, when no other window waits, ``idle(windowed, window, estimate)`` (optional):
+the node's periodic model choice (:class:`pwl_identifier.stream.choice.PeriodicSpringChoice`).
 """
 from __future__ import annotations
 
@@ -34,11 +35,15 @@ class FitWorker:
         ``on_error(exc)`` for anything a fit raised (the thread survives it).
     max_queued : int
         Windows waiting beyond this many are skipped, the oldest first.
+    idle : callable, optional
+        ``idle(windowed, pending_window, estimate)`` after a window's estimate (and its order
+        check) when no other window waits: work that must never delay an estimate.
     """
 
     def __init__(self, publish: Callable, current: Callable, checked: Callable,
-                 on_error: Callable, max_queued: int = 100):
+                 on_error: Callable, max_queued: int = 100, idle: Callable | None = None):
         self._publish, self._current, self._checked = publish, current, checked
+        self._idle = idle
         self._on_error = on_error
         self.max_queued = int(max_queued)
         self.skipped = 0
@@ -108,3 +113,5 @@ class FitWorker:
         self._publish(est, rx)
         if windowed.order_check and windowed.defer_order_check and est.ok:
             self._checked(est, windowed.check_order(pw, est))
+        if self._idle is not None and not self._queue:
+            self._idle(windowed, pw, est)
