@@ -81,6 +81,43 @@ def run(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if not args.output and not args.npz:
         raise CliError('nothing to write: give -o OUT.mcap and/or --npz OUT.npz')
+    desc, settings, sim = _load(args)
+    writer = _open_writer(args.output) if args.output else None
+    n_total = settings.n_samples
+    start_ns = int(round(settings.start_time * 1e9))
+    chunk_n = max(settings.samples_per_message,
+                  settings.samples_per_message
+                  * int(_CHUNK_SECONDS * settings.rate_hz // settings.samples_per_message))
+    chunks = [] if args.npz else None
+    try:
+        if writer is not None:
+            truth_topic = f'/{args.node_name}/truth'
+            _add_channels(writer, truth_topic, settings.qos_depth)
+            writer.write(truth_topic, encode_truth(desc, start_ns), start_ns)
+        done = 0
+        while done < n_total:
+            n = min(chunk_n, n_total - done)
+            chunk = sim.step(n)
+            done += n
+            if chunks is not None:
+                chunks.append(chunk)
+            if writer is not None:
+                _write_chunk(writer, chunk, n, settings, start_ns)
+    finally:
+        if writer is not None:
+            writer.close()
+    if chunks is not None:
+        _save_npz(chunks, args.npz)
+    where = ' and '.join(x for x in (args.output, args.npz) if x)
+    print(f'{PROG}: {n_total} samples ({settings.duration:g} s at {settings.rate_hz:g} Hz, '
+          f"{sim.substeps} RK4 substeps{'' if settings.locate_knots else ' (plain)'}, "
+          f'noise {settings.noise:g}) -> {where}')
+    return 0
+
+
+def _load(args):
+    """The description, the settings (the file's, overridden by the options) and the
+    simulator; bad input raises CliError."""
     try:
         flat = load_parameters_file(args.params, args.node_name)
         desc = load_description(flat)
@@ -94,58 +131,37 @@ def run(argv=None) -> int:
         sim = simulator_from_parameters(flat, desc, settings)
     except (DescriptionError, ExcitationError, SimulationError) as exc:
         raise CliError(str(exc)) from None
+    return desc, settings, sim
 
-    writer = None
-    if args.output:
-        try:
-            from pwl_identifier.io.bag import BagWriter
-        except ImportError:
-            raise CliError('MCAP output needs pwl_identifier.io.bag.BagWriter, which this '
-                           'installation lacks; use --npz') from None
-        writer = BagWriter(Path(args.output))
 
-    n_total = settings.n_samples
-    start_ns = int(round(settings.start_time * 1e9))
-    chunk_n = max(settings.samples_per_message,
-                  settings.samples_per_message
-                  * int(_CHUNK_SECONDS * settings.rate_hz // settings.samples_per_message))
-    chunks = [] if args.npz else None
+def _open_writer(output: str):
     try:
-        if writer is not None:
-            depth = settings.qos_depth
-            sample_qos = {'reliability': 'reliable', 'durability': 'volatile',
-                          'history': 'keep_last', 'depth': depth}
-            truth_qos = {'reliability': 'reliable', 'durability': 'transient_local',
-                         'history': 'keep_last', 'depth': 1}
-            truth_topic = f'/{args.node_name}/truth'
-            writer.add_channel(truth_topic, JOINT_STATE_TYPE, truth_qos)
-            for topic in SAMPLE_TOPICS:
-                writer.add_channel('/' + topic, TRAJECTORY_TYPE, sample_qos)
-            writer.write(truth_topic, encode_truth(desc, start_ns), start_ns)
-        done = 0
-        while done < n_total:
-            n = min(chunk_n, n_total - done)
-            chunk = sim.step(n)
-            done += n
-            if chunks is not None:
-                chunks.append(chunk)
-            if writer is not None:
-                spm = settings.samples_per_message
-                for i, (stamp, msgs) in enumerate(encode_messages(chunk, spm, start_ns)):
-                    last = min(chunk.k0 + (i + 1) * spm, chunk.k0 + n) - 1
-                    log_ns = int(sample_times_ns(last, 1, settings.rate_hz, start_ns)[0])
-                    for topic, data in msgs.items():
-                        writer.write('/' + topic, data, log_ns)
-    finally:
-        if writer is not None:
-            writer.close()
-    if chunks is not None:
-        _save_npz(chunks, args.npz)
-    where = ' and '.join(x for x in (args.output, args.npz) if x)
-    print(f'{PROG}: {n_total} samples ({settings.duration:g} s at {settings.rate_hz:g} Hz, '
-          f"{sim.substeps} RK4 substeps{'' if settings.locate_knots else ' (plain)'}, "
-          f'noise {settings.noise:g}) -> {where}')
-    return 0
+        from pwl_identifier.io.bag import BagWriter
+    except ImportError:
+        raise CliError('MCAP output needs pwl_identifier.io.bag.BagWriter, which this '
+                       'installation lacks; use --npz') from None
+    return BagWriter(Path(output))
+
+
+def _add_channels(writer, truth_topic: str, depth: int) -> None:
+    """The truth's and the sample topics' channels, with the node's QoS."""
+    sample_qos = {'reliability': 'reliable', 'durability': 'volatile',
+                  'history': 'keep_last', 'depth': depth}
+    truth_qos = {'reliability': 'reliable', 'durability': 'transient_local',
+                 'history': 'keep_last', 'depth': 1}
+    writer.add_channel(truth_topic, JOINT_STATE_TYPE, truth_qos)
+    for topic in SAMPLE_TOPICS:
+        writer.add_channel('/' + topic, TRAJECTORY_TYPE, sample_qos)
+
+
+def _write_chunk(writer, chunk, n: int, settings, start_ns: int) -> None:
+    """The ``n`` samples of ``chunk`` as messages, each logged at its last sample's time."""
+    spm = settings.samples_per_message
+    for i, (stamp, msgs) in enumerate(encode_messages(chunk, spm, start_ns)):
+        last = min(chunk.k0 + (i + 1) * spm, chunk.k0 + n) - 1
+        log_ns = int(sample_times_ns(last, 1, settings.rate_hz, start_ns)[0])
+        for topic, data in msgs.items():
+            writer.write('/' + topic, data, log_ns)
 
 
 def _save_npz(chunks, path) -> None:

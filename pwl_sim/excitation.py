@@ -105,6 +105,13 @@ class Excitation:
         ExcitationError
             Naming the offending parameter.
         """
+        self._check_keys(prefix)
+        c = _ParameterCheck(self.params, prefix, rate_hz)
+        _KIND_CHECKS[self.kind](c, duration)
+        return Excitation(self.kind, **c.checked)
+
+    def _check_keys(self, prefix: str) -> None:
+        """The kind is known, every parameter is the kind's and the required ones are given."""
         if self.kind not in KINDS:
             raise ExcitationError(f"'{prefix}type' must be one of {sorted(KINDS)}, "
                                   f'got {self.kind!r}')
@@ -117,67 +124,91 @@ class Excitation:
             if key not in self.params:
                 raise ExcitationError(f"'{prefix}{key}' is missing (a {self.kind} excitation "
                                       f'needs {list(required)})')
-        p: dict[str, Any] = {}
-        nyq = 0.5 * rate_hz
 
-        def num(key, default=None, lo=None, lo_open=False, hi=None):
-            v = self.params.get(key, default)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ExcitationError(f"'{prefix}{key}' must be a finite number, got {v!r}")
-            v = float(v)
-            if lo is not None and (v < lo or (lo_open and v == lo)):
-                raise ExcitationError(f"'{prefix}{key}' must be {'>' if lo_open else '>='} "
-                                      f'{lo:g}, got {v:g}')
-            if hi is not None and v > hi:
-                raise ExcitationError(f"'{prefix}{key}' must be <= {hi:g} (half the sample rate "
-                                      f'{rate_hz:g} Hz), got {v:g}')
-            p[key] = v
-            return v
 
-        def nums(key, default=None):
-            v = self.params.get(key, default)
-            if isinstance(v, (str, bytes)) or not hasattr(v, '__len__') or len(v) == 0:
-                raise ExcitationError(f"'{prefix}{key}' must be a non-empty list of numbers, "
-                                      f'got {v!r}')
-            out = []
-            for x in v:
-                if isinstance(x, bool) or not isinstance(x, (int, float, np.floating)) \
-                        or not math.isfinite(x):
-                    raise ExcitationError(f"'{prefix}{key}' must hold finite numbers, got {v!r}")
-                out.append(float(x))
-            p[key] = out
-            return out
+class _ParameterCheck:
+    """Checks an excitation's parameters one by one, collecting the checked values (floats,
+    lists of floats) in :attr:`checked` in the order they are checked."""
 
-        if self.kind == 'harmonic':
-            num('amplitude', lo=0.0)
-            num('frequency', lo=0.0, lo_open=True)
-            num('phase', 0.0)
-        elif self.kind == 'white_noise':
-            num('amplitude', lo=0.0)
-            f_min = num('f_min', 0.0, lo=0.0)
-            num('f_max', rate_hz / 4.0, lo=f_min, lo_open=True, hi=nyq)
-        elif self.kind == 'swept_sine':
-            num('amplitude', lo=0.0)
-            num('f_start', lo=0.0)
-            num('f_stop', lo=0.0)
-            if 'sweep_time' not in self.params and not duration > 0:
-                raise ExcitationError(f"'{prefix}sweep_time' is needed when the duration is 0 "
-                                      '(run until stopped)')
-            num('sweep_time', duration, lo=0.0, lo_open=True)
-        elif self.kind == 'multisine':
-            num('amplitude', lo=0.0)
-            freqs = nums('frequencies')
-            if min(freqs) <= 0:
-                raise ExcitationError(f"'{prefix}frequencies' must be > 0, got {freqs!r}")
-            if 'phases' in self.params:
-                ph = nums('phases')
-                if len(ph) != len(freqs):
-                    raise ExcitationError(f"'{prefix}phases' must have one phase per frequency "
-                                          f'({len(freqs)}), got {len(ph)}')
-            else:
-                K = len(freqs)
-                p['phases'] = [-math.pi * k * (k - 1) / K for k in range(1, K + 1)]
-        return Excitation(self.kind, **p)
+    def __init__(self, params: Mapping[str, Any], prefix: str, rate_hz: float):
+        self.params, self.prefix, self.rate_hz = params, prefix, rate_hz
+        self.checked: dict[str, Any] = {}
+
+    def num(self, key, default=None, lo=None, lo_open=False, hi=None) -> float:
+        """A finite number, ``>= lo`` (``> lo`` if ``lo_open``) and ``<= hi`` (a Nyquist
+        bound)."""
+        prefix = self.prefix
+        v = self.params.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ExcitationError(f"'{prefix}{key}' must be a finite number, got {v!r}")
+        v = float(v)
+        if lo is not None and (v < lo or (lo_open and v == lo)):
+            raise ExcitationError(f"'{prefix}{key}' must be {'>' if lo_open else '>='} "
+                                  f'{lo:g}, got {v:g}')
+        if hi is not None and v > hi:
+            raise ExcitationError(f"'{prefix}{key}' must be <= {hi:g} (half the sample rate "
+                                  f'{self.rate_hz:g} Hz), got {v:g}')
+        self.checked[key] = v
+        return v
+
+    def nums(self, key, default=None) -> list:
+        """A non-empty list of finite numbers."""
+        prefix = self.prefix
+        v = self.params.get(key, default)
+        if isinstance(v, (str, bytes)) or not hasattr(v, '__len__') or len(v) == 0:
+            raise ExcitationError(f"'{prefix}{key}' must be a non-empty list of numbers, "
+                                  f'got {v!r}')
+        out = []
+        for x in v:
+            if isinstance(x, bool) or not isinstance(x, (int, float, np.floating)) \
+                    or not math.isfinite(x):
+                raise ExcitationError(f"'{prefix}{key}' must hold finite numbers, got {v!r}")
+            out.append(float(x))
+        self.checked[key] = out
+        return out
+
+
+def _check_harmonic(c: _ParameterCheck, duration: float) -> None:
+    c.num('amplitude', lo=0.0)
+    c.num('frequency', lo=0.0, lo_open=True)
+    c.num('phase', 0.0)
+
+
+def _check_white_noise(c: _ParameterCheck, duration: float) -> None:
+    c.num('amplitude', lo=0.0)
+    f_min = c.num('f_min', 0.0, lo=0.0)
+    c.num('f_max', c.rate_hz / 4.0, lo=f_min, lo_open=True, hi=0.5 * c.rate_hz)
+
+
+def _check_swept_sine(c: _ParameterCheck, duration: float) -> None:
+    c.num('amplitude', lo=0.0)
+    c.num('f_start', lo=0.0)
+    c.num('f_stop', lo=0.0)
+    if 'sweep_time' not in c.params and not duration > 0:
+        raise ExcitationError(f"'{c.prefix}sweep_time' is needed when the duration is 0 "
+                              '(run until stopped)')
+    c.num('sweep_time', duration, lo=0.0, lo_open=True)
+
+
+def _check_multisine(c: _ParameterCheck, duration: float) -> None:
+    c.num('amplitude', lo=0.0)
+    freqs = c.nums('frequencies')
+    if min(freqs) <= 0:
+        raise ExcitationError(f"'{c.prefix}frequencies' must be > 0, got {freqs!r}")
+    if 'phases' in c.params:
+        ph = c.nums('phases')
+        if len(ph) != len(freqs):
+            raise ExcitationError(f"'{c.prefix}phases' must have one phase per frequency "
+                                  f'({len(freqs)}), got {len(ph)}')
+    else:
+        K = len(freqs)
+        c.checked['phases'] = [-math.pi * k * (k - 1) / K for k in range(1, K + 1)]
+
+
+#: The checks of every kind's parameters (:meth:`Excitation.checked`), by kind.
+_KIND_CHECKS = {'harmonic': _check_harmonic, 'white_noise': _check_white_noise,
+                'swept_sine': _check_swept_sine, 'multisine': _check_multisine,
+                'none': lambda c, duration: None}
 
 
 class ForceSource:

@@ -95,8 +95,18 @@ class SimNode(Node):
         except (DescriptionError, ExcitationError, SimulationError) as exc:
             raise StartupError(str(exc)) from None
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._create_publishers(settings.qos_depth)
+        self._start_ns = int(round(settings.start_time * 1e9))
+        self._publish_truth()
+        self._init_pacing(settings)
+        period = self._spm / settings.rate_hz if settings.realtime else 0.0
+        self._timer = self.create_timer(min(period, 0.1) if settings.realtime else 0.001,
+                                        self._tick)
+        self._log_start()
 
-        depth = settings.qos_depth
+    def _create_publishers(self, depth: int) -> None:
+        """The sample topics (reliable, keep-last ``depth``) and ``~/truth`` (transient
+        local)."""
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
@@ -106,9 +116,10 @@ class SimNode(Node):
                                reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._truth_pub = self.create_publisher(JointState, '~/truth', truth_qos)
-        self._start_ns = int(round(settings.start_time * 1e9))
-        self._publish_truth()
 
+    def _init_pacing(self, settings: SimSettings) -> None:
+        """The publishing state: the queue, the counters, and the fast mode's flow control."""
+        depth = settings.qos_depth
         self._n_total = settings.n_samples
         self._spm = settings.samples_per_message
         self._queue: deque = deque()          # (stamp_ns, {topic: bytes}) ready to publish
@@ -138,9 +149,9 @@ class SimNode(Node):
         self._t_wall0: float | None = None
         self._finished = False
         self._need = settings.subscribers_needed
-        period = self._spm / settings.rate_hz if settings.realtime else 0.0
-        self._timer = self.create_timer(min(period, 0.1) if settings.realtime else 0.001,
-                                        self._tick)
+
+    def _log_start(self) -> None:
+        desc, settings = self.desc, self.settings
         self.get_logger().info(
             f'{desc.n_dofs} DOF(s) {list(desc.dofs)}, forced {list(desc.forced)}; '
             f'{settings.rate_hz:g} Hz, {self.sim.substeps} RK4 substeps'
@@ -160,6 +171,27 @@ class SimNode(Node):
     def _read_parameters(self):
         overrides = dict(getattr(self, '_parameter_overrides', {}) or {})
         flat = declare_description(self._declare, StartupError)
+        self._declare_truth(flat)
+        try:
+            desc = SystemDescription.from_parameters(flat)
+            desc.require_truth('pwl_sim_node')
+        except DescriptionError as exc:
+            raise StartupError(str(exc)) from None
+        settings = self._declare_settings(flat)
+        for dof in desc.forced:
+            self._declare_excitation(flat, dof)
+        self._declare_initial(flat, desc)
+        # parameters given for this node that nothing here reads (typos in our own blocks)
+        for name in overrides:
+            if (name.startswith('excitation.') or name.startswith('initial.')) \
+                    and name not in self._declared:
+                raise StartupError(f"parameter '{name}' is not used by {NODE_NAME} (check the "
+                                   'excitation kind and DOF names)')
+        return flat, desc, settings
+
+    def _declare_truth(self, flat: dict) -> None:
+        """Declare the true values: every DOF's mass, every link's damping and its spring
+        type's parameters (:func:`~pwl_identifier.method.springs.spring_type`)."""
         for dof in flat['dofs']:
             self._truth_value(flat, f'{dof}.m', f'mass of {dof}, kg', 1e12)
         for link in flat['links']:
@@ -170,12 +202,10 @@ class SimNode(Node):
                 what = f'{spring.descriptions.get(k, k)}, {spring.units.get(k, "SI")}'
                 self._truth_value(flat, f'{link}.{k}', f'{what} of link {link}',
                                   1e6 if k in spring.knots else 1e15)
-        try:
-            desc = SystemDescription.from_parameters(flat)
-            desc.require_truth('pwl_sim_node')
-        except DescriptionError as exc:
-            raise StartupError(str(exc)) from None
 
+    def _declare_settings(self, flat: dict) -> SimSettings:
+        """Declare and check the settings of :data:`pwl_sim.params.SETTINGS` (into ``flat``
+        too)."""
         values = {}
         for s in SETTINGS:
             v = self._declare(s.name, s.default, descriptor(s, read_only=False))
@@ -185,22 +215,16 @@ class SimNode(Node):
                 raise StartupError(str(exc)) from None
         settings = SimSettings(**values)
         flat.update(values)
+        return settings
 
-        for dof in desc.forced:
-            self._declare_excitation(flat, dof)
+    def _declare_initial(self, flat: dict, desc: SystemDescription) -> None:
+        """Declare the initial conditions ``initial.<dof>.x`` (m) and ``.v`` (m/s)."""
         for dof in desc.dofs:
             for q, unit in (('x', 'm'), ('v', 'm/s')):
                 name = f'initial.{dof}.{q}'
                 flat[name] = self._declare(name, 0.0, _float_desc(
                     f'initial {"displacement" if q == "x" else "velocity"} of {dof}, {unit}',
                     -INITIAL_LIMIT, INITIAL_LIMIT))
-        # parameters given for this node that nothing here reads (typos in our own blocks)
-        for name in overrides:
-            if (name.startswith('excitation.') or name.startswith('initial.')) \
-                    and name not in self._declared:
-                raise StartupError(f"parameter '{name}' is not used by {NODE_NAME} (check the "
-                                   'excitation kind and DOF names)')
-        return flat, desc, settings
 
     def _declare_excitation(self, flat: dict, dof: str) -> None:
         """Declare the excitation of forced DOF ``dof`` (its kind, then that kind's keys)."""

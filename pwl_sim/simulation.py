@@ -148,6 +148,56 @@ def _initial(values, desc: SystemDescription, what: str) -> np.ndarray:
     return out
 
 
+def _checked_rate(rate_hz) -> float:
+    if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) \
+            or not math.isfinite(rate_hz) or rate_hz <= 0:
+        raise SimulationError(f"'rate_hz' must be a positive number, got {rate_hz!r}")
+    return float(rate_hz)
+
+
+def _checked_substeps(substeps) -> int:
+    """``substeps`` as an int (None or 0: :data:`DEFAULT_SUBSTEPS`)."""
+    if substeps is None or substeps == 0:
+        substeps = DEFAULT_SUBSTEPS
+    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) \
+            or substeps < 1:
+        raise SimulationError(f"'substeps' must be a positive integer, got {substeps!r}")
+    return int(substeps)
+
+
+def _checked_non_negative(name: str, v, lo: float = 0.0) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+            or v < lo:
+        raise SimulationError(f"'{name}' must be a number >= {lo:g}, got {v!r}")
+    return float(v)
+
+
+def _checked_seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise SimulationError(f"'seed' must be a non-negative integer, got {seed!r}")
+    return int(seed)
+
+
+def _checked_excitation(desc: SystemDescription, excitation, rate_hz: float,
+                        duration: float) -> dict:
+    """Every forced DOF's :meth:`Excitation.checked` (and no other DOF's), by DOF."""
+    excitation = dict(excitation or {})
+    for dof in excitation:
+        if dof not in desc.forced:
+            raise ExcitationError(f"'excitation.{dof}': DOF {dof!r} is not in 'forced' "
+                                  f'{list(desc.forced)}')
+    checked = {}
+    for dof in desc.forced:
+        if dof not in excitation:
+            raise ExcitationError(f"'excitation.{dof}.type' is missing (every forced DOF "
+                                  'needs an excitation; use type: none for no force)')
+        exc = excitation[dof]
+        if not isinstance(exc, Excitation):
+            raise ExcitationError(f"'excitation.{dof}' must be an Excitation, got {exc!r}")
+        checked[dof] = exc.checked(f'excitation.{dof}.', rate_hz, duration)
+    return checked
+
+
 def _channels_rms(chunks) -> np.ndarray:
     """RMS per column of the concatenated ``chunks`` (each (k, c)), accumulated chunk by chunk."""
     total = None
@@ -207,42 +257,13 @@ class Simulator:
         self.locate_knots = bool(locate_knots)
         self.model = Model.from_description(desc)
         self.truth = desc.require_truth('the simulator')
-        if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) \
-                or not math.isfinite(rate_hz) or rate_hz <= 0:
-            raise SimulationError(f"'rate_hz' must be a positive number, got {rate_hz!r}")
-        self.rate_hz = float(rate_hz)
-        if substeps is None or substeps == 0:
-            substeps = DEFAULT_SUBSTEPS
-        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) \
-                or substeps < 1:
-            raise SimulationError(f"'substeps' must be a positive integer, got {substeps!r}")
-        self.substeps = int(substeps)
-        for name, v, lo in (('noise', noise, 0.0), ('duration', duration, 0.0),
-                            ('noise_window', noise_window, 0.0)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                    or v < lo:
-                raise SimulationError(f"'{name}' must be a number >= {lo:g}, got {v!r}")
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise SimulationError(f"'seed' must be a non-negative integer, got {seed!r}")
-        self.noise = float(noise)
-        self.seed = int(seed)
-        self.duration = float(duration)
-        self.noise_window = float(noise_window)
-        excitation = dict(excitation or {})
-        for dof in excitation:
-            if dof not in desc.forced:
-                raise ExcitationError(f"'excitation.{dof}': DOF {dof!r} is not in 'forced' "
-                                      f'{list(desc.forced)}')
-        checked = {}
-        for dof in desc.forced:
-            if dof not in excitation:
-                raise ExcitationError(f"'excitation.{dof}.type' is missing (every forced DOF "
-                                      'needs an excitation; use type: none for no force)')
-            exc = excitation[dof]
-            if not isinstance(exc, Excitation):
-                raise ExcitationError(f"'excitation.{dof}' must be an Excitation, got {exc!r}")
-            checked[dof] = exc.checked(f'excitation.{dof}.', self.rate_hz, self.duration)
-        self.excitation = checked
+        self.rate_hz = _checked_rate(rate_hz)
+        self.substeps = _checked_substeps(substeps)
+        self.noise, self.duration, self.noise_window = (
+            _checked_non_negative(name, v) for name, v in (
+                ('noise', noise), ('duration', duration), ('noise_window', noise_window)))
+        self.seed = _checked_seed(seed)
+        self.excitation = _checked_excitation(desc, excitation, self.rate_hz, self.duration)
         self._x0 = _initial(x0, desc, 'x0')
         self._v0 = _initial(v0, desc, 'v0')
         self._std = None
