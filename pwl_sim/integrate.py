@@ -125,7 +125,7 @@ class RK4Integrator:
         # many DOFs: a located step's RK4 stages are computed directly rather than from a
         # per-region polynomial form, whose build then dominates (regions change too often)
         self._direct = n >= _DIRECT_STEP_DOFS
-        # ... and the composite check uses the Hermite cubics' control values (see _hull_rows)
+        # ... and the composite check uses the Hermite cubics' control values (RegionTables)
         self._hull = self._direct and self.locate_knots
         self._composite_after = math.ceil(_COMPOSITE_AFTER_PER_DOF2 * n * n)
         self._tables = tables = RegionTables(model, self.h, self.S, self.locate_knots,
@@ -241,10 +241,11 @@ class RK4Integrator:
     # ------------------------------------------------------------------ stepping
     def _step_fields(self, key, y, U, m):
         """``m`` substeps one by one on the regions' fields (many DOFs, knots located; see
-        _build_field), from ``y`` in region ``key`` with the forces ``U`` (the first substep's
-        ``u0, uh, u1`` first, fine-grid points shared): one product per substep gives its end
-        state and its bounds' Bezier control values; where one is near or past its bound, the
-        substep is a located step. Returns the state and the region it ends in."""
+        :meth:`~pwl_sim.regions.RegionTables.build_field`), from ``y`` in region ``key`` with
+        the forces ``U`` (the first substep's ``u0, uh, u1`` first, fine-grid points shared):
+        one product per substep gives its end state and its bounds' Bezier control values;
+        where one is near or past its bound, the substep is a located step. Returns the state
+        and the region it ends in."""
         N, nf = self.n_state, self.nf
         w, dot = self._ws, np.dot
         fld = self._field(key)
