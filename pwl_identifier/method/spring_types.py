@@ -17,7 +17,7 @@ The type knows everything that depends on the kind of spring:
   on the knots, their derivatives with respect to the knots (the polish's Gauss-Newton), and
   the physical parameters (with their Jacobian) from ``theta`` and the knots;
 * the simulator: the force as a piecewise-affine function of ``delta`` (breakpoints, and per
-  piece a slope and an offset), from which :mod:`pwl_sim.integrate` builds its branch regions.
+  piece a slope and an offset), from which :mod:`pwl_sim.regions` builds its branch regions.
 
 Every other module asks the type of a link (``link.type`` or :func:`spring_type`); none
 branches on the kind. A new kind of spring is one subclass registered with :func:`register`
