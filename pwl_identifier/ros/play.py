@@ -45,7 +45,8 @@ from pwl_identifier.errors import StartupError
 from pwl_identifier.stream.flow import PROGRESS_TOPIC, FlowControl
 from pwl_identifier.ros.node_runner import run_node
 from pwl_identifier.io.bag.format import SAMPLE_TOPICS, BagError
-from pwl_identifier.io.bag.reader import BagReader, match_topic, open_bag
+from pwl_identifier.io.bag.file_reader import BagReader, match_topic
+from pwl_identifier.io.bag.reader import open_bag
 from pwl_identifier.ros.record import message_class
 
 __all__ = ['BagPlayerNode', 'NODE_NAME', 'main']

@@ -2,9 +2,9 @@
 
 The file format is what rosbag2's MCAP storage writes on ROS 2 Jazzy (see :mod:`.format`), so a
 bag written here plays with ``ros2 bag play`` and opens in Foxglove, and a bag recorded by
-``ros2 bag record -s mcap`` reads here. The library modules (``format``, ``writer``, ``reader``,
-``recover``, ``info``) import no ROS; ``record`` and ``play`` are the ROS 2 nodes; ``cli`` is the
-``pwl_bag`` console script.
+``ros2 bag record -s mcap`` reads here. The library modules (``format``, ``mcap_io``, ``writer``,
+``reader`` (by path; ``file_reader``, ``directory``, ``samples``), ``recover``, ``info``) import
+no ROS; ``record`` and ``play`` are the ROS 2 nodes; ``cli`` is the ``pwl_bag`` console script.
 """
 from pwl_identifier._lazy import lazy_exports
 
@@ -14,8 +14,9 @@ _EXPORTS = {name: 'format' for name in (
     'DEFAULT_QOS', 'DIAGNOSTIC_ARRAY_TYPE', 'JOINT_STATE_TYPE', 'SAMPLE_QOS', 'SAMPLE_TOPICS',
     'TRAJECTORY_TYPE', 'TRUTH_QOS', 'BagError', 'QosProfile', 'message_definition')}
 _EXPORTS.update({name: 'reader' for name in (
-    'BagReader', 'BagDirectoryReader', 'open_bag', 'BagSamples', 'TopicSamples',
-    'iter_messages', 'read_samples', 'read_truth')})
+    'open_bag', 'iter_messages', 'read_samples', 'read_truth')})
+_EXPORTS.update({'BagReader': 'file_reader', 'BagDirectoryReader': 'directory',
+                 'BagSamples': 'samples', 'TopicSamples': 'samples'})
 _EXPORTS.update({name: 'writer' for name in ('BagWriter', 'BagDirectoryWriter')})
 
 

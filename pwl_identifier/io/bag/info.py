@@ -7,7 +7,8 @@ import numpy as np
 
 from pwl_identifier.io import cdr
 from pwl_identifier.io.bag.format import JOINT_STATE_TYPE, TRAJECTORY_TYPE, BagError
-from pwl_identifier.io.bag.reader import BagReader, open_bag
+from pwl_identifier.io.bag.file_reader import BagReader
+from pwl_identifier.io.bag.reader import open_bag
 
 __all__ = ['bag_info', 'format_info']
 
