@@ -4,7 +4,7 @@ import pytest
 from mcap.reader import make_reader
 
 from pwl_identifier.io.bag import BagError, BagReader, iter_messages, read_samples
-from pwl_identifier.io.bag.mcap_io import scan_chunk_messages
+from pwl_identifier.io.bag.mcap_records import scan_chunk_messages
 from pwl_identifier.io.bag.recover import recover
 from test_bag_format import write_bag
 

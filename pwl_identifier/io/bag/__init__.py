@@ -2,9 +2,12 @@
 
 The file format is what rosbag2's MCAP storage writes on ROS 2 Jazzy (see :mod:`.format`), so a
 bag written here plays with ``ros2 bag play`` and opens in Foxglove, and a bag recorded by
-``ros2 bag record -s mcap`` reads here. The library modules (``format``, ``mcap_io``, ``writer``,
-``reader`` (by path; ``file_reader``, ``directory``, ``samples``), ``recover``, ``info``) import
-no ROS; ``record`` and ``play`` are the ROS 2 nodes; ``cli`` is the ``pwl_bag`` console script.
+``ros2 bag record -s mcap`` reads here. The modules import no ROS: ``format`` (the rosbag2
+conventions), ``mcap_records`` and ``mcap_io`` (MCAP records, a mapped file), ``writer``,
+``reader`` (any bag by path) with ``file_reader`` (one file), ``directory`` (a rosbag2
+directory) and ``samples`` (the sample arrays), ``recover``, ``info``. The ROS 2 nodes that
+record and play bags are :mod:`pwl_identifier.ros.record` and :mod:`pwl_identifier.ros.play`;
+``pwl_bag`` is :mod:`pwl_identifier.cli.bag`.
 """
 from pwl_identifier._lazy import lazy_exports
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from pwl_identifier.io.bag.file_reader import BagReader
 from pwl_identifier.io.bag.format import SAMPLE_TOPICS, TRAJECTORY_TYPE, BagError
-from pwl_identifier.io.bag.mcap_io import Channel
+from pwl_identifier.io.bag.mcap_records import Channel
 from pwl_identifier.io.bag.samples import BagSamples, SampleChunk, TopicSamples
 
 __all__ = ['BagDirectoryReader', 'bag_files']

@@ -15,8 +15,9 @@ import numpy as np
 from pwl_identifier.io import cdr
 from pwl_identifier.io.bag.format import (JOINT_STATE_TYPE, SAMPLE_TOPICS, TRAJECTORY_TYPE,
                                           BagError, parse_offered_qos)
-from pwl_identifier.io.bag.mcap_io import (Channel, McapFile, Schema, locate_messages,
-                                           read_loose_message, scan_chunk_messages)
+from pwl_identifier.io.bag.mcap_io import McapFile
+from pwl_identifier.io.bag.mcap_records import (Channel, Schema, locate_messages,
+                                                read_loose_message, scan_chunk_messages)
 from pwl_identifier.io.bag.samples import BagSamples, SampleBuffer, SampleChunk, TopicSamples
 
 __all__ = ['BagReader', 'match_topic']

@@ -1,10 +1,11 @@
-"""Low-level MCAP reading: records, summary, chunks; vectorised where the volume is.
+"""Low-level MCAP reading: a file mapped, its summary, its chunks; vectorised where the volume is.
 
 The reader maps the file and parses the summary section itself; each chunk is decompressed once
 and its messages are located through the chunk's MessageIndex records (numpy arrays of
 ``(log_time, offset)``), so that no Python loop runs per message on the hot path. Files without a
 summary (an unfinished recording) are read by a linear scan of the top-level records, which stops
-at the first incomplete record: that is also how :mod:`.recover` salvages files.
+at the first incomplete record: that is also how :mod:`.recover` salvages files. The records
+themselves are :mod:`.mcap_records`'.
 
 Format reference: the MCAP specification (https://mcap.dev/spec).
 """
@@ -13,206 +14,18 @@ from __future__ import annotations
 import mmap
 import os
 import stat
-import struct
 import zlib
-from dataclasses import dataclass, field
-from typing import Iterator
 
 import numpy as np
 
 from pwl_identifier.io.bag.format import BagError
+from pwl_identifier.io.bag.mcap_records import (
+    MAGIC, OP_CHANNEL, OP_CHUNK, OP_CHUNK_INDEX, OP_DATA_END, OP_FOOTER, OP_HEADER, OP_MESSAGE,
+    OP_MESSAGE_INDEX, OP_METADATA, OP_METADATA_INDEX, OP_SCHEMA, OP_STATISTICS, REC, U16, U32,
+    U64, ChunkInfo, McapContents, RecordReader, iter_records, parse_channel, parse_chunk_index,
+    parse_header, parse_metadata, parse_schema, parse_statistics)
 
-MAGIC = b'\x89MCAP0\r\n'
-
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = \
-    0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
-OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = \
-    0x0B, 0x0C, 0x0D, 0x0E, 0x0F
-
-_REC = struct.Struct('<BQ')            # opcode, content length
-_U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
-_MSG_HEAD = struct.Struct('<HIQQ')    # channel id, sequence, log time, publish time
-_MSG_HEAD_SIZE = 22
-_CHUNK_HEAD = struct.Struct('<QQQI')  # start, end, uncompressed size, uncompressed crc
-
-
-@dataclass
-class Schema:
-    id: int
-    name: str
-    encoding: str
-    data: bytes
-
-
-@dataclass
-class Channel:
-    id: int
-    schema_id: int
-    topic: str
-    message_encoding: str
-    metadata: dict
-
-
-@dataclass
-class ChunkInfo:
-    """Where a chunk is and what its message indexes say (from a ChunkIndex or a scan)."""
-
-    offset: int                       # of the Chunk record
-    length: int                       # of the Chunk record (opcode and length included)
-    start_time: int
-    end_time: int
-    message_index_offsets: dict = field(default_factory=dict)   # channel id -> file offset
-    message_index_length: int = 0
-
-
-@dataclass
-class Statistics:
-    message_count: int
-    schema_count: int
-    channel_count: int
-    attachment_count: int
-    metadata_count: int
-    chunk_count: int
-    message_start_time: int
-    message_end_time: int
-    channel_message_counts: dict
-
-
-@dataclass
-class McapContents:
-    """What the summary (or a scan) tells about a file."""
-
-    profile: str = ''
-    library: str = ''
-    schemas: dict = field(default_factory=dict)      # id -> Schema
-    channels: dict = field(default_factory=dict)     # id -> Channel
-    chunks: list = field(default_factory=list)       # ChunkInfo, file order
-    statistics: Statistics | None = None
-    metadata: list = field(default_factory=list)     # (name, dict)
-    has_summary: bool = False
-    complete: bool = True          # False: truncated (no footer / incomplete record)
-    finished: bool = True          # False: no footer and magic at the end (cut in the summary)
-    problems: list = field(default_factory=list)     # what a scan had to skip
-    loose_messages: list = field(default_factory=list)   # file offsets of un-chunked messages
-    data_end: int = 0              # end of the data section that was read
-
-
-class _Buf:
-    """Bounds-checked little-endian field reader over a memoryview."""
-
-    __slots__ = ('mv', 'pos', 'end', 'what')
-
-    def __init__(self, mv, pos: int, end: int, what: str):
-        self.mv, self.pos, self.end, self.what = mv, pos, end, what
-
-    def _need(self, n):
-        if self.pos + n > self.end:
-            raise BagError(f'malformed {self.what} record at offset {self.pos}')
-
-    def u16(self):
-        self._need(2)
-        v = _U16.unpack_from(self.mv, self.pos)[0]
-        self.pos += 2
-        return v
-
-    def u32(self):
-        self._need(4)
-        v = _U32.unpack_from(self.mv, self.pos)[0]
-        self.pos += 4
-        return v
-
-    def u64(self):
-        self._need(8)
-        v = _U64.unpack_from(self.mv, self.pos)[0]
-        self.pos += 8
-        return v
-
-    def bytes_(self, n):
-        self._need(n)
-        v = bytes(self.mv[self.pos:self.pos + n])
-        self.pos += n
-        return v
-
-    def string(self):
-        try:
-            return self.bytes_(self.u32()).decode('utf-8')
-        except UnicodeDecodeError:
-            raise BagError(f'malformed {self.what} record: a string is not UTF-8') from None
-
-    def str_map(self):
-        n = self.u32()
-        end = self.pos + n
-        if end > self.end:
-            raise BagError(f'malformed {self.what} record at offset {self.pos}')
-        out = {}
-        while self.pos < end:
-            k = self.string()
-            out[k] = self.string()
-        return out
-
-
-def _parse_schema(mv, pos, end) -> Schema:
-    b = _Buf(mv, pos, end, 'Schema')
-    sid = b.u16()
-    name, enc = b.string(), b.string()
-    return Schema(sid, name, enc, b.bytes_(b.u32()))
-
-
-def _parse_channel(mv, pos, end) -> Channel:
-    b = _Buf(mv, pos, end, 'Channel')
-    cid, sid = b.u16(), b.u16()
-    topic, enc = b.string(), b.string()
-    return Channel(cid, sid, topic, enc, b.str_map())
-
-
-def _parse_chunk_index(mv, pos, end) -> ChunkInfo:
-    b = _Buf(mv, pos, end, 'ChunkIndex')
-    start, stop, off, length = b.u64(), b.u64(), b.u64(), b.u64()
-    n = b.u32()
-    offs = {}
-    for _ in range(n // 10):
-        cid = b.u16()
-        offs[cid] = b.u64()
-    return ChunkInfo(off, length, start, stop, offs, b.u64())
-
-
-def _parse_statistics(mv, pos, end) -> Statistics:
-    b = _Buf(mv, pos, end, 'Statistics')
-    mc, sc, cc, ac, mdc, chc = b.u64(), b.u16(), b.u32(), b.u32(), b.u32(), b.u32()
-    st, et = b.u64(), b.u64()
-    n = b.u32()
-    counts = {}
-    for _ in range(n // 10):
-        cid = b.u16()
-        counts[cid] = b.u64()
-    return Statistics(mc, sc, cc, ac, mdc, chc, st, et, counts)
-
-
-def _parse_metadata(mv, pos, end):
-    b = _Buf(mv, pos, end, 'Metadata')
-    return b.string(), b.str_map()
-
-
-def _parse_header(mv, pos, end):
-    b = _Buf(mv, pos, end, 'Header')
-    return b.string(), b.string()
-
-
-def iter_records(mv, pos: int, end: int) -> Iterator[tuple[int, int, int]]:
-    """Top-level records from ``pos``: ``(opcode, content_start, content_end)``.
-
-    Stops before a record that does not fit in ``end`` (a truncated file) and after a Footer.
-    """
-    while pos + 9 <= end:
-        op, n = _REC.unpack_from(mv, pos)
-        start = pos + 9
-        if n > end - start:
-            return
-        yield op, start, start + n
-        pos = start + n
-        if op == OP_FOOTER:
-            return
+__all__ = ['McapFile']
 
 
 def _require_regular_file(path: str) -> None:
@@ -226,6 +39,37 @@ def _require_regular_file(path: str) -> None:
     if not stat.S_ISREG(st.st_mode):
         kind = 'a FIFO (named pipe)' if stat.S_ISFIFO(st.st_mode) else 'not a regular file'
         raise BagError(f'{path} is {kind}: a bag must be a regular file')
+
+
+def _summary_records(mv, start: int, end: int, c: McapContents) -> list:
+    """Fill ``c`` from the summary records in ``start .. end``; the offsets the
+    MetadataIndex records point at."""
+    meta_offsets = []
+    for op, s, e in iter_records(mv, start, end):
+        if op == OP_SCHEMA:
+            sc = parse_schema(mv, s, e)
+            c.schemas[sc.id] = sc
+        elif op == OP_CHANNEL:
+            ch = parse_channel(mv, s, e)
+            c.channels[ch.id] = ch
+        elif op == OP_CHUNK_INDEX:
+            c.chunks.append(parse_chunk_index(mv, s, e))
+        elif op == OP_STATISTICS:
+            c.statistics = parse_statistics(mv, s, e)
+        elif op == OP_METADATA_INDEX:
+            meta_offsets.append(U64.unpack_from(mv, s)[0])
+    return meta_offsets
+
+
+def _metadata_records(mv, offsets: list, end: int) -> list:
+    """The ``(name, dict)`` of the Metadata records at ``offsets`` (before ``end``)."""
+    out = []
+    for off in offsets:
+        for op, s, e in iter_records(mv, off, end):
+            if op == OP_METADATA:
+                out.append(parse_metadata(mv, s, e))
+            break
+    return out
 
 
 class McapFile:
@@ -291,51 +135,44 @@ class McapFile:
 
     # ------------------------------------------------------------------ summary
     def _read_summary(self) -> McapContents | None:
-        mv, size = self.mv, self.size
-        foot = size - len(MAGIC) - 29
-        if foot < len(MAGIC) or bytes(mv[size - len(MAGIC):]) != MAGIC:
+        """What the summary section says, or None when the file has none to read (then
+        :meth:`_scan` finds what it holds)."""
+        summary_start = self._summary_start()
+        if summary_start is None:
             return None
-        op, n = _REC.unpack_from(mv, foot)
-        if op != OP_FOOTER or n != 20:
-            return None
-        summary_start = _U64.unpack_from(mv, foot + 9)[0]
-        if summary_start == 0:
-            return None   # valid, but no summary: scan
-        if not len(MAGIC) <= summary_start <= foot:
-            raise BagError(f'{self.path}: corrupt footer (summary offset {summary_start})')
         c = McapContents(has_summary=True)
-        hdr = self._header()
-        c.profile, c.library = hdr
-        meta_offsets = []
-        for op, s, e in iter_records(mv, summary_start, foot):
-            if op == OP_SCHEMA:
-                sc = _parse_schema(mv, s, e)
-                c.schemas[sc.id] = sc
-            elif op == OP_CHANNEL:
-                ch = _parse_channel(mv, s, e)
-                c.channels[ch.id] = ch
-            elif op == OP_CHUNK_INDEX:
-                c.chunks.append(_parse_chunk_index(mv, s, e))
-            elif op == OP_STATISTICS:
-                c.statistics = _parse_statistics(mv, s, e)
-            elif op == OP_METADATA_INDEX:
-                meta_offsets.append(_U64.unpack_from(mv, s)[0])
-        for off in meta_offsets:
-            for op, s, e in iter_records(mv, off, summary_start):
-                if op == OP_METADATA:
-                    c.metadata.append(_parse_metadata(mv, s, e))
-                break
+        c.profile, c.library = self._header()
+        foot = self.size - len(MAGIC) - 29
+        meta_offsets = _summary_records(self.mv, summary_start, foot, c)
+        c.metadata += _metadata_records(self.mv, meta_offsets, summary_start)
         c.chunks.sort(key=lambda ch: ch.offset)
         c.data_end = summary_start
         if not c.chunks and c.statistics and c.statistics.message_count:
             return None   # an unchunked file: find its messages by a scan
         return c
 
+    def _summary_start(self) -> int | None:
+        """The summary's offset from the Footer; None without a Footer (truncated) or with no
+        summary (valid: scan)."""
+        mv, size = self.mv, self.size
+        foot = size - len(MAGIC) - 29
+        if foot < len(MAGIC) or bytes(mv[size - len(MAGIC):]) != MAGIC:
+            return None
+        op, n = REC.unpack_from(mv, foot)
+        if op != OP_FOOTER or n != 20:
+            return None
+        summary_start = U64.unpack_from(mv, foot + 9)[0]
+        if summary_start == 0:
+            return None   # valid, but no summary: scan
+        if not len(MAGIC) <= summary_start <= foot:
+            raise BagError(f'{self.path}: corrupt footer (summary offset {summary_start})')
+        return summary_start
+
     def _header(self):
         for op, s, e in iter_records(self.mv, len(MAGIC), self.size):
             if op != OP_HEADER:
                 raise BagError(f'{self.path}: the first record is not an MCAP Header')
-            return _parse_header(self.mv, s, e)
+            return parse_header(self.mv, s, e)
         raise BagError(f'{self.path} is truncated (no MCAP Header)')
 
     def _scan(self) -> McapContents:
@@ -348,21 +185,21 @@ class McapFile:
             if first:
                 if op != OP_HEADER:
                     raise BagError(f'{self.path}: the first record is not an MCAP Header')
-                c.profile, c.library = _parse_header(mv, s, e)
+                c.profile, c.library = parse_header(mv, s, e)
                 first = False
             elif op == OP_SCHEMA:
-                sc = _parse_schema(mv, s, e)
+                sc = parse_schema(mv, s, e)
                 c.schemas[sc.id] = sc
             elif op == OP_CHANNEL:
-                ch = _parse_channel(mv, s, e)
+                ch = parse_channel(mv, s, e)
                 c.channels[ch.id] = ch
             elif op == OP_CHUNK:
-                st, et = _U64.unpack_from(mv, s)[0], _U64.unpack_from(mv, s + 8)[0]
+                st, et = U64.unpack_from(mv, s)[0], U64.unpack_from(mv, s + 8)[0]
                 c.chunks.append(ChunkInfo(s - 9, e - s + 9, st, et))
             elif op == OP_MESSAGE:
                 c.loose_messages.append(s - 9)
             elif op == OP_METADATA:
-                c.metadata.append(_parse_metadata(mv, s, e))
+                c.metadata.append(parse_metadata(mv, s, e))
             elif op in (OP_DATA_END, OP_FOOTER):
                 c.complete = True
                 # a file cut inside its summary has its whole data section but no end
@@ -384,7 +221,7 @@ class McapFile:
         e = ch.offset + ch.length
         if e > self.size:
             raise BagError(f'{self.path}: chunk at offset {ch.offset} runs past the end of file')
-        b = _Buf(mv, s, e, 'Chunk')
+        b = RecordReader(mv, s, e, 'Chunk')
         b.u64(), b.u64()                      # message start / end times
         usize, crc = b.u64(), b.u32()
         comp = b.string()
@@ -423,82 +260,11 @@ class McapFile:
         mv = self.mv
         if off + 9 + 6 > self.size:
             raise BagError(f'{self.path}: message index at offset {off} is past the end of file')
-        op, n = _REC.unpack_from(mv, off)
+        op, n = REC.unpack_from(mv, off)
         if op != OP_MESSAGE_INDEX or off + 9 + n > self.size:
             raise BagError(f'{self.path}: no message index at offset {off}')
-        cid = _U16.unpack_from(mv, off + 9)[0]
-        nbytes = _U32.unpack_from(mv, off + 11)[0]
+        cid = U16.unpack_from(mv, off + 9)[0]
+        nbytes = U32.unpack_from(mv, off + 11)[0]
         if cid != channel_id or nbytes > n - 6 or nbytes % 16:
             raise BagError(f'{self.path}: malformed message index at offset {off}')
         return np.frombuffer(self._mm, '<u8', count=nbytes // 8, offset=off + 15).reshape(-1, 2)
-
-
-def chunk_inner_records(data: np.ndarray):
-    """Records inside a decompressed chunk: ``(opcode, start, end)``; stops at a short record."""
-    mv = memoryview(data)
-    return iter_records(mv, 0, len(data))
-
-
-def locate_messages(data: np.ndarray, offsets: np.ndarray, channel_id: int, what: str):
-    """Vectorised: message record offsets in a chunk -> (log times, data starts, data lengths).
-
-    Raises
-    ------
-    BagError
-        If an offset does not point at a Message record of ``channel_id``.
-    """
-    offsets = offsets.astype(np.int64)
-    if offsets.size == 0:
-        e = np.empty(0, np.int64)
-        return e, e, e
-    n = data.shape[0]
-    if offsets.min() < 0 or offsets.max() + 9 + _MSG_HEAD_SIZE > n:
-        raise BagError(f'{what}: message index points outside its chunk')
-    if not (data[offsets] == OP_MESSAGE).all():
-        raise BagError(f'{what}: message index does not point at messages')
-    lens = _gather_u64(data, offsets + 1)
-    cids = _gather(data, offsets + 9, 2).view('<u2')[:, 0]
-    if not (cids == channel_id).all():
-        raise BagError(f'{what}: message index lists messages of another channel')
-    log_times = _gather_u64(data, offsets + 9 + 6)
-    starts = offsets + 9 + _MSG_HEAD_SIZE
-    dlen = lens.astype(np.int64) - _MSG_HEAD_SIZE
-    if (dlen < 0).any() or (starts + dlen > n).any():
-        raise BagError(f'{what}: a message record runs past the end of its chunk')
-    return log_times.astype(np.int64), starts, dlen
-
-
-def _gather(data: np.ndarray, pos: np.ndarray, width: int) -> np.ndarray:
-    return data[pos[:, None] + np.arange(width)]
-
-
-def _gather_u64(data: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    return _gather(data, pos, 8).view('<u8')[:, 0]
-
-
-def scan_chunk_messages(data: np.ndarray):
-    """Walk a chunk's records (no index): schemas, channels and message positions.
-
-    Returns ``(schemas, channels, messages)`` with messages as a list of
-    ``(channel_id, log_time, publish_time, sequence, data_start, data_end)``.
-    """
-    mv = memoryview(data)
-    schemas, channels, msgs = [], [], []
-    for op, s, e in iter_records(mv, 0, len(data)):
-        if op == OP_MESSAGE:
-            if e - s < _MSG_HEAD_SIZE:
-                raise BagError(f'malformed Message record at chunk offset {s - 9}')
-            cid, seq, lt, pt = _MSG_HEAD.unpack_from(mv, s)
-            msgs.append((cid, lt, pt, seq, s + _MSG_HEAD_SIZE, e))
-        elif op == OP_SCHEMA:
-            schemas.append(_parse_schema(mv, s, e))
-        elif op == OP_CHANNEL:
-            channels.append(_parse_channel(mv, s, e))
-    return schemas, channels, msgs
-
-
-def read_loose_message(mv, off: int):
-    """A Message record outside chunks: ``(channel_id, log_time, publish_time, seq, data)``."""
-    op, n = _REC.unpack_from(mv, off)
-    cid, seq, lt, pt = _MSG_HEAD.unpack_from(mv, off + 9)
-    return cid, lt, pt, seq, bytes(mv[off + 9 + _MSG_HEAD_SIZE:off + 9 + n])

@@ -12,7 +12,8 @@ import os
 from dataclasses import dataclass, field
 
 from pwl_identifier.io.bag.format import BagError, bag_metadata
-from pwl_identifier.io.bag.mcap_io import McapFile, read_loose_message, scan_chunk_messages
+from pwl_identifier.io.bag.mcap_io import McapFile
+from pwl_identifier.io.bag.mcap_records import read_loose_message, scan_chunk_messages
 from pwl_identifier.io.bag.directory import bag_files
 from pwl_identifier.io.bag.file_reader import BagReader
 from pwl_identifier.io.bag.writer import BagWriter, write_metadata_file
