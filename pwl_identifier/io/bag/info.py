@@ -40,65 +40,91 @@ def bag_info(path) -> dict:
     """
     with open_bag(path) as r:
         parts = r.parts
-        for p in parts:
-            if not p.contents.finished:
-                raise BagError(
-                    f'{p.path} is unfinished: truncated inside its summary (its data section '
-                    f'is complete and readable; `pwl_bag recover {r.path} OUT.mcap` writes a '
-                    'finished copy)')
+        _require_finished(r)
         c = parts[0].contents
-        stats = [p.contents.statistics for p in parts]
-        st = None if None in stats else stats
         counts = r.message_counts()
-        sample_topics = [ch.topic for cid, ch in r.channels.items()
-                         if r.type_of(cid) == TRAJECTORY_TYPE and counts.get(ch.topic, 0)
-                         and ch.topic.rsplit('/', 1)[-1] in cdr.TOPIC_FIELD]
-        # one pass over the chunks for every sample topic
-        samples = r.read_samples(sample_topics, truth=False) if sample_topics else None
-        topics = []
-        for cid, ch in sorted(r.channels.items()):
-            t = r.type_of(cid)
-            q = r.qos(ch.topic)
-            entry = {'topic': ch.topic, 'type': t, 'count': int(counts.get(ch.topic, 0)),
-                     'qos': (f'{q[0].reliability}, {q[0].durability}' if q else 'not recorded')}
-            if ch.topic in sample_topics:
-                ts = samples[ch.topic]
-                entry.update(names=ts.names, samples=int(ts.times_ns.size),
-                             sample_rate_hz=_rate_hz(ts.times_ns),
-                             first_sample_ns=int(ts.times_ns[0]) if ts.times_ns.size else None,
-                             last_sample_ns=int(ts.times_ns[-1]) if ts.times_ns.size else None,
-                             nan_rows=int(np.isnan(ts.values).any(axis=1).sum())
-                             if ts.values.size else 0)
-            elif t == JOINT_STATE_TYPE and entry['count']:
-                last = None
-                for _tp, _ty, _lt, d in r.iter_messages([ch.topic]):
-                    last = d
-                try:
-                    entry['names'] = cdr.decode_joint_state(last).names
-                except cdr.CdrError as e:
-                    raise BagError(f'a message on {ch.topic} in {r.path} is malformed: {e}') \
-                        from None
-            topics.append(entry)
+        topics = _topic_entries(r, counts)
         truth = None
         try:
             truth = r.read_truth()
         except BagError:
             truth = None
         comps = sorted({_chunk_compression(p, ch) for p in parts for ch in p.contents.chunks})
-        full = [s for s in st if s.message_count] if st else []
-        start = min(s.message_start_time for s in full) if full else None
-        end = max(s.message_end_time for s in full) if full else None
-        total = sum(int(s.message_count) for s in st) if st else sum(counts.values())
-        if st and not full:
-            start = end = st[0].message_start_time
         return {
             'path': r.path, 'size_bytes': sum(os.path.getsize(p.path) for p in parts),
-            'profile': c.profile, 'library': c.library, 'message_count': total,
-            'start_ns': start, 'end_ns': end,
-            'duration_s': (end - start) * 1e-9 if st and total else 0.0,
+            'profile': c.profile, 'library': c.library, **_log_span(parts, counts),
             'chunks': sum(len(p.contents.chunks) for p in parts), 'compression': comps,
             'files': [p.path for p in parts], 'topics': topics, 'truth': truth,
         }
+
+
+def _require_finished(r) -> None:
+    """Raise :class:`BagError` for a file of the bag cut inside its summary."""
+    for p in r.parts:
+        if not p.contents.finished:
+            raise BagError(
+                f'{p.path} is unfinished: truncated inside its summary (its data section '
+                f'is complete and readable; `pwl_bag recover {r.path} OUT.mcap` writes a '
+                'finished copy)')
+
+
+def _topic_entries(r, counts: dict) -> list:
+    """:func:`bag_info`'s ``topics``: one dict per recorded topic, in channel order."""
+    sample_topics = [ch.topic for cid, ch in r.channels.items()
+                     if r.type_of(cid) == TRAJECTORY_TYPE and counts.get(ch.topic, 0)
+                     and ch.topic.rsplit('/', 1)[-1] in cdr.TOPIC_FIELD]
+    # one pass over the chunks for every sample topic
+    samples = r.read_samples(sample_topics, truth=False) if sample_topics else None
+    topics = []
+    for cid, ch in sorted(r.channels.items()):
+        t = r.type_of(cid)
+        q = r.qos(ch.topic)
+        entry = {'topic': ch.topic, 'type': t, 'count': int(counts.get(ch.topic, 0)),
+                 'qos': (f'{q[0].reliability}, {q[0].durability}' if q else 'not recorded')}
+        if ch.topic in sample_topics:
+            entry.update(_sample_entry(samples[ch.topic]))
+        elif t == JOINT_STATE_TYPE and entry['count']:
+            entry['names'] = _joint_state_names(r, ch.topic)
+        topics.append(entry)
+    return topics
+
+
+def _sample_entry(ts) -> dict:
+    """What :func:`bag_info` says of a sample topic's samples (a :class:`TopicSamples`)."""
+    times = ts.times_ns
+    return dict(names=ts.names, samples=int(times.size), sample_rate_hz=_rate_hz(times),
+                first_sample_ns=int(times[0]) if times.size else None,
+                last_sample_ns=int(times[-1]) if times.size else None,
+                nan_rows=int(np.isnan(ts.values).any(axis=1).sum()) if ts.values.size else 0)
+
+
+def _joint_state_names(r, topic: str) -> list:
+    """The ``name`` of the last JointState message on ``topic``."""
+    last = None
+    for _tp, _ty, _lt, d in r.iter_messages([topic]):
+        last = d
+    try:
+        return cdr.decode_joint_state(last).names
+    except cdr.CdrError as e:
+        raise BagError(f'a message on {topic} in {r.path} is malformed: {e}') from None
+
+
+def _log_span(parts, counts: dict) -> dict:
+    """``message_count``, ``start_ns``, ``end_ns``, ``duration_s`` of the log times (from the
+    files' Statistics; the count by counting when a file has none)."""
+    stats = [p.contents.statistics for p in parts]
+    if None in stats:
+        return {'message_count': sum(counts.values()), 'start_ns': None, 'end_ns': None,
+                'duration_s': 0.0}
+    full = [s for s in stats if s.message_count]
+    if full:
+        start = min(s.message_start_time for s in full)
+        end = max(s.message_end_time for s in full)
+    else:
+        start = end = stats[0].message_start_time
+    total = sum(int(s.message_count) for s in stats)
+    return {'message_count': total, 'start_ns': start, 'end_ns': end,
+            'duration_s': (end - start) * 1e-9 if total else 0.0}
 
 
 def _chunk_compression(r: BagReader, ch) -> str:

@@ -74,61 +74,84 @@ def recover(source, output, *, compression: str = 'zstd') -> RecoverReport:
     c = f.contents
     rep = RecoverReport(source, output, was_complete=c.complete)
     rep.bytes_dropped = max(0, f.size - c.data_end) if not c.complete else 0
-    schemas = dict(c.schemas)
-    channels = dict(c.channels)
     try:
         with BagWriter(output, compression=compression) as w:
-            added: dict[int, str] = {}
-
-            def topic_of(cid: int) -> str | None:
-                if cid in added:
-                    return added[cid]
-                ch = channels.get(cid)
-                if ch is None:
-                    return None
-                sc = schemas.get(ch.schema_id)
-                type_name = sc.name if sc else ''
-                if not type_name:
-                    rep.problems.append(f'channel {ch.topic} has no schema: skipped')
-                    added[cid] = None
-                    return None
-                w.add_channel(ch.topic, type_name,
-                              qos=ch.metadata.get('offered_qos_profiles', ''),
-                              definition=sc.data)
-                added[cid] = ch.topic
-                return ch.topic
-
+            copy = _Salvage(w, c, rep)
             for chunk in c.chunks:
-                try:
-                    data = f.chunk_records(chunk)
-                    sch, chans, msgs = scan_chunk_messages(data)
-                except BagError as e:
-                    rep.chunks_dropped += 1
-                    rep.problems.append(str(e))
-                    continue
-                rep.chunks_kept += 1
-                for s in sch:
-                    schemas.setdefault(s.id, s)
-                for ch in chans:
-                    channels.setdefault(ch.id, ch)
-                for cid, lt, pt, _seq, s, e in sorted(msgs, key=lambda m: (m[1], m[4])):
-                    topic = topic_of(cid)
-                    if topic is None:
-                        continue
-                    w.write(topic, data[s:e].tobytes(), lt, pt)
-                    rep.messages[topic] = rep.messages.get(topic, 0) + 1
+                copy.chunk(f, chunk)
             for off in c.loose_messages:
-                cid, lt, pt, _seq, d = read_loose_message(f.mv, off)
-                topic = topic_of(cid)
-                if topic is not None:
-                    w.write(topic, d, lt, pt)
-                    rep.messages[topic] = rep.messages.get(topic, 0) + 1
+                copy.loose_message(f.mv, off)
             # channels without messages are kept too (an empty topic is still a topic)
-            for cid in list(channels):
-                topic_of(cid)
+            copy.all_channels()
     finally:
         f.close()
     return rep
+
+
+class _Salvage:
+    """Copies the readable messages of one file into ``writer``, adding each channel to it
+    the first time it is needed, and tells ``rep`` what it kept and dropped."""
+
+    def __init__(self, writer: BagWriter, contents, rep: RecoverReport):
+        self.w, self.rep = writer, rep
+        self.schemas = dict(contents.schemas)
+        self.channels = dict(contents.channels)
+        self.added: dict[int, str | None] = {}
+
+    def topic_of(self, cid: int) -> str | None:
+        """The output topic of channel ``cid`` (added on first use), None to skip it."""
+        if cid in self.added:
+            return self.added[cid]
+        ch = self.channels.get(cid)
+        if ch is None:
+            return None
+        sc = self.schemas.get(ch.schema_id)
+        type_name = sc.name if sc else ''
+        if not type_name:
+            self.rep.problems.append(f'channel {ch.topic} has no schema: skipped')
+            self.added[cid] = None
+            return None
+        self.w.add_channel(ch.topic, type_name,
+                           qos=ch.metadata.get('offered_qos_profiles', ''),
+                           definition=sc.data)
+        self.added[cid] = ch.topic
+        return ch.topic
+
+    def _write(self, topic: str, data: bytes, log_time: int, publish_time: int) -> None:
+        self.w.write(topic, data, log_time, publish_time)
+        self.rep.messages[topic] = self.rep.messages.get(topic, 0) + 1
+
+    def chunk(self, f: McapFile, chunk) -> None:
+        """Copy a chunk's messages in log-time order, or count it dropped when it does not
+        decompress or check."""
+        try:
+            data = f.chunk_records(chunk)
+            sch, chans, msgs = scan_chunk_messages(data)
+        except BagError as e:
+            self.rep.chunks_dropped += 1
+            self.rep.problems.append(str(e))
+            return
+        self.rep.chunks_kept += 1
+        for s in sch:
+            self.schemas.setdefault(s.id, s)
+        for ch in chans:
+            self.channels.setdefault(ch.id, ch)
+        for cid, lt, pt, _seq, s, e in sorted(msgs, key=lambda m: (m[1], m[4])):
+            topic = self.topic_of(cid)
+            if topic is not None:
+                self._write(topic, data[s:e].tobytes(), lt, pt)
+
+    def loose_message(self, mv, off: int) -> None:
+        """Copy a Message record outside chunks."""
+        cid, lt, pt, _seq, d = read_loose_message(mv, off)
+        topic = self.topic_of(cid)
+        if topic is not None:
+            self._write(topic, d, lt, pt)
+
+    def all_channels(self) -> None:
+        """Add every channel not added yet."""
+        for cid in list(self.channels):
+            self.topic_of(cid)
 
 
 def _recover_directory(source: str, output: str, compression: str) -> RecoverReport:
