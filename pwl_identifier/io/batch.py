@@ -134,41 +134,47 @@ def json_number(v):
 
 
 def windows_json(estimates) -> list:
-    out = []
-    for e in estimates:
-        w = {'index': e.index, 't_start': e.t_start_ns * 1e-9, 't_end': e.t_end_ns * 1e-9,
-             'n_samples': e.n_samples}
-        if e.ok:
-            r = e.result
-            w['parameters'] = {k: json_number(v) for k, v in e.parameters().items()}
-            w['std_errors'] = {k: json_number(v) for k, v in e.std_errors().items()}
-            w['status'] = {k: s.code for k, s in r.status.items()}
-            w['mse_percent'] = json_number(estimate_mse(r))
-            w['mse_series_percent'] = json_number(r.mse_percent)
-            w['estimator'] = getattr(r, 'estimator', 'two_step')
-            w['trusted'] = e.trusted
-            v = e.verdict
-            if v is not None:
-                w['verdict'] = {k: dict(zip(('level', 'reason'), v.of(k)))
-                                for k in e.parameters()}
-                w['not_identified'] = {k: v.of(k)[1] for k, (lv, _) in v.parameters.items()
-                                       if lv == 'not_identified' and k not in e.parameters()}
-            w['two_step'] = {k: json_number(x) for k, x in r.to_dict().items()}
-            w['two_step_std_errors'] = {k: json_number(x) for k, x in r.std_errors.items()}
-            if r.polish is not None:
-                w['exact'] = {'converged': bool(r.polish.converged),
-                              'iterations': r.polish.iterations,
-                              'seeds': dict(r.polish.seeds),
-                              'mse_percent': json_number(r.polish.mse_percent)}
-            if r.order_sensitivity is not None:
-                w['order_sensitivity'] = {k: json_number(v)
-                                          for k, v in r.order_sensitivity.items()}
-            if 'noise' in r.extra:
-                w['noise'] = r.extra['noise']
-        else:
-            w.update(parameters={}, std_errors={}, status={}, mse_percent=None, error=e.error)
-        out.append(w)
-    return out
+    """The JSON records (``pwl_identify --json``'s ``windows``) of window estimates."""
+    return [_window_record(e) for e in estimates]
+
+
+def _window_record(e) -> dict:
+    w = {'index': e.index, 't_start': e.t_start_ns * 1e-9, 't_end': e.t_end_ns * 1e-9,
+         'n_samples': e.n_samples}
+    if e.ok:
+        w.update(_fit_record(e))
+    else:
+        w.update(parameters={}, std_errors={}, status={}, mse_percent=None, error=e.error)
+    return w
+
+
+def _fit_record(e) -> dict:
+    """What a fitted window's record says: the estimate, its verdict, both steps' numbers."""
+    r = e.result
+    w = {'parameters': {k: json_number(v) for k, v in e.parameters().items()},
+         'std_errors': {k: json_number(v) for k, v in e.std_errors().items()},
+         'status': {k: s.code for k, s in r.status.items()},
+         'mse_percent': json_number(estimate_mse(r)),
+         'mse_series_percent': json_number(r.mse_percent),
+         'estimator': getattr(r, 'estimator', 'two_step'),
+         'trusted': e.trusted}
+    v = e.verdict
+    if v is not None:
+        w['verdict'] = {k: dict(zip(('level', 'reason'), v.of(k))) for k in e.parameters()}
+        w['not_identified'] = {k: v.of(k)[1] for k, (lv, _) in v.parameters.items()
+                               if lv == 'not_identified' and k not in e.parameters()}
+    w['two_step'] = {k: json_number(x) for k, x in r.to_dict().items()}
+    w['two_step_std_errors'] = {k: json_number(x) for k, x in r.std_errors.items()}
+    if r.polish is not None:
+        w['exact'] = {'converged': bool(r.polish.converged),
+                      'iterations': r.polish.iterations,
+                      'seeds': dict(r.polish.seeds),
+                      'mse_percent': json_number(r.polish.mse_percent)}
+    if r.order_sensitivity is not None:
+        w['order_sensitivity'] = {k: json_number(v) for k, v in r.order_sensitivity.items()}
+    if 'noise' in r.extra:
+        w['noise'] = r.extra['noise']
+    return w
 
 
 def estimate_mse(r) -> float:

@@ -19,15 +19,17 @@ aligned but for two things a window takes from the ones before it:
   what seeds most windows of a long steady recording: 3446 of 3600 in the benchmark's hour).
   A batch is sent with the window before it, fitted first to seed the hint; the parent checks
   window by window that the hint a window was fitted with is the one the windows before it
-  give (to :data:`HINT_RTOL`) and refits in process a window where it is not. The knots of a
-  refinement started from hints a rounding error apart agree to rounding error, not bit for
-  bit, so ``jobs > 1`` gives the windows, verdicts and seeds of ``jobs = 1`` with numbers
-  equal to rounding error (benchmark hour: largest relative difference of a parameter
-  7.6e-15), while ``jobs = 1`` and the whole-bag path agree bit for bit;
+  give (to :data:`~pwl_identifier.io.offline_workers.HINT_RTOL`) and refits in process a
+  window where it is not. The knots of a refinement started from hints a rounding error
+  apart agree to rounding error, not bit for bit, so ``jobs > 1`` gives the windows,
+  verdicts and seeds of ``jobs = 1`` with numbers equal to rounding error (benchmark hour:
+  largest relative difference of a parameter 7.6e-15), while ``jobs = 1`` and the whole-bag
+  path agree bit for bit;
 * the data-quality gate compares a window's residual with the recent windows': it runs in the
   parent, in window order, on the workers' results.
 
-Every worker limits its BLAS threads (:func:`pwl_identifier.threads.limit_blas_threads`).
+Every worker limits its BLAS threads (:func:`pwl_identifier.threads.limit_blas_threads`); the
+workers' side is :mod:`pwl_identifier.io.offline_workers`.
 
 :class:`WindowSummary` keeps of a window what the table and the plot's tracks need (from its
 JSON record), so a long bag's table does not keep every result; :func:`write_json_document`
@@ -36,12 +38,9 @@ writes the JSON document of ``pwl_identify --json`` window by window, the same t
 """
 from __future__ import annotations
 
-import concurrent.futures as cf
 import functools
 import json
 import math
-import multiprocessing
-import signal
 import sys
 import time
 from collections import deque
@@ -51,7 +50,9 @@ from pwl_identifier.stream.align import AlignedSamples, SampleAligner
 from pwl_identifier.io.bag import BagError, open_bag
 from pwl_identifier.contract import DEFAULTS, topics_for
 from pwl_identifier.method.system import SystemDescription
-from pwl_identifier.threads import DEFAULT_BLAS_THREADS, limit_blas_threads
+from pwl_identifier.threads import DEFAULT_BLAS_THREADS
+from pwl_identifier.io.offline_workers import (fit_batch, gate, knot_hint, same_hint,
+                                               set_knot_hint, worker_pool)
 from pwl_identifier.stream.windows import WindowedIdentifier
 
 __all__ = ['BagStream', 'WindowSummary', 'write_json_document', 'DEFAULT_BATCH',
@@ -60,9 +61,6 @@ __all__ = ['BagStream', 'WindowSummary', 'write_json_document', 'DEFAULT_BATCH',
 #: Windows per task sent to a worker process (plus the window before them, refitted there to
 #: seed the knot hint: about 1/32 more fitting).
 DEFAULT_BATCH = 32
-#: Knot hints this close (relative) are the same knots: a window fitted in a worker with a
-#: hint that close to the one the windows before it give is kept, else refitted in process.
-HINT_RTOL = 1e-9
 #: The aligner's pending samples per channel (the whole-bag path's value,
 #: ``identify_cli.align``'s with its block of 20000, so the same samples are dropped when a
 #: topic falls silent).
@@ -86,68 +84,6 @@ def _identifier_kwargs(settings: dict) -> dict:
                 estimator=settings['estimator'], lowpass_hz=settings['lowpass_hz'],
                 sample_rate_hz=rate, order_check=settings['order_check'],
                 denoise=settings['denoise'])
-
-
-# ------------------------------------------------------------------------------ workers
-# The WindowedIdentifier's two pieces of state a window takes from the ones before it. They
-# are private to windows.py; this module reads and sets them here only.
-def _hint(wi: WindowedIdentifier) -> dict:
-    return dict(wi._knot_hint)
-
-
-def _set_hint(wi: WindowedIdentifier, hint: dict) -> None:
-    wi._knot_hint = dict(hint)
-
-
-def _gate(wi: WindowedIdentifier, est) -> None:
-    est.mse_ratio, est.suspect = math.nan, None
-    wi._gate(est)
-
-
-def _same_hint(a: dict, b: dict, rtol: float = HINT_RTOL) -> bool:
-    """Whether two knot hints are the same knots (to ``rtol``)."""
-    return a.keys() == b.keys() and all(abs(a[k] - b[k]) <= rtol * abs(b[k]) for k in a)
-
-
-_WORKER: dict = {}
-
-
-def _die_with_parent() -> None:
-    """Linux: SIGTERM this process when its parent dies (a worker must not outlive a parent
-    killed hard; forked workers hold the task pipe open themselves, so they would wait on it
-    forever)."""
-    try:
-        import ctypes
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)     # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
-def _worker_init(desc, window, hop, kwargs, blas_threads):
-    signal.signal(signal.SIGINT, signal.SIG_IGN)    # Ctrl-C is the parent's to handle
-    _die_with_parent()
-    limit_blas_threads(blas_threads)
-    # the gate is the parent's (it needs every window before): off here
-    _WORKER['wi'] = WindowedIdentifier(desc, window=window, hop=hop, max_mse_ratio=0.0,
-                                       **kwargs)
-
-
-def _fit_batch(prev, windows):
-    """Fit ``windows`` (consecutive :class:`PendingWindow`) in order after ``prev`` (the window
-    before them, or None); per window ``(estimate, hint before, hint after)``."""
-    wi = _WORKER['wi']
-    wi.reset()
-    if prev is not None:
-        wi.fit(prev)                    # seeds the knot hint as the window before would
-    out = []
-    for pw in windows:
-        if pw.index == 0:               # a run's first window (the stream reset before it)
-            wi.reset()
-        before = _hint(wi)
-        est = wi.fit(pw)
-        out.append((est, before, _hint(wi)))
-    return out
 
 
 # ------------------------------------------------------------------------------ the stream
@@ -236,40 +172,55 @@ class BagStream:
         seen: dict = {}
         counts = {c: 0 for c in self.channels}
         it = self._reader.iter_samples(self.channels, namespace=self.namespace)
-        al = self.aligner
         while True:
-            t0 = time.perf_counter()
-            try:
-                chunk = next(it, None)
-            except BagError as e:          # e.g. no topic: none of its chunks is complete
-                lost = self._truncation()
-                raise BagError(f'{lost}; {e}' if lost else str(e)) from None
-            t1 = time.perf_counter()
-            tm['read_s'] += t1 - t0
+            chunk = self._next_chunk(it)
             if chunk is None:
                 break
-            new = {c: chunk[c] for c in self.channels if c in chunk and c not in seen}
-            if new:
-                check_dof_names(new, self.desc)
-                seen.update({c: ts.topic for c, ts in new.items()})
-            out = []
-            for c in self.channels:
-                if c in chunk:
-                    ts = chunk[c]
-                    counts[c] += ts.message_count
-                    got = al.push(c, ts.times_ns, ts.names, ts.values)
-                    if len(got) or got.reset:
-                        self.aligned += len(got)
-                        out.append(got)
+            t1 = time.perf_counter()
+            out = self._align_chunk(chunk, seen, counts)
             del chunk
             tm['align_s'] += time.perf_counter() - t1
             yield from out
         t1 = time.perf_counter()
-        got = al.flush()
+        got = self.aligner.flush()
         tm['align_s'] += time.perf_counter() - t1
         if len(got) or got.reset:
             self.aligned += len(got)
             yield got
+        self._check_read(seen, counts)
+
+    def _next_chunk(self, it):
+        """The next :class:`SampleChunk` of the bag, None at its end (time in ``read_s``)."""
+        t0 = time.perf_counter()
+        try:
+            chunk = next(it, None)
+        except BagError as e:          # e.g. no topic: none of its chunks is complete
+            lost = self._truncation()
+            raise BagError(f'{lost}; {e}' if lost else str(e)) from None
+        self.timing['read_s'] += time.perf_counter() - t0
+        return chunk
+
+    def _align_chunk(self, chunk, seen: dict, counts: dict) -> list:
+        """Push a chunk's samples into the aligner (DOF names checked on a topic's first
+        samples; ``seen`` its recorded name, ``counts`` its messages); the aligned batches."""
+        new = {c: chunk[c] for c in self.channels if c in chunk and c not in seen}
+        if new:
+            check_dof_names(new, self.desc)
+            seen.update({c: ts.topic for c, ts in new.items()})
+        out = []
+        for c in self.channels:
+            if c in chunk:
+                ts = chunk[c]
+                counts[c] += ts.message_count
+                got = self.aligner.push(c, ts.times_ns, ts.names, ts.values)
+                if len(got) or got.reset:
+                    self.aligned += len(got)
+                    out.append(got)
+        return out
+
+    def _check_read(self, seen: dict, counts: dict) -> None:
+        """After the last chunk: note what a truncated bag lost (:attr:`truncated`); raise
+        when a topic had no messages or no sample was aligned."""
         self.truncated = self._truncation()
         lost = f'{self.truncated}; ' if self.truncated else ''
         for c in self.channels:
@@ -277,7 +228,7 @@ class BagStream:
                 raise BagError(f'{lost}topic {seen.get(c, c)} in {self.bag} has no messages')
         if not self.aligned:
             raise BagError(f'{lost}{self.bag}: no sample is present on every topic at the same '
-                           f'time (aligner: {al.stats.as_dict()})')
+                           f'time (aligner: {self.aligner.stats.as_dict()})')
 
     def _truncation(self) -> str | None:
         """What a truncated bag lost, in one sentence (None when it was complete)."""
@@ -382,7 +333,7 @@ class BagStream:
                         # fit loads what the library imports lazily, which the forked
                         # workers then inherit instead of loading it each (~1 s)
                         est = wi.fit(pw)
-                        state['hint'] = _hint(wi)
+                        state['hint'] = knot_hint(wi)
                         yield self._done(est, pw)
                         prev = pw
                         pool = self._pool()
@@ -392,12 +343,12 @@ class BagStream:
                     batch.append(pw)
                     prev = pw
                     if len(batch) >= self.batch:
-                        inflight.append((pool.submit(_fit_batch, before, batch), batch))
+                        inflight.append((pool.submit(fit_batch, before, batch), batch))
                         batch = []
                         while len(inflight) >= limit:
                             yield from self._collect(inflight.popleft(), wi, state)
             if batch:
-                inflight.append((pool.submit(_fit_batch, before, batch), batch))
+                inflight.append((pool.submit(fit_batch, before, batch), batch))
             while inflight:
                 yield from self._collect(inflight.popleft(), wi, state)
         finally:
@@ -406,14 +357,10 @@ class BagStream:
             if pool is not None:
                 pool.shutdown(wait=True, cancel_futures=True)
 
-    def _pool(self) -> cf.ProcessPoolExecutor:
+    def _pool(self):
         s = self.settings
-        ctx = multiprocessing.get_context(
-            'fork' if 'fork' in multiprocessing.get_all_start_methods() else 'spawn')
-        return cf.ProcessPoolExecutor(
-            self.jobs, mp_context=ctx, initializer=_worker_init,
-            initargs=(self.desc, s['window'], s['hop'], _identifier_kwargs(s),
-                      self.blas_threads))
+        return worker_pool(self.jobs, self.desc, s['window'], s['hop'], _identifier_kwargs(s),
+                           self.blas_threads)
 
     def _collect(self, item, wi, state):
         """The estimates of one task, checked against the serial chain of knot hints and
@@ -425,15 +372,15 @@ class BagStream:
         for pw, (est, before, after) in zip(batch, results):
             if pw.index == 0:
                 state['hint'] = {}
-            if not _same_hint(before, state['hint']):
+            if not same_hint(before, state['hint']):
                 # fitted with another knot hint than the windows before give: refit
                 self.refits += 1
-                _set_hint(wi, state['hint'])
+                set_knot_hint(wi, state['hint'])
                 est = wi.fit(pw)
-                state['hint'] = _hint(wi)
+                state['hint'] = knot_hint(wi)
             else:
                 if est.ok:
-                    _gate(wi, est)
+                    gate(wi, est)
                 state['hint'] = after
             yield self._done(est, pw)
 
