@@ -51,8 +51,10 @@ from pwl_identifier.io.bag import BagError, open_bag
 from pwl_identifier.contract import DEFAULTS, topics_for
 from pwl_identifier.method.system import SystemDescription
 from pwl_identifier.threads import DEFAULT_BLAS_THREADS
-from pwl_identifier.io.offline_workers import (fit_batch, gate, knot_hint, same_hint,
-                                               set_knot_hint, worker_pool)
+from pwl_identifier.io.offline_workers import (gate, knot_hint, same_hint, set_knot_hint,
+                                               worker_pool)
+# the task sent to the workers, looked up here when sent (a test replaces it)
+from pwl_identifier.io.offline_workers import fit_batch as _fit_batch
 from pwl_identifier.stream.windows import WindowedIdentifier
 
 __all__ = ['BagStream', 'WindowSummary', 'write_json_document', 'DEFAULT_BATCH',
@@ -343,12 +345,12 @@ class BagStream:
                     batch.append(pw)
                     prev = pw
                     if len(batch) >= self.batch:
-                        inflight.append((pool.submit(fit_batch, before, batch), batch))
+                        inflight.append((pool.submit(_fit_batch, before, batch), batch))
                         batch = []
                         while len(inflight) >= limit:
                             yield from self._collect(inflight.popleft(), wi, state)
             if batch:
-                inflight.append((pool.submit(fit_batch, before, batch), batch))
+                inflight.append((pool.submit(_fit_batch, before, batch), batch))
             while inflight:
                 yield from self._collect(inflight.popleft(), wi, state)
         finally:
