@@ -144,8 +144,8 @@ def test_worker_runs_the_idle_hook_after_publishing_and_only_when_no_window_wait
     assert order == [('publish', 0), ('publish', 1), ('publish', 2), ('idle', 2)], order
 
 
-@pytest.mark.parametrize('case,level,supported', [('offset_clearance', WARN, 'asymmetric'),
-                                                   ('symmetric', OK, 'pwl')])
+@pytest.mark.parametrize('case,level,supported',
+                         [('offset_clearance', WARN, 'asymmetric'), ('symmetric', OK, 'pwl')])
 def test_node_reports_the_spring_type_the_data_support(tmp_path, case, level, supported):
     """Independent data (DOP853, every hinge crossing located): a symmetric clearance read by
     a sensor offset by 20 % of its half-gap, and a symmetric one, both described as 'pwl'."""
