@@ -1,6 +1,7 @@
 """Bilinear and asymmetric springs: coefficients, closed forms (round trip), reductions,
 identification on the independent DOP853 reference, per-knot statuses and the model choice."""
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from pwl_identifier.method.asymmetric import (
     asymmetric_force, bilinear_force, centre_scale, extract_asymmetric, extract_bilinear,
     hinge_force, hinge_form, legendre_full_basis, ramp_coefficients, spring_coefficients)
 from pwl_identifier.method.asymmetric_fit import exact_fit, series_fit
+from pwl_identifier.method.data import SampleData
 from pwl_identifier.method.spring_choice import compare_springs
 
 from asymmetric_cases import CHAIN, SDOF, chain_window, sdof_window
@@ -223,3 +225,38 @@ def test_model_choice_rejects_bad_candidates():
         compare_springs(data, desc, candidates=('cubic',))
     with pytest.raises(ValueError):
         compare_springs(data, desc, links=['nope'])
+
+
+def test_views_that_disagree_without_nesting_follow_the_fused_channels():
+    from pwl_identifier.method.spring_choice import SpringComparison, _agree
+    raw = SpringComparison('f', 'bilinear', 100.0, 'very strong', None)
+    fused = SpringComparison('f', 'pwl', 12.0, 'very strong', None)
+    c = _agree(raw, fused)
+    assert (c.chosen, c.strength, c.disagreement) == ('pwl', 'weak', 'bilinear')
+    # an extra knot only one view supports is not reported, whichever view it is
+    c = _agree(SpringComparison('f', 'asymmetric', 9.0, 'strong', None),
+               SpringComparison('f', 'pwl', 9.0, 'strong', None))
+    assert (c.chosen, c.strength, c.disagreement) == ('pwl', 'weak', 'asymmetric')
+    c = _agree(SpringComparison('f', 'linear', 9.0, 'strong', None),
+               SpringComparison('f', 'bilinear', 9.0, 'strong', None))
+    assert (c.chosen, c.strength, c.disagreement) == ('linear', 'weak', 'bilinear')
+
+
+def test_noisy_settled_paper_3dof_window_is_symmetric():
+    """The paper's 3-DOF case near steady state at 2 % noise (window 3000..3999 at 500 Hz):
+    the measured channels' errors-in-variables bias made link f look bilinear (``bilinear``
+    on the measured channels, ``pwl`` on the fused ones); every link is the symmetric pwl it
+    is. (pwl_sim's data, for speed: on the DOP853 reference the benchmark
+    ``benchmarks/bench_asymmetric.py`` measures the same, 43 -> 47 of 48 link-windows.)"""
+    from pwl_identifier import load_description
+    from pwl_sim import Excitation, simulate
+    desc = load_description(Path(__file__).resolve().parents[1] / 'config' / 'mdof3_paper.yaml')
+    sim = simulate(desc, 8.0, 500.0, {'x3': Excitation('harmonic', amplitude=40.0,
+                                                       frequency=2.5)})
+    w = slice(3000, 4000)
+    rng = np.random.default_rng(1)
+    ch = [sim.acceleration[w], sim.velocity[w], sim.displacement[w], sim.force[w]]
+    ch = [c + 0.02 * np.std(c, axis=0) * rng.standard_normal(c.shape) for c in ch]
+    res = compare_springs(SampleData(*ch, sim.t[w]), desc)
+    assert {k: c.chosen for k, c in res.items()} == dict.fromkeys('fgh', 'pwl'), \
+        [c.summary for c in res.values()]

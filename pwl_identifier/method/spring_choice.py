@@ -239,7 +239,8 @@ def compare_springs(data, desc, links=None, *, candidates=CANDIDATES, f0=True, o
 def _agree(raw: SpringComparison, fused: SpringComparison) -> SpringComparison:
     """Noisy window: the choice on the measured channels, unless the fused channels choose a
     type it nests (an extra knot only one view of the data supports is not reported; the
-    strength is then ``weak``). Measured regressors bias every candidate (errors in
+    strength is then ``weak``) or one that neither nests nor is nested in it (``pwl``
+    against ``bilinear``): then the fused channels' choice, ``weak``. Measured regressors bias every candidate (errors in
     variables: a spurious knot in a steady-state window); the fused ones blur impacts (a
     spurious knot beside a stop)."""
     if raw.chosen == fused.chosen:
@@ -249,7 +250,15 @@ def _agree(raw: SpringComparison, fused: SpringComparison) -> SpringComparison:
         simpler = fused.chosen
     elif raw.chosen in _NESTS[fused.chosen]:
         simpler = raw.chosen
-    if simpler is None or simpler == raw.chosen:
+    if simpler is None:
+        # neither nests the other (pwl against bilinear: as many unknowns, so no Occam
+        # factor between them): the fused channels decide, whose regressors carry no
+        # errors-in-variables bias (paper 3-DOF at 2 % noise: the measured channels chose
+        # bilinear for a symmetric link in 5 of 48 windows; the fused ones never did)
+        fused.strength = 'weak'
+        fused.disagreement = raw.chosen
+        return fused
+    if simpler == raw.chosen:
         raw.strength = 'weak'
         raw.disagreement = fused.chosen
         return raw
