@@ -68,36 +68,46 @@ class SampleData:
         out = {}
         n = None
         for name, (width, names) in widths.items():
-            raw = getattr(self, name)
-            if raw is None:
-                raise IdentificationError(f'channel {name!r} is missing')
-            try:
-                arr = np.asarray(raw, dtype=float)
-            except (TypeError, ValueError):
-                raise IdentificationError(f'channel {name!r} must be a numeric array, '
-                                          f'got {type(raw).__name__}') from None
-            if arr.ndim == 1 and width == 1:
-                arr = arr[:, None]
-            if arr.ndim == 1 and width == 0 and arr.size == 0:
-                arr = arr.reshape(0, 0)
-            if arr.ndim != 2 or arr.shape[1] != width:
-                raise IdentificationError(
-                    f'channel {name!r} must have shape (n, {width}) for {list(names)}, '
-                    f'got {arr.shape}')
+            arr = _channel_array(name, getattr(self, name), width, names)
             if n is None:
                 n = arr.shape[0]
             elif arr.shape[0] != n and not (width == 0):
                 raise IdentificationError(
                     f'channel {name!r} has {arr.shape[0]} samples, acceleration has {n}')
-            if not np.isfinite(arr).all():
-                bad = ~np.isfinite(arr)
-                row, col = np.argwhere(bad)[0]
-                raise IdentificationError(
-                    f'channel {name!r} of {names[col]!r} is not finite ({arr[row, col]}) at '
-                    f'sample {row} ({int(bad.sum())} bad values)')
+            _check_finite(name, arr, names)
             out[name] = arr
         if out['force'].shape[0] != n:
             out['force'] = np.zeros((n, 0))
         t = None if self.t is None else np.asarray(self.t, dtype=float)
         return SampleData(out['acceleration'], out['velocity'], out['displacement'], out['force'],
                           t)
+
+
+def _channel_array(name: str, raw, width: int, names) -> np.ndarray:
+    """Channel ``name`` as a float64 array of shape (n, ``width``) (a 1-D array for a single
+    column; an empty one for no column), or :class:`IdentificationError`."""
+    if raw is None:
+        raise IdentificationError(f'channel {name!r} is missing')
+    try:
+        arr = np.asarray(raw, dtype=float)
+    except (TypeError, ValueError):
+        raise IdentificationError(f'channel {name!r} must be a numeric array, '
+                                  f'got {type(raw).__name__}') from None
+    if arr.ndim == 1 and width == 1:
+        arr = arr[:, None]
+    if arr.ndim == 1 and width == 0 and arr.size == 0:
+        arr = arr.reshape(0, 0)
+    if arr.ndim != 2 or arr.shape[1] != width:
+        raise IdentificationError(
+            f'channel {name!r} must have shape (n, {width}) for {list(names)}, got {arr.shape}')
+    return arr
+
+
+def _check_finite(name: str, arr: np.ndarray, names) -> None:
+    """:class:`IdentificationError` naming the DOF and the first sample of a NaN or Inf."""
+    if not np.isfinite(arr).all():
+        bad = ~np.isfinite(arr)
+        row, col = np.argwhere(bad)[0]
+        raise IdentificationError(
+            f'channel {name!r} of {names[col]!r} is not finite ({arr[row, col]}) at '
+            f'sample {row} ({int(bad.sum())} bad values)')

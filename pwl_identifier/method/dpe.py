@@ -25,6 +25,34 @@ The least squares is solved by a Householder QR of the augmented design matrix `
 columns scaled to unit norm. Standard errors come from the least-squares covariance
 ``s^2 (A^T A)^-1``, ``s^2 = RSS / (N - n_unknowns)`` (for the sequential scheme, per equation,
 without the uncertainty propagated from earlier steps).
+
+What :func:`identify` gives besides Steps 1 and 2:
+
+Estimators
+    ``'two_step'`` is the paper's closed form; ``'exact'`` the exact-basis estimate
+    (:func:`pwl_identifier.method.polish.polish_knots`: variable projection on the exact PWL
+    basis, seeded by the closed form or, where it gives up, a knot search; ``knot_hint``, e.g.
+    a stream's previous window's knots, are extra starts), the default of the node and the
+    tools. The two-step numbers are always kept (``result.to_dict()``).
+Order check
+    ``order_check`` identifies again with order ``p + 2`` and reports, per parameter, the
+    relative change (``result.order_sensitivity``). The least-squares standard errors assume
+    white residuals; the truncation error of the series is neither white nor small where the
+    window is nearly steady state (displacement and acceleration nearly collinear), and then
+    the two-step parameters can be biased far beyond their standard errors. The change from
+    ``p`` to ``p + 2`` tracks that bias (about the size of the actual error on the paper's
+    cases).
+Noisy windows
+    ``noise='auto'`` estimates every channel's noise level from the data and, when the data
+    are noisy (above 0.5 % of a channel's RMS), replaces the best estimate
+    (``result.parameters()``) by the noise-aware one of :mod:`pwl_identifier.method.denoise`
+    (fused kinematic channels, instrumental-variable fit on the exact basis, standard errors
+    that include the regressor noise, knots tested at the noise level). It needs the sample
+    times (``data.t``) or ``sample_rate_hz``; without either, ``'auto'`` does nothing.
+Verdict
+    ``verdict`` judges the estimate (:func:`pwl_identifier.method.adequacy.assess`: per
+    parameter ok / warn / not identified with a reason). Off by default in :func:`identify`
+    (it costs about one more fit); the node and the tools always ask for it.
 """
 from __future__ import annotations
 
@@ -207,16 +235,12 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
              xd=None, z: float = 3.0, rtol: float = 1e-6, min_beyond: float = 0.01,
              noise: str = 'auto', sample_rate_hz: float | None = None, verdict: bool = False,
              knot_hint: dict | None = None):
-    """Identify masses, dampers and PWL springs of ``desc`` from one window of samples.
-
-    Step 1 is the direct parameter estimation of Eq. (24) (see the module docstring); Step 2
-    extracts ``xs, k1, k2`` of every PWL link from its ``a1, a3, a5`` (Eqs. 19-21, 5).
+    """Identify masses, dampers and springs of ``desc`` from one window (module docstring).
 
     Parameters
     ----------
     data : SampleData
-        Accelerations (m/s^2), velocities (m/s), displacements (m) per DOF and the forces (N)
-        at the forced DOFs.
+        Accelerations, velocities, displacements per DOF and the forces at the forced DOFs.
     desc : SystemDescription
     order : int
         Highest odd Legendre order ``p`` of every PWL link (the paper uses 9).
@@ -225,45 +249,25 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     polish : bool
         Shorthand for ``estimator='exact'`` (kept for older callers).
     estimator : {'two_step', 'exact'}, optional
-        Which estimate ``result.parameters()`` gives (``result.estimator`` says it again):
-        ``'two_step'``, the paper's closed form (the default of this function), or
-        ``'exact'``, the exact-basis estimate (:func:`pwl_identifier.method.polish.polish_knots`:
-        variable projection on the exact PWL basis, seeded by the closed form or, where it
-        gives up, a knot search), the default of the node and the tools. The two-step
-        numbers are always kept (``result.to_dict()``).
+        Which estimate ``result.parameters()`` gives: the paper's closed form (the default
+        here) or the exact-basis estimate (the node's and the tools'; module docstring).
     order_check : bool
-        Also identify with order ``p + 2`` and report, per parameter, the relative change
-        (``result.order_sensitivity``). The least-squares standard errors assume white
-        residuals; the truncation error of the series is neither white nor small where the
-        window is nearly steady state (displacement and acceleration nearly collinear), and
-        then the two-step parameters can be biased far beyond their standard errors. The
-        change from ``p`` to ``p + 2`` tracks that bias (about the size of the actual error on
-        the paper's cases).
+        Also identify with order ``p + 2``: ``result.order_sensitivity`` (module docstring).
     xd : float or dict, optional
         Normalising displacement per link, m; default ``max |delta|`` of the window.
     z, rtol : float
         Significance tests of ``a3`` (see :func:`pwl_identifier.extract_pwl`).
     min_beyond : float
-        A knot counts as excited only if at least this fraction of the samples (and at least
-        3 samples) lie beyond it (``|delta| > xs``).
+        A knot is excited if this fraction of the samples (at least 3) lie beyond it.
     noise : {'auto', 'off'}
-        ``'auto'``: estimate every channel's noise level from the data and, when the data are
-        noisy (above 0.5 % of a channel's RMS), replace the best estimate
-        (``result.parameters()``) by the noise-aware one of :mod:`pwl_identifier.method.denoise`
-        (fused kinematic channels, instrumental-variable fit on the exact basis, standard
-        errors that include the regressor noise, knots tested at the noise level); the levels
-        are in ``result.extra['noise']``. Needs the sample times (``data.t``) or
-        ``sample_rate_hz``; without either, ``'auto'`` does nothing. ``'off'``: the plain
-        estimate.
+        ``'auto'``: the noise-aware estimate of noisy data (module docstring; the levels in
+        ``result.extra['noise']``). ``'off'``: the plain estimate.
     sample_rate_hz : float, optional
         Sample rate for the noise estimate, Hz (default: from ``data.t``).
     knot_hint : dict, optional
-        ``{link: xs}``, m: extra starting knots for the exact-basis estimate (a stream passes
-        the previous window's; see :func:`pwl_identifier.method.polish.polish_knots`).
+        ``{link: xs}``, m: extra starting knots of the exact-basis estimate (module docstring).
     verdict : bool
-        Also judge the estimate (:func:`pwl_identifier.method.adequacy.assess`: ``result.verdict``,
-        per parameter ok / warn / not identified with a reason). Off by default here (it costs
-        about one more fit); the node and the tools always ask for it.
+        Also judge the estimate: ``result.verdict`` (module docstring).
 
     Returns
     -------
@@ -272,31 +276,43 @@ def identify(data: SampleData, desc: SystemDescription, order: int = 9, scheme: 
     Raises
     ------
     IdentificationError
-        Bad input: NaN/Inf, mismatched lengths, too few samples, zero excitation, or a rank
-        deficient design matrix; the message names the channel or the problem.
+        Bad input (NaN/Inf, mismatched lengths, too few samples, zero excitation) or a
+        rank deficient design matrix; the message names the channel or the problem.
     """
     t0 = time.perf_counter()
     order, estimator = _checked_arguments(data, order, scheme, noise, estimator, polish)
     prob = Problem(data, desc, xd)
+    result = _best_estimate(prob, data, noise, sample_rate_hz, order=order, scheme=scheme, z=z,
+                            rtol=rtol, min_beyond=min_beyond, order_check=order_check, xd=xd,
+                            estimator=estimator, knot_hint=knot_hint)
+    if verdict:
+        result.verdict = assess(prob, result, result.estimator)
+    result.fit_time = time.perf_counter() - t0
+    return result
+
+
+def _best_estimate(prob, data, noise, sample_rate_hz, *, order, scheme, z, rtol, min_beyond,
+                   order_check, xd, estimator, knot_hint):
+    """The estimate of the window: noise-aware when ``noise='auto'`` finds the data noisy,
+    else the plain one (with the noise levels, when measured, in ``extra['noise']``)."""
     levels = window_noise(prob, data, sample_rate_hz) if noise == 'auto' else None
     if levels is not None and is_noisy(levels):
-        result = noise_aware_estimate(
-            prob, data, desc, levels, identify=identify, order=order, scheme=scheme, z=z,
-            rtol=rtol, order_check=order_check, xd=xd, noise='off')
-        # the IV fit on the exact basis is the exact-basis estimate of noisy data, and
-        # the best estimate there whichever estimator was asked for (issue 9)
-        result.estimator = estimator = 'exact'
-        pol = result.polish
-        if pol is not None and not pol.knots:
-            pol.knots = _knots_of(desc, pol.parameters)
-    else:
-        result = _estimate(prob, order, scheme, z, rtol, min_beyond, order_check, estimator,
-                           knot_hint)
-        if levels is not None:
-            result.extra['noise'] = dict(levels.to_dict(), applied=False)
-    if verdict:
-        result.verdict = assess(prob, result, estimator)
-    result.fit_time = time.perf_counter() - t0
+        return _noisy_estimate(prob, data, levels, order=order, scheme=scheme, z=z, rtol=rtol,
+                               order_check=order_check, xd=xd)
+    return _estimate(prob, order, scheme, z, rtol, min_beyond, order_check, estimator,
+                     knot_hint, levels)
+
+
+def _noisy_estimate(prob, data, levels, **kw):
+    """The noise-aware estimate of a noisy window (:mod:`pwl_identifier.method.denoise`)."""
+    result = noise_aware_estimate(prob, data, prob.desc, levels, identify=identify,
+                                  noise='off', **kw)
+    # the IV fit on the exact basis is the exact-basis estimate of noisy data, and
+    # the best estimate there whichever estimator was asked for (issue 9)
+    result.estimator = 'exact'
+    pol = result.polish
+    if pol is not None and not pol.knots:
+        pol.knots = _knots_of(prob.desc, pol.parameters)
     return result
 
 
@@ -319,8 +335,10 @@ def _checked_arguments(data, order, scheme, noise, estimator, polish):
     return order, estimator
 
 
-def _estimate(prob, order, scheme, z, rtol, min_beyond, order_check, estimator, knot_hint):
-    """Steps 1 and 2, the order check and the exact-basis estimate of a plain window."""
+def _estimate(prob, order, scheme, z, rtol, min_beyond, order_check, estimator, knot_hint,
+              levels=None):
+    """Steps 1 and 2, the order check and the exact-basis estimate of a plain window (with
+    its noise ``levels``, when measured, in ``extra['noise']``)."""
     result = _two_step(prob, order, scheme, z, rtol, min_beyond)
     if order_check:
         result.order_sensitivity = order_sensitivity(
@@ -332,6 +350,8 @@ def _estimate(prob, order, scheme, z, rtol, min_beyond, order_check, estimator, 
         except IdentificationError as exc:
             # never worse than the closed form: report it, and the verdict says why
             result.extra['exact_error'] = str(exc)
+    if levels is not None:
+        result.extra['noise'] = dict(levels.to_dict(), applied=False)
     return result
 
 

@@ -137,9 +137,7 @@ def extract_pwl_normalized(a1, a3, a5, *, se_a3=None, z=3.0, rtol=1e-6):
     """
     a1, a3, a5 = float(a1), float(a3), float(a5)
     if not (math.isfinite(a1) and math.isfinite(a3) and math.isfinite(a5)):
-        for name, v in (('a1', a1), ('a3', a3), ('a5', a5)):
-            if not math.isfinite(v):
-                raise ValueError(f'{name} must be finite, got {v!r}')
+        _not_finite(a1=a1, a3=a3, a5=a5)
     t = math.inf
     if se_a3 is not None and math.isfinite(se_a3) and se_a3 > 0:
         t = abs(a3) / se_a3
@@ -156,6 +154,13 @@ def extract_pwl_normalized(a1, a3, a5, *, se_a3=None, z=3.0, rtol=1e-6):
     if not (math.isfinite(r1) and math.isfinite(r2)):
         return None, None, None, LinkStatus.NOT_FINITE, t
     return eta, r1, r2, LinkStatus.OK, t
+
+
+def _not_finite(**coefficients):
+    """Raise the :class:`ValueError` that names the first non-finite coefficient."""
+    for name, v in coefficients.items():
+        if not math.isfinite(v):
+            raise ValueError(f'{name} must be finite, got {v!r}')
 
 
 def extract_pwl(a1, a3, a5, xd, *, se_a3=None, z=3.0, rtol=1e-6) -> PwlExtraction:

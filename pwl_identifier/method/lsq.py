@@ -233,21 +233,32 @@ def solve_scaled(Ab: np.ndarray, names, what='window', overwrite=False):
     rss = float(qr[p, p] ** 2)
     scale = np.sqrt(np.add.reduce(R * R, axis=0))
     if not all(s > 0 for s in scale.tolist()):
-        j = int(np.flatnonzero(~(scale > 0))[0])
-        raise IdentificationError(f'{what}: the regressor of {names[j]!r} is identically zero')
+        _zero_regressor(scale, names, what)
     Rs = R / scale
     S = lapack.dgesdd(Rs, compute_uv=0)[1]
     s_max, s_min = float(S[0]), float(S[-1])
     if not s_min > RCOND * s_max:
-        null = np.abs(np.linalg.svd(Rs)[2][-1])
-        involved = [names[j] for j in np.argsort(null)[::-1][:3] if null[j] > 0.1]
-        raise IdentificationError(
-            f'{what}: design matrix is rank deficient (condition number '
-            f'{s_max / max(s_min, 1e-300):.3g}); linearly dependent: {", ".join(involved)}')
+        _rank_deficient(Rs, s_max, s_min, names, what)
     Rinv = lapack.dtrtri(Rs)[0]
     beta = (Rinv @ qtb) / scale
     cov_unit = (Rinv @ Rinv.T) / (scale[:, None] * scale)
     return beta, cov_unit, s_max / s_min, rss
+
+
+def _zero_regressor(scale, names, what):
+    """Raise the :class:`IdentificationError` naming the first all-zero column."""
+    j = int(np.flatnonzero(~(scale > 0))[0])
+    raise IdentificationError(f'{what}: the regressor of {names[j]!r} is identically zero')
+
+
+def _rank_deficient(Rs, s_max, s_min, names, what):
+    """Raise the :class:`IdentificationError` naming the columns of the null space of the
+    column-scaled triangle ``Rs`` (at most three)."""
+    null = np.abs(np.linalg.svd(Rs)[2][-1])
+    involved = [names[j] for j in np.argsort(null)[::-1][:3] if null[j] > 0.1]
+    raise IdentificationError(
+        f'{what}: design matrix is rank deficient (condition number '
+        f'{s_max / max(s_min, 1e-300):.3g}); linearly dependent: {", ".join(involved)}')
 
 
 @lru_cache(maxsize=64)
