@@ -10,7 +10,8 @@ import pytest
 from pwl_identifier import identify
 from pwl_identifier.method.adequacy import NOT_IDENTIFIED, OK, WARN
 from pwl_identifier.method.dpe import Problem
-from pwl_identifier.method.polish import knot_profile, polish_knots
+from pwl_identifier.method.knot_search import knot_profile
+from pwl_identifier.method.polish import polish_knots
 from pwl_identifier.method.exact import ExactDesign
 from reference_cases import case_windows, cases, sdof
 

@@ -29,37 +29,12 @@ from pwl_identifier.method.exact import (ExactDesign, KnotVector, exact_paramete
                                          exact_std_errors, knot_jacobian, knot_tuple, link_force,
                                          link_spring, link_theta)
 from pwl_identifier.method.extraction import LinkStatus
+from pwl_identifier.method.knot_search import EquationGroup, knot_search
 from pwl_identifier.method.lsq import (Problem, link_models, mse_from_ss, residual_ss,
                                        sequential_order)
 from pwl_identifier.method.result import IdentificationResult, PolishResult
 
 __all__ = ['polish_knots', 'knot_jacobian']
-
-
-class _Group:
-    """DOF equations solved together, for the unknowns of some links (``rhs``: their
-    right-hand side, shape (len(dofs), n); None = the measured forces)."""
-
-    def __init__(self, dofs, links, rhs=None):
-        self.dofs, self.links, self.rhs = tuple(dofs), tuple(links), rhs
-
-    def design(self, prob, knotted):
-        return ExactDesign(prob, sorted(knotted), self.dofs, self.links, self.rhs)
-
-    def subsample(self, step):
-        return _Group(self.dofs, self.links,
-                      None if self.rhs is None else self.rhs[:, ::step])
-
-    def mse(self, prob, fit) -> float:
-        """Eq. (26) over the group's equations (the references of :func:`mse_from_ss`)."""
-        ref = 0.0
-        for i in self.dofs:
-            if prob._forced[i]:
-                ref += prob._var_u[i]
-            else:
-                m = fit.value(f'{prob.desc.dofs[i]}.m')
-                ref += m * m * prob._var_acc[i]
-        return 100.0 * fit.rss / (prob.n * ref) if ref > 0 else math.inf
 
 
 def _gauss_newton(prob: Problem, design: ExactDesign, knots: dict, max_iter: int, xtol: float):
@@ -135,76 +110,6 @@ def _step_halving(design, kv, x0, step, fit, buf, scratch, xtol):
     return None, None
 
 
-def knot_profile(prob: Problem, knots: dict, lk: int, candidates, group=None) -> np.ndarray:
-    """Residual sum of squares of the exact model at every candidate knot of link ``lk``
-    (the other knots held at ``knots``), N^2, all candidates at once.
-
-    Only the clip column ``c(xs) = clip(delta, -xs, xs)`` of link ``lk`` depends on the
-    candidate: with ``Q`` an orthonormal basis of the other columns and ``r = (I - QQ^T) b``,
-    ``rss(xs) = r^T r - (c_perp^T r)^2 / c_perp^T c_perp``, ``c_perp = (I - QQ^T) c(xs)``.
-    """
-    group = group or _Group(range(prob.desc.n_dofs), range(len(prob.desc.links)))
-    fixed = group.design(prob, set(knots) - {lk})
-    Ab = fixed.buffer()
-    fixed._fill({j: x for j, x in knots.items() if j != lk}, Ab)
-    # the link's own knot column is added below; its k column is there already (k2)
-    A, b = Ab[:, :-1], Ab[:, -1]
-    scale = np.sqrt(np.add.reduce(A * A, axis=0))
-    scale[scale == 0] = 1.0
-    Q, _ = np.linalg.qr(A / scale)
-    r = b - Q @ (Q.T @ b)
-    cand = np.asarray(candidates, dtype=float)
-    n = prob.n
-    C1 = prob.desc.links[lk].type.profile_columns(prob.delta[:, lk], cand)     # (n, G)
-    C = np.zeros((len(group.dofs) * n, cand.shape[0]))
-    for b, i in enumerate(group.dofs):
-        sign = prob.B[lk, i]
-        if sign != 0:
-            C[b * n:(b + 1) * n] = sign * C1
-    Cp = C - Q @ (Q.T @ C)
-    cc = np.einsum('ij,ij->j', Cp, Cp)
-    cr = Cp.T @ r
-    with np.errstate(divide='ignore', invalid='ignore'):
-        out = float(r @ r) - np.where(cc > 0, cr * cr / cc, 0.0)
-    return out
-
-
-def knot_search(prob: Problem, knots: dict, lk: int, n_grid: int = 160,
-                max_rows: int = 1000, n_best: int = 3, group=None) -> list:
-    """One-dimensional search of link ``lk``'s knot on the exact basis, the other knots held.
-
-    The candidates are ``n_grid`` quantiles of ``|delta|`` (0.5th to 99.7th percentile of
-    the window's samples: every candidate has samples on both sides; steady-state windows
-    have narrow minima, so the grid is dense), scored all at once by :func:`knot_profile` on
-    at most ``max_rows`` samples per DOF equation (evenly decimated). Returns the knots (m)
-    of up to ``n_best`` local minima of the profile, best first.
-    """
-    spring = prob.desc.links[lk].type
-    if spring.n_knots != 1 or len(spring.knot_columns) != 1:
-        return []               # the profile below varies one knot column of one knot
-    group = group or _Group(range(prob.desc.n_dofs), range(len(prob.desc.links)))
-    step = max(1, -(-prob.n // max_rows))
-    sub = prob.subsample(step) if step > 1 else prob
-    sub_group = group.subsample(step) if step > 1 else group
-    # quantiles (linear interpolation between the sorted samples: candidates fall between
-    # samples, where the profile is smooth, not on its kinks at the samples)
-    srt = np.sort(sub.abs_delta[:, lk])
-    pos = np.linspace(0.005, 0.997, n_grid) * (srt.shape[0] - 1)
-    i = np.minimum(pos.astype(np.intp), srt.shape[0] - 2)
-    cand = np.unique(srt[i] + (pos - i) * (srt[i + 1] - srt[i]))
-    cand = cand[(cand > 0) & (cand < prob.xd[lk])]
-    if cand.shape[0] == 0:
-        return []
-    rss = knot_profile(sub, knots, lk, cand, sub_group)
-    if cand.shape[0] < 3:
-        return [float(cand[int(np.argmin(rss))])]
-    interior = np.flatnonzero((rss[1:-1] <= rss[:-2]) & (rss[1:-1] <= rss[2:])) + 1
-    mins = list(interior) + [i for i in (0, cand.shape[0] - 1)
-                             if rss[i] <= rss[1 if i == 0 else i - 1]]
-    mins = sorted(set(mins), key=lambda i: rss[i])[:n_best]
-    return [float(cand[i]) for i in mins]
-
-
 def _support(prob: Problem, lk: int, xs: float) -> tuple[int, int]:
     """Samples beyond and inside the knot ``xs`` of link ``lk``."""
     return prob.desc.links[lk].type.knot_support(prob.delta[:, lk], prob.abs_delta[:, lk],
@@ -235,13 +140,13 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     """The exact-basis estimate: knots refined by variable projection on the exact PWL basis.
 
     Seeds are the two-step knots. A PWL link whose knot the closed form does not identify is
-    seeded by a one-dimensional knot search (:func:`knot_search`); so are all links when the
-    refined exact model fits worse than the Legendre series (a wrong basin: the closed form
-    was biased). The result with the smaller residual wins. Every refined knot then passes
-    the excitation rule of the closed form (at least ``max(3, min_beyond * n)`` samples
-    beyond it and inside it) and a significance test against a linear spring (``k1 - k2``
-    more than ``z`` standard errors, and more than ``rtol`` of the stiffness, from zero:
-    see :func:`_knot_significant`); a knot that fails is dropped (the link reports ``k``) and
+    seeded by a one-dimensional knot search (:mod:`~pwl_identifier.method.knot_search`); so are
+    all links when the refined exact model fits worse than the Legendre series (a wrong basin:
+    the closed form was biased). The result with the smaller residual wins. Every refined knot
+    then passes the excitation rule of the closed form (at least ``max(3, min_beyond * n)``
+    samples beyond it and inside it) and a significance test against a linear spring
+    (``k1 - k2`` more than ``z`` standard errors, and more than ``rtol`` of the stiffness, from
+    zero: see :func:`_knot_significant`); a knot that fails is dropped (the link reports ``k``) and
     the others are refined again. The scheme of ``start`` is respected (module docstring).
 
     Parameters
@@ -278,16 +183,25 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     closed, quiet = _closed_form_seeds(start)
     opts = dict(max_iter=max_iter, xtol=xtol, min_beyond=min_beyond, search=search,
                 rtol=rtol, z=z, quiet=quiet, hints=_hints(prob, hint))
-    if start.scheme != 'sequential' or desc.n_dofs == 1:
-        group = _Group(range(desc.n_dofs), range(len(desc.links)))
-        fit, kn, dr, sd, its, converged = _refine_group(prob, group, closed,
-                                                        start.mse_percent, **opts)
-        parts = [(group, fit, kn)]
-        knots, dropped, seeded = dict(kn), dict(dr), dict(sd)
-    else:
-        parts, knots, dropped, seeded, its, converged = _refine_sequential(prob, start, closed,
-                                                                           opts)
-        fit = parts[-1][1]
+    refine = _refine_joint if start.scheme != 'sequential' or desc.n_dofs == 1 \
+        else _refine_sequential
+    return _polish_result(prob, *refine(prob, start, closed, opts))
+
+
+def _refine_joint(prob, start, closed, opts):
+    """:func:`_refine_group` on all DOF equations at once; ``(parts, knots, dropped, seeded,
+    iterations, converged)`` as :func:`_refine_sequential`."""
+    desc = prob.desc
+    group = EquationGroup(range(desc.n_dofs), range(len(desc.links)))
+    fit, kn, dr, sd, its, converged = _refine_group(prob, group, closed, start.mse_percent,
+                                                    **opts)
+    return [(group, fit, kn)], dict(kn), dict(dr), dict(sd), its, converged
+
+
+def _polish_result(prob, parts, knots, dropped, seeded, its, converged) -> PolishResult:
+    """The :class:`PolishResult` of the refined ``parts`` (``[(group, fit, knots), ...]``):
+    the estimates, Eq. (26) of the exact model, and per knot its seed and support."""
+    desc = prob.desc
     params, std, cond = _estimates(prob, parts, knots)
     masses = [params[f'{d}.m'] for d in desc.dofs]
     ss = residual_ss(prob, masses, link_models(desc, params))
@@ -301,7 +215,7 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
                         support={names[lk]: _support(prob, lk, knots[lk])
                                  for lk in sorted(knots)},
                         rss=float(sum(ss)), n_equations=desc.n_dofs * prob.n,
-                        n_unknowns=n_unknowns, fit=fit if len(parts) == 1 else None,
+                        n_unknowns=n_unknowns, fit=parts[0][1] if len(parts) == 1 else None,
                         knots=dict(knots), condition_number=cond)
 
 
@@ -362,7 +276,7 @@ def _refine_sequential(prob, start, closed, opts):
         for lk, f in known.items():
             if prob.B[lk, i] != 0:
                 rhs -= prob.B[lk, i] * f
-        group = _Group([i], unknown, rhs[None, :])
+        group = EquationGroup([i], unknown, rhs[None, :])
         series = (start.mse_by_dof or {}).get(desc.dofs[i], math.inf)
         fit, kn, dr, sd, it, conv = _refine_group(
             prob, group, {lk: x for lk, x in closed.items() if lk in unknown}, series, **opts)
