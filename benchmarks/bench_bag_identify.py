@@ -21,7 +21,8 @@ import numpy as np
 from pwl_identifier.contract import TOOL_DEFAULTS
 from pwl_identifier.io.batch import identify_bag
 from pwl_identifier.io.offline import BagStream
-from pwl_identifier.method.system import SystemDescription, load_parameters_file
+from pwl_identifier.method.parameters_file import load_parameters_file
+from pwl_identifier.method.system import SystemDescription
 from pwl_sim.cli import main as simulate
 
 ROOT = Path(__file__).resolve().parent.parent

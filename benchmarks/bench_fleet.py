@@ -71,7 +71,7 @@ def main(argv=None):
     from distributed import Client, LocalCluster
 
     from pwl_identifier.io.fleet import fleet_settings, identify_fleet, same_tables
-    from pwl_identifier.method.system import load_description
+    from pwl_identifier.method.parameters_file import load_description
     from pwl_identifier.threads import limit_blas_threads
     limit_blas_threads(1)
     desc = load_description(ROOT / 'config' / 'mdof3_paper.yaml')

@@ -29,7 +29,7 @@ import numpy as np
 from pwl_identifier import SampleData, grid_search_knot, identify, load_description
 from pwl_identifier.method.dpe import Problem, _design, _link_block
 from pwl_sim import excitation_from_parameters, simulate
-from pwl_identifier.method.system import load_parameters_file
+from pwl_identifier.method.parameters_file import load_parameters_file
 
 ROOT = Path(__file__).resolve().parents[1]
 

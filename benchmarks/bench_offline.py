@@ -42,7 +42,8 @@ def child(mode: str, bag: str, out: str, hop: int) -> None:
     if mode == 'whole':
         from pwl_identifier.io.batch import identify_bag
         from pwl_identifier.cli.identify import _settings, build_parser, table
-        from pwl_identifier.method.system import SystemDescription, load_parameters_file
+        from pwl_identifier.method.parameters_file import load_parameters_file
+        from pwl_identifier.method.system import SystemDescription
         from pwl_identifier.threads import limit_blas_threads
         limit_blas_threads(1)
         a = build_parser().parse_args(args)

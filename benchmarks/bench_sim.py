@@ -27,7 +27,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pwl_identifier.method.system import load_description, load_parameters_file  # noqa: E402
+from pwl_identifier.method.parameters_file import load_description  # noqa: E402
+from pwl_identifier.method.parameters_file import load_parameters_file  # noqa: E402
 from pwl_sim import Simulator, excitation_from_parameters, simulate  # noqa: E402
 from pwl_sim.messages import encode_messages  # noqa: E402
 from pwl_sim.model import Model  # noqa: E402

@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def _problem(n):
     from pwl_identifier import SampleData, load_description
     from pwl_identifier.method.dpe import Problem, _design, _link_block
-    from pwl_identifier.method.system import load_parameters_file
+    from pwl_identifier.method.parameters_file import load_parameters_file
     from pwl_sim import excitation_from_parameters, simulate
     path = ROOT / 'config' / 'mdof3_paper.yaml'
     params = load_parameters_file(path)

@@ -33,8 +33,8 @@ _EXPORTS = {
     'IdentificationResult': 'method.result', 'LinkEstimate': 'method.result',
     'PolishResult': 'method.result',
     'GROUND': 'method.system', 'DescriptionError': 'method.system', 'Link': 'method.system',
-    'SystemDescription': 'method.system', 'load_description': 'method.system',
-    'load_parameters_file': 'method.system',
+    'SystemDescription': 'method.system', 'load_description': 'method.parameters_file',
+    'load_parameters_file': 'method.parameters_file',
 }
 
 

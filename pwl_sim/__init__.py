@@ -1,6 +1,6 @@
 """pwl_sim: simulator of lumped systems with symmetric piecewise-linear springs (no ROS import).
 
->>> from pwl_identifier.method.system import load_description
+>>> from pwl_identifier.method.parameters_file import load_description
 >>> from pwl_sim import simulate, Excitation
 >>> desc = load_description('config/sdof_paper.yaml')              # doctest: +SKIP
 >>> sim = simulate(desc, duration=4.0, rate_hz=1000.0,

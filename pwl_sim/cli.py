@@ -20,7 +20,8 @@ import sys
 from pathlib import Path
 
 from pwl_identifier.errors import ArgumentParser, run_cli
-from pwl_identifier.method.system import DescriptionError, load_description, load_parameters_file
+from pwl_identifier.method.parameters_file import load_description, load_parameters_file
+from pwl_identifier.method.system import DescriptionError
 from pwl_identifier.threads import BLAS_THREADS_HELP, limit_blas_threads
 
 from .excitation import ExcitationError

@@ -192,7 +192,8 @@ def test_settling_3dof_window_every_surface_tells_the_same_truth(estimator, tmp_
     estimate is exact and trusted everywhere. (The node's topics: test_node_graph.)"""
     from pwl_identifier.io.batch import identify_bag
     from pwl_identifier.cli.identify import plot, table
-    from pwl_identifier.method.system import SystemDescription, load_parameters_file
+    from pwl_identifier.method.parameters_file import load_parameters_file
+    from pwl_identifier.method.system import SystemDescription
     truth = load_description(CONFIG / 'mdof3_paper.yaml').truth
     (w,) = identify('mdof3_paper', 'mdof3_paper.yaml', '--start', '4000', '--count', '1000',
                     '--estimator', estimator)

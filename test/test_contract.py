@@ -13,7 +13,7 @@ from pwl_identifier.method import dpe
 from pwl_identifier.contract import (DEFAULTS, SAMPLE_TOPICS, SETTING, SETTINGS, TOOL_SETTINGS,
                                      TOPIC_FIELD, TOPICS, SettingsError, check_setting,
                                      validate_settings)
-from pwl_identifier.method.system import load_description
+from pwl_identifier.method.parameters_file import load_description
 
 ROOT = Path(__file__).resolve().parent.parent
 DESC = load_description(ROOT / 'config' / 'sdof_paper.yaml')

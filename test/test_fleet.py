@@ -8,7 +8,7 @@ import pytest
 
 from pwl_identifier.io.fleet import (FleetError, fleet_settings, identify_fleet, identify_one,
                                      same_tables)
-from pwl_identifier.method.system import load_description
+from pwl_identifier.method.parameters_file import load_description
 from pwl_sim.cli import main as simulate_main
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from pwl_identifier.io import cdr
-from pwl_identifier.method.system import load_description, load_parameters_file
+from pwl_identifier.method.parameters_file import load_description, load_parameters_file
 from pwl_sim import excitation_from_parameters, simulate
 from ros_helpers import (PYTHON, ROOT, RosProcesses, TestNode, call_service, free_domain_id,
                          node_command)

@@ -19,7 +19,8 @@ from pwl_identifier.io.bag import open_bag, read_samples
 from pwl_identifier.contract import TOOL_DEFAULTS
 from pwl_identifier.io.batch import identify_bag, json_number, windows_json
 from pwl_identifier.cli.identify import _settings, build_parser, main, table
-from pwl_identifier.method.system import SystemDescription, load_parameters_file
+from pwl_identifier.method.parameters_file import load_parameters_file
+from pwl_identifier.method.system import SystemDescription
 from pwl_sim.cli import main as simulate
 
 ROOT = Path(__file__).resolve().parent.parent

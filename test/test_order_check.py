@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pwl_identifier import SampleData, identify
-from pwl_identifier.method.system import load_description, load_parameters_file
+from pwl_identifier.method.parameters_file import load_description, load_parameters_file
 from pwl_identifier.stream.windows import PendingWindow, WindowedIdentifier
 from pwl_identifier.stream.worker import FitWorker
 

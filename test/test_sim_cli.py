@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pwl_identifier.method.system import load_description, load_parameters_file
+from pwl_identifier.method.parameters_file import load_description, load_parameters_file
 from pwl_sim import excitation_from_parameters, simulate
 from pwl_sim.cli import build_parser, main
 

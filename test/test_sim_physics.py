@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from pwl_identifier.method.system import SystemDescription, load_description, load_parameters_file
+from pwl_identifier.method.parameters_file import load_description, load_parameters_file
+from pwl_identifier.method.system import SystemDescription
 from pwl_sim import Excitation, Model, Simulator, excitation_from_parameters, simulate
 from pwl_sim.integrate import RK4Integrator, rk4_reference
 

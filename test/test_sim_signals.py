@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy import signal
 
-from pwl_identifier.method.system import (DescriptionError, SystemDescription, load_description,
-                                          load_parameters_file)
+from pwl_identifier.method.parameters_file import load_description, load_parameters_file
+from pwl_identifier.method.system import DescriptionError, SystemDescription
 from pwl_sim import (Excitation, ExcitationError, SimulationError, Simulator,
                      excitation_from_parameters, simulate)
 from pwl_sim.params import initial_conditions, settings_from_parameters

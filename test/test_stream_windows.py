@@ -8,7 +8,8 @@ from hypothesis import given, settings, strategies as st
 from pwl_identifier import IdentificationError, SampleData, identify
 from pwl_identifier.contract import SettingsError, number_of_unknowns, validate_settings
 from pwl_identifier.stream.windows import WindowedIdentifier
-from pwl_identifier.method.system import Link, SystemDescription, load_description
+from pwl_identifier.method.parameters_file import load_description
+from pwl_identifier.method.system import Link, SystemDescription
 
 from reference_sim import CONFIG, simulate_reference
 

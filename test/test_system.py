@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from pwl_identifier import DescriptionError, SystemDescription, load_description
-from pwl_identifier.method.system import flatten_parameters, load_parameters_file
+from pwl_identifier.method.parameters_file import load_parameters_file
+from pwl_identifier.method.system import flatten_parameters
 from reference_sim import CONFIG
 
 

@@ -222,7 +222,7 @@ class _Children:
 def _case_facts(case):
     """True values and the number of windows a run of the case's parameters file gives."""
     from pwl_identifier.contract import DEFAULTS
-    from pwl_identifier.method.system import load_description, load_parameters_file
+    from pwl_identifier.method.parameters_file import load_description, load_parameters_file
     path = config_dir() / CASES[case][0]
     flat = load_parameters_file(path, 'pwl_identifier_node')
     n = int(round(float(flat.get('duration', 0)) * float(flat.get('rate_hz', 0))))

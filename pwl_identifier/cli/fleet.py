@@ -22,7 +22,8 @@ import sys
 from pwl_identifier.contract import TOOL_SETTINGS, add_options
 from pwl_identifier.errors import ArgumentParser, run_cli
 from pwl_identifier.io.fleet import FleetError, fleet_settings, identify_fleet, table_columns
-from pwl_identifier.method.system import DescriptionError, SystemDescription, load_parameters_file
+from pwl_identifier.method.parameters_file import load_parameters_file
+from pwl_identifier.method.system import DescriptionError, SystemDescription
 from pwl_identifier.threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS
 
 PROG = 'pwl_fleet'

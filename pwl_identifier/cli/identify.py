@@ -54,7 +54,8 @@ from pwl_identifier.io.bag import BagError
 from pwl_identifier.io.batch import aligned_runs, estimate_mse, json_number, windows_json
 from pwl_identifier.contract import TOOL_DEFAULTS, SettingsError, add_options, validate_settings
 from pwl_identifier.errors import ArgumentParser, InputError, run_cli
-from pwl_identifier.method.system import DescriptionError, SystemDescription, load_parameters_file
+from pwl_identifier.method.parameters_file import load_parameters_file
+from pwl_identifier.method.system import DescriptionError, SystemDescription
 from pwl_identifier.threads import BLAS_THREADS_HELP, DEFAULT_BLAS_THREADS, limit_blas_threads
 
 __all__ = ['main', 'run', 'build_parser', 'CliError']
