@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from scipy import stats
@@ -193,47 +194,78 @@ def compare_springs(data, desc, links=None, *, candidates=CANDIDATES, f0=True, o
     if denoise not in ('auto', 'off'):
         raise ValueError(f"denoise must be 'auto' or 'off', got {denoise!r}")
     prob = data if isinstance(data, Problem) else Problem(data, desc)
+    views = _views(prob, data, desc, denoise)
+    names = [lk.name for lk in desc.links] if links is None else list(links)
+    base = {lk.name: getattr(lk, 'spring', 'linear') for lk in desc.links}
+    base.update(kinds or {})
+    cands = _candidates(candidates)
+    N = prob.n * desc.n_dofs
+    floor = _residual_floor(prob, noise_rms)
+    fit = dict(order=order, f0=f0, min_beyond=min_beyond, margin=_edge_margin(prob))
+    out = {}
+    for name in names:
+        if name not in base:
+            raise ValueError(f'unknown link {name!r}')
+        comps = [_choose(name, _fit_candidates(view, desc, name, base, cands, **fit), N, floor,
+                         correlated=view is not prob) for view in views]
+        out[name] = comps[0] if len(comps) == 1 else _agree(*comps)
+    return out
+
+
+def _views(prob, data, desc, denoise) -> list:
+    """The views of the window the candidates are fitted on: the measured channels, and with
+    ``denoise='auto'`` the fused ones when the kinematic channels are noisy."""
     views = [prob]
     if denoise == 'auto' and not isinstance(data, Problem):
         fused = _fused(prob, data)
         if fused is not None:
             views.append(Problem(fused, desc))
-    names = [lk.name for lk in desc.links] if links is None else list(links)
-    base = {lk.name: getattr(lk, 'spring', 'linear') for lk in desc.links}
-    base.update(kinds or {})
+    return views
+
+
+def _candidates(candidates) -> list:
+    """The candidate types, checked, in the tie-break order of :data:`CANDIDATES`."""
     cands = [c for c in CANDIDATES if c in tuple(candidates)]
     unknown = set(candidates) - set(CANDIDATES)
     if unknown or not cands:
         raise ValueError(f'candidates must be among {CANDIDATES}, got {tuple(candidates)}')
-    N = prob.n * desc.n_dofs
+    return cands
+
+
+def _residual_floor(prob, noise_rms) -> float:
+    """``N s_floor^2`` (module docstring): the residual sum of squares that rounding (or the
+    measurement noise, ``noise_rms``) alone leaves, N^2."""
+    N = prob.n * prob.desc.n_dofs
     scale2 = float(np.mean(prob.u[:, prob.forced_mask] ** 2)) * prob.forced_mask.sum() \
-        / desc.n_dofs
-    floor = N * max(ROUNDING * ROUNDING * scale2, (noise_rms or 0.0) ** 2)
-    # knots closer than 3 displacement-noise levels to the extremes are not identifiable
-    sd = difference_noise(prob.delta) if prob.n > 2 * DIFF_ORDER + 8 else np.zeros(len(base))
-    margin = {lk.name: EDGE_NOISE * float(s) for lk, s in zip(desc.links, sd)}
-    out = {}
-    for name in names:
-        if name not in base:
-            raise ValueError(f'unknown link {name!r}')
-        comps = []
-        for view in views:
-            fits = []
-            for kind in cands:
-                ks = dict(base, **{name: kind})
-                try:
-                    start = series_fit(view, desc, kinds=ks, order=order, f0=f0)
-                except IdentificationError:
-                    start = None
-                try:
-                    fit = exact_fit(view, desc, kinds=ks, f0=f0, order=order, start=start,
-                                    min_beyond=min_beyond, margin=margin)
-                except IdentificationError:
-                    continue
-                fits.append((kind, fit))
-            comps.append(_choose(name, fits, N, floor, correlated=view is not prob))
-        out[name] = comps[0] if len(comps) == 1 else _agree(*comps)
-    return out
+        / prob.desc.n_dofs
+    return N * max(ROUNDING * ROUNDING * scale2, (noise_rms or 0.0) ** 2)
+
+
+def _edge_margin(prob) -> dict:
+    """``{link: m}``: knots closer than :data:`EDGE_NOISE` displacement-noise levels to the
+    extremes of the motion are not identifiable."""
+    links = prob.desc.links
+    sd = difference_noise(prob.delta) if prob.n > 2 * DIFF_ORDER + 8 else np.zeros(len(links))
+    return {lk.name: EDGE_NOISE * float(s) for lk, s in zip(links, sd)}
+
+
+def _fit_candidates(view, desc, name, base, cands, *, order, f0, min_beyond, margin) -> list:
+    """``[(kind, SpringFit), ...]``: link ``name`` fitted as every candidate type that can be
+    fitted on ``view`` (the other links keep their types ``base``), the series as the start."""
+    fits = []
+    for kind in cands:
+        ks = dict(base, **{name: kind})
+        try:
+            start = series_fit(view, desc, kinds=ks, order=order, f0=f0)
+        except IdentificationError:
+            start = None
+        try:
+            fit = exact_fit(view, desc, kinds=ks, f0=f0, order=order, start=start,
+                            min_beyond=min_beyond, margin=margin)
+        except IdentificationError:
+            continue
+        fits.append((kind, fit))
+    return fits
 
 
 def _agree(raw: SpringComparison, fused: SpringComparison) -> SpringComparison:
@@ -298,60 +330,94 @@ def effective_samples(resid: np.ndarray) -> float:
     return n / tau
 
 
+class _Scored(NamedTuple):
+    """A candidate's fit and its criterion (:func:`_choose`); ``params`` and ``std`` of the
+    link without its prefix."""
+
+    kind: str
+    fit: object
+    bic: float
+    rss_eff: float
+    params: dict
+    std: dict
+
+
 def _choose(name, fits, N, floor, correlated=False) -> SpringComparison:
+    """The comparison of the candidates ``fits`` (``[(kind, SpringFit), ...]``) of link
+    ``name`` by their BIC over ``N`` equations (module docstring)."""
     if not fits:
         raise IdentificationError(f'link {name!r}: no candidate spring type could be fitted')
-    rows = []
-    # fused channels: the smoother correlates the residuals, which then carry fewer
-    # independent samples: the likelihood and the penalty count effective samples (those of
-    # the most general fit's residuals)
-    n_eff = float(N)
-    general = max(fits, key=lambda kf: kf[1].n_unknowns)[1]
-    if correlated and general.resid is not None:
-        n_eq = max(1, N // max(general.resid.shape[0], 1))
-        n_eff = max(N * min(effective_samples(general.resid) / n_eq, 1.0), 1.0)
-    for kind, fit in fits:
-        rss_eff = max(fit.rss, floor)
-        bic = n_eff * math.log(rss_eff / N) + fit.n_unknowns * math.log(n_eff)
-        p = f'{name}.'
-        rows.append([kind, fit, bic, rss_eff, {k[len(p):]: v for k, v in fit.params.items()
-                                               if k.startswith(p)},
-                     {k[len(p):]: v for k, v in fit.std.items() if k.startswith(p)}])
+    n_eff = _effective_equations(fits, N) if correlated else float(N)
+    rows = _rivals(name, [_score(name, kind, fit, N, floor, n_eff) for kind, fit in fits])
     order = {k: i for i, k in enumerate(CANDIDATES)}
-    # a candidate whose knots were all dropped is the simpler type it reduced to: not a
-    # rival of its own
-    kept = {r[0]: r for r in rows}
-    for r in rows:
-        fitted = r[1].reduced.get(name, r[1].kinds.get(name))
-        if fitted != r[0] and fitted in kept and r[0] != fitted:
-            del kept[r[0]]
-    rows = list(kept.values())
-    rows.sort(key=lambda r: (round(r[2], 9), r[1].n_unknowns, order[r[0]]))
-    best = rows[0][2]
-    w = np.exp(-0.5 * (np.array([r[2] for r in rows]) - best))
+    rows.sort(key=lambda r: (round(r.bic, 9), r.fit.n_unknowns, order[r.kind]))
+    best = rows[0].bic
+    w = np.exp(-0.5 * (np.array([r.bic for r in rows]) - best))
     w = w / w.sum()
-    cands = [SpringCandidate(r[0], float(r[1].rss), int(r[1].n_unknowns), float(r[2]),
-                             float(wi), r[4], r[5], r[1].status.get(name, 'ok'))
+    cands = [SpringCandidate(r.kind, float(r.fit.rss), int(r.fit.n_unknowns), float(r.bic),
+                             float(wi), r.params, r.std, r.fit.status.get(name, 'ok'))
              for r, wi in zip(rows, w)]
     win = rows[0]
-    delta = rows[1][2] - best if len(rows) > 1 else math.inf
-    p_value = None
-    nested = [r for r in rows if r[0] in _NESTS[win[0]] and r[1].n_unknowns < win[1].n_unknowns]
-    if nested:
-        small = min(nested, key=lambda r: r[3])
-        dq = small[1].n_unknowns - win[1].n_unknowns
-        dof = N - win[1].n_unknowns
-        F = ((small[3] - win[3]) / -dq) / (win[3] / max(dof, 1))
-        p_value = float(stats.f.sf(max(F, 0.0), -dq, max(dof, 1)))
-    comp = SpringComparison(name, win[0], float(delta), _strength(delta), p_value, cands)
-    prm, sd = win[4], win[5]
-    if win[0] == 'asymmetric' and 'xs_neg' in prm and 'xs_pos' in prm:
-        comp.offset = 0.5 * (prm['xs_neg'] + prm['xs_pos'])
-        comp.half_gap = 0.5 * (prm['xs_pos'] - prm['xs_neg'])
-        diff = abs(prm['k2_neg'] - prm['k2_pos'])
-        se = math.hypot(sd.get('k2_neg', 0.0), sd.get('k2_pos', 0.0))
-        comp.symmetric_about_offset = bool(diff <= 3 * se or diff <= 1e-6 * abs(prm['k2_pos']))
+    delta = rows[1].bic - best if len(rows) > 1 else math.inf
+    comp = SpringComparison(name, win.kind, float(delta), _strength(delta),
+                            _nested_p_value(rows, win, N), cands)
+    if win.kind == 'asymmetric' and 'xs_neg' in win.params and 'xs_pos' in win.params:
+        _describe_offset(comp, win.params, win.std)
     return comp
+
+
+def _effective_equations(fits, N) -> float:
+    """Fused channels: the smoother correlates the residuals, which then carry fewer
+    independent samples; the likelihood and the penalty count effective samples (those of
+    the most general fit's residuals)."""
+    general = max(fits, key=lambda kf: kf[1].n_unknowns)[1]
+    if general.resid is None:
+        return float(N)
+    n_eq = max(1, N // max(general.resid.shape[0], 1))
+    return max(N * min(effective_samples(general.resid) / n_eq, 1.0), 1.0)
+
+
+def _score(name, kind, fit, N, floor, n_eff) -> _Scored:
+    """The BIC of one candidate, its residual floored at ``floor``."""
+    rss_eff = max(fit.rss, floor)
+    bic = n_eff * math.log(rss_eff / N) + fit.n_unknowns * math.log(n_eff)
+    p = f'{name}.'
+    return _Scored(kind, fit, bic, rss_eff,
+                   {k[len(p):]: v for k, v in fit.params.items() if k.startswith(p)},
+                   {k[len(p):]: v for k, v in fit.std.items() if k.startswith(p)})
+
+
+def _rivals(name, rows) -> list:
+    """``rows`` without the candidates whose knots were all dropped: such a candidate is the
+    simpler type it reduced to, not a rival of its own."""
+    kept = {r.kind: r for r in rows}
+    for r in rows:
+        fitted = r.fit.reduced.get(name, r.fit.kinds.get(name))
+        if fitted != r.kind and fitted in kept and r.kind != fitted:
+            del kept[r.kind]
+    return list(kept.values())
+
+
+def _nested_p_value(rows, win, N):
+    """F-test of the winner against the best smaller type it nests (None: it nests none)."""
+    nested = [r for r in rows
+              if r.kind in _NESTS[win.kind] and r.fit.n_unknowns < win.fit.n_unknowns]
+    if not nested:
+        return None
+    small = min(nested, key=lambda r: r.rss_eff)
+    dq = small.fit.n_unknowns - win.fit.n_unknowns
+    dof = N - win.fit.n_unknowns
+    F = ((small.rss_eff - win.rss_eff) / -dq) / (win.rss_eff / max(dof, 1))
+    return float(stats.f.sf(max(F, 0.0), -dq, max(dof, 1)))
+
+
+def _describe_offset(comp, prm, sd):
+    """An asymmetric winner's centre, half-gap, and whether it is symmetric about its centre."""
+    comp.offset = 0.5 * (prm['xs_neg'] + prm['xs_pos'])
+    comp.half_gap = 0.5 * (prm['xs_pos'] - prm['xs_neg'])
+    diff = abs(prm['k2_neg'] - prm['k2_pos'])
+    se = math.hypot(sd.get('k2_neg', 0.0), sd.get('k2_pos', 0.0))
+    comp.symmetric_about_offset = bool(diff <= 3 * se or diff <= 1e-6 * abs(prm['k2_pos']))
 
 
 def compare_runs(runs, desc, window: int, hop: int, *, start=None, count=None,
