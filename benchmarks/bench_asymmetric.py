@@ -30,7 +30,8 @@ sys.path.insert(0, str(ROOT))
 from asymmetric_cases import CHAIN, SDOF, chain_window, sdof_window  # noqa: E402
 from pwl_identifier import SampleData, SystemDescription, identify, load_description  # noqa
 from pwl_identifier.method.asymmetric import centre_scale  # noqa: E402
-from pwl_identifier.method.asymmetric_fit import exact_fit, series_fit  # noqa: E402
+from pwl_identifier.method.asymmetric_exact import exact_fit  # noqa: E402
+from pwl_identifier.method.asymmetric_fit import series_fit  # noqa: E402
 from pwl_identifier.method.spring_choice import compare_springs  # noqa: E402
 from reference_sim import simulate_located  # noqa: E402
 

@@ -12,7 +12,8 @@ from pwl_identifier import pwl_force, theoretical_coefficients
 from pwl_identifier.method.asymmetric import (
     asymmetric_force, bilinear_force, centre_scale, extract_asymmetric, extract_bilinear,
     hinge_force, hinge_form, legendre_full_basis, ramp_coefficients, spring_coefficients)
-from pwl_identifier.method.asymmetric_fit import exact_fit, series_fit
+from pwl_identifier.method.asymmetric_exact import exact_fit
+from pwl_identifier.method.asymmetric_fit import series_fit
 from pwl_identifier.method.spring_choice import compare_springs
 
 from asymmetric_cases import CHAIN, SDOF, chain_window, sdof_window

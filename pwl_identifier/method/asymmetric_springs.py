@@ -1,8 +1,9 @@
 """Registry classes of the ``bilinear`` and ``asymmetric`` spring types (issue 13).
 
 The math is in :mod:`pwl_identifier.method.asymmetric` (forces, full Legendre series, Step 2 in
-closed form) and :mod:`pwl_identifier.method.asymmetric_fit` (the exact basis with one or two
-knots per link and a constant force per DOF); this module wires them into
+closed form), :mod:`pwl_identifier.method.asymmetric_fit` (Steps 1 and 2 with a constant force
+per DOF) and :mod:`pwl_identifier.method.asymmetric_exact` (the exact basis with one or two
+knots per link); this module wires them into
 :mod:`pwl_identifier.method.springs`, so that the system description (``spring: bilinear`` /
 ``spring: asymmetric``), Step 1 and 2 of :func:`pwl_identifier.identify` and the simulator
 (:meth:`pieces`) know them.
@@ -15,7 +16,7 @@ window to compute the same ``xc``, ``xh``). With ``eta = delta / xd`` instead, a
 fills only part of ``[-1, 1]`` and the closed form is far off (the one-sided stop case:
 ``k2`` 4x too high). The registry's own polish keeps one
 positive knot per link; the exact-basis refinement of a window with such a link is
-:func:`pwl_identifier.method.asymmetric_fit.exact_fit` (knots of any sign, two per asymmetric
+:func:`pwl_identifier.method.asymmetric_exact.exact_fit` (knots of any sign, two per asymmetric
 link), which :func:`pwl_identifier.method.polish.polish_knots` hands it to.
 """
 from __future__ import annotations

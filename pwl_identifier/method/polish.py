@@ -178,7 +178,7 @@ def polish_knots(prob: Problem, start: IdentificationResult, max_iter: int = 50,
     desc = prob.desc
     if any(getattr(link.type, 'needs_delta', False) for link in desc.links):
         # bilinear / asymmetric links: knots of any sign, two per link (issue 13)
-        from pwl_identifier.method.asymmetric_fit import polish_result
+        from pwl_identifier.method.asymmetric_exact import polish_result
         return polish_result(prob, start, min_beyond=min_beyond, z=z, rtol=rtol)
     closed, quiet = _closed_form_seeds(start)
     opts = dict(max_iter=max_iter, xtol=xtol, min_beyond=min_beyond, search=search,

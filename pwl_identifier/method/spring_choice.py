@@ -1,7 +1,7 @@
 """Which spring type does a window support? Linear, symmetric, bilinear or asymmetric.
 
 For a link, every candidate type is fitted on the exact basis
-(:func:`pwl_identifier.method.asymmetric_fit.exact_fit`; the other links keep their described
+(:func:`pwl_identifier.method.asymmetric_exact.exact_fit`; the other links keep their described
 types) and scored by the Bayesian information criterion of the Gaussian likelihood of the
 equation residuals::
 
@@ -38,7 +38,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy import stats
 
-from pwl_identifier.method.asymmetric_fit import exact_fit, series_fit
+from pwl_identifier.method.asymmetric_exact import exact_fit
+from pwl_identifier.method.asymmetric_fit import series_fit
 from pwl_identifier.method.data import IdentificationError
 from pwl_identifier.method.data import SampleData
 from pwl_identifier.method.dpe import Problem
