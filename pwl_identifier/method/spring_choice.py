@@ -273,9 +273,9 @@ def _agree(raw: SpringComparison, fused: SpringComparison) -> SpringComparison:
     """Noisy window: the choice on the measured channels, unless the fused channels choose a
     type it nests (an extra knot only one view of the data supports is not reported; the
     strength is then ``weak``) or one that neither nests nor is nested in it (``pwl``
-    against ``bilinear``): then the fused channels' choice, ``weak``. Measured regressors bias every candidate (errors in
-    variables: a spurious knot in a steady-state window); the fused ones blur impacts (a
-    spurious knot beside a stop)."""
+    against ``bilinear``): then the fused channels' choice, ``weak``. Measured regressors
+    bias every candidate (errors in variables: a spurious knot in a steady-state window);
+    the fused ones blur impacts (a spurious knot beside a stop)."""
     if raw.chosen == fused.chosen:
         return raw
     simpler = None
