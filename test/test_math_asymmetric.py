@@ -261,3 +261,28 @@ def test_noisy_settled_paper_3dof_window_is_symmetric():
     res = compare_springs(SampleData(*ch, sim.t[w]), desc)
     assert {k: c.chosen for k, c in res.items()} == dict.fromkeys('fgh', 'pwl'), \
         [c.summary for c in res.values()]
+
+
+def test_a_lone_survivor_of_reduced_candidates_is_weak_not_very_strong():
+    """A knot that is not excited drops the other types' knots, so they reduce to linear: no
+    rival is left, which is no evidence for linear (was 'very strong', delta BIC inf)."""
+    from pwl_identifier.method.spring_choice import SpringComparison
+    from pwl_identifier import SystemDescription
+    from pwl_sim import Excitation, simulate
+    desc = SystemDescription.from_parameters(
+        {'dofs': ['x'], 'links': ['f'], 'forced': ['x'], 'x.m': 2.0, 'f.between': ['ground', 'x'],
+         'f.spring': 'linear', 'f.c': 10.0, 'f.k': 2e4})
+    sim = simulate(desc, 2.0, 1000.0, {'x': Excitation('harmonic', amplitude=40.0,
+                                                       frequency=12.0)})
+    w = slice(1000, 2000)
+    small = SampleData(sim.acceleration[w], sim.velocity[w], sim.displacement[w], sim.force[w],
+                       sim.t[w])
+    c = compare_springs(small, desc)['f']         # a linear spring: every knot drops
+    assert c.chosen == 'linear'
+    assert set(c.reduced) == {'pwl', 'bilinear', 'asymmetric'}, c.summary
+    assert c.strength == 'weak' and math.isnan(c.delta_bic)
+    assert 'no rival' in c.summary and 'very strong' not in c.summary
+    assert c.to_dict()['reduced'] == list(c.reduced)
+    one = compare_springs(small, desc, candidates=('linear',))['f']
+    assert one.delta_bic == math.inf and one.reduced == ()   # asked for one type only
+    assert isinstance(one, SpringComparison)

@@ -47,7 +47,7 @@ def _bounds(prob, design, min_n, margin=None):
     return lo, np.maximum(hi, lo)
 
 
-def _gauss_newton(design, theta, lo, hi, max_iter=60, xtol=1e-15):
+def _gauss_newton(design, theta, lo, hi, max_iter=60, xtol=1e-15, rtol=1e-10):
     theta = np.clip(np.asarray(theta, dtype=float), lo, hi)
     fit = design.solve(theta)
     its = 0
@@ -75,8 +75,11 @@ def _gauss_newton(design, theta, lo, hi, max_iter=60, xtol=1e-15):
         if not accepted:
             break
         moved = np.max(np.abs(trial - theta) / scale)
+        gain = fit['rss'] - tf['rss']
         theta, fit = trial, tf
-        if moved < xtol:
+        # converged: the knots stand still, or the residual no longer falls (noisy data: the
+        # last digits of a flat minimum cost tens of step halvings per iteration)
+        if moved < xtol or gain <= rtol * fit['rss']:
             break
     return fit, its
 

@@ -117,6 +117,9 @@ class SpringComparison:
     symmetric_about_offset: bool | None = None
     #: noisy window: the type the other view of the data (measured or fused channels) chose
     disagreement: str | None = None
+    #: candidate types whose knots were all dropped (not excited or not significant), so
+    #: that they reduced to the winner: no rival left, and the BIC weighs nothing
+    reduced: tuple = ()
 
     @property
     def summary(self) -> str:
@@ -127,6 +130,9 @@ class SpringComparison:
         if self.disagreement:
             return (f'{self.link}: {what}; weak (measured and fused channels disagree: '
                     f'{self.disagreement} on the other view)')
+        if self.reduced and not math.isfinite(self.delta_bic):
+            return (f'{self.link}: {what}; weak (no rival: the knots of '
+                    f'{", ".join(self.reduced)} were not identified)')
         return (f'{self.link}: {what}; {self.strength} (delta BIC {self.delta_bic:.3g}'
                 + (f', F-test p = {self.p_value:.3g}' if self.p_value is not None else '')
                 + ')')
@@ -135,7 +141,7 @@ class SpringComparison:
         return {'link': self.link, 'chosen': self.chosen, 'delta_bic': self.delta_bic,
                 'strength': self.strength, 'p_value': self.p_value, 'offset': self.offset,
                 'half_gap': self.half_gap, 'symmetric_about_offset': self.symmetric_about_offset,
-                'disagreement': self.disagreement,
+                'disagreement': self.disagreement, 'reduced': list(self.reduced),
                 'summary': self.summary,
                 'candidates': [{'kind': c.kind, 'rss': c.rss, 'n_unknowns': c.n_unknowns,
                                 'bic': c.bic, 'weight': c.weight, 'status': c.status,
@@ -358,7 +364,10 @@ def _choose(name, fits, N, floor, correlated=False) -> SpringComparison:
     if not fits:
         raise IdentificationError(f'link {name!r}: no candidate spring type could be fitted')
     n_eff = _effective_equations(fits, N) if correlated else float(N)
-    rows = _rivals(name, [_score(name, kind, fit, N, floor, n_eff) for kind, fit in fits])
+    scored = [_score(name, kind, fit, N, floor, n_eff) for kind, fit in fits]
+    rows = _rivals(name, scored)
+    kept = {r.kind for r in rows}
+    reduced = tuple(r.kind for r in scored if r.kind not in kept)
     order = {k: i for i, k in enumerate(CANDIDATES)}
     rows.sort(key=lambda r: (round(r.bic, 9), r.fit.n_unknowns, order[r.kind]))
     best = rows[0].bic
@@ -368,9 +377,10 @@ def _choose(name, fits, N, floor, correlated=False) -> SpringComparison:
                              float(wi), r.params, r.std, r.fit.status.get(name, 'ok'))
              for r, wi in zip(rows, w)]
     win = rows[0]
-    delta = rows[1].bic - best if len(rows) > 1 else math.inf
+    # a lone survivor of candidates that reduced to it has no measured lead over them
+    delta = rows[1].bic - best if len(rows) > 1 else (math.nan if reduced else math.inf)
     comp = SpringComparison(name, win.kind, float(delta), _strength(delta),
-                            _nested_p_value(rows, win, N), cands)
+                            _nested_p_value(rows, win, N), cands, reduced=reduced)
     if win.kind == 'asymmetric' and 'xs_neg' in win.params and 'xs_pos' in win.params:
         _describe_offset(comp, win.params, win.std)
     return comp
