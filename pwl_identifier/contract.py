@@ -202,10 +202,10 @@ SETTINGS = (
             restarts=_W, option='--no-order-check', tools=True,
             option_help='skip the order p + 2 fit that reports how much each estimate moves (the '
                         'truncation-bias check, on by default as in the node)'),
-    Setting('compare_springs_period', float, 10.0, 'At most once per this many seconds, '
-            "compare linear, symmetric, bilinear and asymmetric spring types on a window (after "
-            'its estimate is published, when no window waits) and report on /diagnostics which '
-            'one the data support, WARN when it contradicts the description (0 = never).',
+    Setting('compare_springs_period', float, 30.0, 'At most once per this many seconds, '
+            "compare linear, symmetric, bilinear and asymmetric spring types on a window (in a "
+            'thread of its own, after its estimate is published) and report on /diagnostics '
+            'which one the data support, WARN when it contradicts the description (0 = never).',
             0.0, 1e6),
     Setting('max_order_sensitivity', float, 0.1, 'Relative change of an estimate from p to '
             'p + 2 above which the window is reported biased by the series truncation.',

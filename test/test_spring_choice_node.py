@@ -55,7 +55,7 @@ def test_nests_is_the_candidates_hierarchy():
 
 def test_periodic_choice_compares_once_per_period_and_forgets_on_clear():
     now = [100.0]
-    pc = PeriodicSpringChoice(5.0, clock=lambda: now[0])
+    pc = PeriodicSpringChoice(5.0, clock=lambda: now[0], threaded=False)
     w = _Windowed({'f': 'choice'})
     pc(w, _pw(), _est())
     assert w.calls == 1 and pc.latest().choices == {'f': 'choice'} and pc.latest().at == 100.0
@@ -81,10 +81,38 @@ def test_a_window_that_cannot_be_compared_is_a_record_with_the_reason():
     pc = PeriodicSpringChoice(1.0)
     pc(_Windowed(exc=IdentificationError('no candidate spring type could be fitted')), _pw(),
        _est())
+    pc.wait(5)
     rec = pc.latest()
     assert rec.choices == {} and 'no candidate' in rec.error
     r = spring_choice_report(rec, {'f': 'pwl'}, 1.0, rec.at)
     assert r.level == OK and 'could not be' in r.message
+
+
+def test_the_comparison_runs_beside_the_fitting_thread_and_a_restart_drops_it():
+    started, release = threading.Event(), threading.Event()
+
+    class Slow(_Windowed):
+        def compare_springs(self, pw):
+            self.calls += 1
+            started.set()
+            release.wait(5)
+            return {'f': 'slow'}
+    now = [0.0]
+    pc = PeriodicSpringChoice(1.0, clock=lambda: now[0])
+    w = Slow()
+    t0 = time.monotonic()
+    pc(w, _pw(), _est())                  # returns at once: the comparison has a thread
+    assert time.monotonic() - t0 < 1.0 and started.wait(5)
+    now[0] = 10.0
+    pc(w, _pw(), _est())                  # busy: this window is not compared
+    assert w.calls == 1
+    pc.clear()                            # a restart while it runs: its result is dropped
+    release.set()
+    pc.wait(5)
+    assert pc.latest() is None
+    pc(w, _pw(3000), _est())
+    pc.wait(5)
+    assert w.calls == 2 and pc.latest().t_end_ns == 3000
 
 
 def _comparison(chosen, strength='very strong', offset=None):

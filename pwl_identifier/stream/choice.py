@@ -4,9 +4,12 @@ ROS here).
 :class:`PeriodicSpringChoice` runs
 :meth:`pwl_identifier.stream.windows.WindowedIdentifier.compare_springs` (linear, symmetric,
 bilinear or asymmetric, by the BIC on the exact basis) on a window at most once per
-``period_s`` of wall time, from the fitting thread once the window's estimate is published and
-no other window waits (:class:`pwl_identifier.stream.worker.FitWorker`'s ``idle``), so that it
-never delays an estimate; it keeps the newest comparison for ``/diagnostics``.
+``period_s`` of wall time. The fitting thread offers it each window once that window's
+estimate is published and no other window waits
+(:class:`pwl_identifier.stream.worker.FitWorker`'s ``idle``); the comparison itself (0.02 s
+for an SDOF window, 0.5-3 s for the paper's 3-DOF one) runs in a thread of its own, so that it
+never holds up an estimate; a window offered while one is being compared is not compared. The
+newest comparison is kept for ``/diagnostics``.
 """
 from __future__ import annotations
 
@@ -35,28 +38,58 @@ class SpringChoiceRecord:
 class PeriodicSpringChoice:
     """Compare spring types on at most one window per ``period_s`` (0: never).
 
-    Thread-safe: :meth:`__call__` runs in the fitting thread, :meth:`latest` in the node's.
+    Thread-safe: :meth:`__call__` runs in the fitting thread, the comparison in a thread of
+    its own (``threaded``; else in the caller's), :meth:`latest` in the node's.
     """
 
-    def __init__(self, period_s: float, clock: Callable[[], float] = time.monotonic):
+    def __init__(self, period_s: float, clock: Callable[[], float] = time.monotonic,
+                 threaded: bool = True):
         self.period_s = float(period_s)
         self._clock = clock
+        self._threaded = threaded
         self._lock = threading.Lock()
         self._latest: SpringChoiceRecord | None = None
         self._last_at = -math.inf
+        self._generation = 0
+        self._busy: threading.Thread | None = None
 
     def __call__(self, windowed, pw, est) -> None:
         """The ``idle`` hook of the fitting thread: compare on window ``pw`` when due."""
         now = self._clock()
-        if not self.period_s > 0 or not est.ok or now - self._last_at < self.period_s:
+        with self._lock:
+            if not self.period_s > 0 or not est.ok or now - self._last_at < self.period_s:
+                return
+            if self._busy is not None and self._busy.is_alive():
+                return
+            self._last_at = now
+            job = (windowed, pw, self._generation)
+            if not self._threaded:
+                self._busy = None
+        if not self._threaded:
+            self._compare(*job)
             return
-        self._last_at = now
+        thread = threading.Thread(target=self._compare, args=job, name='pwl_spring_choice',
+                                  daemon=True)
+        with self._lock:
+            self._busy = thread
+        thread.start()
+
+    def _compare(self, windowed, pw, generation) -> None:
         try:
             choices, error = windowed.compare_springs(pw), None
         except (IdentificationError, ValueError, ArithmeticError) as exc:
             choices, error = {}, str(exc)
         with self._lock:
-            self._latest = SpringChoiceRecord(int(pw.t_end_ns), choices, error, self._clock())
+            if generation == self._generation:        # not from before a restart
+                self._latest = SpringChoiceRecord(int(pw.t_end_ns), choices, error,
+                                                  self._clock())
+
+    def wait(self, timeout: float | None = None) -> None:
+        """Wait for a comparison in progress (tests, shutdown)."""
+        with self._lock:
+            thread = self._busy
+        if thread is not None:
+            thread.join(timeout)
 
     def latest(self) -> SpringChoiceRecord | None:
         """The newest comparison (None before the first)."""
@@ -64,7 +97,9 @@ class PeriodicSpringChoice:
             return self._latest
 
     def clear(self) -> None:
-        """Forget the comparisons (a restarted window: the next one is due at once)."""
+        """Forget the comparisons (a restarted window: the next one is due at once; one in
+        progress is dropped when it ends)."""
         with self._lock:
             self._latest = None
             self._last_at = -math.inf
+            self._generation += 1
