@@ -29,12 +29,17 @@ COMMANDS = ('record', 'play', 'info', 'recover')
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from pwl_identifier.ros.record import DEFAULT_TOPICS
-
     p = ArgumentParser(prog='pwl_bag', description='Record, play, inspect and recover rosbag2 '
                        'MCAP bags (they play with `ros2 bag play` and open in Foxglove).')
     sub = p.add_subparsers(dest='command', metavar='COMMAND', parser_class=ArgumentParser)
     sub.required = True
+    for add in (_add_record, _add_play, _add_info, _add_recover):
+        add(sub)
+    return p
+
+
+def _add_record(sub) -> None:
+    from pwl_identifier.ros.record import DEFAULT_TOPICS
 
     r = sub.add_parser('record', help='record topics into a bag (a ROS 2 node)',
                        description='Record topics, raw, into OUT.mcap until SIGINT/SIGTERM. '
@@ -59,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument('--max-bag-duration', type=float, default=None, metavar='S',
                    help='with --storage-layout dir: split after this many seconds per file')
 
+
+def _add_play(sub) -> None:
     pl = sub.add_parser('play', help='publish a bag with its recorded timing (a ROS 2 node)',
                         description='Publish the recorded bytes of BAG with the recorded '
                         'timing, scaled by --rate, or as fast as subscribers take them (--fast).')
@@ -88,18 +95,21 @@ def build_parser() -> argparse.ArgumentParser:
                     help='keep-last depth (writer history) of every publisher, messages '
                          '(default 1000)')
 
+
+def _add_info(sub) -> None:
     i = sub.add_parser('info', help='topics, types, counts, duration, sample rate, DOF names',
                        description='Summarise a bag.')
     i.add_argument('bag', metavar='BAG', help='an .mcap file or a rosbag2 directory')
     i.add_argument('--json', action='store_true', help='print JSON instead of text')
 
+
+def _add_recover(sub) -> None:
     rc = sub.add_parser('recover', help='salvage an unfinished (hard-killed) recording',
                         description='Copy every complete chunk of IN (possibly truncated) into '
                         'a new, complete bag OUT.')
     rc.add_argument('input', metavar='IN.mcap', help='an .mcap file or a rosbag2 directory')
     rc.add_argument('output', metavar='OUT.mcap', help='the bag to write (a new directory for '
                     'a directory input)')
-    return p
 
 
 def main(argv=None) -> int:
@@ -119,59 +129,77 @@ def main(argv=None) -> int:
 
 
 def _main(argv: list, stop) -> int:
-    from pwl_identifier.io.bag.format import BagError
-
     ros_args: list[str] = []
     if '--ros-args' in argv:
         k = argv.index('--ros-args')
         argv, ros_args = argv[:k], argv[k:]
     args = build_parser().parse_args(argv)
-    if args.command == 'info':
-        from pwl_identifier.io.bag.info import bag_info, format_info
-        info = bag_info(args.bag)
-        print(json.dumps(info, indent=2) if args.json else format_info(info))
-        return 0
-    if args.command == 'recover':
-        from pwl_identifier.io.bag.recover import recover
-        rep = recover(args.input, args.output)
-        print(rep.summary())
-        for problem in rep.problems:
-            print(f'  skipped: {problem}')
-        return 0
-    if args.command == 'record':
-        from pwl_identifier.ros.record import main as record_main
-        if args.flush_period is not None and not args.flush_period > 0:
-            raise BagError('--flush-period must be > 0')
-        if args.chunk_size is not None and args.chunk_size < 1024:
-            raise BagError('--chunk-size must be >= 1024')
-        if (args.max_bag_size or args.max_bag_duration) and args.storage_layout != 'dir':
-            raise BagError('--max-bag-size/--max-bag-duration need --storage-layout dir')
-        if (args.max_bag_size or 0) < 0 or (args.max_bag_duration or 0) < 0:
-            raise BagError('--max-bag-size and --max-bag-duration must be >= 0')
-        return record_main(['pwl_bag'] + ros_args, output=args.output, topics=args.topics,
-                           chunk_size=args.chunk_size, compression=args.compression,
-                           flush_period=args.flush_period, stop=stop,
-                           storage_layout=args.storage_layout,
-                           max_bag_size=args.max_bag_size,
-                           max_bag_duration=args.max_bag_duration)
-    if args.command == 'play':
-        from pwl_identifier.ros.play import main as play_main
-        if args.rate is not None and not args.rate > 0:
-            raise BagError('--rate must be > 0')
-        if args.burst is not None and args.burst < 1:
-            raise BagError('--burst must be >= 1')
-        if args.max_rate is not None and not args.max_rate >= 1:
-            raise BagError('--max-rate must be >= 1')
-        if args.clock is not None and not 0 < args.clock <= 1e4:
-            raise BagError('--clock must be in (0, 10000] Hz')
-        if args.depth is not None and not 1 <= args.depth <= 1_000_000:
-            raise BagError('--depth must be in 1..1000000')
-        return play_main(['pwl_bag'] + ros_args, bag=args.bag, rate=args.rate,
-                         fast=args.fast or None, loop=args.loop or None, topics=args.topics,
-                         wait_for=args.wait_for, wait_timeout=args.wait_timeout,
-                         burst=args.burst, max_rate=args.max_rate, clock=args.clock,
-                         depth=args.depth)
-    return 2  # argparse requires a command
+    return _RUN[args.command](args, ros_args, stop)
+
+
+def _check(problems) -> None:
+    """Raise `BagError` with the message of the first ``(bad, message)`` pair that is bad."""
+    from pwl_identifier.io.bag.format import BagError
+    for bad, message in problems:
+        if bad:
+            raise BagError(message)
+
+
+def _info(args, ros_args, stop) -> int:
+    from pwl_identifier.io.bag.info import bag_info, format_info
+    info = bag_info(args.bag)
+    print(json.dumps(info, indent=2) if args.json else format_info(info))
+    return 0
+
+
+def _recover(args, ros_args, stop) -> int:
+    from pwl_identifier.io.bag.recover import recover
+    rep = recover(args.input, args.output)
+    print(rep.summary())
+    for problem in rep.problems:
+        print(f'  skipped: {problem}')
+    return 0
+
+
+def _record(args, ros_args, stop) -> int:
+    from pwl_identifier.ros.record import main as record_main
+    _check([
+        (args.flush_period is not None and not args.flush_period > 0,
+         '--flush-period must be > 0'),
+        (args.chunk_size is not None and args.chunk_size < 1024, '--chunk-size must be >= 1024'),
+        ((args.max_bag_size or args.max_bag_duration) and args.storage_layout != 'dir',
+         '--max-bag-size/--max-bag-duration need --storage-layout dir'),
+        ((args.max_bag_size or 0) < 0 or (args.max_bag_duration or 0) < 0,
+         '--max-bag-size and --max-bag-duration must be >= 0'),
+    ])
+    return record_main(['pwl_bag'] + ros_args, output=args.output, topics=args.topics,
+                       chunk_size=args.chunk_size, compression=args.compression,
+                       flush_period=args.flush_period, stop=stop,
+                       storage_layout=args.storage_layout,
+                       max_bag_size=args.max_bag_size,
+                       max_bag_duration=args.max_bag_duration)
+
+
+def _play(args, ros_args, stop) -> int:
+    from pwl_identifier.ros.play import main as play_main
+    _check([
+        (args.rate is not None and not args.rate > 0, '--rate must be > 0'),
+        (args.burst is not None and args.burst < 1, '--burst must be >= 1'),
+        (args.max_rate is not None and not args.max_rate >= 1, '--max-rate must be >= 1'),
+        (args.clock is not None and not 0 < args.clock <= 1e4,
+         '--clock must be in (0, 10000] Hz'),
+        (args.depth is not None and not 1 <= args.depth <= 1_000_000,
+         '--depth must be in 1..1000000'),
+    ])
+    return play_main(['pwl_bag'] + ros_args, bag=args.bag, rate=args.rate,
+                     fast=args.fast or None, loop=args.loop or None, topics=args.topics,
+                     wait_for=args.wait_for, wait_timeout=args.wait_timeout,
+                     burst=args.burst, max_rate=args.max_rate, clock=args.clock,
+                     depth=args.depth)
+
+
+#: subcommand -> its body ``(args, ros_args, stop) -> exit status``
+_RUN = {'record': _record, 'play': _play, 'info': _info, 'recover': _recover}
 
 
 if __name__ == '__main__':

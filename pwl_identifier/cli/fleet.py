@@ -80,6 +80,14 @@ def run(argv=None) -> int:
         raise FleetError('--local needs at least 1 worker')
     if args.blas_threads < 0:
         raise FleetError(f'--blas-threads must be >= 0, got {args.blas_threads}')
+    desc, settings = _description_and_settings(args)
+    rows = _identify(args, desc, settings)
+    write_table(rows, args.csv, args.jsonl)
+    return _report(rows, len(args.bags))
+
+
+def _description_and_settings(args):
+    """The system description of ``--params`` and the identifier settings (file + options)."""
     try:
         flat = load_parameters_file(args.params, 'pwl_identifier_node')
         desc = SystemDescription.from_parameters(flat)
@@ -89,29 +97,38 @@ def run(argv=None) -> int:
                                              if hasattr(args, k)})
     if args.window is not None and args.hop is None and 'hop' not in flat:
         settings['hop'] = max(1, args.window // 2)
-    cluster = None
-    scheduler = args.dask
+    return desc, settings
+
+
+def _local_cluster(n_workers: int):
     try:
-        if args.local:
-            try:
-                from distributed import LocalCluster
-            except ImportError:
-                raise FleetError('--local needs dask.distributed: '
-                                 'pip install "dask[distributed]"') from None
-            cluster = LocalCluster(n_workers=args.local, threads_per_worker=1,
-                                   processes=True, dashboard_address=None)
-            scheduler = cluster.scheduler_address
-        rows = identify_fleet(args.bags, desc, settings, scheduler=scheduler,
+        from distributed import LocalCluster
+    except ImportError:
+        raise FleetError('--local needs dask.distributed: '
+                         'pip install "dask[distributed]"') from None
+    return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                        dashboard_address=None)
+
+
+def _identify(args, desc, settings) -> list:
+    """The table's rows, from the scheduler of ``--dask``, a ``--local`` cluster or here."""
+    cluster = _local_cluster(args.local) if args.local else None
+    scheduler = cluster.scheduler_address if cluster is not None else args.dask
+    try:
+        return identify_fleet(args.bags, desc, settings, scheduler=scheduler,
                               namespace=args.namespace, blas_threads=args.blas_threads)
     finally:
         if cluster is not None:
             cluster.close()
-    write_table(rows, args.csv, args.jsonl)
+
+
+def _report(rows, n_bags: int) -> int:
+    """Say on stderr which bags gave no identified window; exit status 1 if any."""
     bad = sorted({r['bag'] for r in rows} - {r['bag'] for r in rows if r['ok']})
     for b in bad:
         why = next((r['error'] for r in rows if r['bag'] == b and r['error']), 'no window')
         print(f'{PROG}: {b}: not identified: {why}', file=sys.stderr)
-    print(f'{PROG}: {len(rows)} windows of {len(args.bags)} bag(s)'
+    print(f'{PROG}: {len(rows)} windows of {n_bags} bag(s)'
           + (f', {len(bad)} not identified' if bad else ''), file=sys.stderr)
     return 1 if bad else 0
 

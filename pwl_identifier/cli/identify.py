@@ -140,47 +140,16 @@ def verdict_text(e) -> str:
 
 
 def table(estimates, truth: dict | None) -> str:
+    """The windows as a text table: a row per window, the truth, the median of the windows
+    whose verdict is ok and its error (with the truth), then a count of the windows."""
     names = []
     for e in estimates:
-        for k in e.parameters():
-            if k not in names:
-                names.append(k)
-    head = ['window', 't_end [s]'] + names + ['MSE %', 'verdict']
-    rows = []
-    if truth:
-        rows.append(['truth', ''] + [_fmt(truth.get(k)) for k in names] + ['', ''])
-    for e in estimates:
-        p = e.parameters()
-        if e.ok:
-            rows.append([str(e.index), f'{e.t_end_ns * 1e-9:.4f}']
-                        + [_fmt(p.get(k)) for k in names]
-                        + [_fmt(estimate_mse(e.result)), verdict_text(e)])
-        else:
-            rows.append([str(e.index), f'{e.t_end_ns * 1e-9:.4f}'] + ['-'] * len(names)
-                        + ['-', f'error: {e.error}'])
+        names += [k for k in e.parameters() if k not in names]
     ok = [e for e in estimates if e.ok]
-
-    def ok_values(k):       # the windows where this parameter's verdict is ok
-        return [e.parameters()[k] for e in ok if k in e.parameters()
-                and (e.verdict is None or e.verdict.of(k)[0] == 'ok')]
-    if len(ok) > 1:
-        med = {k: float(np.median(ok_values(k))) for k in names if ok_values(k)}
-        rows.append(['median ok', ''] + [_fmt(med.get(k)) for k in names] + ['', ''])
-        if truth:
-            rows.append(['error %', ''] + [
-                _fmt(100 * (med[k] - truth[k]) / truth[k]) if k in med and truth.get(k)
-                else '-' for k in names] + ['', ''])
-    elif len(ok) == 1 and truth:
-        p = ok[0].parameters()
-        rows.append(['error %', ''] + [
-            _fmt(100 * (p[k] - truth[k]) / truth[k]) if k in p and truth.get(k) else '-'
-            for k in names] + ['', ''])
-    widths = [max(len(head[i]), *(len(r[i]) for r in rows)) if rows else len(head[i])
-              for i in range(len(head))]
-    lines = ['  '.join(h.rjust(w) if i < len(head) - 1 else h
-                       for i, (h, w) in enumerate(zip(head, widths)))]
-    lines += ['  '.join(c.rjust(w) if i < len(head) - 1 else c
-                        for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    rows = [['truth', ''] + [_fmt(truth.get(k)) for k in names] + ['', '']] if truth else []
+    rows += [_window_row(e, names) for e in estimates]
+    rows += _summary_rows(ok, names, truth)
+    lines = _aligned(['window', 't_end [s]'] + names + ['MSE %', 'verdict'], rows)
     failed = len(estimates) - len(ok)
     trusted = sum(1 for e in ok if e.trusted)
     lines.append(f'{len(estimates)} window(s), {len(ok)} identified'
@@ -189,141 +158,112 @@ def table(estimates, truth: dict | None) -> str:
     return '\n'.join(lines)
 
 
-_LEVEL_STYLE = {'ok': ('o', 'C0', 'ok'), 'warn': ('s', 'C1', 'warn'),
-                'not_identified': ('x', 'C3', 'not identified')}
+def _window_row(e, names: list) -> list:
+    head = [str(e.index), f'{e.t_end_ns * 1e-9:.4f}']
+    if not e.ok:
+        return head + ['-'] * len(names) + ['-', f'error: {e.error}']
+    p = e.parameters()
+    return (head + [_fmt(p.get(k)) for k in names]
+            + [_fmt(estimate_mse(e.result)), verdict_text(e)])
+
+
+def _ok_values(ok, k: str) -> list:
+    """Parameter ``k`` in the identified windows where its verdict is ok."""
+    return [e.parameters()[k] for e in ok if k in e.parameters()
+            and (e.verdict is None or e.verdict.of(k)[0] == 'ok')]
+
+
+def _error_row(values: dict, truth: dict, names: list) -> list:
+    return ['error %', ''] + [
+        _fmt(100 * (values[k] - truth[k]) / truth[k]) if k in values and truth.get(k) else '-'
+        for k in names] + ['', '']
+
+
+def _summary_rows(ok, names: list, truth: dict | None) -> list:
+    """The median of the ok windows (more than one) and its error, or the one window's error."""
+    if len(ok) > 1:
+        med = {k: float(np.median(v)) for k in names if (v := _ok_values(ok, k))}
+        rows = [['median ok', ''] + [_fmt(med.get(k)) for k in names] + ['', '']]
+        return rows + ([_error_row(med, truth, names)] if truth else [])
+    if len(ok) == 1 and truth:
+        return [_error_row(ok[0].parameters(), truth, names)]
+    return []
+
+
+def _aligned(head: list, rows: list) -> list:
+    """Header and rows as lines, every column but the last right-aligned."""
+    widths = [max(len(head[i]), *(len(r[i]) for r in rows)) if rows else len(head[i])
+              for i in range(len(head))]
+
+    def line(cells):
+        return '  '.join(c.rjust(w) if i < len(head) - 1 else c
+                         for i, (c, w) in enumerate(zip(cells, widths)))
+    return [line(head)] + [line(r) for r in rows]
 
 
 def plot(path: str, estimates, runs, desc: SystemDescription, truth: dict | None,
-         bag: str = '') -> None:
+         bag: str = '') -> dict:
     """Force-displacement per link (last identified window) and, with more than one window,
-    the parameter tracks (+-1 standard error, marked by verdict). Returns the figure's title
-    and its panels' titles, axis labels and legends (for checks)."""
+    the parameter tracks (+-1 standard error, marked by verdict), drawn into ``path``
+    (:mod:`pwl_identifier.cli.identify_plot`). Returns the figure's title and its panels'
+    titles, axis labels and legends (for checks)."""
     try:
         import matplotlib
         matplotlib.use('Agg')
         import matplotlib.pyplot as plt
     except ImportError:
         raise CliError('--plot needs matplotlib (pip install matplotlib)') from None
-    from pwl_identifier.method.lsq import link_models
+    from pwl_identifier.cli.identify_plot import draw
 
     ok = [e for e in estimates if e.ok]
     if not ok:
         raise CliError('--plot: no window was identified')
-    last = ok[-1]
-    res = last.result
-    cat = [r for r in runs if len(r)]
-    t = np.concatenate([r.t_ns for r in cat])
-    sel = (t >= last.t_start_ns) & (t <= last.t_end_ns)
-    A, V, X = (np.concatenate([getattr(r, f) for r in cat])[sel]
-               for f in ('acceleration', 'velocity', 'displacement'))
-    U = np.concatenate([r.force for r in cat])[sel]
-    B = np.asarray(desc.incidence())                      # (links, dofs)
-    Ufull = np.zeros_like(A)
-    for j, d in enumerate(desc.forced):
-        Ufull[:, desc.dofs.index(d)] = U[:, j]
-    p = last.parameters()
-    # The restoring forces need the masses and dampers: m a + B^T (f + c d(delta)/dt) = u.
-    # With the true values at hand they are used (the scatter then checks the identified
-    # springs independently); otherwise the identified ones, and the legend says so.
-    tr = truth or {}
-    use_truth = all(f'{d}.m' in tr for d in desc.dofs) and \
-        all(f'{lk.name}.c' in tr for lk in desc.links)
-    src = tr if use_truth else p
-    masses = np.array([src[f'{d}.m'] for d in desc.dofs])
-    F = np.linalg.lstsq(B.T, (Ufull - masses * A).T, rcond=None)[0].T
-    delta, ddelta = X @ B.T, V @ B.T
-    nl = len(desc.links)
-    verdict = last.verdict
-    params = list(p) if len(ok) > 1 else []
-    ncols = min(3, max(nl + 1 if nl < 3 else nl, len(params)))
-    rows_top = -(-nl // ncols)
-    rows_tr = -(-len(params) // ncols)
-    fig = plt.figure(figsize=(4.6 * ncols, 3.4 * (rows_top + rows_tr) + 0.6),
-                     layout='constrained')
-    gs = fig.add_gridspec(rows_top + rows_tr, ncols)
-    scatter_label = ('measured: u - m a - c v (true m, c)' if use_truth else
-                     'u - m a - c v with the IDENTIFIED m, c')
-    for j, link in enumerate(desc.links):
-        ax = fig.add_subplot(gs[j // ncols, j % ncols])
-        est = res.links[link.name]
-        f_meas = F[:, j] - src[f'{link.name}.c'] * ddelta[:, j]
-        d = delta[:, j]
-        ax.plot(d, f_meas, '.', ms=2, color='0.6', label=scatter_label)
-        grid = np.linspace(d.min(), d.max(), 400)
-        spring = link.type
-        if all(f'{link.name}.{k}' in tr for k in spring.parameters):
-            ax.plot(grid, spring.force(grid, {k: tr[f'{link.name}.{k}']
-                                              for k in spring.parameters}),
-                    'k-', lw=1.5, label='true')
-        if spring.n_knots:                  # the Step-1 series of a spring with knots
-            inside = np.abs(grid) <= est.xd
-            cols = np.empty((int(np.count_nonzero(inside)), len(est.coefficients)))
-            spring.dpe_columns(grid[inside], est.xd, res.order, cols)
-            ax.plot(grid[inside], cols @ est.coefficients, 'b--', lw=1.2,
-                    label=f'Step-1 series (p = {res.order}, closed form)')
-        _, fitted, values = link_models(desc, p)[j]
-        ax.plot(grid, fitted.force(grid, values), 'r-.', lw=1.2,
-                label=f'identified ({fitted.kind})')
-        ax.ticklabel_format(axis='both', style='sci', scilimits=(-2, 3))
-        lv = verdict.links(desc)[link.name][0] if verdict is not None else 'no verdict'
-        ax.set_title(f'link {link.name}: {lv.replace("_", " ")}', fontsize=10)
-        ax.set_xlabel(r'relative displacement $\delta$ [m]')
-        ax.set_ylabel('restoring force [N]')
-        ax.legend(fontsize=7)
-    if nl % ncols:
-        # the rest of the links' row: the window's estimates, standard errors and verdicts
-        ax = fig.add_subplot(gs[rows_top - 1, nl % ncols:])
-        ax.axis('off')
-        se_last = last.std_errors()
-        lines = [f'window {last.index}: {verdict_text(last)}'[:90], '']
-        for k, val in p.items():
-            lv, why = verdict.of(k) if verdict is not None else ('?', '')
-            unit = desc.unit(k)
-            lines.append(f'{k:>6} = {val:.6g} +- {se_last.get(k, math.nan):.2g} {unit}  '
-                         f'{lv}' + (f': {why}'[:60] if why else ''))
-        ax.text(0.0, 1.0, '\n'.join(lines), va='top', ha='left', family='monospace',
-                fontsize=7, transform=ax.transAxes)
-    tend = np.array([e.t_end_ns * 1e-9 for e in ok])
-    for i, name in enumerate(params):
-        ax = fig.add_subplot(gs[rows_top + i // ncols, i % ncols])
-        vals = np.array([e.parameters().get(name, np.nan) for e in ok])
-        se = np.array([e.std_errors().get(name, np.nan) for e in ok])
-        lv = np.array([(e.verdict.of(name)[0] if e.verdict is not None else 'warn')
-                       if name in e.parameters() else 'not_identified' for e in ok])
-        ax.plot(tend, vals, '-', lw=0.6, color='0.7')
-        for level, (marker, color, text) in _LEVEL_STYLE.items():
-            m = lv == level
-            if m.any():
-                ax.errorbar(tend[m], vals[m], yerr=se[m], fmt=marker, ms=4, color=color,
-                            capsize=2, lw=0.8, label=text, mfc='none' if level != 'ok' else color)
-        if name in tr:
-            ax.axhline(tr[name], color='k', lw=1, ls='--', label='truth')
-        ax.set_title(name, fontsize=10)
-        ax.set_xlabel('window end [s]')
-        ax.set_ylabel(f'{name} [{desc.unit(name)}]')
-        ax.legend(fontsize=7)
-    est_name = getattr(res, 'estimator', 'two_step')
-    span = f'{last.t_start_ns * 1e-9:.3f} - {last.t_end_ns * 1e-9:.3f} s'
-    title = (f'{bag}: window {last.index} ({span}, {last.n_samples} samples), p = {res.order}, '
-             f'estimator {est_name}' + (f'; tracks over {len(ok)} windows (bars: +-1 s.e.)'
-                                        if params else ''))
-    fig.suptitle(title, fontsize=10)
-    panels = [{'title': ax.get_title(), 'xlabel': ax.get_xlabel(), 'ylabel': ax.get_ylabel(),
-               'legend': [t.get_text() for t in ax.get_legend().get_texts()]
-               if ax.get_legend() else [], 'visible': ax.axison}
-              for ax in fig.axes]
+    fig, facts = draw(plt, ok, runs, desc, truth, bag, headline=verdict_text(ok[-1]))
     try:
         fig.savefig(path, dpi=110)
     except OSError as e:
         raise CliError(f'--plot: cannot write {path}: {e.strerror}') from None
     finally:
         plt.close(fig)
-    return {'title': title, 'panels': panels}
+    return facts
 
 
 # ------------------------------------------------------------------------------ main
 def run(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    _check_options(args)
+    limit_blas_threads(args.blas_threads)
+    desc, s = _description_and_settings(args)
+    timing: dict = {}
+    t0 = time.perf_counter()
+    # read, align and identify chunk by chunk (bounded memory), the output as windows finish
+    stream = offline.BagStream(args.bag, desc, s, start=args.start, count=args.count,
+                               namespace=args.namespace, jobs=args.jobs,
+                               blas_threads=args.blas_threads, timing=timing)
+    truth = stream.truth or (dict(desc.truth) if desc.truth else None)
+    windows = _Windows(stream)
+    choice = _spring_choice(args, desc, s)
+    _write(args, s, truth, choice, windows)
+    if args.plot:
+        t1 = time.perf_counter()
+        plot(args.plot, windows.with_newest_in_full(),
+             [stream.last_window] if windows.newest else [], desc, truth, bag=args.bag)
+        timing['plot_s'] = time.perf_counter() - t1
+    timing['total_s'] = time.perf_counter() - t0
+    if args.timing:
+        print(f'{PROG}: ' + ', '.join(f'{k} {v:.3f}' if isinstance(v, float) else f'{k} {v}'
+                                      for k, v in timing.items()), file=sys.stderr)
+    if stream.truncated:
+        raise CliError(stream.truncated)
+    if not any(e.ok for e in windows.estimates):
+        raise CliError(_nothing_identified(windows.estimates, timing.get('aligned_samples', 0),
+                                           args.count if args.start is not None
+                                           else s['window']))
+    return 0
+
+
+def _check_options(args) -> None:
+    """The options that go together (or not) and their ranges."""
     if (args.start is None) != (args.count is None):
         raise CliError('--start and --count go together')
     if args.start is not None and (args.window is not None or args.hop is not None):
@@ -336,7 +276,10 @@ def run(argv=None) -> int:
         raise CliError(f'--jobs must be >= 1, got {args.jobs}')
     if args.json and args.jsonl:
         raise CliError('use either --json or --jsonl')
-    limit_blas_threads(args.blas_threads)
+
+
+def _description_and_settings(args):
+    """The system description of ``--params`` and the validated identifier settings."""
     try:
         flat = load_parameters_file(args.params, NODE_NAME)
         desc = SystemDescription.from_parameters(flat)
@@ -348,67 +291,73 @@ def run(argv=None) -> int:
         validate_settings(desc, s, **({'window': args.count, 'hop': args.count} if one else {}))
     except SettingsError as e:
         raise CliError(f'invalid setting {e}') from None
-    timing: dict = {}
-    t0 = time.perf_counter()
-    # read, align and identify chunk by chunk (bounded memory), the output as windows finish
-    stream = offline.BagStream(args.bag, desc, s, start=args.start, count=args.count,
-                               namespace=args.namespace, jobs=args.jobs,
-                               blas_threads=args.blas_threads, timing=timing)
-    truth = stream.truth or (dict(desc.truth) if desc.truth else None)
-    estimates, last = [], None          # WindowSummary per window; the newest identified
+    return desc, s
 
-    def records():
-        nonlocal last
+
+class _Windows:
+    """The stream's windows as JSON records, as they finish; each is kept as a
+    `offline.WindowSummary` (``estimates``), the newest identified one also in full."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.estimates: list = []
+        self.newest = None          # (index in estimates, the identified window in full)
+
+    def records(self):
         try:
-            for e in stream:
+            for e in self.stream:
                 w = windows_json([e])[0]
-                estimates.append(offline.WindowSummary(e, w))
-                last = (len(estimates) - 1, e) if e.ok else last
+                self.estimates.append(offline.WindowSummary(e, w))
+                self.newest = (len(self.estimates) - 1, e) if e.ok else self.newest
                 yield w
         except ValueError as e:         # --start/--count beyond the aligned samples
             raise CliError(str(e)) from None
-    choice = None
-    if args.compare_springs:
-        from pwl_identifier.method.spring_choice import compare_runs, choice_json, choice_table
-        choice = compare_runs(aligned_runs(args.bag, desc, s, args.namespace), desc,
-                              s['window'], s['hop'], start=args.start, count=args.count,
-                              order=s['order'])
+
+    def with_newest_in_full(self) -> list:
+        """The windows, the newest identified one in full (its samples, for the plot)."""
+        if self.newest is not None:
+            self.estimates[self.newest[0]] = self.newest[1]
+        return self.estimates
+
+
+def _spring_choice(args, desc, s):
+    """With ``--compare-springs``: the spring types each window supports, else None."""
+    if not args.compare_springs:
+        return None
+    from pwl_identifier.method.spring_choice import compare_runs
+    return compare_runs(aligned_runs(args.bag, desc, s, args.namespace), desc,
+                        s['window'], s['hop'], start=args.start, count=args.count,
+                        order=s['order'])
+
+
+def _write(args, s: dict, truth, choice, windows: _Windows) -> None:
+    """Identify the windows, writing them as they finish: JSON, JSON Lines or a table."""
     if args.json:
-        keys = ('window', 'hop', 'order', 'scheme', 'estimator', 'lowpass_hz', 'denoise')
-        doc = {'bag': args.bag, 'settings': {k: s[k] for k in keys},
-               'truth': {k: json_number(v) for k, v in truth.items()} if truth else None}
-        if args.start is not None:
-            doc['settings'].update(window=args.count, hop=args.count, start=args.start)
-        if choice is not None:
-            doc['spring_choice'] = choice_json(choice)
-        offline.write_json_document(sys.stdout, doc, records())
+        offline.write_json_document(sys.stdout, _json_head(args, s, truth, choice),
+                                    windows.records())
     elif args.jsonl:
-        for w in records():
+        for w in windows.records():
             print(json.dumps(w, allow_nan=False), flush=True)
     else:
-        for _w in records():
+        for _w in windows.records():
             pass
-        print(table(estimates, truth))
+        print(table(windows.estimates, truth))
         if choice is not None:
+            from pwl_identifier.method.spring_choice import choice_table
             print(choice_table(choice))
-    if args.plot:
-        t1 = time.perf_counter()
-        if last is not None:            # the newest identified window in full, its samples
-            estimates[last[0]] = last[1]
-        plot(args.plot, estimates, [stream.last_window] if last else [], desc, truth,
-             bag=args.bag)
-        timing['plot_s'] = time.perf_counter() - t1
-    timing['total_s'] = time.perf_counter() - t0
-    if args.timing:
-        print(f'{PROG}: ' + ', '.join(f'{k} {v:.3f}' if isinstance(v, float) else f'{k} {v}'
-                                      for k, v in timing.items()), file=sys.stderr)
-    if stream.truncated:
-        raise CliError(stream.truncated)
-    if not any(e.ok for e in estimates):
-        raise CliError(_nothing_identified(estimates, timing.get('aligned_samples', 0),
-                                           args.count if args.start is not None
-                                           else s['window']))
-    return 0
+
+
+def _json_head(args, s: dict, truth, choice) -> dict:
+    """The ``--json`` document without its windows: bag, settings, truth, spring choice."""
+    keys = ('window', 'hop', 'order', 'scheme', 'estimator', 'lowpass_hz', 'denoise')
+    doc = {'bag': args.bag, 'settings': {k: s[k] for k in keys},
+           'truth': {k: json_number(v) for k, v in truth.items()} if truth else None}
+    if args.start is not None:
+        doc['settings'].update(window=args.count, hop=args.count, start=args.start)
+    if choice is not None:
+        from pwl_identifier.method.spring_choice import choice_json
+        doc['spring_choice'] = choice_json(choice)
+    return doc
 
 
 def _nothing_identified(estimates, n_aligned: int, window: int) -> str:
