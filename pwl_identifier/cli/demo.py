@@ -17,7 +17,9 @@ parameter within ``--tolerance`` (default 1 % with the exact-basis estimate, the
 ``--estimator two_step`` shows the paper's closed form alone, with 5 % on masses, stiffnesses
 and knots, damping shown but not judged). Otherwise it exits 1 with a message saying which
 parameter did not converge, or which process failed. The child processes are always stopped
-(SIGINT, then SIGTERM, then SIGKILL, each by its process id).
+(SIGINT, then SIGTERM, then SIGKILL, each by its process id; :mod:`pwl_identifier.cli.demo_nodes`).
+SIGINT or SIGTERM interrupts the demo: it stops its children and exits 130, ignoring any
+further SIGINT/SIGTERM meanwhile.
 
 ``--monitor CASE --namespace NS`` runs only the monitor (the launch file ``demo.launch.py``
 starts the nodes itself).
@@ -28,13 +30,12 @@ import math
 import os
 import queue
 import signal
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
-from pwl_identifier.errors import ArgumentParser, run_cli
+from pwl_identifier.cli.demo_nodes import Children, Monitor, stop_process_group
+from pwl_identifier.errors import ArgumentParser, InputError, run_cli
 
 __all__ = ['CASES', 'main', 'converged', 'config_dir', 'stop_process_group']
 
@@ -110,113 +111,20 @@ def _table(title, index, stamp_ns, est, se, truth, skip_damping, codes=None, tru
              f'    {"parameter":<10} {"truth":>13} {"estimate":>13} {"std err":>11} '
              f'{"error":>10}  verdict']
     for key in list(truth) + [k for k in est if k not in truth]:
-        t = truth.get(key)
-        e = est.get(key)
-        s = se.get(key, math.nan)
-        err = '' if t is None or e is None or t == 0 else f'{(e - t) / t * 100:+9.3f}%'
-        if skip_damping and key.endswith('.c') and err:
-            err += ' (not judged)'
-        c = codes.get(key)
-        lines.append(f'    {key:<10} {"" if t is None else f"{t:13.6g}":>13} '
-                     f'{"-" if e is None else f"{e:13.6g}":>13} '
-                     f'{"" if not math.isfinite(s) else f"{s:11.3g}":>11} {err:>10}  '
-                     f'{_VERDICT.get(int(c), "?") if c is not None and math.isfinite(c) else ""}')
+        lines.append(_table_row(key, truth.get(key), est.get(key), se.get(key, math.nan),
+                                codes.get(key), skip_damping and key.endswith('.c')))
     return '\n'.join(lines)
 
 
-class _Monitor:
-    """Subscribes to the truth and the estimates of one case (own rclpy context)."""
-
-    def __init__(self, namespace: str, domain_id: int):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import JointState
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
-                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('pwl_demo_monitor', namespace=namespace,
-                                      context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.inbox: queue.Queue = queue.Queue()
-        self.node.create_subscription(
-            JointState, 'pwl_sim_node/truth', lambda m: self.inbox.put(('truth', m)),
-            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL), raw=True)
-        self.estimate_sub = self.node.create_subscription(
-            JointState, 'pwl_identifier_node/estimate', lambda m: self.inbox.put(('est', m)),
-            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
-        self.untrusted_sub = self.node.create_subscription(
-            JointState, 'pwl_identifier_node/estimate_untrusted',
-            lambda m: self.inbox.put(('untrusted', m)),
-            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
-
-    def spin(self, seconds: float):
-        self.executor.spin_once(timeout_sec=seconds)
-
-    def matched(self) -> bool:
-        return self.estimate_sub.get_publisher_count() > 0 and \
-            self.untrusted_sub.get_publisher_count() > 0
-
-    def close(self):
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self.context.try_shutdown()
-
-
-def stop_process_group(proc: subprocess.Popen, timeout: float = 5.0) -> int | None:
-    """Stop a child started with ``start_new_session=True``: SIGINT, then SIGTERM, then SIGKILL
-    to its process group, waiting ``timeout``, 2 and 2 s; its return code (None if it outlived
-    even SIGKILL's wait)."""
-    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-        if proc.poll() is not None:
-            break
-        try:
-            os.killpg(proc.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            break
-        try:
-            proc.wait(wait)
-        except subprocess.TimeoutExpired:
-            pass
-    return proc.poll()
-
-
-class _Children:
-    """Node processes of the demo, always stopped."""
-
-    def __init__(self, env):
-        self.env = env
-        self.procs: dict = {}
-        self.logs: dict = {}
-        self.tmp = tempfile.TemporaryDirectory(prefix='pwl_demo_')
-
-    def start(self, name, cmd):
-        log = Path(self.tmp.name) / f'{name}.log'
-        with open(log, 'wb') as out:
-            self.procs[name] = subprocess.Popen(cmd, env=self.env, stdout=out,
-                                                stderr=subprocess.STDOUT,
-                                                stdin=subprocess.DEVNULL,
-                                                start_new_session=True)
-        self.logs[name] = log
-
-    def tail(self, name, n=15):
-        try:
-            return '\n'.join(self.logs[name].read_text(errors='replace').splitlines()[-n:])
-        except OSError:
-            return ''
-
-    def stop_all(self):
-        for proc in self.procs.values():
-            stop_process_group(proc)
-        self.procs.clear()
-
-    def close(self):
-        self.stop_all()
-        self.tmp.cleanup()
+def _table_row(key, t, e, s, code, not_judged) -> str:
+    """One parameter: truth ``t``, estimate ``e``, standard error ``s``, verdict ``code``."""
+    err = '' if t is None or e is None or t == 0 else f'{(e - t) / t * 100:+9.3f}%'
+    if not_judged and err:
+        err += ' (not judged)'
+    verdict = _VERDICT.get(int(code), '?') if code is not None and math.isfinite(code) else ''
+    return (f'    {key:<10} {"" if t is None else f"{t:13.6g}":>13} '
+            f'{"-" if e is None else f"{e:13.6g}":>13} '
+            f'{"" if not math.isfinite(s) else f"{s:11.3g}":>11} {err:>10}  {verdict}')
 
 
 def _case_facts(case):
@@ -231,83 +139,116 @@ def _case_facts(case):
     return dict(load_description(path).truth), windows
 
 
-def _watch(case, mon, args, children=None, out=print):
-    """Print estimates as they arrive; return (ok, message)."""
-    from pwl_identifier.io import cdr
-    cfg, title, _ = CASES[case]
-    truth, history, n = None, [], 0
-    file_truth, expected = _case_facts(case)
-    pending = []
-    started = time.monotonic()
-    deadline = started + args.timeout
-    skip_damping = args.estimator != 'exact' or args.noise > 0    # damping: no target under noise
-    sim_done_at = None
-    last_at = time.monotonic()
-    while time.monotonic() < deadline:
-        mon.spin(0.05)
+class _Watch:
+    """Watch one case: print every estimate as it arrives (a table per window, once the truth
+    is known), and tell when to stop and whether it converged (`run`)."""
+
+    def __init__(self, case, mon, args, children=None, out=print):
+        self.cfg, self.title, _ = CASES[case]
+        self.mon, self.args, self.children, self.out = mon, args, children, out
+        self.file_truth, self.expected = _case_facts(case)
+        self.truth = None               # from pwl_sim_node/truth, or the file when it is late
+        self.history: list = []         # the estimates shown, oldest first
+        self.pending: list = []         # (message, trusted) that came before the truth
+        self.started = self.last_at = time.monotonic()
+        self.sim_done_at = None
+        # damping: no target under noise
+        self.skip_damping = args.estimator != 'exact' or args.noise > 0
+
+    def run(self):
+        """Watch until done or ``--timeout``; return (ok, message)."""
+        deadline = self.started + self.args.timeout
+        while time.monotonic() < deadline:
+            self.mon.spin(0.05)
+            self._receive()
+            if self.truth is None and self.pending and time.monotonic() - self.started > 5.0:
+                self._truth_from_file()
+            if self.truth is not None:
+                self._show_pending()
+            failure = self._failed_child() if self.children is not None else None
+            if failure is not None:
+                return failure
+            if self._done():
+                return self._result()
+        if not self.history:
+            what = (f'{len(self.pending)} estimate(s) but no truth from pwl_sim_node'
+                    if self.pending else 'no estimate')
+            return False, f'{what} within {self.args.timeout:g} s{self._logs()}'
+        return self._result()
+
+    def _receive(self):
+        from pwl_identifier.io import cdr
         while True:
             try:
-                kind, raw = mon.inbox.get_nowait()
+                kind, raw = self.mon.inbox.get_nowait()
             except queue.Empty:
-                break
+                return
             msg = cdr.decode_joint_state(raw)
             if kind == 'truth':
-                truth = msg.as_dict()
+                self.truth = msg.as_dict()
             else:
-                pending.append((msg, kind == 'est'))
-        if truth is None and pending and time.monotonic() - started > 5.0:
-            # the simulator's truth topic is late (it is published once, transient local):
-            # the simulator reads its true values from the same parameters file
-            truth = file_truth
-            out(f'{title}: no truth from pwl_sim_node yet: showing the true values of '
-                f'{cfg}')
-        if truth is not None:
-            for msg, trusted in pending:
-                est = msg.as_dict()
-                se = dict(zip(msg.names, msg.velocity))
-                codes = dict(zip(msg.names, msg.effort))
-                history.append(est)
-                last_at = time.monotonic()
-                out(_table(title, n, msg.stamp_ns, est, se, truth, skip_damping, codes,
-                           trusted))
-                n += 1
-            pending = []
-        if children is not None:
-            for name, proc in list(children.procs.items()):
-                rc = proc.poll()
-                if rc is None:
-                    continue
-                if rc != 0:
-                    return False, (f'{name} exited with code {rc}:\n{children.tail(name)}')
-                if name == 'pwl_sim_node' and sim_done_at is None:
-                    sim_done_at = time.monotonic()
-                if name == 'pwl_identifier_node':
-                    return False, f'{name} stopped early:\n{children.tail(name)}'
+                self.pending.append((msg, kind == 'est'))
+
+    def _truth_from_file(self):
+        # the simulator's truth topic is late (it is published once, transient local):
+        # the simulator reads its true values from the same parameters file
+        self.truth = self.file_truth
+        self.out(f'{self.title}: no truth from pwl_sim_node yet: showing the true values of '
+                 f'{self.cfg}')
+
+    def _show_pending(self):
+        for msg, trusted in self.pending:
+            est = msg.as_dict()
+            se = dict(zip(msg.names, msg.velocity))
+            codes = dict(zip(msg.names, msg.effort))
+            self.out(_table(self.title, len(self.history), msg.stamp_ns, est, se, self.truth,
+                            self.skip_damping, codes, trusted))
+            self.history.append(est)
+            self.last_at = time.monotonic()
+        self.pending = []
+
+    def _failed_child(self):
+        """(False, why) when a node failed or the identifier stopped early, else None; notes
+        when the simulator is done."""
+        for name, proc in list(self.children.procs.items()):
+            rc = proc.poll()
+            if rc is None:
+                continue
+            if rc != 0:
+                return False, f'{name} exited with code {rc}:\n{self.children.tail(name)}'
+            if name == 'pwl_sim_node' and self.sim_done_at is None:
+                self.sim_done_at = time.monotonic()
+            if name == 'pwl_identifier_node':
+                return False, f'{name} stopped early:\n{self.children.tail(name)}'
+        return None
+
+    def _done(self) -> bool:
+        n = len(self.history)
+        if self.children is not None:
             # the simulation is over (or every window is in): give the last window a moment
-            if sim_done_at is not None and time.monotonic() - sim_done_at > 1.5:
-                break
-            if expected and len(history) >= expected:
-                break
-        elif truth is not None and (len(history) >= args.windows or (
-                len(history) >= args.settle and time.monotonic() - last_at > args.idle)):
-            break
-    else:
-        if not history:
-            logs = '' if children is None else ''.join(
-                f'\n--- {name} (last lines) ---\n{children.tail(name)}'
-                for name in children.procs)
-            what = (f'{len(pending)} estimate(s) but no truth from pwl_sim_node' if pending
-                    else 'no estimate')
-            return False, f'{what} within {args.timeout:g} s{logs}'
-    if truth is None and not pending:
-        logs = '' if children is None else ''.join(
-            f'\n--- {name} (last lines) ---\n{children.tail(name)}' for name in children.procs)
-        return False, f'neither truth nor estimates received{logs}'
-    if truth is None:
-        truth = file_truth
-    for msg, _ in pending:
-        history.append(msg.as_dict())
-    return converged(history, truth, args.tolerance, args.settle, skip_damping)
+            return (self.sim_done_at is not None and time.monotonic() - self.sim_done_at > 1.5
+                    or bool(self.expected and n >= self.expected))
+        return self.truth is not None and (n >= self.args.windows or (
+            n >= self.args.settle and time.monotonic() - self.last_at > self.args.idle))
+
+    def _logs(self) -> str:
+        if self.children is None:
+            return ''
+        return ''.join(f'\n--- {name} (last lines) ---\n{self.children.tail(name)}'
+                       for name in self.children.procs)
+
+    def _result(self):
+        if self.truth is None and not self.pending:
+            return False, f'neither truth nor estimates received{self._logs()}'
+        truth = self.file_truth if self.truth is None else self.truth
+        history = self.history + [msg.as_dict() for msg, _ in self.pending]
+        return converged(history, truth, self.args.tolerance, self.args.settle,
+                         self.skip_damping)
+
+
+def _watch(case, mon, args, children=None, out=print):
+    """Print estimates as they arrive; return (ok, message)."""
+    return _Watch(case, mon, args, children, out).run()
 
 
 def _run_case(case, args, env, out=print):
@@ -321,10 +262,10 @@ def _run_case(case, args, env, out=print):
            '-p', 'exit_when_done:=true', '-p', f'noise:={float(args.noise)!r}']
     noise = f', noise {100 * args.noise:g} %' if args.noise > 0 else ''
     out(f'\n=== {title}: {path.name}, estimator {args.estimator}{noise} ===')
-    children = _Children(env)
+    children = Children(env)
     mon = None
     try:
-        mon = _Monitor(ns, args.domain_id)
+        mon = Monitor(ns, args.domain_id)
         children.start('pwl_identifier_node', ident)
         t0 = time.monotonic()
         while not mon.matched():               # estimates are volatile: listen first
@@ -376,25 +317,92 @@ def _parser():
 
 def main(argv=None) -> int:
     """Console script ``pwl_demo``: 0 when every case converged, 1 when one did not, 2 for bad
-    input, 130 when interrupted (an internal error: one line and 1; see `errors`)."""
+    input, 130 when interrupted (an internal error: one line and 1; see `errors`).
+
+    SIGINT and SIGTERM interrupt it; once interrupted it stops its children and exits 130,
+    and further SIGINT/SIGTERM are ignored (see `_Interrupt`)."""
     return run_cli('pwl_demo', _main, argv)
 
 
+class _Interrupt:
+    """SIGINT and SIGTERM as an interrupt, once.
+
+    The first raises KeyboardInterrupt (the demo then stops its children and exits with status
+    130) and from then on both are ignored (``SIG_IGN``), so that a later one can neither cut
+    the stopping of the children short nor turn the exit status 130 into a death by that
+    signal: Python re-raises an uncaught KeyboardInterrupt as SIGINT, and its finalisation
+    resets a Python-level handler, but not ``SIG_IGN``, to the default (death by the signal).
+    As a context manager: the handlers from before are restored when the block ends without
+    an interrupt; after one they stay ignored for the process's way out (`restore` puts them
+    back). ``signal`` is the first signal, or None.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signal = None
+        self._old: dict = {}
+
+    def __enter__(self):
+        self._old = {s: signal.signal(s, self._first) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        if kind is not None and issubclass(kind, KeyboardInterrupt):
+            self._ignore_more()
+        else:
+            self.restore()
+        return False
+
+    def _first(self, signum, frame):
+        self._ignore_more()
+        self.signal = signum
+        raise KeyboardInterrupt
+
+    def _ignore_more(self):
+        for s in self.SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+
+    def restore(self):
+        """Put back the handlers from before `__enter__`."""
+        for s, handler in self._old.items():
+            signal.signal(s, handler)
+
+
 def _main(argv: list) -> int:
-    try:            # launch_ros appends --ros-args ... to every executable it starts
+    args = _options(_without_ros_args(argv))
+    env = _confine_to_loopback(args.domain_id)
+    try:
+        with _Interrupt():
+            results = _run(args, env)
+    except KeyboardInterrupt:
+        print('pwl_demo: interrupted', file=sys.stderr)
+        return 130
+    print()
+    for case, ok, why in results:
+        print(f'{CASES[case][1]}: {"CONVERGED" if ok else "NOT CONVERGED"}: {why}')
+    return 0 if results and all(ok for _, ok, _ in results) else 1
+
+
+def _without_ros_args(argv: list) -> list:
+    """``argv`` without the ``--ros-args ...`` launch_ros appends to every executable."""
+    try:
         from rclpy.utilities import remove_ros_args
-        argv = remove_ros_args(['pwl_demo', *argv])[1:]
     except ImportError:
-        pass
+        return argv
+    try:
+        return remove_ros_args(['pwl_demo', *argv])[1:]
     except Exception as exc:  # noqa: BLE001 - rcl's parser: a malformed --ros-args rule
-        print(f'pwl_demo: invalid ROS arguments: {exc}', file=sys.stderr)
-        return 2
+        raise InputError(f'invalid ROS arguments: {exc}') from None
+
+
+def _options(argv: list):
+    """The parsed options, with the defaults that depend on others, checked."""
     args = _parser().parse_args(argv)
     if args.tolerance is None:
         args.tolerance = 0.01 if args.estimator == 'exact' and not args.noise > 0 else 0.05
     if not 0 <= args.noise < 1:
-        print(f'pwl_demo: --noise must be in [0, 1), got {args.noise}', file=sys.stderr)
-        return 2
+        raise InputError(f'--noise must be in [0, 1), got {args.noise}')
     if args.domain_id is None:
         env_id = os.environ.get('ROS_DOMAIN_ID', '')
         if env_id.isdigit():
@@ -402,39 +410,32 @@ def _main(argv: list) -> int:
         else:   # a monitor joins the graph it is started in (ROS' default domain 0)
             args.domain_id = 0 if args.monitor else os.getpid() % 100 + 1
     if not 0 <= args.domain_id <= 232:
-        print(f'pwl_demo: --domain-id must be in 0..232, got {args.domain_id}', file=sys.stderr)
-        return 2
+        raise InputError(f'--domain-id must be in 0..232, got {args.domain_id}')
+    return args
+
+
+def _confine_to_loopback(domain_id: int) -> dict:
+    """Discovery on loopback only, in ``domain_id``: for this process and (the environment
+    returned) its children."""
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.pop('ROS_LOCALHOST_ONLY', None)
-    os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
-    env = dict(os.environ, PYTHONUNBUFFERED='1')
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+    return dict(os.environ, PYTHONUNBUFFERED='1')
 
-    def on_term(signum, frame):
-        raise KeyboardInterrupt
-    old = signal.signal(signal.SIGTERM, on_term)
-    results = []
-    try:
-        if args.monitor:
-            if not args.windows:
-                args.windows = _case_facts(args.monitor)[1]
-            mon = _Monitor(CASES[args.monitor][2], args.domain_id)
-            try:
-                results.append((args.monitor, *_watch(args.monitor, mon, args)))
-            finally:
-                mon.close()
-        else:
-            print(f'pwl_demo: ROS domain {args.domain_id}, discovery on loopback only')
-            for case in (['sdof', 'mdof3'] if args.case == 'all' else [args.case]):
-                results.append((case, *_run_case(case, args, env)))
-    except KeyboardInterrupt:
-        print('pwl_demo: interrupted', file=sys.stderr)
-        return 130
-    finally:
-        signal.signal(signal.SIGTERM, old)
-    print()
-    for case, ok, why in results:
-        print(f'{CASES[case][1]}: {"CONVERGED" if ok else "NOT CONVERGED"}: {why}')
-    return 0 if results and all(ok for _, ok, _ in results) else 1
+
+def _run(args, env) -> list:
+    """(case, converged, why) of every case: started here, or only watched (``--monitor``)."""
+    if args.monitor:
+        if not args.windows:
+            args.windows = _case_facts(args.monitor)[1]
+        mon = Monitor(CASES[args.monitor][2], args.domain_id)
+        try:
+            return [(args.monitor, *_watch(args.monitor, mon, args))]
+        finally:
+            mon.close()
+    print(f'pwl_demo: ROS domain {args.domain_id}, discovery on loopback only')
+    return [(case, *_run_case(case, args, env))
+            for case in (['sdof', 'mdof3'] if args.case == 'all' else [args.case])]
 
 
 if __name__ == '__main__':
