@@ -122,7 +122,7 @@ from pwl_identifier.cli import demo
 done = []
 
 
-def interrupted_case(args, env):
+def interrupted_case(args, env, interrupt):
     try:
         os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(10)
@@ -149,6 +149,33 @@ def test_signals_after_the_interrupt_neither_cut_the_cleanup_nor_change_the_exit
     assert r.returncode == 130, (r.returncode, r.stdout, r.stderr)
     assert r.stdout.strip() == 'cleanup finished', r.stdout + r.stderr
     assert r.stderr == 'pwl_demo: interrupted\n', r.stderr
+
+
+def test_an_interrupt_while_a_child_starts_still_registers_and_stops_it(monkeypatch):
+    """A signal while `subprocess.Popen` waits for the child's exec raised KeyboardInterrupt
+    inside Popen: the child ran on, registered nowhere, never stopped."""
+    from pwl_identifier.cli import demo_nodes
+    from pwl_identifier.cli.demo import _Interrupt
+    real = subprocess.Popen
+
+    def popen(*args, **kwargs):
+        proc = real(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGTERM)        # as if it came before Popen returned
+        time.sleep(0.2)
+        return proc
+    monkeypatch.setattr(demo_nodes.subprocess, 'Popen', popen)
+    interrupt = _Interrupt()
+    children = demo_nodes.Children(dict(os.environ), shield=interrupt.deferred)
+    try:
+        with pytest.raises(KeyboardInterrupt), interrupt:
+            children.start('sleeper', [PYTHON, '-c', 'import time; time.sleep(30)'])
+        assert interrupt.signal == signal.SIGTERM
+        proc = children.procs.get('sleeper')
+        assert proc is not None, 'the child started when the interrupt came is not registered'
+    finally:
+        interrupt.restore()
+        children.close()
+    assert proc.returncode is not None
 
 
 def test_without_an_interrupt_the_signal_handlers_are_restored():

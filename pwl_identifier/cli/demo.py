@@ -26,6 +26,7 @@ starts the nodes itself).
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import queue
@@ -251,7 +252,7 @@ def _watch(case, mon, args, children=None, out=print):
     return _Watch(case, mon, args, children, out).run()
 
 
-def _run_case(case, args, env, out=print):
+def _run_case(case, args, env, out=print, shield=None):
     cfg, title, ns = CASES[case]
     path = config_dir() / cfg
     py = sys.executable
@@ -262,7 +263,7 @@ def _run_case(case, args, env, out=print):
            '-p', 'exit_when_done:=true', '-p', f'noise:={float(args.noise)!r}']
     noise = f', noise {100 * args.noise:g} %' if args.noise > 0 else ''
     out(f'\n=== {title}: {path.name}, estimator {args.estimator}{noise} ===')
-    children = Children(env)
+    children = Children(env, shield)
     mon = None
     try:
         mon = Monitor(ns, args.domain_id)
@@ -334,7 +335,8 @@ class _Interrupt:
     resets a Python-level handler, but not ``SIG_IGN``, to the default (death by the signal).
     As a context manager: the handlers from before are restored when the block ends without
     an interrupt; after one they stay ignored for the process's way out (`restore` puts them
-    back). ``signal`` is the first signal, or None.
+    back). ``signal`` is the first signal, or None. In a `deferred` block (a child being
+    started) the first signal raises only at the block's end.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -342,6 +344,7 @@ class _Interrupt:
     def __init__(self):
         self.signal = None
         self._old: dict = {}
+        self._deferring = self._raised = False
 
     def __enter__(self):
         self._old = {s: signal.signal(s, self._first) for s in self.SIGNALS}
@@ -355,9 +358,27 @@ class _Interrupt:
         return False
 
     def _first(self, signum, frame):
+        if self.signal is None:
+            self.signal = signum
+        if not self._deferring:     # (deferred: not SIG_IGN yet, a child would inherit it)
+            self._interrupt()
+
+    def _interrupt(self):
         self._ignore_more()
-        self.signal = signum
+        self._raised = True
         raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def deferred(self):
+        """A block that a first signal does not cut short: its KeyboardInterrupt comes at the
+        block's end (a child process being started is then registered, and so stopped)."""
+        self._deferring = True
+        try:
+            yield
+        finally:
+            self._deferring = False
+            if self.signal is not None and not self._raised:
+                self._interrupt()
 
     def _ignore_more(self):
         for s in self.SIGNALS:
@@ -373,8 +394,8 @@ def _main(argv: list) -> int:
     args = _options(_without_ros_args(argv))
     env = _confine_to_loopback(args.domain_id)
     try:
-        with _Interrupt():
-            results = _run(args, env)
+        with _Interrupt() as interrupt:
+            results = _run(args, env, interrupt)
     except KeyboardInterrupt:
         print('pwl_demo: interrupted', file=sys.stderr)
         return 130
@@ -423,7 +444,7 @@ def _confine_to_loopback(domain_id: int) -> dict:
     return dict(os.environ, PYTHONUNBUFFERED='1')
 
 
-def _run(args, env) -> list:
+def _run(args, env, interrupt) -> list:
     """(case, converged, why) of every case: started here, or only watched (``--monitor``)."""
     if args.monitor:
         if not args.windows:
@@ -434,7 +455,7 @@ def _run(args, env) -> list:
         finally:
             mon.close()
     print(f'pwl_demo: ROS domain {args.domain_id}, discovery on loopback only')
-    return [(case, *_run_case(case, args, env))
+    return [(case, *_run_case(case, args, env, shield=interrupt.deferred))
             for case in (['sdof', 'mdof3'] if args.case == 'all' else [args.case])]
 
 

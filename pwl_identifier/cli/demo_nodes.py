@@ -7,6 +7,7 @@ its own (no rclpy signal handlers: the demo handles SIGINT and SIGTERM itself).
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import signal
@@ -79,22 +80,25 @@ def stop_process_group(proc: subprocess.Popen, timeout: float = 5.0) -> int | No
 
 
 class Children:
-    """Node processes of the demo, always stopped."""
+    """Node processes of the demo, always stopped. ``shield``: a context manager (none by
+    default) around the start of each, so that an interrupt cannot come between the creation
+    of a process and its registration here (`subprocess.Popen` does not stop a child whose
+    start it is interrupted in)."""
 
-    def __init__(self, env):
+    def __init__(self, env, shield=None):
         self.env = env
+        self.shield = shield or contextlib.nullcontext
         self.procs: dict = {}
         self.logs: dict = {}
         self.tmp = tempfile.TemporaryDirectory(prefix='pwl_demo_')
 
     def start(self, name, cmd):
-        log = Path(self.tmp.name) / f'{name}.log'
-        with open(log, 'wb') as out:
+        log = self.logs[name] = Path(self.tmp.name) / f'{name}.log'
+        with self.shield(), open(log, 'wb') as out:
             self.procs[name] = subprocess.Popen(cmd, env=self.env, stdout=out,
                                                 stderr=subprocess.STDOUT,
                                                 stdin=subprocess.DEVNULL,
                                                 start_new_session=True)
-        self.logs[name] = log
 
     def tail(self, name, n=15):
         try:
