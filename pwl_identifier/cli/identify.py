@@ -324,7 +324,7 @@ def _spring_choice(args, desc, s):
     """With ``--compare-springs``: the spring types each window supports, else None."""
     if not args.compare_springs:
         return None
-    from pwl_identifier.method.spring_choice import compare_runs
+    from pwl_identifier.stream.choice import compare_runs
     return compare_runs(aligned_runs(args.bag, desc, s, args.namespace), desc,
                         s['window'], s['hop'], start=args.start, count=args.count,
                         order=s['order'])
@@ -343,7 +343,7 @@ def _write(args, s: dict, truth, choice, windows: _Windows) -> None:
             pass
         print(table(windows.estimates, truth))
         if choice is not None:
-            from pwl_identifier.method.spring_choice import choice_table
+            from pwl_identifier.stream.choice import choice_table
             print(choice_table(choice))
 
 
@@ -355,7 +355,7 @@ def _json_head(args, s: dict, truth, choice) -> dict:
     if args.start is not None:
         doc['settings'].update(window=args.count, hop=args.count, start=args.start)
     if choice is not None:
-        from pwl_identifier.method.spring_choice import choice_json
+        from pwl_identifier.stream.choice import choice_json
         doc['spring_choice'] = choice_json(choice)
     return doc
 

@@ -1,5 +1,5 @@
-"""The node's model choice: which spring type the data support, on one window per period (no
-ROS here).
+"""Model choice over a stream: which spring type the data support, on one window per period
+in the node, and on the windows of aligned runs offline (no ROS here).
 
 :class:`PeriodicSpringChoice` runs
 :meth:`pwl_identifier.stream.windows.WindowedIdentifier.compare_springs` (linear, symmetric,
@@ -10,6 +10,9 @@ estimate is published and no other window waits
 for an SDOF window, 0.5-3 s for the paper's 3-DOF one) runs in a thread of its own, so that it
 never holds up an estimate; a window offered while one is being compared is not compared. The
 newest comparison is kept for ``/diagnostics``.
+
+:func:`compare_runs` compares the windows of aligned runs (``pwl_identify --compare-springs``);
+:func:`choice_json` and :func:`choice_table` write its result.
 """
 from __future__ import annotations
 
@@ -19,9 +22,13 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-from pwl_identifier.method.data import IdentificationError
+import numpy as np
 
-__all__ = ['SpringChoiceRecord', 'PeriodicSpringChoice']
+from pwl_identifier.method.data import IdentificationError, SampleData
+from pwl_identifier.method.spring_choice import compare_springs
+
+__all__ = ['SpringChoiceRecord', 'PeriodicSpringChoice', 'compare_runs', 'choice_json',
+           'choice_table']
 
 
 @dataclass(frozen=True)
@@ -103,3 +110,69 @@ class PeriodicSpringChoice:
             self._latest = None
             self._last_at = -math.inf
             self._generation += 1
+
+
+def compare_runs(runs, desc, window: int, hop: int, *, start=None, count=None,
+                 order: int = 9, max_windows: int = 50) -> list:
+    """:func:`compare_springs` on the windows of aligned runs (``pwl_identify
+    --compare-springs``): ``[(window index, t_end_ns, {link: SpringComparison} or error
+    string), ...]``; ``start``/``count``: one window of the concatenated runs. At most
+    ``max_windows`` windows, evenly spread."""
+    fields = ('acceleration', 'velocity', 'displacement', 'force')
+    spans = []
+    if start is not None:
+        cat = [r for r in runs if len(r)]
+        arr = [np.concatenate([getattr(r, f) for r in cat]) for f in fields]
+        t = np.concatenate([r.t_ns for r in cat])
+        spans.append((arr, t, slice(start, start + count)))
+    else:
+        for r in runs:
+            arr = [getattr(r, f) for f in fields]
+            for i in range(0, len(r) - window + 1, hop):
+                spans.append((arr, r.t_ns, slice(i, i + window)))
+    if len(spans) > max_windows:
+        spans = [spans[int(j)] for j in np.linspace(0, len(spans) - 1, max_windows)]
+    out = []
+    for k, (arr, t, sl) in enumerate(spans):
+        data = SampleData(*(a[sl] for a in arr), t[sl] * 1e-9)
+        try:
+            res = compare_springs(data, desc, order=order)
+        except (IdentificationError, ValueError) as e:
+            res = str(e)
+        out.append((k, int(t[sl][-1]), res))
+    return out
+
+
+def _finite(v):
+    return v if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+
+def choice_json(choice) -> list:
+    """JSON-safe form of :func:`compare_runs`'s result."""
+    out = []
+    for k, t_end, res in choice:
+        if isinstance(res, str):
+            out.append({'window': k, 't_end_ns': t_end, 'error': res})
+            continue
+        links = {}
+        for name, c in res.items():
+            d = c.to_dict()
+            d['delta_bic'] = _finite(d['delta_bic'])
+            for cand in d['candidates']:
+                cand['bic'] = _finite(cand['bic'])
+                cand['params'] = {p: _finite(v) for p, v in cand['params'].items()}
+            links[name] = d
+        out.append({'window': k, 't_end_ns': t_end, 'links': links})
+    return out
+
+
+def choice_table(choice) -> str:
+    """One line per window and link: the type the window supports, how strongly."""
+    lines = ['spring type supported by each window (BIC on the exact basis):']
+    for k, t_end, res in choice:
+        if isinstance(res, str):
+            lines.append(f'  window {k} (ends {t_end * 1e-9:.3f} s): not compared: {res}')
+            continue
+        for c in res.values():
+            lines.append(f'  window {k} (ends {t_end * 1e-9:.3f} s): {c.summary}')
+    return '\n'.join(lines)
