@@ -213,8 +213,10 @@ def test_play_keeps_the_recorded_timing(tmp_path):
     with free_domain_id() as dom, RosProcesses(dom) as procs, TestNode(dom) as tn:
         got = []
 
-        def cb(msg):
-            got.append(time.monotonic())
+        def cb(msg, info):
+            # the player's clock at publication (DDS source timestamp), not when this test's
+            # executor got to the message: a late executor takes a backlog in a burst
+            got.append(info['source_timestamp'] * 1e-9)
         tn.node.create_subscription(JointTrajectory, 'velocity', cb, RELIABLE, raw=True)
         procs.start('play', PWL_BAG + ['play', str(bag), '--rate', '2', '--topics', 'velocity',
                                        '--wait-for', 'velocity'])
