@@ -12,7 +12,8 @@ forces). A noisy window is compared twice: on the measured channels and on the f
 (:mod:`pwl_identifier.method.fusion`), whose residuals the smoother correlates, so that there ``N``
 is the effective number of independent samples of the most general candidate's residuals
 (:func:`effective_samples`); an extra knot only one of the two views supports is not
-reported (:func:`_agree`). ``s_floor`` is the residual that rounding alone leaves (``1e-8``
+reported, and between ``pwl`` and ``bilinear`` (neither nests the other) the fused view
+decides (:func:`_agree`). ``s_floor`` is the residual that rounding alone leaves (``1e-8``
 of the RMS of the measured forces) or, where the caller gives one (``noise_rms``), the
 residual that the measurement noise alone leaves; without the floor, noise-free windows would
 reward the extra unknowns of a larger model for fitting rounding. The lowest BIC wins; a
