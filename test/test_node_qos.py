@@ -74,9 +74,9 @@ def test_best_effort_publisher_feeds_the_node_when_configured():
             procs.output('id')
         assert subscription_reliability(tn, '/velocity') == {'BEST_EFFORT'}
         assert tn.wait_matched('/pwl_identifier_node/estimate', 20), procs.output('id')
-        # best effort may lose messages under load (a lost message is a gap: the window
-        # restarts), so keep the stream going, one window's worth at a time, until two
-        # estimates are in; 8 s of data is 15 windows' worth
+        # best effort may lose messages under load (their samples cannot be aligned, so the
+        # windows fill more slowly), so keep the stream going, one window's worth at a time,
+        # until two estimates are in; 8 s of data is 15 windows' worth
         for s in range(0, t.shape[0], 1000):
             publish(pubs, desc, t, sim, start=s, stop=s + 1000)
             if tn.wait_for(lambda: len(est) >= 2, 0.5):

@@ -141,6 +141,7 @@ def test_realtime_pacing():
         procs.start('sim', node_command(MODULE, params=SDOF, duration=1.0, realtime=True,
                                         wait_for_subscribers=1))
         assert procs.wait('sim', 30) == 0, procs.output('sim')
+        tn.wait_for(lambda: len(arrivals) >= 100, 5)       # the executor may lag under load
         time.sleep(0.2)
     assert len(arrivals) == 100
     wall = np.array([a[0] for a in arrivals])
