@@ -233,3 +233,23 @@ def test_monitor_mode_watches_nodes_started_elsewhere_as_the_launch_file_does():
         out = procs.output('mon')
     assert rc == 0, out
     assert 'CONVERGED: every parameter within' in out
+
+
+def test_a_signal_whose_handler_runs_after_the_first_interrupt_raises_no_second_one():
+    """A second signal that arrives before SIG_IGN takes over has its Python handler run late,
+    possibly inside the cleanup of the first KeyboardInterrupt: it must not raise another
+    (which would escape the cleanup, and Python would exit by SIGINT: the -2 CI saw)."""
+    from pwl_identifier.cli.demo import _Interrupt
+    interrupt = _Interrupt()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupt:
+                interrupt._first(signal.SIGTERM, None)
+        try:
+            interrupt._first(signal.SIGINT, None)      # the late handler
+        except KeyboardInterrupt:
+            pytest.fail('a second KeyboardInterrupt from a late signal handler')
+        assert interrupt.signal == signal.SIGTERM
+        assert all(signal.getsignal(s) == signal.SIG_IGN for s in _Interrupt.SIGNALS)
+    finally:
+        interrupt.restore()

@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 
 from pwl_identifier.cli.demo_nodes import Children, Monitor, stop_process_group
+from pwl_identifier.contract import DEFAULT_ESTIMATOR, ESTIMATORS
 from pwl_identifier.errors import ArgumentParser, InputError, run_cli
 
 __all__ = ['CASES', 'main', 'converged', 'config_dir', 'stop_process_group']
@@ -291,7 +292,7 @@ def _parser():
         "paper's SDOF case, then its 3DOF case, truth vs estimate as the estimates arrive.")
     p.add_argument('--case', choices=[*CASES, 'all'], default='all',
                    help="'all': sdof and mdof3")
-    p.add_argument('--estimator', choices=('exact', 'two_step'), default='exact',
+    p.add_argument('--estimator', choices=ESTIMATORS, default=DEFAULT_ESTIMATOR,
                    help="the identifier's estimate: 'exact' (default, the exact-basis estimate) "
                         "or 'two_step' (the paper's closed form alone)")
     p.add_argument('--noise', type=float, default=0.0, metavar='FRACTION',
@@ -358,6 +359,11 @@ class _Interrupt:
         return False
 
     def _first(self, signum, frame):
+        if self._raised:
+            # a signal that came in before SIG_IGN took over: its Python handler runs late,
+            # maybe inside the cleanup of the first interrupt, where a second
+            # KeyboardInterrupt would escape (and Python would exit by SIGINT)
+            return
         if self.signal is None:
             self.signal = signum
         if not self._deferring:     # (deferred: not SIG_IGN yet, a child would inherit it)
