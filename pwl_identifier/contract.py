@@ -33,6 +33,7 @@ __all__ = [
     'Setting', 'SETTINGS', 'SETTING', 'DEFAULTS', 'TOOL_SETTINGS', 'TOOL_DEFAULTS',
     'SettingsError',
     'check_setting', 'validate_settings', 'number_of_unknowns', 'ESTIMATORS', 'SCHEMES',
+    'NOISE_MODES',
     'DEFAULT_ESTIMATOR', 'DEFAULT_MAX_MSE_RATIO', 'DescriptionParameter',
     'DESCRIPTION_PARAMETERS', 'description_parameters', 'settings_table', 'add_options',
     'description_table',
@@ -86,11 +87,13 @@ def topics_for(desc) -> tuple[str, ...]:
 
 
 # ====================================================================== the settings
-#: The least-squares schemes and the estimators (``pwl_identifier.method.dpe``; checked equal by
-# the  tests, kept here so that the tools need not import the method to parse their options).
+#: The least-squares schemes, the estimators and the noise modes of
+#: :func:`pwl_identifier.method.dpe.identify` (their one home: the method imports them from here,
+#: so that the tools need not import the method to parse their options).
 SCHEMES = ('joint', 'sequential')
 ESTIMATORS = ('exact', 'two_step')
 DEFAULT_ESTIMATOR = ESTIMATORS[0]
+NOISE_MODES = ('auto', 'off')
 #: The data-quality gate's default: a window's MSE over the median of the recent windows'.
 DEFAULT_MAX_MSE_RATIO = 10.0
 
@@ -185,7 +188,7 @@ SETTINGS = (
             tools=True),
     Setting('denoise', str, 'auto', "Noisy windows: 'auto' estimates each channel's noise, "
             "fuses the kinematic channels and fits without the errors-in-variables bias; 'off' "
-            'does not.', choices=('auto', 'off'), restarts=_W, option='--noise',
+            'does not.', choices=NOISE_MODES, restarts=_W, option='--noise',
             tools=True),
     Setting('sample_rate_hz', float, 0.0, 'Sample rate of the input, Hz (0 = estimate from '
             'the stream).', 0.0, 1e9, restarts=_W + _A, tools=True),

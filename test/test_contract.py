@@ -10,9 +10,9 @@ import pytest
 from pwl_identifier.io import cdr
 
 from pwl_identifier.method import dpe
-from pwl_identifier.contract import (DEFAULTS, SAMPLE_TOPICS, SETTING, SETTINGS, TOOL_SETTINGS,
-                                     TOPIC_FIELD, TOPICS, SettingsError, check_setting,
-                                     validate_settings)
+from pwl_identifier.contract import (DEFAULTS, NOISE_MODES, SAMPLE_TOPICS, SETTING, SETTINGS,
+                                     TOOL_SETTINGS, TOPIC_FIELD, TOPICS, SettingsError,
+                                     check_setting, validate_settings)
 from pwl_identifier.method.parameters_file import load_description
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -66,8 +66,9 @@ def test_one_topic_table():
 
 
 def test_choices_are_the_methods():
-    assert SETTING['scheme'].choices == dpe.SCHEMES
-    assert SETTING['estimator'].choices == dpe.ESTIMATORS
+    assert SETTING['scheme'].choices is dpe.SCHEMES
+    assert SETTING['estimator'].choices is dpe.ESTIMATORS
+    assert SETTING['denoise'].choices is NOISE_MODES
 
 
 @pytest.mark.parametrize('s', SETTINGS, ids=lambda s: s.name)

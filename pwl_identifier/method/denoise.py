@@ -29,10 +29,9 @@ from pwl_identifier.method.fusion import fuse_kinematics
 from pwl_identifier.method.noise import DIFF_ORDER, NoiseLevels, estimate_noise
 from pwl_identifier.method.result import PolishResult
 
-__all__ = ['NOISE_MODES', 'NOISE_THRESHOLD', 'is_noisy', 'noise_aware_estimate',
+__all__ = ['NOISE_THRESHOLD', 'is_noisy', 'noise_aware_estimate',
            'sample_interval', 'window_noise']
 
-NOISE_MODES = ('auto', 'off')
 #: Largest relative noise level of the kinematic channels treated as noise-free (0.5 %; the
 #: estimate of noise-free windows with knot impacts reaches 0.3 %, from their harmonics).
 NOISE_THRESHOLD = 5e-3

@@ -62,6 +62,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from pwl_identifier.contract import ESTIMATORS, NOISE_MODES, SCHEMES
 from pwl_identifier.method.adequacy import assess
 from pwl_identifier.method.data import IdentificationError, SampleData
 from pwl_identifier.method.extraction import (  # noqa: F401 (tests)
@@ -76,11 +77,6 @@ from pwl_identifier.method.springs import resolve
 from pwl_identifier.method.system import SystemDescription
 
 __all__ = ['identify', 'order_sensitivity', 'SCHEMES', 'ESTIMATORS', 'Problem', 'solve_scaled']
-
-SCHEMES = ('joint', 'sequential')
-#: Estimates :func:`identify` can give: ``'exact'`` (the exact-basis estimate, seeded by the
-#: closed form) and ``'two_step'`` (the paper's closed form alone).
-ESTIMATORS = ('exact', 'two_step')
 
 
 class _Columns:
@@ -324,7 +320,7 @@ def _checked_arguments(data, order, scheme, noise, estimator, polish):
         raise IdentificationError(str(exc)) from None
     if scheme not in SCHEMES:
         raise IdentificationError(f'scheme must be one of {SCHEMES}, got {scheme!r}')
-    if noise not in ('auto', 'off'):
+    if noise not in NOISE_MODES:
         raise IdentificationError(f"noise must be 'auto' or 'off', got {noise!r}")
     if estimator is None:
         estimator = 'exact' if polish else 'two_step'

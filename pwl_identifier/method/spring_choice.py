@@ -39,6 +39,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy import stats
 
+from pwl_identifier.contract import NOISE_MODES
 from pwl_identifier.method.asymmetric_exact import exact_fit
 from pwl_identifier.method.asymmetric_fit import series_fit
 from pwl_identifier.method.data import IdentificationError
@@ -199,7 +200,7 @@ def compare_springs(data, desc, links=None, *, candidates=CANDIDATES, f0=True, o
     dict
         ``{link: SpringComparison}``.
     """
-    if denoise not in ('auto', 'off'):
+    if denoise not in NOISE_MODES:
         raise ValueError(f"denoise must be 'auto' or 'off', got {denoise!r}")
     prob = data if isinstance(data, Problem) else Problem(data, desc)
     views = _views(prob, data, desc, denoise)

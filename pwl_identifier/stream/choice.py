@@ -70,16 +70,12 @@ class PeriodicSpringChoice:
                 return
             self._last_at = now
             job = (windowed, pw, self._generation)
-            if not self._threaded:
-                self._busy = None
-        if not self._threaded:
-            self._compare(*job)
-            return
-        thread = threading.Thread(target=self._compare, args=job, name='pwl_spring_choice',
-                                  daemon=True)
-        with self._lock:
-            self._busy = thread
-        thread.start()
+            if self._threaded:
+                self._busy = threading.Thread(target=self._compare, args=job,
+                                              name='pwl_spring_choice', daemon=True)
+                self._busy.start()
+                return
+        self._compare(*job)
 
     def _compare(self, windowed, pw, generation) -> None:
         try:

@@ -356,7 +356,8 @@ class WindowedIdentifier:
     def compare_springs(self, pw: PendingWindow) -> dict:
         """Which spring type each link of window ``pw`` supports: linear, symmetric (pwl),
         bilinear or asymmetric, by :func:`pwl_identifier.method.spring_choice.compare_springs`
-        on the window's data at the window's order (links of other types are not compared).
+        on the window's data at the window's order, fused channels only when ``denoise`` is
+        ``'auto'`` (links of other types are not compared).
 
         Returns
         -------
@@ -372,7 +373,7 @@ class WindowedIdentifier:
         links = [lk.name for lk in self.desc.links if lk.spring in CANDIDATES]
         if not links:
             return {}
-        return compare_springs(data, self.desc, links, order=self.order)
+        return compare_springs(data, self.desc, links, order=self.order, denoise=self.denoise)
 
     def _window_data(self, pw: PendingWindow):
         """``(SampleData, rows dropped by the filter)`` of a window."""
